@@ -1,0 +1,193 @@
+//! DubinsCar configuration: every number of the design note is a default here, not a constant.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::EnvError;
+
+/// How the policy output becomes the applied control.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionMode {
+    /// `u = u_ref + scale * tanh(output)`: the policy learns a residual on the nominal controller.
+    #[default]
+    Residual,
+    /// `u = scale * tanh(output)`: no nominal controller (ablation).
+    Direct,
+}
+
+/// Reward weights (per agent and step, see [`super::reward`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RewardConfig {
+    /// Weight of `-|u - u_ref|^2`.
+    pub nominal: f32,
+    /// Weight of the progress `d_t - d_{t+1}` toward the goal.
+    pub progress: f32,
+    /// Bonus the first time a car comes within `reach_radius` of its goal.
+    pub reach: f32,
+    /// Penalty for each step a car is in collision.
+    pub collision: f32,
+    /// Penalty per step while driving.
+    pub time: f32,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        RewardConfig { nominal: 0.1, progress: 10.0, reach: 5.0, collision: 2.0, time: 0.005 }
+    }
+}
+
+/// DubinsCar configuration (`[env]` with `name = "dubins"`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DubinsConfig {
+    /// Number of cars N.
+    pub agents: usize,
+    /// Side of the square area; default `4 * sqrt(N / 8)` (the training density at every N).
+    pub area: Option<f32>,
+    /// Number of obstacles; default N.
+    pub obstacles: Option<usize>,
+    /// Episode length in steps (then truncated).
+    pub max_steps: usize,
+    /// Largest start-to-goal distance; `None` samples goals anywhere in the area.
+    pub max_travel: Option<f32>,
+    /// Residual on u_ref (default) or direct control.
+    pub action: ActionMode,
+    /// Scale of the tanh-squashed policy output.
+    pub action_scale: f32,
+    /// Euler step.
+    pub dt: f32,
+    /// Car radius r (collision: centres closer than 2r, or a rectangle within r).
+    pub car_radius: f32,
+    /// Sensing radius R for neighbours and LiDAR.
+    pub sense_radius: f32,
+    /// World-frame LiDAR rays.
+    pub n_rays: usize,
+    /// Nearest neighbours in the observation.
+    pub neighbours: usize,
+    /// Obstacle side lengths are drawn from U(min, max).
+    pub obstacle_size: [f32; 2],
+    /// Minimum distance between starts, between goals, and from either to an obstacle.
+    pub min_dist: f32,
+    /// A car has reached its goal within this distance.
+    pub reach_radius: f32,
+    /// A car stops for good within this distance of its goal (GCBF+ uses 0.025).
+    pub freeze_radius: f32,
+    /// Tries per start and per goal before the whole placement restarts.
+    pub placement_tries: usize,
+    /// Placement restarts before giving up with an error.
+    pub placement_restarts: usize,
+    /// Reward weights.
+    pub reward: RewardConfig,
+}
+
+impl Default for DubinsConfig {
+    fn default() -> Self {
+        DubinsConfig {
+            agents: 8,
+            area: None,
+            obstacles: None,
+            max_steps: 256,
+            max_travel: Some(3.0),
+            action: ActionMode::Residual,
+            action_scale: 2.0,
+            dt: 0.03,
+            car_radius: 0.05,
+            sense_radius: 0.5,
+            n_rays: 32,
+            neighbours: 8,
+            obstacle_size: [0.1, 0.6],
+            min_dist: 0.2,
+            reach_radius: 0.1,
+            freeze_radius: 0.1,
+            placement_tries: 1024,
+            placement_restarts: 16,
+            reward: RewardConfig::default(),
+        }
+    }
+}
+
+/// Speed limit |v| <= 0.8 (GCBF+ state clip).
+pub const V_MAX: f32 = 0.8;
+/// Control limit |u| <= 3 per component (GCBF+ action clip).
+pub const U_MAX: f32 = 3.0;
+
+impl DubinsConfig {
+    /// The config for `n` cars with every size scaled as the defaults scale.
+    pub fn with_agents(mut self, n: usize) -> Self {
+        self.agents = n;
+        self
+    }
+
+    /// Area side in use: the configured one, or `4 * sqrt(N / 8)`.
+    pub fn area_side(&self) -> f32 {
+        self.area.unwrap_or_else(|| 4.0 * (self.agents as f32 / 8.0).sqrt())
+    }
+
+    /// Obstacle count in use: the configured one, or N.
+    pub fn obstacle_count(&self) -> usize {
+        self.obstacles.unwrap_or(self.agents)
+    }
+
+    /// Observation width: self 7 + goal 3 + 5 per neighbour + one per ray (82 by default).
+    pub fn obs_dim(&self) -> usize {
+        7 + 3 + 5 * self.neighbours + self.n_rays
+    }
+
+    /// Checks every value; the error names the key and the value.
+    pub fn validate(&self) -> Result<(), EnvError> {
+        let pos = |key: &str, v: f32| {
+            if v.is_finite() && v > 0.0 { Ok(()) } else { Err(EnvError::config(key, v, "must be a positive number")) }
+        };
+        if self.agents == 0 {
+            return Err(EnvError::config("agents", 0, "need at least one car"));
+        }
+        if let Some(a) = self.area {
+            pos("area", a)?;
+        }
+        if self.max_steps == 0 {
+            return Err(EnvError::config("max_steps", 0, "must be at least 1"));
+        }
+        if let Some(t) = self.max_travel {
+            pos("max_travel", t)?;
+            if t <= self.min_dist {
+                return Err(EnvError::config("max_travel", t, "must exceed min_dist"));
+            }
+        }
+        pos("action_scale", self.action_scale)?;
+        pos("dt", self.dt)?;
+        pos("car_radius", self.car_radius)?;
+        pos("sense_radius", self.sense_radius)?;
+        if self.n_rays == 0 {
+            return Err(EnvError::config("n_rays", 0, "must be at least 1"));
+        }
+        let [lo, hi] = self.obstacle_size;
+        pos("obstacle_size[0]", lo)?;
+        if !(hi.is_finite() && hi >= lo) {
+            return Err(EnvError::config("obstacle_size", format!("[{lo}, {hi}]"), "need 0 < min <= max"));
+        }
+        if !(self.min_dist.is_finite() && self.min_dist >= 0.0) {
+            return Err(EnvError::config("min_dist", self.min_dist, "must be >= 0"));
+        }
+        pos("reach_radius", self.reach_radius)?;
+        if !(self.freeze_radius.is_finite() && self.freeze_radius >= 0.0) {
+            return Err(EnvError::config("freeze_radius", self.freeze_radius, "must be >= 0"));
+        }
+        if self.placement_tries == 0 {
+            return Err(EnvError::config("placement_tries", 0, "must be at least 1"));
+        }
+        let w = &self.reward;
+        for (k, v) in [
+            ("reward.nominal", w.nominal),
+            ("reward.progress", w.progress),
+            ("reward.reach", w.reach),
+            ("reward.collision", w.collision),
+            ("reward.time", w.time),
+        ] {
+            if !v.is_finite() {
+                return Err(EnvError::config(k, v, "must be finite"));
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,447 @@
+//! The TOML experiment schema: `[env]`, `[model]`, `[ppo]`, `[train]`, `[eval]`.
+//!
+//! Every key has a default (serde `default`), unknown keys are errors (`deny_unknown_fields`),
+//! and [`Experiment::validate`] checks every value's domain. `--set a.b=value` overrides any key
+//! with the same checks. Errors name the file, the key and the value (with line and column for
+//! TOML errors in a file).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use srsv_envs::EnvConfig;
+
+use crate::error::ConfigError;
+
+/// Which value estimate the critic uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum ValueMode {
+    /// SrSv: appended token n+1, weights from the decoder's last cross-attention row (paper Eq. v_pi).
+    #[default]
+    #[serde(rename = "srsv")]
+    Srsv,
+    /// SrSv w/o pi: causal rows of the main pass, `V^i = sum_{j<=i} w_ij f_j` (paper Eq. v_a).
+    #[serde(rename = "srsv-prefix")]
+    SrsvPrefix,
+    /// MAT: the encoder's per-token value head.
+    #[serde(rename = "mat")]
+    Mat,
+}
+
+/// Which action sequence the appended token of `value = "srsv"` reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Successors {
+    /// Taken actions before agent i, greedy actions from agent i on (the paper's argmax).
+    #[default]
+    Greedy,
+    /// The taken joint action for every i (cheaper; biased: agent i's baseline sees a^i).
+    Taken,
+}
+
+/// `[model]`: the network.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelSection {
+    /// Encoder and decoder blocks.
+    pub n_block: usize,
+    /// Embedding width d.
+    pub n_embd: usize,
+    /// Attention heads (must divide `n_embd`).
+    pub n_head: usize,
+    /// Value estimate.
+    pub value: ValueMode,
+    /// Successor actions for `value = "srsv"`.
+    pub successors: Successors,
+    /// Initial pre-sigmoid std parameter of continuous actions (sigma = 0.5 sigmoid(p); MAT: 1).
+    pub std_init: f32,
+}
+
+impl Default for ModelSection {
+    fn default() -> Self {
+        ModelSection {
+            n_block: 1,
+            n_embd: 64,
+            n_head: 1,
+            value: ValueMode::Srsv,
+            successors: Successors::Greedy,
+            std_init: 1.0,
+        }
+    }
+}
+
+/// `[ppo]`: the update (MAT's names and defaults unless said otherwise).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PpoSection {
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Adam epsilon (MAT's `opti_eps`).
+    pub adam_eps: f64,
+    /// Linear learning-rate decay to 0 over the run.
+    pub lr_decay: bool,
+    /// Discount.
+    pub gamma: f32,
+    /// GAE lambda.
+    pub gae_lambda: f32,
+    /// PPO ratio clip epsilon (also the value clip).
+    pub clip: f32,
+    /// Passes over the rollout per update (MAT's `ppo_epoch`).
+    pub epochs: usize,
+    /// Minibatches per pass (rows of all agents stay together).
+    pub minibatches: usize,
+    /// Entropy bonus coefficient.
+    pub entropy_coef: f32,
+    /// Value loss coefficient.
+    pub value_coef: f32,
+    /// Global gradient-norm clip over all parameters.
+    pub max_grad_norm: f32,
+    /// Huber delta of the value loss.
+    pub huber_delta: f32,
+    /// Clip the value change like the ratio.
+    pub value_clip: bool,
+    /// Normalise value targets with a running mean/variance (ValueNorm).
+    pub value_norm: bool,
+    /// Mask the policy loss of finished agents.
+    pub policy_active_masks: bool,
+    /// Mask the value loss of finished agents.
+    pub value_active_masks: bool,
+}
+
+impl Default for PpoSection {
+    fn default() -> Self {
+        PpoSection {
+            lr: 5e-4,
+            adam_eps: 1e-5,
+            lr_decay: false,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip: 0.2,
+            epochs: 10,
+            minibatches: 1,
+            entropy_coef: 0.01,
+            value_coef: 1.0,
+            max_grad_norm: 10.0,
+            huber_delta: 10.0,
+            value_clip: true,
+            value_norm: true,
+            policy_active_masks: true,
+            value_active_masks: false,
+        }
+    }
+}
+
+/// `[train]`: the loop.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainSection {
+    /// Epochs (one epoch = one rollout of `steps` steps in every env copy + one PPO update).
+    pub epochs: usize,
+    /// Env copies stepped in parallel.
+    pub envs: usize,
+    /// Rollout length per epoch, in env steps per copy.
+    pub steps: usize,
+    /// Master seed.
+    pub seed: u64,
+    /// Greedy evaluation every this many epochs (0 = never).
+    pub eval_every: usize,
+    /// Checkpoint every this many epochs (the last epoch is always saved).
+    pub checkpoint_every: usize,
+    /// Threads for env stepping (0 = all cores).
+    pub threads: usize,
+    /// Shuffle the agent order per episode (MAT's `random_agent_order`).
+    pub shuffle_agents: bool,
+}
+
+impl Default for TrainSection {
+    fn default() -> Self {
+        TrainSection {
+            epochs: 300,
+            envs: 16,
+            steps: 256,
+            seed: 1,
+            eval_every: 10,
+            checkpoint_every: 10,
+            threads: 0,
+            shuffle_agents: false,
+        }
+    }
+}
+
+/// `[eval]`: periodic and final evaluation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalSection {
+    /// Episodes per seed.
+    pub episodes: usize,
+    /// Seeds (consecutive from the eval seed).
+    pub seeds: usize,
+    /// Greedy (argmax / mean) actions.
+    pub greedy: bool,
+    /// Seed of the first eval stream (independent of training streams).
+    pub seed: u64,
+}
+
+impl Default for EvalSection {
+    fn default() -> Self {
+        EvalSection { episodes: 10, seeds: 1, greedy: true, seed: 1000 }
+    }
+}
+
+/// A whole experiment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct Experiment {
+    /// The env and its options (`name` selects it).
+    pub env: EnvConfig,
+    /// The network.
+    pub model: ModelSection,
+    /// The PPO update.
+    pub ppo: PpoSection,
+    /// The training loop.
+    pub train: TrainSection,
+    /// Evaluation.
+    pub eval: EvalSection,
+}
+
+/// 1-based line and column of a byte offset.
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let column = before.rfind('\n').map_or(before.len(), |p| before.len() - p - 1) + 1;
+    (line, column)
+}
+
+fn toml_error(source: &str, text: &str, e: &toml::de::Error) -> ConfigError {
+    let (line, column) = e.span().map_or((1, 1), |s| line_col(text, s.start));
+    ConfigError::Parse { path: source.to_string(), line, column, message: e.message().trim().replace('\n', " ") }
+}
+
+/// Parses `value` of a `--set` as a TOML value, or as a bare string when it is not one.
+fn parse_set_value(raw: &str) -> toml::Value {
+    let doc = format!("v = {raw}");
+    match toml::from_str::<toml::Table>(&doc) {
+        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.to_string())),
+        Err(_) => toml::Value::String(raw.to_string()),
+    }
+}
+
+/// Applies one `--set a.b.c=value` to a TOML table.
+pub fn apply_set(table: &mut toml::Table, assignment: &str) -> Result<(), ConfigError> {
+    let bad = |reason: &str| ConfigError::BadSet { assignment: assignment.to_string(), reason: reason.to_string() };
+    let (path, raw) = assignment.split_once('=').ok_or_else(|| bad("expected key=value"))?;
+    let keys: Vec<&str> = path.trim().split('.').map(str::trim).collect();
+    if keys.iter().any(|k| k.is_empty()) {
+        return Err(bad("empty key in the dotted path"));
+    }
+    let mut cur = table;
+    for (depth, k) in keys[..keys.len() - 1].iter().enumerate() {
+        let entry = cur.entry(k.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        cur = entry
+            .as_table_mut()
+            .ok_or_else(|| bad(&format!("`{}` is a value, not a table", keys[..=depth].join("."))))?;
+    }
+    cur.insert(keys[keys.len() - 1].to_string(), parse_set_value(raw.trim()));
+    Ok(())
+}
+
+/// The default options of env `name` with `--set env.key=value` overrides applied and checked.
+pub fn env_with_overrides(name: &str, sets: &[String]) -> Result<EnvConfig, ConfigError> {
+    let env = EnvConfig::by_name(name).map_err(|e| ConfigError::Other(format!("--env {name}: {e}")))?;
+    if let Some(s) = sets.iter().find(|s| !s.trim_start().starts_with("env.")) {
+        return Err(ConfigError::BadSet { assignment: s.clone(), reason: "only env.* keys apply here".into() });
+    }
+    let exp = Experiment { env, ..Experiment::default() };
+    Ok(Experiment::from_toml(&exp.to_toml(), "--env", sets)?.env)
+}
+
+impl Experiment {
+    /// Reads `path`, applies `sets` in order, deserialises and validates.
+    pub fn load(path: &Path, sets: &[String]) -> Result<Self, ConfigError> {
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        Self::from_toml(&text, &path.display().to_string(), sets)
+    }
+
+    /// Parses TOML `text` (named `source` in errors), applies `sets`, validates.
+    pub fn from_toml(text: &str, source: &str, sets: &[String]) -> Result<Self, ConfigError> {
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| toml_error(source, text, &e))?;
+        // Schema errors of the file itself, with positions.
+        let from_file: Experiment = toml::from_str(text).map_err(|e| toml_error(source, text, &e))?;
+        let mut exp = from_file;
+        // Apply the overrides one by one, so an error names the assignment that caused it.
+        for s in sets {
+            apply_set(&mut table, s)?;
+            exp = table.clone().try_into().map_err(|e: toml::de::Error| ConfigError::BadSet {
+                assignment: s.clone(),
+                reason: e.message().trim().replace('\n', " "),
+            })?;
+        }
+        let origin = if sets.is_empty() { source.to_string() } else { format!("{source} + --set") };
+        exp.validate(&origin)?;
+        Ok(exp)
+    }
+
+    /// The resolved config as TOML (what `config show` prints and runs store).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("experiment serialises")
+    }
+
+    /// Checks every value's domain.
+    pub fn validate(&self, source: &str) -> Result<(), ConfigError> {
+        let bad = |key: &str, value: &dyn std::fmt::Display, reason: &str| ConfigError::Invalid {
+            source_name: source.to_string(),
+            key: key.to_string(),
+            value: value.to_string(),
+            reason: reason.to_string(),
+        };
+        self.env.validate().map_err(|e| match e {
+            srsv_envs::EnvError::InvalidConfig { key, value, reason } => bad(&format!("env.{key}"), &value, &reason),
+            other => ConfigError::Other(format!("{source}: {other}")),
+        })?;
+        let m = &self.model;
+        if m.n_block == 0 {
+            return Err(bad("model.n_block", &m.n_block, "must be at least 1"));
+        }
+        if m.n_embd == 0 {
+            return Err(bad("model.n_embd", &m.n_embd, "must be at least 1"));
+        }
+        if m.n_head == 0 || !m.n_embd.is_multiple_of(m.n_head) {
+            return Err(bad("model.n_head", &m.n_head, &format!("must divide n_embd = {}", m.n_embd)));
+        }
+        if !m.std_init.is_finite() {
+            return Err(bad("model.std_init", &m.std_init, "must be finite"));
+        }
+        let p = &self.ppo;
+        if !(p.lr.is_finite() && p.lr > 0.0) {
+            return Err(bad("ppo.lr", &p.lr, "must be > 0"));
+        }
+        if !(p.adam_eps.is_finite() && p.adam_eps > 0.0) {
+            return Err(bad("ppo.adam_eps", &p.adam_eps, "must be > 0"));
+        }
+        if !(0.0..=1.0).contains(&p.gamma) {
+            return Err(bad("ppo.gamma", &p.gamma, "must be in [0, 1]"));
+        }
+        if !(0.0..=1.0).contains(&p.gae_lambda) {
+            return Err(bad("ppo.gae_lambda", &p.gae_lambda, "must be in [0, 1]"));
+        }
+        if !(p.clip > 0.0 && p.clip < 1.0) {
+            return Err(bad("ppo.clip", &p.clip, "must be in (0, 1)"));
+        }
+        if p.epochs == 0 {
+            return Err(bad("ppo.epochs", &p.epochs, "must be at least 1"));
+        }
+        if p.minibatches == 0 {
+            return Err(bad("ppo.minibatches", &p.minibatches, "must be at least 1"));
+        }
+        for (k, v) in [("ppo.entropy_coef", p.entropy_coef), ("ppo.value_coef", p.value_coef)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(k, &v, "must be >= 0"));
+            }
+        }
+        for (k, v) in [("ppo.max_grad_norm", p.max_grad_norm), ("ppo.huber_delta", p.huber_delta)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(k, &v, "must be > 0"));
+            }
+        }
+        let t = &self.train;
+        if t.epochs == 0 {
+            return Err(bad("train.epochs", &t.epochs, "must be at least 1"));
+        }
+        if t.envs == 0 {
+            return Err(bad("train.envs", &t.envs, "must be at least 1"));
+        }
+        if t.steps == 0 {
+            return Err(bad("train.steps", &t.steps, "must be at least 1"));
+        }
+        let rows = t.envs * t.steps;
+        if !rows.is_multiple_of(p.minibatches) {
+            return Err(bad(
+                "ppo.minibatches",
+                &p.minibatches,
+                &format!("must divide the batch of train.envs * train.steps = {rows} rows"),
+            ));
+        }
+        let e = &self.eval;
+        if e.episodes == 0 {
+            return Err(bad("eval.episodes", &e.episodes, "must be at least 1"));
+        }
+        if e.seeds == 0 {
+            return Err(bad("eval.seeds", &e.seeds, "must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn load(text: &str, sets: &[&str]) -> Result<Experiment, ConfigError> {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        Experiment::from_toml(text, "x.toml", &sets)
+    }
+
+    #[test]
+    fn defaults_fill_missing_keys_and_round_trip() {
+        let e = load("[env]\nname = \"dubins\"\nagents = 4\n[ppo]\nlr = 1e-3\n", &[]).unwrap();
+        assert_eq!(e.env.agents(), 4);
+        assert_eq!(e.ppo.lr, 1e-3);
+        assert_eq!(e.ppo.gamma, 0.99);
+        let again = load(&e.to_toml(), &[]).unwrap();
+        assert_eq!(e, again);
+    }
+
+    #[test]
+    fn unknown_keys_are_errors_with_position() {
+        let err = load("[ppo]\nlr = 1e-3\nlearning_rate = 3\n", &[]).unwrap_err().to_string();
+        assert!(err.starts_with("x.toml:3:1:"), "{err}");
+        assert!(err.contains("learning_rate"), "{err}");
+        let err = load("[env]\nname = \"dubins\"\nagnets = 3\n", &[]).unwrap_err().to_string();
+        assert!(err.starts_with("x.toml:3:") && err.contains("unknown field `agnets`"), "{err}");
+        let err = load("[env]\nname = \"dubins\"\nagents = \"x\"\n", &[]).unwrap_err().to_string();
+        assert!(err.starts_with("x.toml:3:") && err.contains("expected usize"), "{err}");
+        let err = load("[env]\nagents = 4\nname = \"smac\"\n", &[]).unwrap_err().to_string();
+        assert!(err.contains("first key"), "{err}");
+    }
+
+    #[test]
+    fn syntax_and_type_errors_name_line_and_column() {
+        let err = load("[ppo]\nlr = = 3\n", &[]).unwrap_err().to_string();
+        assert!(err.starts_with("x.toml:2:"), "{err}");
+        let err = load("[ppo]\nlr = \"fast\"\n", &[]).unwrap_err().to_string();
+        assert!(err.starts_with("x.toml:2:"), "{err}");
+    }
+
+    #[test]
+    fn value_checks_name_key_and_value() {
+        let err = load("[ppo]\nlr = -1.0\n", &[]).unwrap_err().to_string();
+        assert!(err.contains("`ppo.lr` = -1"), "{err}");
+        let err = load("[ppo]\nclip = 1.5\n", &[]).unwrap_err().to_string();
+        assert!(err.contains("`ppo.clip` = 1.5"), "{err}");
+        let err = load("[ppo]\nminibatches = 3\n[train]\nenvs = 2\nsteps = 4\n", &[]).unwrap_err().to_string();
+        assert!(err.contains("must divide"), "{err}");
+        let err = load("[env]\nname = \"dubins\"\nagents = 0\n", &[]).unwrap_err().to_string();
+        assert!(err.contains("env.agents"), "{err}");
+        let err = load("[env]\nname = \"dubins\"\narea = -2.0\n", &[]).unwrap_err().to_string();
+        assert!(err.contains("env.area"), "{err}");
+        let err = load("[env]\nname = \"nope\"\n", &[]).unwrap_err().to_string();
+        assert!(err.starts_with("x.toml:2:") && err.contains("unknown env `nope`"), "{err}");
+    }
+
+    #[test]
+    fn set_overrides_with_the_same_checks() {
+        let e = load("", &["ppo.lr=3e-4", "env.agents=16", "model.value=\"mat\"", "model.successors=taken"]).unwrap();
+        assert_eq!(e.ppo.lr, 3e-4);
+        assert_eq!(e.env.agents(), 16);
+        assert_eq!(e.model.value, ValueMode::Mat);
+        assert_eq!(e.model.successors, Successors::Taken);
+        let err = load("", &["ppo.lr=1e-3", "ppo.cilp=0.1"]).unwrap_err().to_string();
+        assert!(err.starts_with("--set ppo.cilp=0.1:") && err.contains("unknown field `cilp`"), "{err}");
+        let err = load("", &["ppo.lr"]).unwrap_err().to_string();
+        assert!(err.contains("key=value"), "{err}");
+        let err = load("[ppo]\nlr = 1e-3\n", &["ppo.lr.x=1"]).unwrap_err().to_string();
+        assert!(err.contains("`ppo.lr` is a value"), "{err}");
+        let err = load("", &["ppo.lr=0"]).unwrap_err().to_string();
+        assert!(err.contains("`ppo.lr` = 0"), "{err}");
+    }
+}

@@ -1,0 +1,357 @@
+//! `srsv render`: draws a recorded episode (JSON lines) as SVG or PNG with plotters.
+//!
+//! DubinsCar: obstacles in grey, each car's path in its own colour from its start (small dot)
+//! to its final position (dot with a black outline), its goal as a ring of the reach radius
+//! (shaded when the car reached it), and a red cross where a collision began.
+
+use std::path::{Path, PathBuf};
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use serde::Deserialize;
+
+use crate::error::{Error, Result};
+
+/// The output format, from the file extension.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ImageFormat {
+    /// Scalable vector graphics.
+    Svg,
+    /// Portable network graphics.
+    Png,
+}
+
+impl ImageFormat {
+    /// The format of `path` by extension.
+    pub fn of(path: &Path) -> Result<Self> {
+        match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+            Some("svg") => Ok(ImageFormat::Svg),
+            Some("png") => Ok(ImageFormat::Png),
+            _ => Err(Error::input(format!("{}: output must end in .svg or .png", path.display()))),
+        }
+    }
+}
+
+/// Registers the embedded font plotters measures and draws text with.
+pub(crate) fn ensure_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // The embedded DejaVu fonts are valid TrueType files.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Bold, dejavu::sans::bold());
+    });
+}
+
+/// A temporary sibling of `out` with the same extension (plotters picks the format from it).
+pub(crate) fn temp_sibling(out: &Path) -> PathBuf {
+    let ext = out.extension().and_then(|e| e.to_str()).unwrap_or("tmp");
+    let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("out");
+    out.with_file_name(format!(".{stem}.tmp-{}.{ext}", std::process::id()))
+}
+
+/// Something that draws itself on any plotters backend.
+pub(crate) trait Drawing {
+    /// Draws on `root`; errors are plotters' messages.
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> std::result::Result<(), String>;
+}
+
+/// Draws `drawing` into `out` (SVG or PNG by extension) via a temporary file and a rename.
+pub(crate) fn draw_to_file(out: &Path, size: (u32, u32), drawing: &impl Drawing) -> Result<()> {
+    let format = ImageFormat::of(out)?;
+    let tmp = temp_sibling(out);
+    ensure_font();
+    let res = match format {
+        ImageFormat::Svg => {
+            let root = SVGBackend::new(&tmp, size).into_drawing_area();
+            drawing.draw(&root).and_then(|_| root.present().map_err(|e| e.to_string()))
+        }
+        ImageFormat::Png => {
+            let root = BitMapBackend::new(&tmp, size).into_drawing_area();
+            drawing.draw(&root).and_then(|_| root.present().map_err(|e| e.to_string()))
+        }
+    };
+    match res {
+        Ok(()) => std::fs::rename(&tmp, out).map_err(|e| Error::io(out, e)),
+        Err(msg) => {
+            let _ = std::fs::remove_file(&tmp);
+            Err(Error::Internal(format!("drawing {}: {msg}", out.display())))
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+struct ObstacleRec {
+    center: [f32; 2],
+    size: [f32; 2],
+    angle: f32,
+}
+
+#[derive(Debug, Deserialize)]
+struct DubinsHeader {
+    n_agents: usize,
+    area: f32,
+    reach_radius: f32,
+    car_radius: f32,
+    obstacles: Vec<ObstacleRec>,
+    goals: Vec<[f32; 2]>,
+}
+
+#[derive(Debug, Deserialize)]
+struct DubinsFrame {
+    t: usize,
+    x: Vec<f32>,
+    y: Vec<f32>,
+    reached: Vec<bool>,
+    collided: Vec<bool>,
+}
+
+/// A parsed DubinsCar recording.
+#[derive(Debug)]
+pub struct DubinsEpisode {
+    header: DubinsHeader,
+    frames: Vec<DubinsFrame>,
+    metrics: Vec<(String, f64)>,
+}
+
+/// A parsed recording of any env.
+#[derive(Debug)]
+pub enum Recording {
+    /// DubinsCar.
+    Dubins(DubinsEpisode),
+}
+
+/// Reads and checks a recording; errors name the file and line.
+pub fn read_recording(path: &Path) -> Result<Recording> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
+    let at = |line: usize, msg: String| Error::input(format!("{}:{line}: {msg}", path.display()));
+    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+    let (hl, first) = lines.next().ok_or_else(|| at(1, "empty recording".into()))?;
+    let head: serde_json::Value = serde_json::from_str(first).map_err(|e| at(hl + 1, format!("not JSON: {e}")))?;
+    if head["type"] != "header" {
+        return Err(at(hl + 1, "the first line must be the header (`\"type\": \"header\"`)".into()));
+    }
+    match head["env"].as_str() {
+        Some("dubins") => {}
+        other => return Err(at(hl + 1, format!("cannot render env {other:?}"))),
+    }
+    let header: DubinsHeader =
+        serde_json::from_value(head).map_err(|e| at(hl + 1, format!("bad dubins header: {e}")))?;
+    let n = header.n_agents;
+    if header.goals.len() != n {
+        return Err(at(hl + 1, format!("{} goals for {n} cars", header.goals.len())));
+    }
+    let mut frames = Vec::new();
+    let mut metrics = Vec::new();
+    for (k, line) in lines {
+        let v: serde_json::Value = serde_json::from_str(line).map_err(|e| at(k + 1, format!("not JSON: {e}")))?;
+        match v["type"].as_str() {
+            Some("step") => {
+                let f: DubinsFrame = serde_json::from_value(v).map_err(|e| at(k + 1, format!("bad step: {e}")))?;
+                for (name, len) in
+                    [("x", f.x.len()), ("y", f.y.len()), ("reached", f.reached.len()), ("collided", f.collided.len())]
+                {
+                    if len != n {
+                        return Err(at(k + 1, format!("`{name}` has {len} values, the header says {n} cars")));
+                    }
+                }
+                frames.push(f);
+            }
+            Some("end") => {
+                if let Some(m) = v["metrics"].as_object() {
+                    metrics = m.iter().filter_map(|(k, v)| v.as_f64().map(|x| (k.clone(), x))).collect();
+                }
+            }
+            other => return Err(at(k + 1, format!("unknown line type {other:?}"))),
+        }
+    }
+    if frames.is_empty() {
+        return Err(at(hl + 1, "the recording has no steps".into()));
+    }
+    Ok(Recording::Dubins(DubinsEpisode { header, frames, metrics }))
+}
+
+/// Renders `input` to `out` (`.svg` or `.png`).
+pub fn render(input: &Path, out: &Path) -> Result<()> {
+    ImageFormat::of(out)?;
+    match read_recording(input)? {
+        Recording::Dubins(ep) => {
+            let side = if ep.header.n_agents > 128 { 1400 } else { 900 };
+            draw_to_file(out, (side, side + 40), &ep)
+        }
+    }
+}
+
+/// Colour of car `i` of `n` (hues spread by the golden ratio).
+fn car_colour(i: usize) -> RGBColor {
+    let h = (i as f64 * 0.618_033_988_75).fract();
+    let (s, l) = (0.75, 0.45);
+    let c = (1.0 - (2.0 * l - 1.0f64).abs()) * s;
+    let hp = h * 6.0;
+    let x = c * (1.0 - (hp % 2.0 - 1.0).abs());
+    let (r, g, b) = match hp as u32 {
+        0 => (c, x, 0.0),
+        1 => (x, c, 0.0),
+        2 => (0.0, c, x),
+        3 => (0.0, x, c),
+        4 => (x, 0.0, c),
+        _ => (c, 0.0, x),
+    };
+    let m = l - c / 2.0;
+    let to = |v: f64| ((v + m) * 255.0).round().clamp(0.0, 255.0) as u8;
+    RGBColor(to(r), to(g), to(b))
+}
+
+impl Drawing for DubinsEpisode {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> std::result::Result<(), String> {
+        draw_dubins(root, self)
+    }
+}
+
+fn draw_dubins<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    ep: &DubinsEpisode,
+) -> std::result::Result<(), String> {
+    let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
+    let h = &ep.header;
+    let n = h.n_agents;
+    root.fill(&WHITE).map_err(e)?;
+    // Bounds: the area plus anything a car drove through.
+    let (mut x0, mut y0, mut x1, mut y1) = (0.0f32, 0.0f32, h.area, h.area);
+    for f in &ep.frames {
+        for (&x, &y) in f.x.iter().zip(&f.y) {
+            if x.is_finite() && y.is_finite() {
+                (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+            }
+        }
+    }
+    let pad = 0.03 * (x1 - x0).max(y1 - y0);
+    let span = (x1 - x0).max(y1 - y0) + 2.0 * pad;
+    let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
+    let (x0, x1, y0, y1) = (cx - span / 2.0, cx + span / 2.0, cy - span / 2.0, cy + span / 2.0);
+
+    let last = ep.frames.last().expect("frames are not empty");
+    let metric = |k: &str| ep.metrics.iter().find(|(n, _)| n == k).map(|(_, v)| *v);
+    let reached = last.reached.iter().filter(|&&r| r).count();
+    let mut collided_ever = vec![false; n];
+    for f in &ep.frames {
+        for (c, &now) in collided_ever.iter_mut().zip(&f.collided) {
+            *c |= now;
+        }
+    }
+    let safe = collided_ever.iter().filter(|&&c| !c).count();
+    let caption = format!(
+        "DubinsCar: {n} cars, {} steps - reached {reached}/{n}, never collided {safe}/{n}{} (rings: goals, x: collisions)",
+        last.t,
+        metric("success_ratio").map_or(String::new(), |s| format!(", success {s:.2}"))
+    );
+    let mut chart = ChartBuilder::on(root)
+        .caption(caption, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(30)
+        .y_label_area_size(40)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(e)?;
+    chart.configure_mesh().disable_mesh().draw().map_err(e)?;
+    let (px, _) = chart.plotting_area().get_pixel_range();
+    let px_per_unit = (px.end - px.start) as f32 / span;
+    let px = |r: f32| ((r * px_per_unit).round() as i32).max(2);
+
+    // Area boundary and obstacles.
+    chart
+        .draw_series(std::iter::once(Rectangle::new([(0.0, 0.0), (h.area, h.area)], BLACK.mix(0.4).stroke_width(1))))
+        .map_err(e)?;
+    chart
+        .draw_series(h.obstacles.iter().map(|o| {
+            let s = srsv_envs::dubins::scenario::Obstacle::new(o.center, o.size, o.angle);
+            Polygon::new(s.corners().iter().map(|c| (c[0], c[1])).collect::<Vec<_>>(), RGBColor(150, 150, 150).filled())
+        }))
+        .map_err(e)?;
+
+    let width = if n > 64 { 1 } else { 2 };
+    for i in 0..n {
+        let col = car_colour(i);
+        let g = h.goals[i];
+        let ring = Circle::new((g[0], g[1]), px(h.reach_radius), col.stroke_width(2));
+        if last.reached[i] {
+            let disc = Circle::new((g[0], g[1]), px(h.reach_radius), col.mix(0.3).filled());
+            chart.draw_series([disc, ring]).map_err(e)?;
+        } else {
+            chart.draw_series(std::iter::once(ring)).map_err(e)?;
+        }
+        chart
+            .draw_series(LineSeries::new(ep.frames.iter().map(|f| (f.x[i], f.y[i])), col.stroke_width(width)))
+            .map_err(e)?;
+        let f0 = &ep.frames[0];
+        chart.draw_series(std::iter::once(Circle::new((f0.x[i], f0.y[i]), 2, col.filled()))).map_err(e)?;
+        chart
+            .draw_series([
+                Circle::new((last.x[i], last.y[i]), px(h.car_radius).max(3), col.filled()),
+                Circle::new((last.x[i], last.y[i]), px(h.car_radius).max(3), BLACK.stroke_width(1)),
+            ])
+            .map_err(e)?;
+    }
+    // Collision onsets.
+    let mut was = vec![false; n];
+    let mut marks = Vec::new();
+    for f in &ep.frames {
+        for i in 0..n {
+            if f.collided[i] && !was[i] {
+                marks.push((f.x[i], f.y[i]));
+            }
+            was[i] = f.collided[i];
+        }
+    }
+    chart.draw_series(marks.into_iter().map(|p| Cross::new(p, 5, RED.stroke_width(2)))).map_err(e)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn malformed_recordings_name_the_line_and_leave_no_image() {
+        let dir = std::env::temp_dir().join(format!("srsv-render-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let header = r#"{"type":"header","env":"dubins","n_agents":2,"area":4.0,"reach_radius":0.1,"car_radius":0.05,"obstacles":[],"goals":[[1,1],[2,2]]}"#;
+        let bad = write(
+            &dir,
+            "bad.jsonl",
+            &format!(
+                "{header}\n{{\"type\":\"step\",\"t\":0,\"x\":[1],\"y\":[1,2],\"reached\":[false,false],\"collided\":[false,false]}}\n"
+            ),
+        );
+        let out = dir.join("bad.svg");
+        let err = render(&bad, &out).unwrap_err().to_string();
+        assert!(err.contains("bad.jsonl:2:") && err.contains("`x` has 1 values"), "{err}");
+        assert!(!out.exists());
+        let junk = write(&dir, "junk.jsonl", "hello\n");
+        assert!(render(&junk, &out).unwrap_err().to_string().contains("junk.jsonl:1: not JSON"));
+        let good = write(
+            &dir,
+            "good.jsonl",
+            &format!(
+                "{header}\n{{\"type\":\"step\",\"t\":0,\"x\":[1,3],\"y\":[1,2],\"reached\":[false,true],\"collided\":[false,true]}}\n"
+            ),
+        );
+        assert!(render(&good, &dir.join("x.gif")).unwrap_err().to_string().contains(".svg or .png"));
+        render(&good, &out).unwrap();
+        assert!(std::fs::read_to_string(&out).unwrap().starts_with("<svg"));
+        let png = dir.join("good.png");
+        render(&good, &png).unwrap();
+        assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+        let leftovers: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
+            .collect();
+        assert!(leftovers.is_empty());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,29 @@
+//! `srsv config ...`.
+
+use std::path::PathBuf;
+
+use clap::Subcommand;
+use srsv_train::config::Experiment;
+
+#[derive(Debug, Subcommand)]
+pub enum ConfigCommand {
+    /// Print the fully resolved config (defaults filled in, overrides applied).
+    Show {
+        /// Experiment TOML.
+        #[arg(long)]
+        config: PathBuf,
+        /// Override a key, e.g. `--set ppo.lr=3e-4` (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+    },
+}
+
+pub fn run(what: ConfigCommand) -> anyhow::Result<()> {
+    match what {
+        ConfigCommand::Show { config, sets } => {
+            let exp = Experiment::load(&config, &sets)?;
+            print!("{}", exp.to_toml());
+            Ok(())
+        }
+    }
+}

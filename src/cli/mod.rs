@@ -1,0 +1,81 @@
+//! Command-line interface: argument structs and dispatch.
+
+mod bench;
+mod config;
+mod eval;
+mod output;
+mod render;
+
+use clap::{Parser, Subcommand};
+use srsv_envs::EnvError;
+
+/// SrSv multi-agent reinforcement learning on Burn.
+#[derive(Debug, Parser)]
+#[command(name = "srsv", version, about, long_about = None)]
+pub struct Cli {
+    /// More log output (-v info, -vv debug); RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Evaluate a policy at one or more populations (mean ± std over episodes x seeds).
+    Eval(eval::EvalArgs),
+    /// Draw a recorded episode (`--record`) as SVG or PNG.
+    Render(render::RenderArgs),
+    /// Benchmarks.
+    Bench {
+        #[command(subcommand)]
+        what: bench::BenchCommand,
+    },
+    /// Inspect experiment configs.
+    Config {
+        #[command(subcommand)]
+        what: config::ConfigCommand,
+    },
+}
+
+/// Runs the parsed command.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Eval(a) => eval::run(a),
+        Command::Render(a) => render::run(a),
+        Command::Bench { what } => bench::run(what),
+        Command::Config { what } => config::run(what),
+    }
+}
+
+/// 2 for bad input, 1 for internal failures.
+pub fn exit_code(e: &anyhow::Error) -> u8 {
+    if let Some(t) = e.downcast_ref::<srsv_train::Error>() {
+        return t.exit_code();
+    }
+    if e.downcast_ref::<srsv_train::ConfigError>().is_some() || e.downcast_ref::<EnvError>().is_some() {
+        return 2;
+    }
+    if e.downcast_ref::<UsageError>().is_some() {
+        return 2;
+    }
+    1
+}
+
+/// A bad flag value found after clap's own parsing.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct UsageError(pub String);
+
+/// Parses a comma-separated list of populations, e.g. `8,64,1024`.
+pub fn parse_agents(s: &str) -> Result<Vec<usize>, UsageError> {
+    s.split(',')
+        .map(|x| x.trim())
+        .map(|x| x.parse::<usize>().map_err(|_| UsageError(format!("--agents: `{x}` is not a number of agents"))))
+        .collect::<Result<Vec<_>, _>>()
+        .and_then(|v| match v.iter().find(|&&n| n == 0) {
+            Some(_) => Err(UsageError(format!("--agents {s}: every population needs at least one agent"))),
+            None if v.is_empty() => Err(UsageError("--agents: empty list".into())),
+            None => Ok(v),
+        })
+}

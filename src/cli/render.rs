@@ -1,0 +1,20 @@
+//! `srsv render`.
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+#[derive(Debug, Args)]
+pub struct RenderArgs {
+    /// A recording written by `srsv eval --record`.
+    input: PathBuf,
+    /// Output image, `.svg` or `.png`.
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+pub fn run(a: RenderArgs) -> anyhow::Result<()> {
+    srsv_train::render::render(&a.input, &a.output)?;
+    println!("wrote {}", a.output.display());
+    Ok(())
+}

@@ -1,0 +1,144 @@
+//! End-to-end tests of the `srsv` binary: env evaluation, recording, rendering, benchmarks and
+//! the errors a user meets on bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn srsv(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_srsv")).args(args).output().expect("srsv runs")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// A fresh scratch folder under the target dir.
+fn scratch(name: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Asserts exit code 2 and a single error line containing every `needle`.
+fn assert_bad_input(o: &Output, needles: &[&str]) {
+    let err = stderr(o);
+    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "one error line, got: {err}");
+    assert!(lines[0].starts_with("error: "), "{err}");
+    for n in needles {
+        assert!(lines[0].contains(n), "`{n}` not in: {err}");
+    }
+}
+
+#[test]
+fn nominal_eval_reports_the_three_ratios_as_json() {
+    let o = srsv(&["eval", "--env", "dubins", "--agents", "8,64", "--episodes", "3", "--seeds", "2", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).expect("one JSON object");
+    assert_eq!(v["seeds"], serde_json::json!([0, 1]));
+    let pops = v["populations"].as_array().unwrap();
+    assert_eq!(pops.len(), 2);
+    for (p, n) in pops.iter().zip([8, 64]) {
+        assert_eq!(p["agents"], n);
+        assert_eq!(p["episodes"], 6);
+        for m in ["reach_ratio", "safe_ratio", "success_ratio"] {
+            let mean = p["metrics"][m]["mean"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&mean), "{m} = {mean}");
+        }
+        let reach = p["metrics"]["reach_ratio"]["mean"].as_f64().unwrap();
+        let success = p["metrics"]["success_ratio"]["mean"].as_f64().unwrap();
+        assert!(success <= reach + 1e-12);
+    }
+    // Same seed, same numbers.
+    let again = srsv(&["eval", "--env", "dubins", "--agents", "8,64", "--episodes", "3", "--seeds", "2", "--json"]);
+    let w: serde_json::Value = serde_json::from_str(stdout(&again).trim()).unwrap();
+    assert_eq!(v["populations"][1]["metrics"], w["populations"][1]["metrics"]);
+}
+
+#[test]
+fn table_output_has_one_row_per_population() {
+    let o = srsv(&["eval", "--agents", "8,16", "--episodes", "2", "--policy", "random"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    let rows: Vec<&str> = out.lines().filter(|l| l.starts_with("8 ") || l.starts_with("16 ")).collect();
+    assert_eq!(rows.len(), 2, "{out}");
+    assert!(out.contains("reach_ratio") && out.contains(" ± "), "{out}");
+}
+
+#[test]
+fn record_then_render_svg_and_png() {
+    let d = scratch("record_render");
+    let rec = d.join("ep.jsonl");
+    let o = srsv(&["eval", "--agents", "8", "--episodes", "1", "--record", rec.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&rec).unwrap();
+    let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines[0]["type"], "header");
+    assert_eq!(lines[0]["goals"].as_array().unwrap().len(), 8);
+    assert_eq!(lines[1]["x"].as_array().unwrap().len(), 8);
+    assert_eq!(lines.last().unwrap()["type"], "end");
+    for ext in ["svg", "png"] {
+        let img = d.join(format!("ep.{ext}"));
+        let o = srsv(&["render", rec.to_str().unwrap(), "-o", img.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(std::fs::metadata(&img).unwrap().len() > 1000);
+    }
+}
+
+#[test]
+fn malformed_recording_is_refused_without_output() {
+    let d = scratch("bad_recording");
+    let rec = d.join("bad.jsonl");
+    std::fs::write(&rec, "{\"type\":\"step\"}\n").unwrap();
+    let img = d.join("bad.svg");
+    let o = srsv(&["render", rec.to_str().unwrap(), "-o", img.to_str().unwrap()]);
+    assert_bad_input(&o, &["bad.jsonl:1", "header"]);
+    assert_eq!(std::fs::read_dir(&d).unwrap().count(), 1, "only the input is left");
+}
+
+#[test]
+fn bad_env_input_gets_one_line_and_exit_code_2() {
+    assert_bad_input(&srsv(&["eval", "--env", "nope"]), &["nope", "dubins"]);
+    assert_bad_input(&srsv(&["eval", "--agents", "8,0"]), &["--agents"]);
+    assert_bad_input(&srsv(&["eval", "--agents", "eight"]), &["eight"]);
+    assert_bad_input(&srsv(&["eval", "--set", "env.area=-3"]), &["env.area", "-3"]);
+    assert_bad_input(&srsv(&["eval", "--set", "env.obstacle_size=[0.5, 0.1]"]), &["obstacle_size"]);
+    assert_bad_input(&srsv(&["eval", "--set", "env.wheels=4"]), &["wheels"]);
+    assert_bad_input(&srsv(&["eval", "--policy", "clever"]), &["clever"]);
+    let o = srsv(&["eval", "--set", "env.area=0.3", "--set", "env.placement_restarts=1"]);
+    assert_bad_input(&o, &["area 0.3", "too small"]);
+}
+
+#[test]
+fn a_failed_eval_leaves_no_recording() {
+    let d = scratch("failed_record");
+    let rec = d.join("ep.jsonl");
+    let o = srsv(&[
+        "eval",
+        "--set",
+        "env.area=0.3",
+        "--set",
+        "env.placement_restarts=1",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert_eq!(std::fs::read_dir(&d).unwrap().count(), 0);
+}
+
+#[test]
+fn bench_env_prints_json_rows_for_both_thread_counts() {
+    let o = srsv(&["bench", "env", "--agents", "8,32", "--min-seconds", "0.01", "--threads", "2", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows: Vec<serde_json::Value> = stdout(&o).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(rows.len(), 4);
+    assert!(rows.iter().all(|r| r["agent_steps_per_s"].as_f64().unwrap() > 0.0));
+    assert_eq!(rows[0]["threads"], 1);
+    assert_eq!(rows[1]["threads"], 2);
+}
