@@ -1,7 +1,7 @@
 //! `srsv bench ...`.
 
 use clap::{Args, Subcommand};
-use srsv_train::bench::bench_env;
+use srsv_train::bench::{bench_decode, bench_env, bench_train_step};
 use srsv_train::config::env_with_overrides;
 
 use super::output::print_table;
@@ -11,6 +11,74 @@ use super::parse_agents;
 pub enum BenchCommand {
     /// Env stepping throughput (reference policy) with 1 thread and with all threads.
     Env(EnvBenchArgs),
+    /// Time of one joint action: KV-cached decode vs MAT's full re-run per agent.
+    Decode(DecodeBenchArgs),
+    /// One teacher-forced PPO step (forward, backward, global clip, Adam) per value mode.
+    TrainStep(TrainStepBenchArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct DecodeBenchArgs {
+    /// Populations (1 env each), comma separated.
+    #[arg(long, default_value = "8,64,256,1024")]
+    agents: String,
+    /// Also time a batch of this many envs at n = 8 (0 = skip).
+    #[arg(long, default_value_t = 32)]
+    batch_envs: usize,
+    /// Largest population for MAT's naive decode.
+    #[arg(long, default_value_t = 256)]
+    naive_max: usize,
+    /// Largest population for the decode with SrSv greedy values.
+    #[arg(long, default_value_t = 64)]
+    values_max: usize,
+    /// Timed repetitions (median).
+    #[arg(long, default_value_t = 10)]
+    reps: usize,
+    /// Print JSON lines.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct TrainStepBenchArgs {
+    /// Shapes as ROWSxAGENTS, comma separated (the yardstick is 3200x8, obs 64).
+    #[arg(long, default_value = "320x8,320x16,320x32,3200x8")]
+    shapes: String,
+    /// Learner threads.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Gradient engines, comma separated: fused (srsv's), autodiff (Burn's).
+    #[arg(long, default_value = "fused,autodiff")]
+    engines: String,
+    /// Value modes to time besides `mat` (the reference of the ratios), comma separated:
+    /// srsv-prefix, srsv/taken, srsv/greedy (default: all).
+    #[arg(long)]
+    modes: Option<String>,
+    /// Timed repetitions (median).
+    #[arg(long, default_value_t = 5)]
+    reps: usize,
+    /// Print JSON lines.
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_shapes(s: &str) -> Result<Vec<(usize, usize)>, super::UsageError> {
+    s.split(',')
+        .map(|x| {
+            let (r, n) = x
+                .trim()
+                .split_once('x')
+                .ok_or_else(|| super::UsageError(format!("--shapes: `{x}` is not ROWSxAGENTS")))?;
+            match (r.parse::<usize>(), n.parse::<usize>()) {
+                (Ok(r), Ok(n)) if r > 0 && n > 0 => Ok((r, n)),
+                _ => Err(super::UsageError(format!("--shapes: `{x}` needs two positive numbers"))),
+            }
+        })
+        .collect()
+}
+
+fn opt(x: Option<f64>, scale: f64, prec: usize) -> String {
+    x.map_or_else(|| "-".to_string(), |v| format!("{:.prec$}", v * scale))
 }
 
 #[derive(Debug, Args)]
@@ -18,9 +86,16 @@ pub struct EnvBenchArgs {
     /// Env.
     #[arg(long, default_value = "dubins")]
     env: String,
-    /// Populations, comma separated.
+    /// Populations, comma separated (DubinsCar).
     #[arg(long, default_value = "8,64,256,1024")]
     agents: String,
+    /// Maps, comma separated (SMAC), e.g. 3m,2s3z,27m_vs_30m.
+    #[arg(long, default_value = "3m,2s3z,27m_vs_30m")]
+    map: String,
+    /// Actions: nominal / heuristic (the env's scripted policy) or random; default nominal for
+    /// DubinsCar, random for SMAC (as the SMAX figures were measured).
+    #[arg(long)]
+    policy: Option<String>,
     /// Copies per population: enough for about this many agents in total.
     #[arg(long, default_value_t = 2048)]
     target_agents: usize,
@@ -42,9 +117,15 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
     match what {
         BenchCommand::Env(a) => {
             let env = env_with_overrides(&a.env, &a.sets)?;
-            let pops = parse_agents(&a.agents)?;
+            let envs = match &env {
+                srsv_envs::EnvConfig::Smac(_) => super::with_maps(&env, &a.map)?,
+                _ => parse_agents(&a.agents)?.into_iter().map(|n| env.with_agents(n)).collect::<Result<Vec<_>, _>>()?,
+            };
+            let default_policy = if matches!(env, srsv_envs::EnvConfig::Smac(_)) { "random" } else { "nominal" };
+            let policy: srsv_train::evaluate::ReferencePolicy =
+                a.policy.as_deref().unwrap_or(default_policy).parse()?;
             let all = a.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-            let rows = bench_env(&env, &pops, a.target_agents, all, a.min_seconds)?;
+            let rows = bench_env(&envs, policy, a.target_agents, all, a.min_seconds)?;
             if a.json {
                 for r in &rows {
                     println!("{}", serde_json::to_string(r)?);
@@ -67,6 +148,78 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                         format!("{:.0}", r.agent_steps_per_s),
                         format!("{:.0}", r.env_steps_per_s),
                         format!("{:.3}", r.episode_s),
+                    ]
+                })
+                .collect();
+            print_table(&header, &body);
+            Ok(())
+        }
+        BenchCommand::Decode(a) => {
+            let pops = parse_agents(&a.agents)?;
+            let rows = bench_decode(&pops, a.naive_max, a.values_max, a.batch_envs, a.reps)?;
+            if a.json {
+                for r in &rows {
+                    println!("{}", serde_json::to_string(r)?);
+                }
+                return Ok(());
+            }
+            println!("one joint action, obs 64, 5 actions, d 64, 1 head, 1 block (ms; median of {} runs)", a.reps);
+            let header: Vec<String> = ["agents", "envs", "cached_ms", "cached+values_ms", "naive_ms", "naive/cached"]
+                .map(String::from)
+                .to_vec();
+            let body: Vec<Vec<String>> = rows
+                .iter()
+                .map(|r| {
+                    vec![
+                        r.agents.to_string(),
+                        r.envs.to_string(),
+                        format!("{:.3}", r.cached_s * 1e3),
+                        opt(r.cached_values_s, 1e3, 3),
+                        opt(r.naive_s, 1e3, 1),
+                        opt(r.naive_s.map(|v| v / r.cached_s), 1.0, 0),
+                    ]
+                })
+                .collect();
+            print_table(&header, &body);
+            Ok(())
+        }
+        BenchCommand::TrainStep(a) => {
+            let shapes = parse_shapes(&a.shapes)?;
+            let engines = a
+                .engines
+                .split(',')
+                .map(|e| match e.trim() {
+                    "fused" => Ok(srsv_train::config::Engine::Fused),
+                    "autodiff" => Ok(srsv_train::config::Engine::Autodiff),
+                    other => Err(super::UsageError(format!("--engines: unknown engine `{other}` (fused, autodiff)"))),
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            let modes: Option<Vec<String>> =
+                a.modes.as_ref().map(|m| m.split(',').map(|x| x.trim().to_string()).collect());
+            let rows = bench_train_step(&shapes, &engines, modes.as_deref(), a.threads, a.reps)?;
+            if a.json {
+                for r in &rows {
+                    println!("{}", serde_json::to_string(r)?);
+                }
+                return Ok(());
+            }
+            println!(
+                "one PPO step (forward, backward, global clip, Adam), obs 64, d 64; {} learner thread(s)",
+                a.threads
+            );
+            let header: Vec<String> =
+                ["engine", "mode", "rows", "agents", "tokens/row", "step_s", "vs_mat"].map(String::from).to_vec();
+            let body: Vec<Vec<String>> = rows
+                .iter()
+                .map(|r| {
+                    vec![
+                        r.engine.clone(),
+                        r.mode.clone(),
+                        r.rows.to_string(),
+                        r.agents.to_string(),
+                        r.tokens_per_row.to_string(),
+                        format!("{:.4}", r.step_s),
+                        format!("{:.2}", r.vs_mat),
                     ]
                 })
                 .collect();

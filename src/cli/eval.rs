@@ -4,23 +4,40 @@ use std::path::PathBuf;
 
 use clap::Args;
 use serde_json::json;
-use srsv_train::config::env_with_overrides;
-use srsv_train::evaluate::{Actor, EvalRequest, PopulationResult, ReferenceActor, ReferencePolicy, evaluate};
+use srsv_model::infer::Inference;
+use srsv_train::config::{Experiment, env_with_overrides};
+use srsv_train::evaluate::{
+    Actor, EvalRequest, ModelActor, PopulationResult, ReferenceActor, ReferencePolicy, evaluate,
+};
+use srsv_train::trainer::load_for_eval;
 
 use super::output::print_table;
 use super::{UsageError, parse_agents};
 
 #[derive(Debug, Args)]
 pub struct EvalArgs {
-    /// Env to evaluate a reference policy on.
-    #[arg(long, default_value = "dubins")]
-    env: String,
-    /// Reference policy: `nominal` (DubinsCar: zero residual, u = u_ref) or `random`.
-    #[arg(long, default_value = "nominal")]
-    policy: String,
-    /// Populations, comma separated (e.g. 8,64,256,512,1024).
-    #[arg(long, default_value = "8")]
-    agents: String,
+    /// A trained model: a run folder (its best checkpoint, else the latest) or a checkpoint folder.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with = "policy")]
+    checkpoint: Option<PathBuf>,
+    /// Env to evaluate a reference policy on (with a checkpoint: the run's env).
+    #[arg(long)]
+    env: Option<String>,
+    /// SMAC map (same as `--set env.map="M"`).
+    #[arg(long)]
+    map: Option<String>,
+    /// Reference policy: `nominal`/`heuristic` (the env's scripted policy: DubinsCar's zero
+    /// residual, u = u_ref; SMAC's attack-the-closest heuristic) or `random`.
+    #[arg(long)]
+    policy: Option<String>,
+    /// Populations, comma separated (e.g. 8,64,256,512,1024); default: the run's or 8.
+    #[arg(long)]
+    agents: Option<String>,
+    /// Greedy actions (argmax / mean); the default is the run's `eval.greedy`.
+    #[arg(long, conflicts_with = "sample")]
+    greedy: bool,
+    /// Sampled actions.
+    #[arg(long)]
+    sample: bool,
     /// Episodes per seed.
     #[arg(long, default_value_t = 10)]
     episodes: usize,
@@ -42,15 +59,51 @@ pub struct EvalArgs {
 }
 
 pub fn run(a: EvalArgs) -> anyhow::Result<()> {
-    let populations = parse_agents(&a.agents)?;
-    let policy: ReferencePolicy = a.policy.parse()?;
     if a.episodes == 0 {
         return Err(UsageError("--episodes must be at least 1".into()).into());
     }
     if a.seeds == 0 {
         return Err(UsageError("--seeds must be at least 1".into()).into());
     }
-    let env = env_with_overrides(&a.env, &a.sets)?;
+    let mut sets = a.sets.clone();
+    if let Some(m) = &a.map {
+        sets.push(format!("env.map=\"{m}\""));
+    }
+    let (env, policy_name, actor): (_, String, ActorKind) = match &a.checkpoint {
+        Some(dir) => {
+            if a.env.is_some() {
+                return Err(UsageError(
+                    "--env: a checkpoint is evaluated on its own run's env (use --set env.k=v)".into(),
+                )
+                .into());
+            }
+            let (exp, net, state) = load_for_eval(dir)?;
+            let env = if sets.is_empty() { exp.env.clone() } else { env_overrides(&exp, &sets)? };
+            let greedy = if a.greedy {
+                true
+            } else if a.sample {
+                false
+            } else {
+                exp.eval.greedy
+            };
+            let name =
+                format!("{} epoch {} ({})", dir.display(), state.epoch, if greedy { "greedy" } else { "sampled" });
+            (env, name, ActorKind::Model(Box::new(Inference::new(&net)), greedy))
+        }
+        None => {
+            if a.greedy || a.sample {
+                return Err(UsageError("--greedy/--sample need --checkpoint".into()).into());
+            }
+            let name = a.policy.clone().unwrap_or_else(|| "nominal".into());
+            let policy: ReferencePolicy = name.parse()?;
+            let env = env_with_overrides(a.env.as_deref().unwrap_or("dubins"), &sets)?;
+            (env, name, ActorKind::Reference(policy))
+        }
+    };
+    let populations = match &a.agents {
+        Some(s) => parse_agents(s)?,
+        None => vec![env.agents()?],
+    };
     let req = EvalRequest {
         env,
         populations,
@@ -60,9 +113,29 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         record: a.record.clone(),
         progress: !a.json,
     };
-    let results = evaluate(&req, |_, seed| Ok(Box::new(ReferenceActor::new(policy, seed)) as Box<dyn Actor>))?;
-    report(&req, &a.policy, &results, a.json);
+    let results = match actor {
+        ActorKind::Reference(p) => {
+            evaluate(&req, |_, seed| Ok(Box::new(ReferenceActor::new(p, seed)) as Box<dyn Actor>))?
+        }
+        ActorKind::Model(inf, greedy) => evaluate(&req, |spec, seed| {
+            Ok(Box::new(ModelActor::new((*inf).clone(), spec, seed, greedy)?) as Box<dyn Actor>)
+        })?,
+    };
+    report(&req, &policy_name, &results, a.json);
     Ok(())
+}
+
+enum ActorKind {
+    Reference(ReferencePolicy),
+    Model(Box<Inference>, bool),
+}
+
+/// The run's env with `--set env.k=v` applied (checked like a config).
+fn env_overrides(exp: &Experiment, sets: &[String]) -> anyhow::Result<srsv_envs::EnvConfig> {
+    if let Some(s) = sets.iter().find(|s| !s.trim_start().starts_with("env.")) {
+        return Err(UsageError(format!("--set {s}: only env.* keys apply to evaluation")).into());
+    }
+    Ok(Experiment::from_toml(&exp.to_toml(), "the run's config", sets)?.env)
 }
 
 /// Prints results as a table (rows = populations) or one JSON object.

@@ -2,9 +2,12 @@
 
 mod bench;
 mod config;
+mod env;
 mod eval;
 mod output;
+mod plot;
 mod render;
+mod train;
 
 use clap::{Parser, Subcommand};
 use srsv_envs::EnvError;
@@ -22,14 +25,23 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Train from a TOML experiment config (or resume a run).
+    Train(train::TrainArgs),
     /// Evaluate a policy at one or more populations (mean ± std over episodes x seeds).
     Eval(eval::EvalArgs),
     /// Draw a recorded episode (`--record`) as SVG or PNG.
     Render(render::RenderArgs),
+    /// Draw learning curves of runs.
+    Plot(plot::PlotArgs),
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
         what: bench::BenchCommand,
+    },
+    /// Describe an env: agents, actions, observation and state sizes.
+    Env {
+        #[command(subcommand)]
+        what: env::EnvCommand,
     },
     /// Inspect experiment configs.
     Config {
@@ -41,10 +53,13 @@ enum Command {
 /// Runs the parsed command.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Plot(a) => plot::run(a),
         Command::Render(a) => render::run(a),
         Command::Bench { what } => bench::run(what),
         Command::Config { what } => config::run(what),
+        Command::Env { what } => env::run(what),
     }
 }
 
@@ -66,6 +81,26 @@ pub fn exit_code(e: &anyhow::Error) -> u8 {
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
 pub struct UsageError(pub String);
+
+/// The SMAC env `env` on each map of a comma-separated list.
+pub fn with_maps(env: &srsv_envs::EnvConfig, maps: &str) -> Result<Vec<srsv_envs::EnvConfig>, anyhow::Error> {
+    let srsv_envs::EnvConfig::Smac(c) = env else {
+        return Err(UsageError("--map applies to --env smac".into()).into());
+    };
+    maps.split(',')
+        .map(|m| m.trim())
+        .filter(|m| !m.is_empty())
+        .map(|m| {
+            let cfg = srsv_envs::EnvConfig::Smac(srsv_envs::smac::SmacConfig {
+                map: m.to_string(),
+                map_file: None,
+                ..c.clone()
+            });
+            cfg.validate()?;
+            Ok(cfg)
+        })
+        .collect()
+}
 
 /// Parses a comma-separated list of populations, e.g. `8,64,1024`.
 pub fn parse_agents(s: &str) -> Result<Vec<usize>, UsageError> {

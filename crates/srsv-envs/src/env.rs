@@ -51,6 +51,19 @@ pub struct EnvSpec {
     pub max_steps: usize,
     /// The metric progress bars show (e.g. `"reach_ratio"`, `"win_rate"`).
     pub primary_metric: String,
+    /// The metric that picks the best checkpoint (DubinsCar: success ratio, since the nominal
+    /// controller alone already reaches every goal).
+    pub selection_metric: String,
+}
+
+impl EnvSpec {
+    /// Number of discrete actions (None for continuous envs).
+    pub fn action_count(&self) -> Option<usize> {
+        match self.action {
+            ActionSpace::Discrete { n } => Some(n),
+            ActionSpace::Continuous { .. } => None,
+        }
+    }
 }
 
 /// The joint action of all `n` agents of one env, agent-major.
@@ -137,6 +150,10 @@ pub trait MultiAgentEnv: Send + Sync {
     fn action_mask(&self) -> Option<&[bool]> {
         None
     }
+
+    /// Which agents still act (`[n_agents]`); a finished agent keeps its token but its policy
+    /// loss is masked (DubinsCar: stopped at the goal; SMAC: dead).
+    fn active_agents(&self) -> &[bool];
 
     /// Per-agent rewards of the last step (diagnostics; training uses the team reward).
     fn agent_rewards(&self) -> &[f32];

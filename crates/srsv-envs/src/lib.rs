@@ -10,6 +10,7 @@ pub mod grid;
 pub mod record;
 pub mod registry;
 pub mod rng;
+pub mod smac;
 pub mod vec_env;
 
 pub use env::{ActionSpace, Actions, ActionsMut, EnvSpec, EpisodeMetrics, MultiAgentEnv, StepOutcome};

@@ -6,9 +6,10 @@ use serde::{Deserialize, Deserializer, Serialize};
 use crate::dubins::{DubinsCar, DubinsConfig};
 use crate::env::MultiAgentEnv;
 use crate::error::EnvError;
+use crate::smac::{Smac, SmacConfig};
 
 /// Names accepted by `name = "..."` in `[env]` and by `--env`.
-pub const ENV_NAMES: &[&str] = &["dubins"];
+pub const ENV_NAMES: &[&str] = &["dubins", "smac"];
 
 /// An env choice with its options, as written in `[env]` (`name` selects the variant and
 /// defaults to `"dubins"`; write it first).
@@ -20,6 +21,8 @@ pub const ENV_NAMES: &[&str] = &["dubins"];
 pub enum EnvConfig {
     /// DubinsCar navigation.
     Dubins(DubinsConfig),
+    /// SMAC-like combat.
+    Smac(SmacConfig),
 }
 
 impl Default for EnvConfig {
@@ -33,6 +36,7 @@ impl EnvConfig {
     pub fn by_name(name: &str) -> Result<Self, EnvError> {
         match name {
             "dubins" => Ok(EnvConfig::Dubins(DubinsConfig::default())),
+            "smac" => Ok(EnvConfig::Smac(SmacConfig::default())),
             other => Err(EnvError::UnknownEnv(other.to_string(), ENV_NAMES.join(", "))),
         }
     }
@@ -41,20 +45,46 @@ impl EnvConfig {
     pub fn name(&self) -> &'static str {
         match self {
             EnvConfig::Dubins(_) => "dubins",
+            EnvConfig::Smac(_) => "smac",
+        }
+    }
+
+    /// Env name with its map, for tables (`dubins`, `smac/3m`).
+    pub fn label(&self) -> String {
+        match self {
+            EnvConfig::Dubins(_) => "dubins".into(),
+            EnvConfig::Smac(c) => match &c.map_file {
+                Some(p) => format!("smac/{}", p.display()),
+                None => format!("smac/{}", c.map),
+            },
         }
     }
 
     /// Number of agents.
-    pub fn agents(&self) -> usize {
+    pub fn agents(&self) -> Result<usize, EnvError> {
         match self {
-            EnvConfig::Dubins(c) => c.agents,
+            EnvConfig::Dubins(c) => Ok(c.agents),
+            EnvConfig::Smac(c) => Ok(c.map_spec()?.n_allies()),
         }
     }
 
-    /// The same env with `n` agents (sizes that default to the population scale with it).
-    pub fn with_agents(&self, n: usize) -> Self {
+    /// The same env with `n` agents (DubinsCar scales its area and obstacles with it; a SMAC
+    /// map fixes its population).
+    pub fn with_agents(&self, n: usize) -> Result<Self, EnvError> {
         match self {
-            EnvConfig::Dubins(c) => EnvConfig::Dubins(c.clone().with_agents(n)),
+            EnvConfig::Dubins(c) => Ok(EnvConfig::Dubins(c.clone().with_agents(n))),
+            EnvConfig::Smac(c) => {
+                let m = c.map_spec()?;
+                if m.n_allies() == n {
+                    Ok(self.clone())
+                } else {
+                    Err(EnvError::config(
+                        "agents",
+                        n,
+                        format!("map {} has {} agents; pick another map", m.name, m.n_allies()),
+                    ))
+                }
+            }
         }
     }
 
@@ -62,6 +92,7 @@ impl EnvConfig {
     pub fn validate(&self) -> Result<(), EnvError> {
         match self {
             EnvConfig::Dubins(c) => c.validate(),
+            EnvConfig::Smac(c) => c.validate(),
         }
     }
 
@@ -69,6 +100,7 @@ impl EnvConfig {
     pub fn build(&self) -> Result<Box<dyn MultiAgentEnv>, EnvError> {
         match self {
             EnvConfig::Dubins(c) => Ok(Box::new(DubinsCar::new(c.clone())?)),
+            EnvConfig::Smac(c) => Ok(Box::new(Smac::new(c.clone())?)),
         }
     }
 }
@@ -95,10 +127,16 @@ impl<'de> Visitor<'de> for EnvVisitor {
             Some("name") => (map.next_value_seed(KnownName)?, None),
             _ => ("dubins".to_string(), first),
         };
-        let fields = struct_fields::<DubinsConfig>();
-        let rest = RestOfTable { map, pending, name: name.clone(), fields };
+        let fields = match name.as_str() {
+            "smac" => struct_fields::<SmacConfig>(),
+            _ => struct_fields::<DubinsConfig>(),
+        };
+        let defaulted = pending.is_some();
+        let rest = RestOfTable { map, pending, name: name.clone(), fields, defaulted };
+        let access = de::value::MapAccessDeserializer::new(rest);
         match name.as_str() {
-            "dubins" => Ok(EnvConfig::Dubins(DubinsConfig::deserialize(de::value::MapAccessDeserializer::new(rest))?)),
+            "dubins" => Ok(EnvConfig::Dubins(DubinsConfig::deserialize(access)?)),
+            "smac" => Ok(EnvConfig::Smac(SmacConfig::deserialize(access)?)),
             other => Err(de::Error::unknown_variant(other, ENV_NAMES)),
         }
     }
@@ -110,6 +148,8 @@ struct RestOfTable<A> {
     pending: Option<String>,
     name: String,
     fields: &'static [&'static str],
+    /// `name` was not the first key, so the env defaulted to dubins.
+    defaulted: bool,
 }
 
 impl<'de, A: MapAccess<'de>> MapAccess<'de> for RestOfTable<A> {
@@ -136,7 +176,12 @@ impl<'de, A: MapAccess<'de>> MapAccess<'de> for RestOfTable<A> {
             }
             if !self.fields.contains(&key.as_str()) {
                 // Raise it while reading the value: the error then points at the key's line.
-                let msg = format!("unknown field `{key}`, expected one of {}", quoted(self.fields));
+                let hint = if self.defaulted {
+                    " (for another env, write `name = \"...\"` as the first key of [env])"
+                } else {
+                    ""
+                };
+                let msg = format!("unknown field `{key}`, expected one of {}{hint}", quoted(self.fields));
                 return Err(self
                     .map
                     .next_value_seed(Reject(msg))

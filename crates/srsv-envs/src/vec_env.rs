@@ -85,6 +85,8 @@ pub struct VecEnv {
     obs: Vec<f32>,
     final_obs: Vec<f32>,
     masks: Option<Vec<bool>>,
+    final_masks: Option<Vec<bool>>,
+    active: Vec<bool>,
     out: Vec<SlotStep>,
     auto_reset: bool,
 }
@@ -127,7 +129,9 @@ impl VecEnv {
         Ok(VecEnv {
             obs: vec![0.0; copies * per],
             final_obs: vec![0.0; copies * per],
+            final_masks: masks.clone(),
             masks,
+            active: vec![true; copies * spec.n_agents],
             out: vec![SlotStep::default(); copies],
             slots,
             spec,
@@ -149,19 +153,22 @@ impl VecEnv {
     pub fn reset(&mut self) -> Result<(), EnvError> {
         let per = self.spec.n_agents * self.spec.obs_dim;
         let width = self.mask_width();
+        let n = self.spec.n_agents.max(1);
         let mut masks = self.masks.take();
         let mask_chunks: Vec<Option<&mut [bool]>> = split_opt(masks.as_deref_mut(), width, self.slots.len());
         let res: Vec<Result<(), EnvError>> = self
             .slots
             .par_iter_mut()
             .zip(self.obs.par_chunks_mut(per))
+            .zip(self.active.par_chunks_mut(n))
             .zip(mask_chunks.into_par_iter())
-            .map(|((slot, obs), mask)| {
+            .map(|(((slot, obs), act), mask)| {
                 slot.env.reset(&mut slot.rng)?;
                 slot.ret = 0.0;
                 slot.len = 0;
                 slot.active = true;
                 obs.copy_from_slice(slot.env.obs());
+                act.copy_from_slice(slot.env.active_agents());
                 if let (Some(m), Some(src)) = (mask, slot.env.action_mask()) {
                     m.copy_from_slice(src);
                 }
@@ -204,15 +211,18 @@ impl VecEnv {
         let mw = self.mask_width();
         let mut masks = self.masks.take();
         let mask_chunks = split_opt(masks.as_deref_mut(), mw, e);
+        let mut final_masks = self.final_masks.take();
+        let final_chunks = split_opt(final_masks.as_deref_mut(), mw, e);
         let res: Vec<Result<(), EnvError>> = self
             .slots
             .par_iter_mut()
             .zip(chunks.into_par_iter())
             .zip(self.obs.par_chunks_mut(per))
             .zip(self.final_obs.par_chunks_mut(per))
-            .zip(mask_chunks.into_par_iter())
+            .zip(self.active.par_chunks_mut(n.max(1)))
+            .zip(mask_chunks.into_par_iter().zip(final_chunks.into_par_iter()))
             .zip(self.out.par_iter_mut())
-            .map(|(((((slot, act), obs), fin), mask), out)| {
+            .map(|((((((slot, act), obs), fin), alive), (mask, fin_mask)), out)| {
                 *out = SlotStep::default();
                 if !slot.active {
                     return Ok(());
@@ -226,6 +236,9 @@ impl VecEnv {
                     m.0.extend(slot.env.metrics().0);
                     out.episode = Some(m);
                     fin.copy_from_slice(slot.env.obs());
+                    if let (Some(m), Some(src)) = (fin_mask, slot.env.action_mask()) {
+                        m.copy_from_slice(src);
+                    }
                     if auto_reset {
                         slot.env.reset(&mut slot.rng)?;
                         slot.ret = 0.0;
@@ -235,6 +248,7 @@ impl VecEnv {
                     }
                 }
                 obs.copy_from_slice(slot.env.obs());
+                alive.copy_from_slice(slot.env.active_agents());
                 if let (Some(m), Some(src)) = (mask, slot.env.action_mask()) {
                     m.copy_from_slice(src);
                 }
@@ -242,6 +256,7 @@ impl VecEnv {
             })
             .collect();
         self.masks = masks;
+        self.final_masks = final_masks;
         res.into_iter().collect::<Result<(), EnvError>>()?;
         Ok(&self.out)
     }
@@ -255,6 +270,17 @@ impl VecEnv {
     /// whose last [`SlotStep`] is finished; other rows are stale).
     pub fn final_obs(&self) -> &[f32] {
         &self.final_obs
+    }
+
+    /// Which agents still act `[copies, n_agents]`.
+    pub fn active(&self) -> &[bool] {
+        &self.active
+    }
+
+    /// Action masks at the end of the episodes that finished in the last step (see
+    /// [`final_obs`](Self::final_obs)).
+    pub fn final_masks(&self) -> Option<&[bool]> {
+        self.final_masks.as_deref()
     }
 
     /// Current action masks `[copies, n_agents, n_actions]` (discrete envs).
@@ -328,6 +354,8 @@ impl VecEnv {
             slot.len = s.len;
             slot.active = s.active;
             self.obs[k * per..(k + 1) * per].copy_from_slice(slot.env.obs());
+            let n = self.spec.n_agents;
+            self.active[k * n..(k + 1) * n].copy_from_slice(slot.env.active_agents());
             if let (Some(m), Some(src)) = (self.masks.as_mut(), slot.env.action_mask()) {
                 m[k * mw..(k + 1) * mw].copy_from_slice(src);
             }

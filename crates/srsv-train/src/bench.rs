@@ -4,15 +4,18 @@
 
 use std::time::Instant;
 
+use burn::module::Module;
 use serde::Serialize;
 use srsv_envs::{ActionBuf, EnvConfig, VecEnv};
+
+use crate::evaluate::{Actor, ReferenceActor, ReferencePolicy};
 
 use crate::error::{Error, Result};
 
 /// One row of `srsv bench env`.
 #[derive(Clone, Debug, Serialize)]
 pub struct EnvBenchRow {
-    /// Env name.
+    /// Env (and map).
     pub env: String,
     /// Agents per env copy.
     pub agents: usize,
@@ -20,7 +23,7 @@ pub struct EnvBenchRow {
     pub copies: usize,
     /// Worker threads.
     pub threads: usize,
-    /// Env steps timed (per copy).
+    /// Env steps timed (all copies).
     pub steps: usize,
     /// Agent-steps per second (copies x agents x steps / s).
     pub agent_steps_per_s: f64,
@@ -37,9 +40,10 @@ fn pool(threads: usize) -> Result<rayon::ThreadPool> {
         .map_err(|e| Error::Internal(format!("thread pool: {e}")))
 }
 
-/// Steps `copies` copies of `cfg` under the reference policy until `min_s` seconds have passed
-/// (whole episodes, at least one); returns (steps per copy, seconds) of the stepping alone.
-fn time_batch(cfg: &EnvConfig, copies: usize, seed: u64, min_s: f64) -> Result<(usize, f64)> {
+/// Steps `copies` copies of `cfg` under `policy`, one episode each, in rounds until `min_s`
+/// seconds have passed; returns (env steps actually taken, seconds) of the stepping alone (the
+/// policy's time is excluded; finished copies are not counted).
+fn time_batch(cfg: &EnvConfig, policy: ReferencePolicy, copies: usize, seed: u64, min_s: f64) -> Result<(usize, f64)> {
     let mut steps = 0usize;
     let mut secs = 0.0f64;
     let mut round = 0u64;
@@ -47,22 +51,24 @@ fn time_batch(cfg: &EnvConfig, copies: usize, seed: u64, min_s: f64) -> Result<(
         let mut envs = VecEnv::new(copies, seed + round, "bench", false, |_| cfg.build())?;
         envs.reset()?;
         let mut acts = ActionBuf::for_spec(envs.spec(), copies);
-        let t0 = Instant::now();
+        let mut actor = ReferenceActor::new(policy, seed + round);
         while !envs.all_done() {
-            envs.reference_actions(&mut acts)?;
+            actor.act(&envs, &mut acts)?;
+            let active = (0..copies).filter(|&k| envs.is_active(k)).count();
+            let t0 = Instant::now();
             envs.step(acts.as_batch())?;
-            steps += 1;
+            secs += t0.elapsed().as_secs_f64();
+            steps += active;
         }
-        secs += t0.elapsed().as_secs_f64();
         round += 1;
     }
     Ok((steps, secs))
 }
 
-/// Wall time of reset + one full reference-policy episode of one copy.
-fn time_episode(cfg: &EnvConfig, seed: u64) -> Result<f64> {
+/// Wall time of reset + one full episode of one copy, the policy included.
+fn time_episode(cfg: &EnvConfig, policy: ReferencePolicy, seed: u64) -> Result<f64> {
     let t0 = Instant::now();
-    time_batch(cfg, 1, seed, 0.0)?;
+    time_batch(cfg, policy, 1, seed, 0.0)?;
     Ok(t0.elapsed().as_secs_f64())
 }
 
@@ -71,8 +77,8 @@ fn time_episode(cfg: &EnvConfig, seed: u64) -> Result<f64> {
 /// Each population steps enough copies for about `target_agents` agents in total, so small
 /// populations are not measured on a handful of agents.
 pub fn bench_env(
-    env: &EnvConfig,
-    populations: &[usize],
+    envs: &[EnvConfig],
+    policy: ReferencePolicy,
     target_agents: usize,
     all_threads: usize,
     min_s: f64,
@@ -82,28 +88,216 @@ pub fn bench_env(
     if all_threads > 1 {
         thread_counts.push(all_threads);
     }
-    for &n in populations {
-        if n == 0 {
-            return Err(Error::input("--agents: population 0 is not allowed"));
-        }
-        let cfg = env.with_agents(n);
+    for cfg in envs {
         cfg.validate()?;
+        let n = cfg.agents()?;
         let copies = target_agents.div_ceil(n).max(1);
         for &threads in &thread_counts {
             let p = pool(threads)?;
-            let (steps, secs) = p.install(|| time_batch(&cfg, copies, 1, min_s))?;
-            let episode_s = p.install(|| time_episode(&cfg, 7))?;
+            let (steps, secs) = p.install(|| time_batch(cfg, policy, copies, 1, min_s))?;
+            let episode_s = p.install(|| time_episode(cfg, policy, 7))?;
             rows.push(EnvBenchRow {
-                env: cfg.name().to_string(),
+                env: cfg.label(),
                 agents: n,
                 copies,
                 threads,
                 steps,
-                agent_steps_per_s: (copies * n * steps) as f64 / secs,
-                env_steps_per_s: (copies * steps) as f64 / secs,
+                agent_steps_per_s: (n * steps) as f64 / secs,
+                env_steps_per_s: steps as f64 / secs,
                 episode_s,
             });
         }
     }
     Ok(rows)
+}
+
+/// The MAT-shaped network the PyTorch yardstick (`mat_torch.py`) times: obs 64, 5 discrete
+/// actions, d = 64, 1 head, 1 block.
+pub fn yardstick_config(value: srsv_model::ValueMode, successors: srsv_model::Successors) -> srsv_model::SrsvConfig {
+    srsv_model::SrsvConfig::new(64, srsv_model::ActionKind::Discrete { n: 5 })
+        .with_value(value)
+        .with_successors(successors)
+        .with_sizes(1, 64, 1)
+}
+
+fn bench_obs(rows: usize, n: usize, obs_dim: usize, seed: u64) -> Vec<f32> {
+    use rand_distr::{Distribution, StandardNormal};
+    let mut rng = srsv_envs::stream_rng(seed, "bench", 0);
+    (0..rows * n * obs_dim).map(|_| StandardNormal.sample(&mut rng)).collect()
+}
+
+fn median(mut xs: Vec<f64>) -> f64 {
+    xs.sort_by(|a, b| a.partial_cmp(b).expect("finite timings"));
+    xs[xs.len() / 2]
+}
+
+/// Median wall time of `reps` runs of `f` after one warm-up.
+fn time_median(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    f()?;
+    let mut ts = Vec::with_capacity(reps);
+    for _ in 0..reps.max(1) {
+        let t0 = Instant::now();
+        f()?;
+        ts.push(t0.elapsed().as_secs_f64());
+    }
+    Ok(median(ts))
+}
+
+/// One row of `srsv bench decode`.
+#[derive(Clone, Debug, Serialize)]
+pub struct DecodeBenchRow {
+    /// Agents.
+    pub agents: usize,
+    /// Env copies decoded together.
+    pub envs: usize,
+    /// KV-cached decode, actions only (what evaluation runs), s per joint action.
+    pub cached_s: f64,
+    /// KV-cached decode with SrSv greedy values and branches (what a rollout runs), s.
+    pub cached_values_s: Option<f64>,
+    /// MAT's decode in Burn: the whole decoder re-run per agent, s.
+    pub naive_s: Option<f64>,
+}
+
+/// Times one joint action per population (1 env) and for a batch of `batch_envs` at n = 8.
+pub fn bench_decode(
+    populations: &[usize],
+    naive_max: usize,
+    values_max: usize,
+    batch_envs: usize,
+    reps: usize,
+) -> Result<Vec<DecodeBenchRow>> {
+    use srsv_model::infer::{DecodeRequest, Inference};
+    use srsv_model::{SrsvNet, Successors, ValueMode};
+    let dev = burn::prelude::Device::flex();
+    let cfg = yardstick_config(ValueMode::Srsv, Successors::Greedy);
+    let net = SrsvNet::new(&cfg, 1, &dev).map_err(|e| Error::Internal(e.to_string()))?;
+    let inf = Inference::new(&net);
+    let mut shapes: Vec<(usize, usize)> = populations.iter().map(|&n| (n, 1)).collect();
+    if batch_envs > 1 {
+        shapes.push((8, batch_envs));
+    }
+    let mut rows = Vec::new();
+    for (n, envs) in shapes {
+        if n == 0 {
+            return Err(Error::input("--agents: population 0 is not allowed"));
+        }
+        let obs = bench_obs(envs, n, cfg.obs_dim, n as u64);
+        let mut rngs: Vec<srsv_envs::EnvRng> =
+            (0..envs).map(|k| srsv_envs::stream_rng(1, "bench-policy", k as u64)).collect();
+        let mut run = |values: bool| {
+            let req =
+                DecodeRequest { rows: envs, n, obs: &obs, available: None, greedy: false, values, keep_logits: false };
+            let reps = if n >= 256 { reps.min(3) } else { reps };
+            let rngs = &mut rngs;
+            time_median(reps, || inf.decode(&req, rngs).map(|_| ()).map_err(|e| Error::Internal(e.to_string())))
+        };
+        let cached_s = run(false)?;
+        let cached_values_s = if n <= values_max { Some(run(true)?) } else { None };
+        let naive_s = if n <= naive_max {
+            let r = if n >= 256 { 1 } else { reps.min(5) };
+            Some(time_median(r, || {
+                net.decode_naive(envs, n, &obs).map(|_| ()).map_err(|e| Error::Internal(e.to_string()))
+            })?)
+        } else {
+            None
+        };
+        rows.push(DecodeBenchRow { agents: n, envs, cached_s, cached_values_s, naive_s });
+    }
+    Ok(rows)
+}
+
+/// One row of `srsv bench train-step`.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainStepBenchRow {
+    /// Value mode (`mat`, `srsv-prefix`, `srsv/taken`, `srsv/greedy`).
+    pub mode: String,
+    /// Gradient engine (`fused` or `autodiff`).
+    pub engine: String,
+    /// Rows in the minibatch.
+    pub rows: usize,
+    /// Agents.
+    pub agents: usize,
+    /// Decoder tokens per row in the training pass.
+    pub tokens_per_row: usize,
+    /// Median seconds of one step: forward, backward, global clip, Adam.
+    pub step_s: f64,
+    /// This step's time over the `mat` step at the same shape.
+    pub vs_mat: f64,
+}
+
+/// Times one PPO gradient step per value mode, shape and engine, in a pool of `threads` threads.
+pub fn bench_train_step(
+    shapes: &[(usize, usize)],
+    engines: &[crate::config::Engine],
+    modes_filter: Option<&[String]>,
+    threads: usize,
+    reps: usize,
+) -> Result<Vec<TrainStepBenchRow>> {
+    use srsv_model::infer::{DecodeRequest, Inference};
+    use srsv_model::{SrsvNet, Successors, ValueMode};
+    let modes = [
+        (ValueMode::Mat, Successors::Greedy, "mat"),
+        (ValueMode::SrsvPrefix, Successors::Greedy, "srsv-prefix"),
+        (ValueMode::Srsv, Successors::Taken, "srsv/taken"),
+        (ValueMode::Srsv, Successors::Greedy, "srsv/greedy"),
+    ];
+    let p = pool(threads)?;
+    let mut out = Vec::new();
+    for &engine in engines {
+        for &(rows, n) in shapes {
+            let mut mat_s = f64::NAN;
+            for (value, successors, name) in modes {
+                if value != ValueMode::Mat && modes_filter.is_some_and(|f| !f.iter().any(|m| m == name)) {
+                    continue;
+                }
+                let cfg = yardstick_config(value, successors);
+                let dev = crate::ppo::learner_device(engine);
+                let net = SrsvNet::new(&cfg, 2, &dev).map_err(|e| Error::Internal(e.to_string()))?;
+                // Realistic data: actions, log-probs, values and branches from a real decode.
+                let obs = bench_obs(rows, n, cfg.obs_dim, 3);
+                let inf = Inference::new(&net.valid());
+                let mut rngs: Vec<srsv_envs::EnvRng> =
+                    (0..rows).map(|k| srsv_envs::stream_rng(2, "bench-policy", k as u64)).collect();
+                let req = DecodeRequest {
+                    rows,
+                    n,
+                    obs: &obs,
+                    available: None,
+                    greedy: false,
+                    values: true,
+                    keep_logits: false,
+                };
+                let dec = inf.decode(&req, &mut rngs).map_err(|e| Error::Internal(e.to_string()))?;
+                let mb = crate::buffer::Minibatch {
+                    rows,
+                    n,
+                    obs,
+                    actions: dec.actions,
+                    branch: dec.branch,
+                    available: None,
+                    active: vec![true; rows * n],
+                    old_log_prob: dec.log_prob,
+                    old_values: dec.values.clone(),
+                    returns: dec.values.iter().map(|v| v + 0.5).collect(),
+                    advantages: (0..rows * n).map(|k| ((k * 37 % 17) as f32 - 8.0) / 8.0).collect(),
+                };
+                let ppo = crate::config::PpoSection { engine, ..crate::config::PpoSection::default() };
+                let mut learner = crate::ppo::Learner::new(net, &ppo);
+                let step_s = p.install(|| time_median(reps, || learner.step(&mb, 5e-4).map(|_| ())))?;
+                if value == ValueMode::Mat {
+                    mat_s = step_s;
+                }
+                out.push(TrainStepBenchRow {
+                    mode: name.into(),
+                    engine: format!("{engine:?}").to_lowercase(),
+                    rows,
+                    agents: n,
+                    tokens_per_row: srsv_model::net::tokens_per_row(&cfg, n),
+                    step_s,
+                    vs_mat: step_s / mat_s,
+                });
+            }
+        }
+    }
+    Ok(out)
 }

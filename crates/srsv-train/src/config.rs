@@ -12,31 +12,7 @@ use srsv_envs::EnvConfig;
 
 use crate::error::ConfigError;
 
-/// Which value estimate the critic uses.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-pub enum ValueMode {
-    /// SrSv: appended token n+1, weights from the decoder's last cross-attention row (paper Eq. v_pi).
-    #[default]
-    #[serde(rename = "srsv")]
-    Srsv,
-    /// SrSv w/o pi: causal rows of the main pass, `V^i = sum_{j<=i} w_ij f_j` (paper Eq. v_a).
-    #[serde(rename = "srsv-prefix")]
-    SrsvPrefix,
-    /// MAT: the encoder's per-token value head.
-    #[serde(rename = "mat")]
-    Mat,
-}
-
-/// Which action sequence the appended token of `value = "srsv"` reads.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum Successors {
-    /// Taken actions before agent i, greedy actions from agent i on (the paper's argmax).
-    #[default]
-    Greedy,
-    /// The taken joint action for every i (cheaper; biased: agent i's baseline sees a^i).
-    Taken,
-}
+pub use srsv_model::{Successors, ValueMode};
 
 /// `[model]`: the network.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -67,6 +43,18 @@ impl Default for ModelSection {
             std_init: 1.0,
         }
     }
+}
+
+/// How the gradients of a PPO step are computed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Engine {
+    /// srsv's fused CPU pass: forward and hand-written backward on flat buffers (fast;
+    /// tested equal to `autodiff`).
+    #[default]
+    Fused,
+    /// Burn's autodiff on the flex backend (the reference).
+    Autodiff,
 }
 
 /// `[ppo]`: the update (MAT's names and defaults unless said otherwise).
@@ -105,6 +93,8 @@ pub struct PpoSection {
     pub policy_active_masks: bool,
     /// Mask the value loss of finished agents.
     pub value_active_masks: bool,
+    /// Gradient engine.
+    pub engine: Engine,
 }
 
 impl Default for PpoSection {
@@ -126,6 +116,7 @@ impl Default for PpoSection {
             value_norm: true,
             policy_active_masks: true,
             value_active_masks: false,
+            engine: Engine::Fused,
         }
     }
 }
@@ -384,7 +375,7 @@ mod tests {
     #[test]
     fn defaults_fill_missing_keys_and_round_trip() {
         let e = load("[env]\nname = \"dubins\"\nagents = 4\n[ppo]\nlr = 1e-3\n", &[]).unwrap();
-        assert_eq!(e.env.agents(), 4);
+        assert_eq!(e.env.agents().unwrap(), 4);
         assert_eq!(e.ppo.lr, 1e-3);
         assert_eq!(e.ppo.gamma, 0.99);
         let again = load(&e.to_toml(), &[]).unwrap();
@@ -432,7 +423,7 @@ mod tests {
     fn set_overrides_with_the_same_checks() {
         let e = load("", &["ppo.lr=3e-4", "env.agents=16", "model.value=\"mat\"", "model.successors=taken"]).unwrap();
         assert_eq!(e.ppo.lr, 3e-4);
-        assert_eq!(e.env.agents(), 16);
+        assert_eq!(e.env.agents().unwrap(), 16);
         assert_eq!(e.model.value, ValueMode::Mat);
         assert_eq!(e.model.successors, Successors::Taken);
         let err = load("", &["ppo.lr=1e-3", "ppo.cilp=0.1"]).unwrap_err().to_string();

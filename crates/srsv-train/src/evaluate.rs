@@ -26,7 +26,9 @@ pub trait Actor {
 /// Scripted reference policies.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ReferencePolicy {
-    /// The env's scripted controller (DubinsCar: zero residual, i.e. u = u_ref).
+    /// The env's scripted controller: DubinsCar's nominal controller (zero residual, u = u_ref),
+    /// SMAC's heuristic (attack the closest enemy until it dies, medivacs heal the closest
+    /// damaged ally). Called `nominal` or `heuristic`.
     Nominal,
     /// Random actions: uniform over available actions (discrete), standard normal raw
     /// actions (continuous; DubinsCar then applies u_ref + 2 tanh(noise)).
@@ -38,9 +40,9 @@ impl std::str::FromStr for ReferencePolicy {
 
     fn from_str(s: &str) -> Result<Self> {
         match s {
-            "nominal" => Ok(ReferencePolicy::Nominal),
+            "nominal" | "heuristic" => Ok(ReferencePolicy::Nominal),
             "random" => Ok(ReferencePolicy::Random),
-            other => Err(Error::input(format!("unknown policy `{other}` (known: nominal, random)"))),
+            other => Err(Error::input(format!("unknown policy `{other}` (known: nominal, heuristic, random)"))),
         }
     }
 }
@@ -75,6 +77,60 @@ impl Actor for ReferenceActor {
                     *slot = m.iter().enumerate().filter(|&(_, &b)| b).nth(pick).map_or(0, |(i, _)| i as u32);
                 }
             }
+        }
+        Ok(())
+    }
+}
+
+/// An [`Actor`] for a trained model: the KV-cached decode, sampled or greedy.
+pub struct ModelActor {
+    inf: srsv_model::infer::Inference,
+    rngs: Vec<EnvRng>,
+    seed: u64,
+    greedy: bool,
+}
+
+impl ModelActor {
+    /// An actor for envs of `spec`; refuses a model built for another observation or action.
+    pub fn new(inf: srsv_model::infer::Inference, spec: &EnvSpec, seed: u64, greedy: bool) -> Result<Self> {
+        let cfg = inf.config();
+        let kind_ok = match (cfg.action, &spec.action) {
+            (srsv_model::ActionKind::Discrete { n }, ActionSpace::Discrete { n: m }) => n == *m,
+            (srsv_model::ActionKind::Continuous { dim }, ActionSpace::Continuous { dim: m }) => dim == *m,
+            _ => false,
+        };
+        if cfg.obs_dim != spec.obs_dim || !kind_ok {
+            return Err(Error::input(format!(
+                "the model takes obs width {} and actions {:?}, but env {} gives obs width {} and actions {:?}",
+                cfg.obs_dim, cfg.action, spec.name, spec.obs_dim, spec.action
+            )));
+        }
+        Ok(ModelActor { inf, rngs: Vec::new(), seed, greedy })
+    }
+}
+
+impl Actor for ModelActor {
+    fn act(&mut self, envs: &VecEnv, out: &mut ActionBuf) -> Result<()> {
+        use srsv_model::infer::{ActionsOut, DecodeRequest};
+        let copies = envs.copies();
+        if self.rngs.len() != copies {
+            self.rngs = (0..copies).map(|k| stream_rng(self.seed, "eval-policy", k as u64)).collect();
+        }
+        let n = envs.spec().n_agents;
+        let req = DecodeRequest {
+            rows: copies,
+            n,
+            obs: envs.obs(),
+            available: envs.masks(),
+            greedy: self.greedy,
+            values: false,
+            keep_logits: false,
+        };
+        let dec = self.inf.decode(&req, &mut self.rngs).map_err(|e| Error::Internal(format!("decode: {e}")))?;
+        match (dec.actions, out) {
+            (ActionsOut::Discrete(a), ActionBuf::Discrete(o)) => o.copy_from_slice(&a),
+            (ActionsOut::Continuous(a), ActionBuf::Continuous(o)) => o.copy_from_slice(&a),
+            _ => return Err(Error::Internal("action kind mismatch".into())),
         }
         Ok(())
     }
@@ -146,7 +202,7 @@ pub fn evaluate(
     for (pi, &n) in req.populations.iter().enumerate() {
         bar.set_prefix(format!("eval n={n}"));
         let t0 = Instant::now();
-        let cfg = req.env.with_agents(n);
+        let cfg = req.env.with_agents(n)?;
         cfg.validate()?;
         let mut episodes: Vec<EpisodeMetrics> = Vec::new();
         for si in 0..req.seeds {

@@ -2,10 +2,19 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod buffer;
+pub mod clip;
 pub mod config;
 pub mod error;
 pub mod evaluate;
+pub mod gae;
+pub mod plot;
+pub mod ppo;
 pub mod render;
+pub mod rollout;
+pub mod run_dir;
 pub mod stats;
+pub mod trainer;
+pub mod value_norm;
 
 pub use error::{ConfigError, Error, Result};

@@ -113,11 +113,49 @@ pub struct DubinsEpisode {
     metrics: Vec<(String, f64)>,
 }
 
+#[derive(Debug, Deserialize)]
+struct SmacUnitRec {
+    #[serde(rename = "type")]
+    ty: String,
+    ally: bool,
+    radius: f32,
+    hp: f32,
+    shield: f32,
+}
+
+#[derive(Debug, Deserialize)]
+struct SmacHeader {
+    map: String,
+    size: [f32; 2],
+    walkable: [f32; 4],
+    units: Vec<SmacUnitRec>,
+}
+
+#[derive(Debug, Deserialize)]
+struct SmacFrame {
+    t: usize,
+    x: Vec<f32>,
+    y: Vec<f32>,
+    hp: Vec<f32>,
+    shield: Vec<f32>,
+    attacking: Vec<i64>,
+}
+
+/// A parsed SMAC-like recording.
+#[derive(Debug)]
+pub struct SmacEpisode {
+    header: SmacHeader,
+    frames: Vec<SmacFrame>,
+    metrics: Vec<(String, f64)>,
+}
+
 /// A parsed recording of any env.
 #[derive(Debug)]
 pub enum Recording {
     /// DubinsCar.
     Dubins(DubinsEpisode),
+    /// SMAC-like combat.
+    Smac(SmacEpisode),
 }
 
 /// Reads and checks a recording; errors name the file and line.
@@ -130,44 +168,94 @@ pub fn read_recording(path: &Path) -> Result<Recording> {
     if head["type"] != "header" {
         return Err(at(hl + 1, "the first line must be the header (`\"type\": \"header\"`)".into()));
     }
+    let lines: Vec<(usize, &str)> = lines.collect();
+    let parse_end = |v: &serde_json::Value| -> Vec<(String, f64)> {
+        v["metrics"]
+            .as_object()
+            .map(|m| m.iter().filter_map(|(k, v)| v.as_f64().map(|x| (k.clone(), x))).collect())
+            .unwrap_or_default()
+    };
     match head["env"].as_str() {
-        Some("dubins") => {}
-        other => return Err(at(hl + 1, format!("cannot render env {other:?}"))),
-    }
-    let header: DubinsHeader =
-        serde_json::from_value(head).map_err(|e| at(hl + 1, format!("bad dubins header: {e}")))?;
-    let n = header.n_agents;
-    if header.goals.len() != n {
-        return Err(at(hl + 1, format!("{} goals for {n} cars", header.goals.len())));
-    }
-    let mut frames = Vec::new();
-    let mut metrics = Vec::new();
-    for (k, line) in lines {
-        let v: serde_json::Value = serde_json::from_str(line).map_err(|e| at(k + 1, format!("not JSON: {e}")))?;
-        match v["type"].as_str() {
-            Some("step") => {
-                let f: DubinsFrame = serde_json::from_value(v).map_err(|e| at(k + 1, format!("bad step: {e}")))?;
-                for (name, len) in
-                    [("x", f.x.len()), ("y", f.y.len()), ("reached", f.reached.len()), ("collided", f.collided.len())]
-                {
-                    if len != n {
-                        return Err(at(k + 1, format!("`{name}` has {len} values, the header says {n} cars")));
+        Some("dubins") => {
+            let header: DubinsHeader =
+                serde_json::from_value(head).map_err(|e| at(hl + 1, format!("bad dubins header: {e}")))?;
+            let n = header.n_agents;
+            if header.goals.len() != n {
+                return Err(at(hl + 1, format!("{} goals for {n} cars", header.goals.len())));
+            }
+            let mut frames = Vec::new();
+            let mut metrics = Vec::new();
+            for &(k, line) in &lines {
+                let v: serde_json::Value =
+                    serde_json::from_str(line).map_err(|e| at(k + 1, format!("not JSON: {e}")))?;
+                match v["type"].as_str() {
+                    Some("step") => {
+                        let f: DubinsFrame =
+                            serde_json::from_value(v).map_err(|e| at(k + 1, format!("bad step: {e}")))?;
+                        for (name, len) in [
+                            ("x", f.x.len()),
+                            ("y", f.y.len()),
+                            ("reached", f.reached.len()),
+                            ("collided", f.collided.len()),
+                        ] {
+                            if len != n {
+                                return Err(at(k + 1, format!("`{name}` has {len} values, the header says {n} cars")));
+                            }
+                        }
+                        frames.push(f);
                     }
-                }
-                frames.push(f);
-            }
-            Some("end") => {
-                if let Some(m) = v["metrics"].as_object() {
-                    metrics = m.iter().filter_map(|(k, v)| v.as_f64().map(|x| (k.clone(), x))).collect();
+                    Some("end") => metrics = parse_end(&v),
+                    other => return Err(at(k + 1, format!("unknown line type {other:?}"))),
                 }
             }
-            other => return Err(at(k + 1, format!("unknown line type {other:?}"))),
+            if frames.is_empty() {
+                return Err(at(hl + 1, "the recording has no steps".into()));
+            }
+            Ok(Recording::Dubins(DubinsEpisode { header, frames, metrics }))
         }
+        Some("smac") => {
+            let header: SmacHeader =
+                serde_json::from_value(head).map_err(|e| at(hl + 1, format!("bad smac header: {e}")))?;
+            let n = header.units.len();
+            let mut frames = Vec::new();
+            let mut metrics = Vec::new();
+            for &(k, line) in &lines {
+                let v: serde_json::Value =
+                    serde_json::from_str(line).map_err(|e| at(k + 1, format!("not JSON: {e}")))?;
+                match v["type"].as_str() {
+                    Some("step") => {
+                        let f: SmacFrame =
+                            serde_json::from_value(v).map_err(|e| at(k + 1, format!("bad step: {e}")))?;
+                        for (name, len) in [
+                            ("x", f.x.len()),
+                            ("y", f.y.len()),
+                            ("hp", f.hp.len()),
+                            ("shield", f.shield.len()),
+                            ("attacking", f.attacking.len()),
+                        ] {
+                            if len != n {
+                                return Err(at(
+                                    k + 1,
+                                    format!("`{name}` has {len} values, the header lists {n} units"),
+                                ));
+                            }
+                        }
+                        if let Some(&bad) = f.attacking.iter().find(|&&t| t >= n as i64) {
+                            return Err(at(k + 1, format!("attack target {bad} is not a unit")));
+                        }
+                        frames.push(f);
+                    }
+                    Some("end") => metrics = parse_end(&v),
+                    other => return Err(at(k + 1, format!("unknown line type {other:?}"))),
+                }
+            }
+            if frames.is_empty() {
+                return Err(at(hl + 1, "the recording has no steps".into()));
+            }
+            Ok(Recording::Smac(SmacEpisode { header, frames, metrics }))
+        }
+        other => Err(at(hl + 1, format!("cannot render env {other:?}"))),
     }
-    if frames.is_empty() {
-        return Err(at(hl + 1, "the recording has no steps".into()));
-    }
-    Ok(Recording::Dubins(DubinsEpisode { header, frames, metrics }))
 }
 
 /// Renders `input` to `out` (`.svg` or `.png`).
@@ -178,6 +266,7 @@ pub fn render(input: &Path, out: &Path) -> Result<()> {
             let side = if ep.header.n_agents > 128 { 1400 } else { 900 };
             draw_to_file(out, (side, side + 40), &ep)
         }
+        Recording::Smac(ep) => draw_to_file(out, (1500, 1000), &ep),
     }
 }
 
@@ -302,6 +391,88 @@ fn draw_dubins<DB: DrawingBackend>(
         }
     }
     chart.draw_series(marks.into_iter().map(|p| Cross::new(p, 5, RED.stroke_width(2)))).map_err(e)?;
+    Ok(())
+}
+
+impl Drawing for SmacEpisode {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> std::result::Result<(), String> {
+        draw_smac(root, self)
+    }
+}
+
+/// Six snapshots of the battle: walkable ground, units (blue allies, red enemies) shaded by
+/// health and shields, attack lines, crosses where units died.
+fn draw_smac<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, ep: &SmacEpisode) -> std::result::Result<(), String> {
+    let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let h = &ep.header;
+    let won = ep.metrics.iter().find(|(k, _)| k == "win_rate").map(|(_, v)| *v);
+    let title = format!(
+        "SMAC-like {}: {} steps{} (blue: allies, red: enemies; lines: attacks)",
+        h.map,
+        ep.frames.last().map_or(0, |f| f.t),
+        match won {
+            Some(w) if w > 0.5 => ", won",
+            Some(_) => ", not won",
+            None => "",
+        }
+    );
+    let (top, body) = root.split_vertically(40);
+    top.titled(&title, ("sans-serif", 22)).map_err(e)?;
+    let panels = body.split_evenly((2, 3));
+    let nf = ep.frames.len();
+    let picks: Vec<usize> = (0..panels.len()).map(|k| (k * (nf - 1)) / (panels.len() - 1).max(1)).collect();
+    let [x0, y0, x1, y1] = h.walkable;
+    for (panel, &fi) in panels.iter().zip(&picks) {
+        let f = &ep.frames[fi];
+        let mut chart = ChartBuilder::on(panel)
+            .caption(format!("t = {}", f.t), ("sans-serif", 16))
+            .margin(8)
+            .x_label_area_size(20)
+            .y_label_area_size(28)
+            .build_cartesian_2d(0.0f32..h.size[0], (y0 - 1.0).max(0.0)..(y1 + 1.0).min(h.size[1]))
+            .map_err(e)?;
+        chart.configure_mesh().disable_mesh().draw().map_err(e)?;
+        chart
+            .draw_series(std::iter::once(Rectangle::new([(x0, y0), (x1, y1)], RGBColor(235, 240, 225).filled())))
+            .map_err(e)?;
+        let (px, _) = chart.plotting_area().get_pixel_range();
+        let ppu = (px.end - px.start) as f32 / h.size[0];
+        // Attack lines first, under the units.
+        for (i, &t) in f.attacking.iter().enumerate() {
+            if t >= 0 {
+                let col = if h.units[i].ally { RGBColor(40, 90, 200) } else { RGBColor(200, 40, 40) };
+                let t = t as usize;
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(f.x[i], f.y[i]), (f.x[t], f.y[t])],
+                        col.mix(0.6).stroke_width(1),
+                    )))
+                    .map_err(e)?;
+            }
+        }
+        for (i, u) in h.units.iter().enumerate() {
+            let p = (f.x[i], f.y[i]);
+            let r = ((u.radius * ppu).round() as i32).max(3);
+            if f.hp[i] <= 0.0 {
+                chart
+                    .draw_series(std::iter::once(Cross::new(p, r.min(5), RGBColor(120, 120, 120).stroke_width(1))))
+                    .map_err(e)?;
+                continue;
+            }
+            let frac = (f.hp[i] + f.shield[i]) / (u.hp + u.shield).max(1.0);
+            let base = if u.ally { RGBColor(40, 90, 200) } else { RGBColor(200, 40, 40) };
+            chart
+                .draw_series([
+                    Circle::new(p, r, base.mix(0.25 + 0.75 * f64::from(frac.clamp(0.0, 1.0))).filled()),
+                    Circle::new(p, r, base.stroke_width(1)),
+                ])
+                .map_err(e)?;
+            if u.ty == "medivac" {
+                chart.draw_series(std::iter::once(Cross::new(p, r / 2, WHITE.stroke_width(2)))).map_err(e)?;
+            }
+        }
+    }
     Ok(())
 }
 

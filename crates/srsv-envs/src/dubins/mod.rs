@@ -59,6 +59,8 @@ pub struct DubinsCar {
     terms: [f32; 5],
     car_grid: UniformGrid,
     obstacle_index: ObstacleIndex,
+    /// `!frozen`, kept as a slice for [`MultiAgentEnv::active_agents`].
+    active: Vec<bool>,
 }
 
 impl DubinsCar {
@@ -81,6 +83,7 @@ impl DubinsCar {
             action: ActionSpace::Continuous { dim: 2 },
             max_steps: cfg.max_steps,
             primary_metric: "reach_ratio".into(),
+            selection_metric: "success_ratio".into(),
         };
         let sensors = Sensors::new(cfg.sense_radius, cfg.car_radius, cfg.neighbours, cfg.n_rays);
         let l = cfg.area_side();
@@ -95,6 +98,7 @@ impl DubinsCar {
             terms: [0.0; 5],
             car_grid,
             obstacle_index: ObstacleIndex::build(&[], cfg.sense_radius),
+            active: vec![true; n],
             cfg,
         })
     }
@@ -166,6 +170,7 @@ impl DubinsCar {
                 self.st.frozen[i] = true;
                 self.st.cars[i].v = 0.0;
             }
+            self.active[i] = !self.st.frozen[i];
         }
     }
 
@@ -289,6 +294,10 @@ impl MultiAgentEnv for DubinsCar {
         s
     }
 
+    fn active_agents(&self) -> &[bool] {
+        &self.active
+    }
+
     fn agent_rewards(&self) -> &[f32] {
         &self.agent_rewards
     }
@@ -373,6 +382,9 @@ impl MultiAgentEnv for DubinsCar {
         self.install(st);
         self.refresh_after_move();
         self.st.metrics.collided = collided_ever;
+        for (a, f) in self.active.iter_mut().zip(&self.st.frozen) {
+            *a = !f;
+        }
         Ok(())
     }
 }

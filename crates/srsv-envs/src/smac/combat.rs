@@ -1,0 +1,559 @@
+//! The battle engine: 8 ticks of 1/16 s per env step, simultaneous damage, overlap push-apart.
+//!
+//! Each tick: the enemy AI picks targets; every unit turns its command into a velocity and
+//! (when in range with its weapon ready) an attack against the tick's starting state; attacks
+//! land together; units move, are kept on walkable ground and pushed apart; cooldowns,
+//! shields, energy and zerg hit points regenerate; units at 0 hp die.
+
+use parry2d::math::Vector;
+use parry2d::query::PointQuery;
+use parry2d::shape::Cuboid;
+use serde::{Deserialize, Serialize};
+
+use super::maps::MapSpec;
+use super::units::{
+    ENERGY_REGEN, HEAL_MIN_ENERGY, HEAL_PER_ENERGY, HEAL_RATE, Health, SHIELD_DELAY, SHIELD_REGEN, Special, UnitStats,
+    UnitType, hit_damage,
+};
+
+/// Ticks per second.
+pub const TICKS_PER_SECOND: f32 = 16.0;
+/// Ticks per env step.
+pub const TICKS_PER_STEP: usize = 8;
+/// Distance of a move order (SMAC's `move_amount`).
+pub const MOVE_AMOUNT: f32 = 2.0;
+/// The enemy AI acquires targets within this distance (edge to edge).
+pub const SCAN_RANGE: f32 = 5.0;
+
+/// What a unit was told to do.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Command {
+    /// Hold position.
+    Stop,
+    /// Walk to a point.
+    Move([f32; 2]),
+    /// Attack a unit (walk into range first).
+    Attack(usize),
+    /// Heal a unit (medivac).
+    Heal(usize),
+    /// Walk to a point, fighting what comes in range (the enemy AI).
+    AttackMove([f32; 2]),
+}
+
+/// One unit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Unit {
+    /// Type.
+    pub ty: UnitType,
+    /// Allied (agent) or enemy.
+    pub ally: bool,
+    /// Centre.
+    pub pos: [f32; 2],
+    /// Health pool.
+    pub health: Health,
+    /// Energy (medivac).
+    pub energy: f32,
+    /// Seconds until the weapon is ready.
+    pub cooldown: f32,
+    /// Current command.
+    pub command: Command,
+    /// The enemy AI's current target.
+    pub target: Option<usize>,
+    /// The unit this one is attacking (its attack order, in range or chasing): the enemy AI
+    /// keeps a target that attacks it, and recordings draw it.
+    pub attacking: Option<usize>,
+    /// Cached stats of the type.
+    #[serde(skip, default = "default_stats")]
+    pub stats: UnitStats,
+}
+
+fn default_stats() -> UnitStats {
+    UnitType::Marine.stats()
+}
+
+impl Unit {
+    /// A fresh unit of `ty` at `pos`.
+    pub fn new(ty: UnitType, ally: bool, pos: [f32; 2]) -> Self {
+        let s = ty.stats();
+        Unit {
+            ty,
+            ally,
+            pos,
+            health: Health { hp: s.hp, shield: s.shield, since_damage: 0.0 },
+            energy: s.energy.0,
+            cooldown: 0.0,
+            command: Command::Stop,
+            target: None,
+            attacking: None,
+            stats: s,
+        }
+    }
+
+    /// Alive?
+    #[inline]
+    pub fn alive(&self) -> bool {
+        self.health.hp > 0.0
+    }
+
+    /// Does this unit heal instead of attacking?
+    #[inline]
+    pub fn healer(&self) -> bool {
+        self.stats.special == Special::Heal
+    }
+}
+
+#[inline]
+fn dist(a: [f32; 2], b: [f32; 2]) -> f32 {
+    ((a[0] - b[0]) * (a[0] - b[0]) + (a[1] - b[1]) * (a[1] - b[1])).sqrt()
+}
+
+/// Can `a`'s weapon hit `b` (planes)?
+#[inline]
+pub fn can_hit(a: &Unit, b: &Unit) -> bool {
+    !b.stats.air || a.stats.hits_air
+}
+
+/// Is `b` within `a`'s attack (or heal) range, edge to edge?
+#[inline]
+pub fn in_range(a: &Unit, b: &Unit) -> bool {
+    dist(a.pos, b.pos) <= a.stats.range + a.stats.radius + b.stats.radius
+}
+
+/// One hit to apply at the end of a tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Hit {
+    target: usize,
+    damage: f32,
+    hits: u32,
+}
+
+/// The state of a battle.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Battle {
+    /// Every unit: the allies (agents, in agent order) first, then the enemies.
+    pub units: Vec<Unit>,
+    /// Number of allies.
+    pub n_allies: usize,
+    /// Walkable rectangle.
+    pub walkable: [f32; 4],
+    /// Map size.
+    pub size: [f32; 2],
+    /// Where the enemies attack-move to.
+    pub attack_point: [f32; 2],
+    #[serde(skip)]
+    hits: Vec<Hit>,
+    #[serde(skip)]
+    heals: Vec<(usize, usize, f32)>,
+    #[serde(skip)]
+    vel: Vec<[f32; 2]>,
+    #[serde(skip)]
+    fires: Vec<(usize, usize)>,
+    #[serde(skip)]
+    intents: Vec<Option<usize>>,
+}
+
+impl Battle {
+    /// A battle with the given units (allies first).
+    pub fn new(map: &MapSpec, units: Vec<Unit>) -> Self {
+        let n_allies = units.iter().filter(|u| u.ally).count();
+        Battle {
+            units,
+            n_allies,
+            walkable: map.walkable,
+            size: map.size,
+            attack_point: map.attack_point,
+            hits: Vec::new(),
+            heals: Vec::new(),
+            vel: Vec::new(),
+            fires: Vec::new(),
+            intents: Vec::new(),
+        }
+    }
+
+    /// Restores the cached stats after deserialisation.
+    pub fn refresh(&mut self) {
+        for u in &mut self.units {
+            u.stats = u.ty.stats();
+        }
+    }
+
+    /// Is a point walkable for a ground unit of radius `r`?
+    pub fn walkable_at(&self, p: [f32; 2], r: f32) -> bool {
+        let [x0, y0, x1, y1] = self.walkable;
+        p[0] - r >= x0 && p[0] + r <= x1 && p[1] - r >= y0 && p[1] + r <= y1
+    }
+
+    fn clamp(&self, u: &Unit, p: [f32; 2]) -> [f32; 2] {
+        let r = u.stats.radius;
+        let [x0, y0, x1, y1] = if u.stats.air { [0.0, 0.0, self.size[0], self.size[1]] } else { self.walkable };
+        [p[0].clamp(x0 + r, x1 - r), p[1].clamp(y0 + r, y1 - r)]
+    }
+
+    /// Runs the 8 ticks of one env step.
+    pub fn step(&mut self) {
+        for _ in 0..TICKS_PER_STEP {
+            self.tick();
+        }
+    }
+
+    /// The SMAClite enemy AI: keep, drop and acquire targets.
+    fn enemy_targets(&mut self) {
+        let n = self.units.len();
+        let allies_heal = self.units[..self.n_allies].iter().any(|u| u.healer() && u.alive());
+        for e in self.n_allies..n {
+            if !self.units[e].alive() {
+                continue;
+            }
+            let me = &self.units[e];
+            if me.healer() {
+                // Heal the most damaged friendly unit within scan range.
+                let mut best: Option<(f32, usize)> = None;
+                for (j, f) in self.units.iter().enumerate().skip(self.n_allies) {
+                    if j == e || !f.alive() || f.healer() || f.health.hp >= f.stats.hp {
+                        continue;
+                    }
+                    if dist(me.pos, f.pos) <= SCAN_RANGE + f.stats.radius + me.stats.radius
+                        && best.is_none_or(|(hp, _)| f.health.hp < hp)
+                    {
+                        best = Some((f.health.hp, j));
+                    }
+                }
+                let tgt = if me.energy >= HEAL_MIN_ENERGY || me.target.is_some() { best.map(|b| b.1) } else { None };
+                self.units[e].target = tgt;
+                continue;
+            }
+            // Drop a target that died, or went out of range unless it is attacking us.
+            if let Some(t) = me.target {
+                let tu = &self.units[t];
+                let keep = tu.alive() && (tu.attacking == Some(e) || in_range(me, tu));
+                if !keep {
+                    self.units[e].target = None;
+                }
+            }
+            let me = &self.units[e];
+            let current_is_healer = me.target.is_some_and(|t| self.units[t].healer());
+            if me.target.is_none() || (allies_heal && !current_is_healer) {
+                // Candidates: allies in scan range, or attacking us; healers first, then nearest.
+                let mut best: Option<(u8, f32, usize)> = None;
+                for (a, au) in self.units[..self.n_allies].iter().enumerate() {
+                    if !au.alive() || !can_hit(me, au) {
+                        continue;
+                    }
+                    let d = dist(me.pos, au.pos);
+                    let in_scan = d <= SCAN_RANGE + me.stats.radius + au.stats.radius;
+                    if !(in_scan || au.attacking == Some(e)) {
+                        continue;
+                    }
+                    // A unit that already has a target only switches to a healer in scan range.
+                    if me.target.is_some() && !(au.healer() && in_scan) {
+                        continue;
+                    }
+                    let key = (if au.healer() { 0 } else { 1 }, d, a);
+                    if best.is_none_or(|b| (key.0, key.1) < (b.0, b.1)) {
+                        best = Some(key);
+                    }
+                }
+                if let Some((_, _, a)) = best {
+                    self.units[e].target = Some(a);
+                }
+            }
+        }
+    }
+
+    /// One tick.
+    fn tick(&mut self) {
+        let dt = 1.0 / TICKS_PER_SECOND;
+        self.enemy_targets();
+        let n = self.units.len();
+        self.hits.clear();
+        self.heals.clear();
+        self.fires.clear();
+        self.vel.clear();
+        self.vel.resize(n, [0.0; 2]);
+        let mut intents = std::mem::take(&mut self.intents);
+        intents.clear();
+        intents.resize(n, None);
+        // Decide velocities and attacks from the tick's starting state.
+        for i in 0..n {
+            let u = &self.units[i];
+            if !u.alive() {
+                continue;
+            }
+            let order = if u.ally {
+                u.command
+            } else {
+                match u.target {
+                    Some(t) if u.healer() => Command::Heal(t),
+                    Some(t) => Command::Attack(t),
+                    None => Command::AttackMove(self.attack_point),
+                }
+            };
+            let goal = match order {
+                Command::Stop => None,
+                Command::Move(p) | Command::AttackMove(p) => Some(p),
+                Command::Attack(t) => {
+                    let tu = &self.units[t];
+                    if !tu.alive() || !can_hit(u, tu) {
+                        None
+                    } else if in_range(u, tu) {
+                        intents[i] = Some(t);
+                        if u.cooldown <= 0.0 {
+                            self.fires.push((i, t));
+                        }
+                        None
+                    } else {
+                        intents[i] = Some(t);
+                        Some(tu.pos)
+                    }
+                }
+                Command::Heal(t) => {
+                    let tu = &self.units[t];
+                    if !tu.alive() || tu.health.hp >= tu.stats.hp {
+                        None
+                    } else if in_range(u, tu) {
+                        let amount = (HEAL_RATE * dt).min(tu.stats.hp - tu.health.hp).min(u.energy * HEAL_PER_ENERGY);
+                        if amount > 0.0 {
+                            self.heals.push((i, t, amount));
+                        }
+                        None
+                    } else {
+                        Some(tu.pos)
+                    }
+                }
+            };
+            if let Some(p) = goal {
+                let (dx, dy) = (p[0] - u.pos[0], p[1] - u.pos[1]);
+                let d = (dx * dx + dy * dy).sqrt();
+                let step = u.stats.speed * dt;
+                if d > 1e-6 {
+                    let k = step.min(d) / d / dt;
+                    self.vel[i] = [dx * k, dy * k];
+                }
+            }
+        }
+        // Attacks land together.
+        for (u, t) in self.units.iter_mut().zip(&intents) {
+            u.attacking = *t;
+        }
+        self.intents = intents;
+        let fires = std::mem::take(&mut self.fires);
+        for &(a, t) in &fires {
+            self.fire(a, t);
+        }
+        self.fires = fires;
+        let hits = std::mem::take(&mut self.hits);
+        for h in &hits {
+            let armor = self.units[h.target].stats.armor;
+            self.units[h.target].health.take_hits(h.damage, h.hits, armor);
+        }
+        self.hits = hits;
+        let heals = std::mem::take(&mut self.heals);
+        for &(m, t, amount) in &heals {
+            let tu = &mut self.units[t];
+            tu.health.hp = (tu.health.hp + amount).min(tu.stats.hp);
+            self.units[m].energy -= amount / HEAL_PER_ENERGY;
+        }
+        self.heals = heals;
+        // Move, stay on the map, push apart.
+        for i in 0..n {
+            if self.units[i].alive() {
+                let u = &self.units[i];
+                let p = [u.pos[0] + self.vel[i][0] * dt, u.pos[1] + self.vel[i][1] * dt];
+                self.units[i].pos = self.clamp(u, p);
+            }
+        }
+        self.push_apart();
+        // Regeneration and cooldowns.
+        for u in &mut self.units {
+            if !u.alive() {
+                continue;
+            }
+            u.cooldown = (u.cooldown - dt).max(0.0);
+            u.health.since_damage += dt;
+            if u.health.since_damage >= SHIELD_DELAY {
+                u.health.shield = (u.health.shield + SHIELD_REGEN * dt).min(u.stats.shield);
+            }
+            if u.stats.energy.1 > 0.0 {
+                u.energy = (u.energy + ENERGY_REGEN * dt).min(u.stats.energy.1);
+            }
+            if u.stats.hp_regen > 0.0 {
+                u.health.hp = (u.health.hp + u.stats.hp_regen * dt).min(u.stats.hp);
+            }
+        }
+        for u in &mut self.units {
+            if u.health.hp <= 0.0 {
+                u.health.hp = 0.0;
+                u.health.shield = 0.0;
+            }
+        }
+    }
+
+    /// Unit `a` attacks unit `t`: queue its hits (and splash) and reset its cooldown.
+    fn fire(&mut self, a: usize, t: usize) {
+        let au = &self.units[a];
+        let tu = &self.units[t];
+        let (stats, ally, apos) = (au.stats, au.ally, au.pos);
+        match stats.special {
+            Special::LaserLine { length, width } => {
+                // Every opposing ground unit touching the beam rectangle across the line of fire.
+                let dir = [tu.pos[0] - apos[0], tu.pos[1] - apos[1]];
+                let dl = (dir[0] * dir[0] + dir[1] * dir[1]).sqrt().max(1e-6);
+                let (c, s) = (dir[0] / dl, dir[1] / dl);
+                let beam = Cuboid::new(Vector::new(0.5 * width, 0.5 * length));
+                let centre = tu.pos;
+                for (j, v) in self.units.iter().enumerate() {
+                    if v.ally == ally || !v.alive() || v.stats.air {
+                        continue;
+                    }
+                    let (dx, dy) = (v.pos[0] - centre[0], v.pos[1] - centre[1]);
+                    let local = Vector::new(c * dx + s * dy, -s * dx + c * dy);
+                    if beam.distance_to_local_point(local, true) <= v.stats.radius {
+                        self.hits.push(Hit { target: j, damage: hit_damage(&stats, &v.stats), hits: stats.hits });
+                    }
+                }
+            }
+            Special::Burst { radius } => {
+                for (j, v) in self.units.iter().enumerate() {
+                    if v.ally == ally || !v.alive() || v.stats.air {
+                        continue;
+                    }
+                    if dist(apos, v.pos) <= radius + v.stats.radius {
+                        self.hits.push(Hit { target: j, damage: hit_damage(&stats, &v.stats), hits: stats.hits });
+                    }
+                }
+                // The baneling dies in its own burst.
+                self.hits.push(Hit { target: a, damage: f32::INFINITY, hits: 1 });
+            }
+            Special::None => {
+                self.hits.push(Hit { target: t, damage: hit_damage(&stats, &tu.stats), hits: stats.hits });
+            }
+            Special::Heal => return,
+        }
+        self.units[a].cooldown = stats.cooldown;
+    }
+
+    /// Separates overlapping ground units: each pair closer than the sum of radii moves apart
+    /// by half the overlap each (one pass per tick).
+    fn push_apart(&mut self) {
+        let n = self.units.len();
+        for i in 0..n {
+            if !self.units[i].alive() || self.units[i].stats.air {
+                continue;
+            }
+            for j in i + 1..n {
+                let (ui, uj) = (&self.units[i], &self.units[j]);
+                if !uj.alive() || uj.stats.air {
+                    continue;
+                }
+                let (dx, dy) = (uj.pos[0] - ui.pos[0], uj.pos[1] - ui.pos[1]);
+                let d2 = dx * dx + dy * dy;
+                let rr = ui.stats.radius + uj.stats.radius;
+                if d2 >= rr * rr {
+                    continue;
+                }
+                let d = d2.sqrt();
+                let (nx, ny) = if d > 1e-6 { (dx / d, dy / d) } else { (1.0, 0.0) };
+                let push = 0.5 * (rr - d);
+                let pi = [ui.pos[0] - nx * push, ui.pos[1] - ny * push];
+                let pj = [uj.pos[0] + nx * push, uj.pos[1] + ny * push];
+                let (ci, cj) = (self.clamp(ui, pi), self.clamp(uj, pj));
+                self.units[i].pos = ci;
+                self.units[j].pos = cj;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn duel(a: UnitType, b: UnitType, gap: f32) -> Battle {
+        let map = MapSpec::built_in("3m").unwrap();
+        Battle::new(&map, vec![Unit::new(a, true, [10.0, 16.0]), Unit::new(b, false, [10.0 + gap, 16.0])])
+    }
+
+    #[test]
+    fn a_marine_needs_eight_shots_at_one_per_cooldown() {
+        let mut b = duel(UnitType::Marine, UnitType::Marine, 3.0);
+        b.units[0].command = Command::Attack(1);
+        let mut ticks = 0;
+        while b.units[1].alive() {
+            // The enemy never gets its weapon ready, so only the ally shoots.
+            b.units[1].cooldown = 10.0;
+            b.tick();
+            ticks += 1;
+            assert!(ticks < 200);
+        }
+        // 8 shots, the first at tick 1, one every 0.61 s (10 ticks at 1/16 s, cooldown reset to 0.61).
+        let expected = 1 + 7 * (0.61f32 * 16.0).ceil() as usize;
+        assert_eq!(ticks, expected, "8 hits of 6 on 45 hp");
+    }
+
+    #[test]
+    fn medivac_heals_and_spends_energy() {
+        let map = MapSpec::built_in("MMM").unwrap();
+        let mut m = Unit::new(UnitType::Medivac, true, [10.0, 16.0]);
+        m.command = Command::Heal(1);
+        let mut marine = Unit::new(UnitType::Marine, true, [11.0, 16.0]);
+        marine.health.hp = 20.0;
+        let mut b = Battle::new(&map, vec![m, marine, Unit::new(UnitType::Marine, false, [30.0, 16.0])]);
+        b.step();
+        // 8 ticks of 9/16 hp: 4.5 hp for 1.5 energy (plus 8/16 * 0.5625 regeneration).
+        assert!((b.units[1].health.hp - 24.5).abs() < 1e-4, "{}", b.units[1].health.hp);
+        assert!((b.units[0].energy - (50.0 - 1.5 + 0.5 * 0.5625)).abs() < 1e-4, "{}", b.units[0].energy);
+    }
+
+    #[test]
+    fn shields_regenerate_after_ten_seconds() {
+        let mut b = duel(UnitType::Stalker, UnitType::Marine, 20.0);
+        b.units[1].health.hp = 0.0; // nobody shoots
+        b.units[0].health.shield = 10.0;
+        b.units[0].health.since_damage = 0.0;
+        for _ in 0..19 {
+            b.step(); // 9.5 s
+        }
+        assert_eq!(b.units[0].health.shield, 10.0, "no regeneration for 10 s");
+        b.step();
+        assert!(b.units[0].health.shield > 10.0, "regenerating at 2/s");
+    }
+
+    #[test]
+    fn baneling_bursts_and_dies() {
+        let mut b = duel(UnitType::Baneling, UnitType::Marine, 0.8);
+        b.units[0].command = Command::Attack(1);
+        b.tick();
+        assert!(!b.units[0].alive(), "the baneling dies in its burst");
+        assert!(!b.units[1].alive(), "80 damage kills a 45 hp marine");
+    }
+
+    #[test]
+    fn colossus_beam_hits_a_line_across_the_shot() {
+        let map = MapSpec::built_in("3m").unwrap();
+        let mut c = Unit::new(UnitType::Colossus, true, [10.0, 16.0]);
+        c.command = Command::Attack(1);
+        let mut units = vec![c];
+        // Target at 5 to the right; two more above and below it (on the beam), one behind it (off).
+        for p in [[15.0, 16.0], [15.0, 17.2], [15.0, 14.8], [16.5, 16.0]] {
+            units.push(Unit::new(UnitType::Zealot, false, p));
+        }
+        let mut b = Battle::new(&map, units);
+        b.units[1..].iter_mut().for_each(|u| u.cooldown = 10.0);
+        b.tick();
+        let hurt: Vec<bool> = b.units[1..].iter().map(|u| u.health.shield < 50.0).collect();
+        assert_eq!(hurt, vec![true, true, true, false]);
+    }
+
+    #[test]
+    fn overlapping_units_are_pushed_apart_and_stay_in_the_corridor() {
+        let map = MapSpec::built_in("3m").unwrap();
+        let mut b = Battle::new(
+            &map,
+            vec![Unit::new(UnitType::Marine, true, [10.0, 8.4]), Unit::new(UnitType::Marine, true, [10.1, 8.4])],
+        );
+        b.tick();
+        let d = dist(b.units[0].pos, b.units[1].pos);
+        assert!(d >= 0.75 - 1e-4, "{d}");
+        assert!(b.units.iter().all(|u| u.pos[1] >= 8.0 + 0.375 - 1e-5));
+    }
+}

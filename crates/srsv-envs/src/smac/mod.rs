@@ -1,0 +1,614 @@
+//! A SMAC-like combat simulator with SMAC's action, observation and state layouts.
+//!
+//! The allies are the agents; the enemy follows SMAClite's attack-move AI. Units have
+//! SMAClite's mechanics ([`units`]), maps are data ([`maps`]), a step is 8 ticks of 1/16 s
+//! ([`combat`]). Actions: 0 no-op (dead agents only), 1 stop, 2-5 move north/south/east/west by
+//! 2, 6 + k attack enemy k (a medivac heals ally k). Observations, state and the shaped reward
+//! (maximum episode return 20) follow SMAC's defaults ([`observe`]).
+
+pub mod combat;
+pub mod maps;
+pub mod observe;
+pub mod units;
+
+use std::path::PathBuf;
+
+use rand::RngExt;
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+
+use crate::env::{ActionSpace, Actions, ActionsMut, EnvSpec, EpisodeMetrics, MultiAgentEnv, StepOutcome};
+use crate::error::EnvError;
+use crate::rng::EnvRng;
+use combat::{Battle, Command, MOVE_AMOUNT, Unit};
+use maps::MapSpec;
+use observe::Layout;
+
+/// SMAC-like env configuration (`[env]` with `name = "smac"`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SmacConfig {
+    /// A built-in map (3m, 8m, 2s3z, 3s5z, MMM, MMM2, 8m_vs_9m, 10m_vs_11m, 5m_vs_6m,
+    /// 3s_vs_5z, 27m_vs_30m).
+    pub map: String,
+    /// A map file instead (same fields as the built-in ones).
+    pub map_file: Option<PathBuf>,
+    /// Append a one-hot agent id to each observation (MAT does).
+    pub obs_agent_id: bool,
+    /// Include each visible ally's last action in observations (SMAC default: off).
+    pub obs_last_action: bool,
+    /// Append every agent's last action to the global state (SMAC default: on).
+    pub state_last_action: bool,
+    /// Each spawned unit is moved by U(-jitter, jitter) on both axes (0: SMAC's fixed formation).
+    pub spawn_jitter: f32,
+    /// Episode limit override (default: the map's).
+    pub limit: Option<usize>,
+    /// Reward for each enemy killed (before scaling).
+    pub reward_death: f32,
+    /// Reward for a win (before scaling).
+    pub reward_win: f32,
+    /// The best episode return after scaling (SMAC: 20).
+    pub reward_scale_rate: f32,
+}
+
+impl Default for SmacConfig {
+    fn default() -> Self {
+        SmacConfig {
+            map: "3m".into(),
+            map_file: None,
+            obs_agent_id: true,
+            obs_last_action: false,
+            state_last_action: true,
+            spawn_jitter: 0.5,
+            limit: None,
+            reward_death: 10.0,
+            reward_win: 200.0,
+            reward_scale_rate: 20.0,
+        }
+    }
+}
+
+impl SmacConfig {
+    /// The map this config selects.
+    pub fn map_spec(&self) -> Result<MapSpec, EnvError> {
+        match &self.map_file {
+            Some(p) => MapSpec::from_file(p),
+            None => MapSpec::built_in(&self.map),
+        }
+    }
+
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), EnvError> {
+        self.map_spec()?;
+        if !(self.spawn_jitter.is_finite() && self.spawn_jitter >= 0.0) {
+            return Err(EnvError::config("spawn_jitter", self.spawn_jitter, "must be >= 0"));
+        }
+        if self.limit == Some(0) {
+            return Err(EnvError::config("limit", 0, "must be at least 1"));
+        }
+        if !(self.reward_scale_rate.is_finite() && self.reward_scale_rate > 0.0) {
+            return Err(EnvError::config("reward_scale_rate", self.reward_scale_rate, "must be > 0"));
+        }
+        Ok(())
+    }
+}
+
+/// Episode bookkeeping that a snapshot must keep.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct Progress {
+    t: usize,
+    last_actions: Vec<u32>,
+    won: bool,
+    finished: bool,
+}
+
+/// The SMAC-like env.
+pub struct Smac {
+    cfg: SmacConfig,
+    map: MapSpec,
+    spec: EnvSpec,
+    layout: Layout,
+    battle: Battle,
+    progress: Progress,
+    max_reward: f32,
+    obs: Vec<f32>,
+    masks: Vec<bool>,
+    active: Vec<bool>,
+    agent_rewards: Vec<f32>,
+    last_reward: f32,
+}
+
+impl Smac {
+    /// A new env (call `reset` before stepping).
+    pub fn new(cfg: SmacConfig) -> Result<Self, EnvError> {
+        cfg.validate()?;
+        let map = cfg.map_spec()?;
+        let layout = Layout::new(&map, &cfg);
+        let n = map.n_allies();
+        let spec = EnvSpec {
+            name: "smac".into(),
+            n_agents: n,
+            obs_dim: layout.obs_dim,
+            state_dim: layout.state_dim,
+            action: ActionSpace::Discrete { n: layout.n_actions },
+            max_steps: cfg.limit.unwrap_or(map.limit),
+            primary_metric: "win_rate".into(),
+            selection_metric: "win_rate".into(),
+        };
+        let battle = Battle::new(&map, Vec::new());
+        Ok(Smac {
+            max_reward: map.max_reward(),
+            obs: vec![0.0; n * layout.obs_dim],
+            masks: vec![false; n * layout.n_actions],
+            active: vec![true; n],
+            agent_rewards: vec![0.0; n],
+            last_reward: 0.0,
+            progress: Progress { t: 0, last_actions: vec![0; n], won: false, finished: false },
+            cfg,
+            map,
+            spec,
+            layout,
+            battle,
+        })
+    }
+
+    /// The map.
+    pub fn map(&self) -> &MapSpec {
+        &self.map
+    }
+
+    /// The battle state (tests, tools).
+    pub fn battle(&self) -> &Battle {
+        &self.battle
+    }
+
+    /// Mutable battle state (tests, tools); call [`Smac::refresh`] after editing.
+    pub fn battle_mut(&mut self) -> &mut Battle {
+        &mut self.battle
+    }
+
+    /// Recomputes observations and masks after an edit of the battle.
+    pub fn refresh(&mut self) {
+        self.observe();
+    }
+
+    fn observe(&mut self) {
+        self.layout.masks(&self.battle, &mut self.masks);
+        self.layout.observations(&self.battle, &self.masks, &self.progress.last_actions, &mut self.obs);
+        for (a, u) in self.active.iter_mut().zip(&self.battle.units) {
+            *a = u.alive();
+        }
+    }
+
+    /// Health + shield of every enemy.
+    fn enemy_pools(&self) -> Vec<f32> {
+        self.battle.units[self.battle.n_allies..].iter().map(|u| u.health.hp + u.health.shield).collect()
+    }
+
+    /// Alive units that count for the outcome (SMAC: a side with only medivacs left has lost).
+    fn fighters(&self, allies: bool) -> usize {
+        self.battle.units.iter().filter(|u| u.ally == allies && u.alive() && !u.healer()).count()
+    }
+
+    fn command(&self, agent: usize, action: u32) -> Command {
+        let u = &self.battle.units[agent];
+        let p = u.pos;
+        match action {
+            1 => Command::Stop,
+            2 => Command::Move([p[0], p[1] + MOVE_AMOUNT]),
+            3 => Command::Move([p[0], p[1] - MOVE_AMOUNT]),
+            4 => Command::Move([p[0] + MOVE_AMOUNT, p[1]]),
+            5 => Command::Move([p[0] - MOVE_AMOUNT, p[1]]),
+            a => {
+                let k = a as usize - observe::N_FIXED_ACTIONS;
+                if u.healer() { Command::Heal(k) } else { Command::Attack(self.battle.n_allies + k) }
+            }
+        }
+    }
+
+    /// SMAC's scripted ally: attack the closest enemy and keep it until it dies (walking toward
+    /// it while it is out of the attack mask); a medivac heals the closest damaged ally.
+    fn heuristic_action(&self, agent: usize) -> u32 {
+        let b = &self.battle;
+        let u = &b.units[agent];
+        if !u.alive() {
+            return 0;
+        }
+        let na = self.layout.n_actions;
+        let mask = &self.masks[agent * na..(agent + 1) * na];
+        let nearest = |cands: &mut dyn Iterator<Item = usize>| {
+            cands.min_by(|&x, &y| {
+                let dx = dist2(u.pos, b.units[x].pos);
+                let dy = dist2(u.pos, b.units[y].pos);
+                dx.partial_cmp(&dy).expect("finite positions").then(x.cmp(&y))
+            })
+        };
+        let target = if u.healer() {
+            nearest(&mut (0..b.n_allies).filter(|&j| {
+                j != agent && b.units[j].alive() && !b.units[j].healer() && b.units[j].health.hp < b.units[j].stats.hp
+            }))
+        } else {
+            let kept = match u.command {
+                Command::Attack(t) if b.units[t].alive() && combat::can_hit(u, &b.units[t]) => Some(t),
+                _ => None,
+            };
+            kept.or_else(|| {
+                nearest(
+                    &mut (b.n_allies..b.units.len()).filter(|&j| b.units[j].alive() && combat::can_hit(u, &b.units[j])),
+                )
+            })
+        };
+        let Some(t) = target else { return 1 };
+        let slot = if u.healer() { t } else { t - b.n_allies };
+        let act = (observe::N_FIXED_ACTIONS + slot) as u32;
+        if mask[act as usize] {
+            return act;
+        }
+        // Out of the mask's range: step toward the target along the longer axis, if possible.
+        let (dx, dy) = (b.units[t].pos[0] - u.pos[0], b.units[t].pos[1] - u.pos[1]);
+        let (horizontal, vertical) = (if dx > 0.0 { 4 } else { 5 }, if dy > 0.0 { 2 } else { 3 });
+        let [first, second] = if dx.abs() >= dy.abs() { [horizontal, vertical] } else { [vertical, horizontal] };
+        if mask[first] {
+            first as u32
+        } else if mask[second] {
+            second as u32
+        } else {
+            1
+        }
+    }
+}
+
+#[inline]
+fn dist2(a: [f32; 2], b: [f32; 2]) -> f32 {
+    (a[0] - b[0]) * (a[0] - b[0]) + (a[1] - b[1]) * (a[1] - b[1])
+}
+
+impl MultiAgentEnv for Smac {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, rng: &mut EnvRng) -> Result<(), EnvError> {
+        let j = self.cfg.spawn_jitter;
+        let mut units = Vec::with_capacity(self.map.n_allies() + self.map.n_enemies());
+        for (allies, placed) in [(true, self.map.formation(true)), (false, self.map.formation(false))] {
+            for (ty, p) in placed {
+                let jit = |rng: &mut EnvRng| if j > 0.0 { rng.random_range(-j..j) } else { 0.0 };
+                let pos = [p[0] + jit(rng), p[1] + jit(rng)];
+                let mut u = Unit::new(ty, allies, pos);
+                if !allies {
+                    u.command = Command::AttackMove(self.map.attack_point);
+                }
+                units.push(u);
+            }
+        }
+        self.battle = Battle::new(&self.map, units);
+        // Jitter may overlap or leave the walkable area: settle the formation once.
+        for i in 0..self.battle.units.len() {
+            let u = &self.battle.units[i];
+            let r = u.stats.radius;
+            let [x0, y0, x1, y1] =
+                if u.stats.air { [0.0, 0.0, self.map.size[0], self.map.size[1]] } else { self.map.walkable };
+            self.battle.units[i].pos = [u.pos[0].clamp(x0 + r, x1 - r), u.pos[1].clamp(y0 + r, y1 - r)];
+        }
+        self.progress = Progress { t: 0, last_actions: vec![0; self.spec.n_agents], won: false, finished: false };
+        self.agent_rewards.fill(0.0);
+        self.last_reward = 0.0;
+        self.observe();
+        Ok(())
+    }
+
+    fn step(&mut self, actions: Actions<'_>, _rng: &mut EnvRng) -> Result<StepOutcome, EnvError> {
+        let n = self.spec.n_agents;
+        let Actions::Discrete(acts) = actions else {
+            return Err(EnvError::BadAction("smac takes discrete actions, got continuous ones".into()));
+        };
+        if acts.len() != n {
+            return Err(EnvError::BadAction(format!("{} has {n} agents, got {} actions", self.map.name, acts.len())));
+        }
+        if self.progress.finished {
+            return Err(EnvError::BadAction("the episode is over: reset first".into()));
+        }
+        let na = self.layout.n_actions;
+        for (agent, &a) in acts.iter().enumerate() {
+            if a as usize >= na {
+                return Err(EnvError::BadAction(format!("agent {agent}: action {a} out of range 0..{na}")));
+            }
+            if !self.masks[agent * na + a as usize] {
+                let avail: Vec<usize> = (0..na).filter(|&k| self.masks[agent * na + k]).collect();
+                return Err(EnvError::BadAction(format!(
+                    "agent {agent}: action {a} is not available (available: {avail:?})"
+                )));
+            }
+        }
+        for (agent, &a) in acts.iter().enumerate() {
+            if a != 0 {
+                self.battle.units[agent].command = self.command(agent, a);
+            }
+        }
+        let before = self.enemy_pools();
+        self.battle.step();
+        self.progress.t += 1;
+        self.progress.last_actions.copy_from_slice(acts);
+
+        // SMAC's shaped reward: damage dealt to the enemy's hp and shields, plus a kill bonus.
+        let after = self.enemy_pools();
+        let mut delta = 0.0f32;
+        for (b, a) in before.iter().zip(&after) {
+            if *b > 0.0 {
+                delta += if *a <= 0.0 { b + self.cfg.reward_death } else { b - a };
+            }
+        }
+        let mut reward = delta.abs();
+        let (allies, enemies) = (self.fighters(true), self.fighters(false));
+        let won = enemies == 0 && allies > 0;
+        if won {
+            reward += self.cfg.reward_win;
+        }
+        reward /= self.max_reward / self.cfg.reward_scale_rate;
+        let terminated = allies == 0 || enemies == 0;
+        let truncated = !terminated && self.progress.t >= self.spec.max_steps;
+        self.progress.won = won;
+        self.progress.finished = terminated || truncated;
+        self.last_reward = reward;
+        self.agent_rewards.fill(reward);
+        self.observe();
+        Ok(StepOutcome { reward, terminated, truncated })
+    }
+
+    fn obs(&self) -> &[f32] {
+        &self.obs
+    }
+
+    fn state(&self) -> Vec<f32> {
+        self.layout.state(&self.battle, &self.progress.last_actions)
+    }
+
+    fn action_mask(&self) -> Option<&[bool]> {
+        Some(&self.masks)
+    }
+
+    fn active_agents(&self) -> &[bool] {
+        &self.active
+    }
+
+    fn agent_rewards(&self) -> &[f32] {
+        &self.agent_rewards
+    }
+
+    fn reward_terms(&self) -> Vec<(&'static str, f32)> {
+        vec![("shaped", self.last_reward)]
+    }
+
+    fn metrics(&self) -> EpisodeMetrics {
+        let n = self.spec.n_agents;
+        let dead = self.battle.units[..n].iter().filter(|u| !u.alive()).count();
+        let enemies = self.battle.units.len() - n;
+        let killed = self.battle.units[n..].iter().filter(|u| !u.alive()).count();
+        EpisodeMetrics(vec![
+            ("win_rate".into(), if self.progress.won { 1.0 } else { 0.0 }),
+            ("dead_ratio".into(), dead as f64 / n.max(1) as f64),
+            ("kill_ratio".into(), killed as f64 / enemies.max(1) as f64),
+        ])
+    }
+
+    fn reference_actions(&self, out: ActionsMut<'_>) -> Result<(), EnvError> {
+        let ActionsMut::Discrete(out) = out else {
+            return Err(EnvError::BadAction("smac takes discrete actions".into()));
+        };
+        if out.len() != self.spec.n_agents {
+            return Err(EnvError::BadAction(format!("need {} actions, got {}", self.spec.n_agents, out.len())));
+        }
+        for (agent, o) in out.iter_mut().enumerate() {
+            *o = self.heuristic_action(agent);
+        }
+        Ok(())
+    }
+
+    fn record_header(&self) -> serde_json::Value {
+        let units: Vec<_> = self
+            .battle
+            .units
+            .iter()
+            .map(|u| json!({"type": u.ty.name(), "ally": u.ally, "radius": u.stats.radius, "hp": u.stats.hp, "shield": u.stats.shield}))
+            .collect();
+        json!({
+            "env": "smac",
+            "map": self.map.name,
+            "size": self.map.size,
+            "walkable": self.map.walkable,
+            "n_agents": self.spec.n_agents,
+            "max_steps": self.spec.max_steps,
+            "units": units,
+        })
+    }
+
+    fn record_frame(&self) -> serde_json::Value {
+        let u = &self.battle.units;
+        json!({
+            "t": self.progress.t,
+            "x": u.iter().map(|u| u.pos[0]).collect::<Vec<_>>(),
+            "y": u.iter().map(|u| u.pos[1]).collect::<Vec<_>>(),
+            "hp": u.iter().map(|u| u.health.hp).collect::<Vec<_>>(),
+            "shield": u.iter().map(|u| u.health.shield).collect::<Vec<_>>(),
+            "attacking": u.iter().map(|u| u.attacking.map_or(-1, |t| t as i64)).collect::<Vec<_>>(),
+            "actions": self.progress.last_actions,
+        })
+    }
+
+    fn snapshot(&self) -> serde_json::Value {
+        json!({"battle": self.battle, "progress": self.progress})
+    }
+
+    fn restore(&mut self, snapshot: &serde_json::Value) -> Result<(), EnvError> {
+        let bad = |e: serde_json::Error| EnvError::BadSnapshot(e.to_string());
+        let mut battle: Battle = serde_json::from_value(snapshot["battle"].clone()).map_err(bad)?;
+        let progress: Progress = serde_json::from_value(snapshot["progress"].clone()).map_err(bad)?;
+        if battle.n_allies != self.spec.n_agents || progress.last_actions.len() != self.spec.n_agents {
+            return Err(EnvError::BadSnapshot(format!(
+                "snapshot has {} agents, env has {}",
+                battle.n_allies, self.spec.n_agents
+            )));
+        }
+        battle.refresh();
+        self.battle = battle;
+        self.progress = progress;
+        self.observe();
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::stream_rng;
+
+    fn env(map: &str, id: bool) -> Smac {
+        let mut e = Smac::new(SmacConfig { map: map.into(), obs_agent_id: id, ..SmacConfig::default() }).unwrap();
+        e.reset(&mut stream_rng(1, "env", 0)).unwrap();
+        e
+    }
+
+    #[test]
+    fn sizes_match_smac_for_every_map() {
+        // (map, n_actions, obs, state) from SMAC's formulas (SMAClite reproduces them).
+        for (map, na, obs, state) in [
+            ("3m", 9, 30, 48),
+            ("8m", 14, 80, 168),
+            ("2s3z", 11, 80, 120),
+            ("3s5z", 14, 128, 216),
+            ("8m_vs_9m", 15, 85, 179),
+            ("10m_vs_11m", 17, 105, 243),
+            ("27m_vs_30m", 36, 285, 1170),
+            ("MMM", 16, 160, 290),
+            ("MMM2", 18, 176, 322),
+            ("5m_vs_6m", 12, 55, 98),
+            ("3s_vs_5z", 11, 48, 68),
+        ] {
+            let e = env(map, false);
+            let s = e.spec();
+            assert_eq!(s.action, ActionSpace::Discrete { n: na }, "{map} actions");
+            assert_eq!(s.obs_dim, obs, "{map} obs");
+            assert_eq!(s.state_dim, state, "{map} state");
+            assert_eq!(e.state().len(), state, "{map} state vector");
+            assert_eq!(e.obs().len(), s.n_agents * obs);
+            let with_id = env(map, true);
+            assert_eq!(with_id.spec().obs_dim, obs + s.n_agents, "{map} obs with agent id");
+        }
+    }
+
+    /// Plays the heuristic against an enemy that never shoots; returns (rewards, won).
+    fn harmless_enemy_battle(map: &str) -> (Vec<f32>, bool) {
+        let mut e = env(map, true);
+        let mut rng = stream_rng(0, "env", 0);
+        let mut rewards = vec![];
+        let n = e.spec().n_agents;
+        let mut a = vec![0u32; n];
+        loop {
+            for u in e.battle_mut().units.iter_mut().filter(|u| !u.ally) {
+                u.cooldown = 100.0;
+            }
+            e.refresh();
+            e.reference_actions(ActionsMut::Discrete(&mut a)).unwrap();
+            let o = e.step(Actions::Discrete(&a), &mut rng).unwrap();
+            rewards.push(o.reward);
+            if o.finished() {
+                return (rewards, e.metrics().get("win_rate") == Some(1.0));
+            }
+        }
+    }
+
+    #[test]
+    fn a_full_win_returns_twenty() {
+        let (rewards, won) = harmless_enemy_battle("3m");
+        assert!(won);
+        let total: f32 = rewards.iter().sum();
+        assert!((total - 20.0).abs() < 1e-4, "return {total}");
+        assert!(rewards.iter().all(|&r| r >= 0.0));
+    }
+
+    #[test]
+    fn masks_follow_range_life_and_planes() {
+        let mut e = env("3m", false);
+        let na = 9;
+        // Far apart at the start: no attacks available, stop and moves are.
+        let m = e.action_mask().unwrap()[..na].to_vec();
+        assert_eq!(&m[..6], &[false, true, true, true, true, true]);
+        assert!(m[6..].iter().all(|&x| !x), "enemies are out of range at spawn");
+        // Bring enemy 0 within 6, kill enemy 1 next to us, kill agent 2.
+        let p = e.battle().units[0].pos;
+        e.battle_mut().units[3].pos = [p[0] + 5.0, p[1]];
+        e.battle_mut().units[4].pos = [p[0] + 1.0, p[1]];
+        e.battle_mut().units[4].health.hp = 0.0;
+        e.battle_mut().units[2].health.hp = 0.0;
+        e.refresh();
+        let m = e.action_mask().unwrap();
+        assert!(m[6] && !m[7], "in range and alive / dead");
+        assert_eq!(
+            &m[2 * na..3 * na],
+            &[true, false, false, false, false, false, false, false, false],
+            "dead: no-op only"
+        );
+        assert!(e.obs()[2 * 30..3 * 30].iter().all(|&x| x == 0.0), "a dead agent sees nothing");
+        // Illegal actions are errors, never replaced.
+        let mut rng = stream_rng(0, "env", 0);
+        let err = e.step(Actions::Discrete(&[7, 1, 0]), &mut rng).unwrap_err().to_string();
+        assert!(err.contains("agent 0") && err.contains("not available"), "{err}");
+        let err = e.step(Actions::Discrete(&[1, 1, 1]), &mut rng).unwrap_err().to_string();
+        assert!(err.contains("agent 2"), "{err}");
+        let err = e.step(Actions::Discrete(&[1, 1, 40]), &mut rng).unwrap_err().to_string();
+        assert!(err.contains("out of range"), "{err}");
+        // Marauders cannot shoot the flying medivac.
+        let mut mmm = env("MMM", false);
+        let med = mmm.battle().units.iter().position(|u| !u.ally && u.ty == units::UnitType::Medivac).unwrap();
+        let marauder = mmm.battle().units.iter().position(|u| u.ally && u.ty == units::UnitType::Marauder).unwrap();
+        let q = mmm.battle().units[marauder].pos;
+        mmm.battle_mut().units[med].pos = [q[0] + 2.0, q[1]];
+        mmm.refresh();
+        let na = 16;
+        let slot = 6 + med - 10;
+        assert!(!mmm.action_mask().unwrap()[marauder * na + slot]);
+    }
+
+    #[test]
+    fn same_seed_same_battle() {
+        let run = |seed: u64| {
+            let mut e = Smac::new(SmacConfig { map: "2s3z".into(), ..SmacConfig::default() }).unwrap();
+            let mut rng = stream_rng(seed, "env", 0);
+            e.reset(&mut rng).unwrap();
+            let mut trace = vec![];
+            let mut a = vec![0u32; 5];
+            for _ in 0..40 {
+                e.reference_actions(ActionsMut::Discrete(&mut a)).unwrap();
+                let o = e.step(Actions::Discrete(&a), &mut rng).unwrap();
+                trace.push((o.reward, e.obs().to_vec()));
+                if o.finished() {
+                    break;
+                }
+            }
+            trace
+        };
+        assert_eq!(run(3), run(3));
+        assert_ne!(run(3), run(4));
+    }
+
+    #[test]
+    fn snapshot_restores_the_battle() {
+        let mut a = env("MMM", true);
+        let mut rng = stream_rng(2, "env", 0);
+        let mut act = vec![0u32; 10];
+        for _ in 0..5 {
+            a.reference_actions(ActionsMut::Discrete(&mut act)).unwrap();
+            a.step(Actions::Discrete(&act), &mut rng).unwrap();
+        }
+        let mut b = Smac::new(SmacConfig { map: "MMM".into(), ..SmacConfig::default() }).unwrap();
+        b.restore(&a.snapshot()).unwrap();
+        assert_eq!(a.obs(), b.obs());
+        for _ in 0..5 {
+            a.reference_actions(ActionsMut::Discrete(&mut act)).unwrap();
+            let oa = a.step(Actions::Discrete(&act), &mut rng).unwrap();
+            let ob = b.step(Actions::Discrete(&act), &mut rng).unwrap();
+            assert_eq!(oa, ob);
+        }
+    }
+}

@@ -1,0 +1,1035 @@
+//! The fused training pass: forward, PPO losses and a hand-written backward on plain `f32`
+//! buffers, for the same network and token tree as [`SrsvNet::forward_train`].
+//!
+//! Burn's op-by-op autodiff spends most of a step in allocation, page faults and dispatch at
+//! these sizes (d = 64); here every linear layer is one gemm over all tokens of a chunk of rows
+//! and nothing is allocated per op. Rows are split into chunks of [`CHUNK_ROWS`] that run in
+//! parallel; chunk gradients are summed in chunk order, so the result does not depend on the
+//! thread count. The gradients go back into Burn (`FlatParams::gradients`) and Burn's Adam
+//! updates the module. Tests check loss and every gradient against Burn's autodiff.
+//!
+//! [`SrsvNet::forward_train`]: crate::net::SrsvNet::forward_train
+
+use rayon::prelude::*;
+
+use crate::config::{ActionKind, ValueMode, branch_len};
+use crate::error::ModelError;
+use crate::flat::{AttnL, FlatParams, HeadL, LinL, LnL};
+use crate::heads::UNAVAILABLE_LOGIT;
+use crate::kernels::{View, gelu, matmul};
+use crate::net::{HostActions, TrainBatch};
+use crate::tree::{ActionSource, TokenTree};
+
+/// Rows per parallel chunk (a constant, so results never depend on the thread count).
+pub const CHUNK_ROWS: usize = 64;
+const LN_EPS: f32 = 1e-5;
+const HALF_LN_2PI: f32 = 0.918_938_5;
+const MASKED: f32 = -1e9;
+
+/// PPO loss settings.
+#[derive(Clone, Copy, Debug)]
+pub struct LossCoefs {
+    /// Ratio (and value) clip epsilon.
+    pub clip: f32,
+    /// Entropy bonus coefficient.
+    pub entropy_coef: f32,
+    /// Value loss coefficient.
+    pub value_coef: f32,
+    /// Huber delta.
+    pub huber_delta: f32,
+    /// Clip the value change.
+    pub value_clip: bool,
+}
+
+/// A minibatch with everything the losses read.
+#[derive(Clone, Copy, Debug)]
+pub struct LossBatch<'a> {
+    /// Inputs of the network.
+    pub batch: TrainBatch<'a>,
+    /// Rollout log-probs `[rows * n * W]`.
+    pub old_log_prob: &'a [f32],
+    /// Normalised advantages `[rows * n]`.
+    pub advantages: &'a [f32],
+    /// Rollout values `[rows * n]` (normalised scale).
+    pub old_values: &'a [f32],
+    /// Normalised returns `[rows * n]`.
+    pub targets: &'a [f32],
+    /// 1 where a token's policy loss counts `[rows * n]`.
+    pub policy_mask: &'a [f32],
+    /// 1 where a token's value loss counts `[rows * n]`.
+    pub value_mask: &'a [f32],
+}
+
+/// Losses (means, as the Burn path reports them) and gradients of the total loss.
+#[derive(Clone, Debug)]
+pub struct FusedOutput {
+    /// Gradient arena (layout of the [`FlatParams`]).
+    pub grads: Vec<f32>,
+    /// `L_pi - c_ent H + c_v L_v`.
+    pub total: f64,
+    /// Clipped surrogate loss.
+    pub policy: f64,
+    /// Value loss.
+    pub value: f64,
+    /// Mean entropy.
+    pub entropy: f64,
+    /// Approximate KL.
+    pub approx_kl: f64,
+    /// Fraction of clipped ratios.
+    pub clip_fraction: f64,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Primitive layers (forward and backward on row-major buffers).
+
+fn lin_fwd(w: &[f32], l: &LinL, m: usize, x: &[f32]) -> Vec<f32> {
+    // Start from the bias rows and accumulate the product: no separate zeroing or bias pass.
+    let (mut y, acc) = match &l.b {
+        Some(b) => (w[b.clone()].repeat(m), true),
+        None => (vec![0.0; m * l.d_out], false),
+    };
+    matmul(m, l.d_in, l.d_out, View::rows(x, l.d_in), View::rows(&w[l.w.clone()], l.d_out), &mut y, l.d_out, acc);
+    y
+}
+
+/// Accumulates dW, db of `y = x W + b` into `g` and `dx = dy W^T` into `dx_acc`.
+fn lin_bwd_into(w: &[f32], g: &mut [f32], l: &LinL, m: usize, x: &[f32], dy: &[f32], dx_acc: &mut [f32]) {
+    lin_bwd(w, g, l, m, x, dy, false);
+    matmul(
+        m,
+        l.d_out,
+        l.d_in,
+        View::rows(dy, l.d_out),
+        View::transposed(&w[l.w.clone()], l.d_out),
+        dx_acc,
+        l.d_in,
+        true,
+    );
+}
+
+/// Accumulates dW, db of `y = x W + b` into `g`; returns dx when `want_dx`.
+fn lin_bwd(w: &[f32], g: &mut [f32], l: &LinL, m: usize, x: &[f32], dy: &[f32], want_dx: bool) -> Option<Vec<f32>> {
+    matmul(
+        l.d_in,
+        m,
+        l.d_out,
+        View::transposed(x, l.d_in),
+        View::rows(dy, l.d_out),
+        &mut g[l.w.clone()],
+        l.d_out,
+        true,
+    );
+    if let Some(b) = &l.b {
+        let gb = &mut g[b.clone()];
+        for row in dy.chunks(l.d_out) {
+            gb.iter_mut().zip(row).for_each(|(g, d)| *g += d);
+        }
+    }
+    want_dx.then(|| {
+        let mut dx = vec![0.0; m * l.d_in];
+        matmul(
+            m,
+            l.d_out,
+            l.d_in,
+            View::rows(dy, l.d_out),
+            View::transposed(&w[l.w.clone()], l.d_out),
+            &mut dx,
+            l.d_in,
+            false,
+        );
+        dx
+    })
+}
+
+fn add_into(acc: &mut [f32], x: &[f32]) {
+    acc.iter_mut().zip(x).for_each(|(a, b)| *a += b);
+}
+
+/// LayerNorm tape: normalised input and inverse std per row.
+struct LnTape {
+    xhat: Vec<f32>,
+    inv: Vec<f32>,
+}
+
+fn ln_fwd(w: &[f32], l: &LnL, d: usize, x: &[f32]) -> (Vec<f32>, LnTape) {
+    let rows = x.len() / d;
+    let (g, b) = (&w[l.g.clone()], &w[l.b.clone()]);
+    let mut y = vec![0.0; x.len()];
+    let mut xhat = vec![0.0; x.len()];
+    let mut inv = vec![0.0; rows];
+    for r in 0..rows {
+        let xr = &x[r * d..(r + 1) * d];
+        let mean = xr.iter().sum::<f32>() / d as f32;
+        let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+        let iv = 1.0 / (var + LN_EPS).sqrt();
+        inv[r] = iv;
+        for j in 0..d {
+            let h = (xr[j] - mean) * iv;
+            xhat[r * d + j] = h;
+            y[r * d + j] = h * g[j] + b[j];
+        }
+    }
+    (y, LnTape { xhat, inv })
+}
+
+fn ln_bwd(w: &[f32], gr: &mut [f32], l: &LnL, d: usize, t: &LnTape, dy: &[f32]) -> Vec<f32> {
+    let rows = dy.len() / d;
+    let g = &w[l.g.clone()];
+    let mut dx = vec![0.0; dy.len()];
+    let mut dg = vec![0.0f32; d];
+    let mut db = vec![0.0f32; d];
+    for r in 0..rows {
+        let (dyr, xh) = (&dy[r * d..(r + 1) * d], &t.xhat[r * d..(r + 1) * d]);
+        let mut m1 = 0.0f32;
+        let mut m2 = 0.0f32;
+        for j in 0..d {
+            let dxh = dyr[j] * g[j];
+            m1 += dxh;
+            m2 += dxh * xh[j];
+            dg[j] += dyr[j] * xh[j];
+            db[j] += dyr[j];
+        }
+        m1 /= d as f32;
+        m2 /= d as f32;
+        for j in 0..d {
+            dx[r * d + j] = t.inv[r] * (dyr[j] * g[j] - m1 - xh[j] * m2);
+        }
+    }
+    add_into(&mut gr[l.g.clone()], &dg);
+    add_into(&mut gr[l.b.clone()], &db);
+    dx
+}
+
+fn gelu_fwd(x: &[f32]) -> Vec<f32> {
+    let mut y = x.to_vec();
+    y.iter_mut().for_each(|v| *v = gelu(*v));
+    y
+}
+
+fn gelu_bwd(x: &[f32], dy: &[f32]) -> Vec<f32> {
+    let mut dx = dy.to_vec();
+    for (d, &v) in dx.iter_mut().zip(x) {
+        let cdf = 0.5 * (1.0 + crate::kernels::erf(v * std::f32::consts::FRAC_1_SQRT_2));
+        let pdf = (-0.5 * v * v).exp() * 0.398_942_3;
+        *d *= cdf + v * pdf;
+    }
+    dx
+}
+
+/// Attention tape: softmax weights `[R, H, Lq, Lk]`.
+struct AttnTape {
+    p: Vec<f32>,
+}
+
+/// Per-row, per-head attention of `q` `[R*Lq, d]` over `k`, `v` `[R*Lk, d]` with an optional
+/// `[Lq, Lk]` hidden mask; returns the context `[R*Lq, d]`.
+#[allow(clippy::too_many_arguments)]
+fn attn_fwd(
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    r: usize,
+    lq: usize,
+    lk: usize,
+    d: usize,
+    h: usize,
+    hidden: Option<&[bool]>,
+) -> (Vec<f32>, AttnTape) {
+    let dh = d / h;
+    let scale = 1.0 / (dh as f32).sqrt();
+    let mut ctx = vec![0.0; r * lq * d];
+    let mut p = vec![0.0; r * h * lq * lk];
+    for row in 0..r {
+        for hh in 0..h {
+            let s = &mut p[(row * h + hh) * lq * lk..(row * h + hh + 1) * lq * lk];
+            let (qo, ko) = (row * lq * d + hh * dh, row * lk * d + hh * dh);
+            matmul(
+                lq,
+                dh,
+                lk,
+                View { data: &q[qo..], rs: d, cs: 1 },
+                View { data: &k[ko..], rs: 1, cs: d },
+                s,
+                lk,
+                false,
+            );
+            for i in 0..lq {
+                let sr = &mut s[i * lk..(i + 1) * lk];
+                let mut mx = f32::NEG_INFINITY;
+                for j in 0..lk {
+                    sr[j] = if hidden.is_some_and(|m| m[i * lk + j]) { MASKED } else { sr[j] * scale };
+                    mx = mx.max(sr[j]);
+                }
+                let mut z = 0.0;
+                for x in sr.iter_mut() {
+                    *x = (*x - mx).exp();
+                    z += *x;
+                }
+                let iz = 1.0 / z;
+                sr.iter_mut().for_each(|x| *x *= iz);
+            }
+            matmul(lq, lk, dh, View::rows(s, lk), View { data: &v[ko..], rs: d, cs: 1 }, &mut ctx[qo..], d, false);
+        }
+    }
+    (ctx, AttnTape { p })
+}
+
+/// Backward of [`attn_fwd`]: `(dq, dk, dv)`. `dw_mean` `[R, Lq, Lk]` is an extra gradient on
+/// the head-averaged weights (the SrSv value reads them).
+#[allow(clippy::too_many_arguments)]
+fn attn_bwd(
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    t: &AttnTape,
+    dctx: &[f32],
+    dw_mean: Option<&[f32]>,
+    r: usize,
+    lq: usize,
+    lk: usize,
+    d: usize,
+    h: usize,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let dh = d / h;
+    let scale = 1.0 / (dh as f32).sqrt();
+    let mut dq = vec![0.0; r * lq * d];
+    let mut dk = vec![0.0; r * lk * d];
+    let mut dv = vec![0.0; r * lk * d];
+    let mut dp = vec![0.0; lq * lk];
+    for row in 0..r {
+        for hh in 0..h {
+            let p = &t.p[(row * h + hh) * lq * lk..(row * h + hh + 1) * lq * lk];
+            let (qo, ko) = (row * lq * d + hh * dh, row * lk * d + hh * dh);
+            // dV = P^T dCtx.
+            matmul(
+                lk,
+                lq,
+                dh,
+                View::transposed(p, lk),
+                View { data: &dctx[qo..], rs: d, cs: 1 },
+                &mut dv[ko..],
+                d,
+                false,
+            );
+            // dP = dCtx V^T (+ the weights' own gradient).
+            matmul(
+                lq,
+                dh,
+                lk,
+                View { data: &dctx[qo..], rs: d, cs: 1 },
+                View { data: &v[ko..], rs: 1, cs: d },
+                &mut dp,
+                lk,
+                false,
+            );
+            if let Some(dw) = dw_mean {
+                let dw = &dw[row * lq * lk..(row + 1) * lq * lk];
+                let inv_h = 1.0 / h as f32;
+                dp.iter_mut().zip(dw).for_each(|(a, b)| *a += b * inv_h);
+            }
+            // dS = P (dP - rowsum(dP P)), scaled back through the 1/sqrt(dh).
+            for i in 0..lq {
+                let (pr, dr) = (&p[i * lk..(i + 1) * lk], &mut dp[i * lk..(i + 1) * lk]);
+                let dot: f32 = pr.iter().zip(dr.iter()).map(|(a, b)| a * b).sum();
+                for j in 0..lk {
+                    dr[j] = pr[j] * (dr[j] - dot) * scale;
+                }
+            }
+            matmul(lq, lk, dh, View::rows(&dp, lk), View { data: &k[ko..], rs: d, cs: 1 }, &mut dq[qo..], d, false);
+            matmul(
+                lk,
+                lq,
+                dh,
+                View::transposed(&dp, lk),
+                View { data: &q[qo..], rs: d, cs: 1 },
+                &mut dk[ko..],
+                d,
+                false,
+            );
+        }
+    }
+    (dq, dk, dv)
+}
+
+/// `y[row, t] = x[row, idx[t]]` over rows of `n` source tokens and `idx.len()` targets.
+fn gather_rows(x: &[f32], r: usize, n: usize, idx: &[usize], d: usize) -> Vec<f32> {
+    let l = idx.len();
+    let mut y = vec![0.0; r * l * d];
+    for row in 0..r {
+        for (t, &s) in idx.iter().enumerate() {
+            y[(row * l + t) * d..(row * l + t + 1) * d].copy_from_slice(&x[(row * n + s) * d..(row * n + s + 1) * d]);
+        }
+    }
+    y
+}
+
+/// Backward of [`gather_rows`]: scatter-adds `dy` into `dx` `[r * n * d]`.
+fn scatter_rows(dx: &mut [f32], dy: &[f32], r: usize, n: usize, idx: &[usize], d: usize) {
+    let l = idx.len();
+    for row in 0..r {
+        for (t, &s) in idx.iter().enumerate() {
+            add_into(&mut dx[(row * n + s) * d..(row * n + s + 1) * d], &dy[(row * l + t) * d..(row * l + t + 1) * d]);
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Composite blocks.
+
+struct HeadTape {
+    z1: Vec<f32>,
+    ln: LnTape,
+    y: Vec<f32>,
+}
+
+fn head_fwd(w: &[f32], hl: &HeadL, m: usize, x: &[f32]) -> (Vec<f32>, HeadTape) {
+    let d = hl.fc1.d_out;
+    let z1 = lin_fwd(w, &hl.fc1, m, x);
+    let g1 = gelu_fwd(&z1);
+    let (y, ln) = ln_fwd(w, &hl.ln, d, &g1);
+    let out = lin_fwd(w, &hl.fc2, m, &y);
+    (out, HeadTape { z1, ln, y })
+}
+
+fn head_bwd(w: &[f32], g: &mut [f32], hl: &HeadL, m: usize, x: &[f32], t: &HeadTape, dout: &[f32]) -> Vec<f32> {
+    let d = hl.fc1.d_out;
+    let dy = lin_bwd(w, g, &hl.fc2, m, &t.y, dout, true).expect("dx");
+    let dg1 = ln_bwd(w, g, &hl.ln, d, &t.ln, &dy);
+    let dz1 = gelu_bwd(&t.z1, &dg1);
+    lin_bwd(w, g, &hl.fc1, m, x, &dz1, true).expect("dx")
+}
+
+struct SelfAttnTape {
+    q: Vec<f32>,
+    k: Vec<f32>,
+    v: Vec<f32>,
+    att: AttnTape,
+    ctx: Vec<f32>,
+}
+
+fn qkv_fwd(w: &[f32], a: &AttnL, m: usize, x: &[f32]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    (lin_fwd(w, &a.q, m, x), lin_fwd(w, &a.k, m, x), lin_fwd(w, &a.v, m, x))
+}
+
+struct EncTape {
+    x: Vec<f32>,
+    sa: SelfAttnTape,
+    ln1: LnTape,
+    x1: Vec<f32>,
+    m1: Vec<f32>,
+    g: Vec<f32>,
+    ln2: LnTape,
+}
+
+/// Discrete action embedding and first-block projections, one row per action index.
+struct ActTable {
+    idx: Vec<usize>,
+    rows: usize,
+    e0: Vec<f32>,
+    ln: LnTape,
+    x: Vec<f32>,
+    q: Vec<f32>,
+    k: Vec<f32>,
+    v: Vec<f32>,
+}
+
+struct DecTape {
+    x: Vec<f32>,
+    sa: SelfAttnTape,
+    ln1: LnTape,
+    x1: Vec<f32>,
+    kc: Vec<f32>,
+    vc: Vec<f32>,
+    qc: Vec<f32>,
+    catt: AttnTape,
+    cctx: Vec<f32>,
+    ln2: LnTape,
+    x2: Vec<f32>,
+    m1: Vec<f32>,
+    g: Vec<f32>,
+    ln3: LnTape,
+}
+
+/// Sums of one chunk's loss terms (divided by the global counts by the caller).
+#[derive(Default, Clone, Copy)]
+struct Sums {
+    policy: f64,
+    value: f64,
+    entropy: f64,
+    kl: f64,
+    clipped: f64,
+}
+
+/// Everything fixed for a pass.
+struct Plan<'a> {
+    p: &'a FlatParams,
+    tree: &'a TokenTree,
+    main_tree: bool,
+    hidden: Vec<bool>,
+    n: usize,
+    coefs: LossCoefs,
+    p_count: f32,
+    v_count: f32,
+}
+
+impl Plan<'_> {
+    /// Forward, losses and backward for rows `r0..r0 + r`.
+    fn chunk(&self, b: &LossBatch<'_>, r0: usize, r: usize) -> (Vec<f32>, Sums) {
+        let p = self.p;
+        let w = &p.data[..];
+        let lay = &p.layout;
+        let cfg = &p.cfg;
+        let mut g = vec![0.0f32; w.len()];
+        let (n, d, h) = (self.n, cfg.n_embd, cfg.n_head);
+        let tree = self.tree;
+        let l = tree.len();
+        let m_enc = r * n;
+        let m_dec = r * l;
+        let od = cfg.obs_dim;
+        let tb = b.batch;
+
+        // ---- Encoder.
+        let obs = &tb.obs[r0 * n * od..(r0 + r) * n * od];
+        let (y0, ln0) = ln_fwd(w, &lay.obs_ln, od, obs);
+        let z1 = lin_fwd(w, &lay.obs_fc, m_enc, &y0);
+        let g1 = gelu_fwd(&z1);
+        let (mut x, ln_e) = ln_fwd(w, &lay.emb_ln, d, &g1);
+        let mut enc_tapes = Vec::with_capacity(lay.enc.len());
+        for e in &lay.enc {
+            let (q, k, v) = qkv_fwd(w, &e.attn, m_enc, &x);
+            let (ctx, att) = attn_fwd(&q, &k, &v, r, n, n, d, h, None);
+            let mut s1 = lin_fwd(w, &e.attn.o, m_enc, &ctx);
+            add_into(&mut s1, &x);
+            let (x1, ln1) = ln_fwd(w, &e.ln1, d, &s1);
+            let m1 = lin_fwd(w, &e.fc1, m_enc, &x1);
+            let gg = gelu_fwd(&m1);
+            let mut s2 = lin_fwd(w, &e.fc2, m_enc, &gg);
+            add_into(&mut s2, &x1);
+            let (x2, ln2) = ln_fwd(w, &e.ln2, d, &s2);
+            enc_tapes.push(EncTape { x, sa: SelfAttnTape { q, k, v, att, ctx }, ln1, x1, m1, g: gg, ln2 });
+            x = x2;
+        }
+        let rep = x;
+
+        // ---- Decoder input: action tokens.
+        let (act_in, act_idx) = self.action_tokens(&tb, r0, r);
+        // Discrete actions: a token's embedding and its first block's q, k, v depend on its
+        // action index alone, so they are computed once per index (|A| + 1 rows) and gathered.
+        let table = act_idx.as_ref().map(|idx| {
+            let e0 = w[lay.act.w.clone()].to_vec();
+            let rows = lay.act.d_in;
+            let ge = gelu_fwd(&e0);
+            let (x, ln) = ln_fwd(w, &lay.act_ln, d, &ge);
+            let (q, k, v) = qkv_fwd(w, &lay.dec[0].sa, rows, &x);
+            ActTable { idx: idx.clone(), rows, e0, ln, x, q, k, v }
+        });
+        let (mut x, act_tape) = match &table {
+            Some(t) => (gather_rows(&t.x, 1, t.rows, &t.idx, d), None),
+            None => {
+                let e0 = lin_fwd(w, &lay.act, m_dec, &act_in);
+                let ge = gelu_fwd(&e0);
+                let (x, ln) = ln_fwd(w, &lay.act_ln, d, &ge);
+                (x, Some((e0, ln)))
+            }
+        };
+        let repq = if self.main_tree { rep.clone() } else { gather_rows(&rep, r, n, &tree.query, d) };
+        let hidden = Some(&self.hidden[..]);
+        let mut dec_tapes = Vec::with_capacity(lay.dec.len());
+        for (bi, db) in lay.dec.iter().enumerate() {
+            let (q, k, v) = match (&table, bi) {
+                (Some(t), 0) => (
+                    gather_rows(&t.q, 1, t.rows, &t.idx, d),
+                    gather_rows(&t.k, 1, t.rows, &t.idx, d),
+                    gather_rows(&t.v, 1, t.rows, &t.idx, d),
+                ),
+                _ => qkv_fwd(w, &db.sa, m_dec, &x),
+            };
+            let (ctx, att) = attn_fwd(&q, &k, &v, r, l, l, d, h, hidden);
+            let mut s1 = lin_fwd(w, &db.sa.o, m_dec, &ctx);
+            add_into(&mut s1, &x);
+            let (x1, ln1) = ln_fwd(w, &db.ln1, d, &s1);
+            let qa = lin_fwd(w, &db.ca.q, m_enc, &rep);
+            let qc = if self.main_tree { qa } else { gather_rows(&qa, r, n, &tree.query, d) };
+            let kc = lin_fwd(w, &db.ca.k, m_dec, &x1);
+            let vc = lin_fwd(w, &db.ca.v, m_dec, &x1);
+            let (cctx, catt) = attn_fwd(&qc, &kc, &vc, r, l, l, d, h, hidden);
+            let mut s2 = lin_fwd(w, &db.ca.o, m_dec, &cctx);
+            add_into(&mut s2, &repq);
+            let (x2, ln2) = ln_fwd(w, &db.ln2, d, &s2);
+            let m1 = lin_fwd(w, &db.fc1, m_dec, &x2);
+            let gg = gelu_fwd(&m1);
+            let mut s3 = lin_fwd(w, &db.fc2, m_dec, &gg);
+            add_into(&mut s3, &x2);
+            let (x3, ln3) = ln_fwd(w, &db.ln3, d, &s3);
+            // With the table, block 0's input is only needed per index.
+            let x_in = if table.is_some() && bi == 0 { Vec::new() } else { x };
+            dec_tapes.push(DecTape {
+                x: x_in,
+                sa: SelfAttnTape { q, k, v, att, ctx },
+                ln1,
+                x1,
+                kc,
+                vc,
+                qc,
+                catt,
+                cctx,
+                ln2,
+                x2,
+                m1,
+                g: gg,
+                ln3,
+            });
+            x = x3;
+        }
+        let hid = x; // [r * l * d]
+
+        // ---- Policy head on the main tokens.
+        let main_h: Vec<f32> = if self.main_tree {
+            hid.clone()
+        } else {
+            (0..r).flat_map(|row| hid[row * l * d..(row * l + n) * d].iter().copied()).collect()
+        };
+        let (out, head_t) = head_fwd(w, &lay.policy, m_enc, &main_h);
+
+        // ---- Values.
+        let mut sums = Sums::default();
+        let mut dvalues = vec![0.0f32; m_enc];
+        let values: Vec<f32>;
+        let mut mat_t = None;
+        let mut f_t = None;
+        match cfg.value {
+            ValueMode::Mat => {
+                let hl = lay.mat_value.as_ref().expect("mat head");
+                let (v, t) = head_fwd(w, hl, m_enc, &rep);
+                values = v;
+                mat_t = Some(t);
+            }
+            mode => {
+                let vl = lay.value.as_ref().expect("f_theta");
+                let oa = lin_fwd(w, &vl.obs, m_enc, &rep);
+                let og = if self.main_tree { oa } else { gather_rows(&oa, r, n, &tree.query, d) };
+                let mut z = lin_fwd(w, &vl.emb, m_dec, &hid);
+                add_into(&mut z, &og);
+                let gz = gelu_fwd(&z);
+                let (yz, lnz) = ln_fwd(w, &vl.ln, d, &gz);
+                let f = lin_fwd(w, &vl.out, m_dec, &yz); // [r * l]
+                let pc = &dec_tapes.last().expect("at least one block").catt.p;
+                // Head-averaged weights of the rows the values read.
+                let rows_of: Vec<usize> =
+                    if mode == ValueMode::SrsvPrefix { (0..n).collect() } else { tree.appended.clone() };
+                let mut v = vec![0.0f32; m_enc];
+                for row in 0..r {
+                    for (i, &t) in rows_of.iter().enumerate() {
+                        let mut acc = 0.0f32;
+                        for hh in 0..h {
+                            let pr = &pc[((row * h + hh) * l + t) * l..((row * h + hh) * l + t + 1) * l];
+                            acc += pr.iter().zip(&f[row * l..(row + 1) * l]).map(|(a, b)| a * b).sum::<f32>();
+                        }
+                        v[row * n + i] = acc / h as f32;
+                    }
+                }
+                values = v;
+                f_t = Some((z, lnz, yz, f, rows_of));
+            }
+        }
+
+        // ---- Losses and their gradients w.r.t. the outputs.
+        let c = self.coefs;
+        let rs = r0 * n..(r0 + r) * n;
+        let (adv, pm, vm) = (&b.advantages[rs.clone()], &b.policy_mask[rs.clone()], &b.value_mask[rs.clone()]);
+        let (v_old, tgt) = (&b.old_values[rs.clone()], &b.targets[rs.clone()]);
+        for k in 0..m_enc {
+            // Value: clipped Huber.
+            let vv = values[k];
+            let e = tgt[k] - vv;
+            let (he, de) = huber(e, c.huber_delta);
+            let (hv, dv) = if c.value_clip {
+                let dlt = vv - v_old[k];
+                let inside = dlt > -c.clip && dlt < c.clip;
+                let vc = v_old[k] + dlt.clamp(-c.clip, c.clip);
+                let (hc, dc) = huber(tgt[k] - vc, c.huber_delta);
+                if he >= hc { (he, -de) } else { (hc, if inside { -dc } else { 0.0 }) }
+            } else {
+                (he, -de)
+            };
+            sums.value += f64::from(hv * vm[k]);
+            dvalues[k] = c.value_coef * vm[k] / self.v_count * dv;
+        }
+        let mut dout = vec![0.0f32; out.len()];
+        let mut dstd = vec![0.0f32; cfg.action.width()];
+        let wdt = cfg.action.width();
+        let old = &b.old_log_prob[r0 * n * wdt..(r0 + r) * n * wdt];
+        match cfg.action {
+            ActionKind::Discrete { n: na } => {
+                let HostActions::Discrete(acts) = tb.actions else { unreachable!("checked") };
+                let acts = &acts[r0 * n..(r0 + r) * n];
+                let avail = tb.available.map(|a| &a[r0 * n * na..(r0 + r) * n * na]);
+                for k in 0..m_enc {
+                    let z = &out[k * na..(k + 1) * na];
+                    let mut zm: Vec<f32> = z.to_vec();
+                    if let Some(av) = avail {
+                        for j in 0..na {
+                            if !av[k * na + j] {
+                                zm[j] = UNAVAILABLE_LOGIT;
+                            }
+                        }
+                    }
+                    let mx = zm.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                    let lse = mx + zm.iter().map(|v| (v - mx).exp()).sum::<f32>().ln();
+                    let lp_all: Vec<f32> = zm.iter().map(|v| v - lse).collect();
+                    let pr: Vec<f32> = lp_all.iter().map(|v| v.exp()).collect();
+                    let ent: f32 = -pr.iter().zip(&lp_all).map(|(p, l)| p * l).sum::<f32>();
+                    let a = acts[k] as usize;
+                    let (dlp, s) = surrogate(lp_all[a], old[k], adv[k], pm[k], self.p_count, c.clip);
+                    sums.policy += s.0;
+                    sums.kl += s.1;
+                    sums.clipped += s.2;
+                    sums.entropy += f64::from(ent * pm[k]);
+                    let dent = -c.entropy_coef * pm[k] / self.p_count;
+                    for j in 0..na {
+                        let masked = avail.is_some_and(|av| !av[k * na + j]);
+                        if masked {
+                            continue;
+                        }
+                        let onehot = if j == a { 1.0 } else { 0.0 };
+                        dout[k * na + j] = dlp * (onehot - pr[j]) + dent * (-pr[j] * (lp_all[j] + ent));
+                    }
+                }
+            }
+            ActionKind::Continuous { dim } => {
+                let HostActions::Continuous(acts) = tb.actions else { unreachable!("checked") };
+                let acts = &acts[r0 * n * dim..(r0 + r) * n * dim];
+                let sp = &w[lay.std.clone().expect("std")];
+                let sig: Vec<f32> = sp.iter().map(|&p| 0.5 / (1.0 + (-p).exp())).collect();
+                for k in 0..m_enc {
+                    let dent = -c.entropy_coef * pm[k] / self.p_count;
+                    for j in 0..dim {
+                        let i = k * dim + j;
+                        let zz = (acts[i] - out[i]) / sig[j];
+                        let lp = -0.5 * zz * zz - sig[j].ln() - HALF_LN_2PI;
+                        let ent = sig[j].ln() + 0.5 + HALF_LN_2PI;
+                        let (dlp, s) = surrogate(lp, old[i], adv[k], pm[k], self.p_count, c.clip);
+                        sums.policy += s.0;
+                        sums.kl += s.1;
+                        sums.clipped += s.2;
+                        sums.entropy += f64::from(ent * pm[k]);
+                        dout[i] = dlp * zz / sig[j];
+                        dstd[j] += dlp * (zz * zz - 1.0) / sig[j] + dent / sig[j];
+                    }
+                }
+            }
+        }
+        if let Some(sr) = &lay.std {
+            let sp = &w[sr.clone()];
+            for (j, &pj) in sp.iter().enumerate() {
+                let s = 1.0 / (1.0 + (-pj).exp());
+                g[sr.start + j] += dstd[j] * 0.5 * s * (1.0 - s);
+            }
+        }
+
+        // ---- Backward.
+        let mut d_rep = vec![0.0f32; m_enc * d];
+        let dmain = head_bwd(w, &mut g, &lay.policy, m_enc, &main_h, &head_t, &dout);
+        let mut dhid = vec![0.0f32; m_dec * d];
+        if self.main_tree {
+            add_into(&mut dhid, &dmain);
+        } else {
+            for row in 0..r {
+                add_into(&mut dhid[row * l * d..(row * l + n) * d], &dmain[row * n * d..(row + 1) * n * d]);
+            }
+        }
+        let mut dw_last: Option<Vec<f32>> = None;
+        match cfg.value {
+            ValueMode::Mat => {
+                let hl = lay.mat_value.as_ref().expect("mat head");
+                let dr = head_bwd(w, &mut g, hl, m_enc, &rep, mat_t.as_ref().expect("tape"), &dvalues);
+                add_into(&mut d_rep, &dr);
+            }
+            _ => {
+                let vl = lay.value.as_ref().expect("f_theta");
+                let (z, lnz, yz, f, rows_of) = f_t.as_ref().expect("tape");
+                let pc = &dec_tapes.last().expect("block").catt.p;
+                // V_i = mean_h sum_j P[h, t_i, j] f_j.
+                let mut df = vec![0.0f32; m_dec];
+                let mut dw = vec![0.0f32; r * l * l];
+                for row in 0..r {
+                    for (i, &t) in rows_of.iter().enumerate() {
+                        let dvi = dvalues[row * n + i];
+                        if dvi == 0.0 {
+                            continue;
+                        }
+                        for j in 0..l {
+                            dw[(row * l + t) * l + j] += dvi * f[row * l + j];
+                            let mut pm = 0.0f32;
+                            for hh in 0..h {
+                                pm += pc[((row * h + hh) * l + t) * l + j];
+                            }
+                            df[row * l + j] += dvi * pm / h as f32;
+                        }
+                    }
+                }
+                dw_last = Some(dw);
+                let dyz = lin_bwd(w, &mut g, &vl.out, m_dec, yz, &df, true).expect("dx");
+                let dgz = ln_bwd(w, &mut g, &vl.ln, d, lnz, &dyz);
+                let dz = gelu_bwd(z, &dgz);
+                lin_bwd_into(w, &mut g, &vl.emb, m_dec, &hid, &dz, &mut dhid);
+                let doa = if self.main_tree {
+                    dz
+                } else {
+                    let mut acc = vec![0.0f32; m_enc * d];
+                    scatter_rows(&mut acc, &dz, r, n, &tree.query, d);
+                    acc
+                };
+                lin_bwd_into(w, &mut g, &vl.obs, m_enc, &rep, &doa, &mut d_rep);
+            }
+        }
+
+        // Decoder blocks, last first.
+        let mut dx = dhid;
+        let mut drepq = vec![0.0f32; m_dec * d];
+        let last = lay.dec.len() - 1;
+        for (bi, (db, t)) in lay.dec.iter().zip(&dec_tapes).enumerate().rev() {
+            let ds3 = ln_bwd(w, &mut g, &db.ln3, d, &t.ln3, &dx);
+            let mut dx2 = ds3.clone();
+            let dgg = lin_bwd(w, &mut g, &db.fc2, m_dec, &t.g, &ds3, true).expect("dx");
+            let dm1 = gelu_bwd(&t.m1, &dgg);
+            lin_bwd_into(w, &mut g, &db.fc1, m_dec, &t.x2, &dm1, &mut dx2);
+            let ds2 = ln_bwd(w, &mut g, &db.ln2, d, &t.ln2, &dx2);
+            add_into(&mut drepq, &ds2);
+            let dcctx = lin_bwd(w, &mut g, &db.ca.o, m_dec, &t.cctx, &ds2, true).expect("dx");
+            let extra = if bi == last { dw_last.as_deref() } else { None };
+            let (dqc, dkc, dvc) = attn_bwd(&t.qc, &t.kc, &t.vc, &t.catt, &dcctx, extra, r, l, l, d, h);
+            let dqa = if self.main_tree {
+                dqc
+            } else {
+                let mut acc = vec![0.0f32; m_enc * d];
+                scatter_rows(&mut acc, &dqc, r, n, &tree.query, d);
+                acc
+            };
+            lin_bwd_into(w, &mut g, &db.ca.q, m_enc, &rep, &dqa, &mut d_rep);
+            let mut dx1 = lin_bwd(w, &mut g, &db.ca.k, m_dec, &t.x1, &dkc, true).expect("dx");
+            lin_bwd_into(w, &mut g, &db.ca.v, m_dec, &t.x1, &dvc, &mut dx1);
+            let ds1 = ln_bwd(w, &mut g, &db.ln1, d, &t.ln1, &dx1);
+            let dctx = lin_bwd(w, &mut g, &db.sa.o, m_dec, &t.sa.ctx, &ds1, true).expect("dx");
+            let (dq, dk, dv) = attn_bwd(&t.sa.q, &t.sa.k, &t.sa.v, &t.sa.att, &dctx, None, r, l, l, d, h);
+            let mut dxin = ds1;
+            match (&table, bi) {
+                (Some(tab), 0) => {
+                    // Sum the per-token gradients per action index, then back through the table.
+                    let rows = tab.rows;
+                    let sum = |dt: &[f32]| {
+                        let mut acc = vec![0.0f32; rows * d];
+                        scatter_rows(&mut acc, dt, 1, rows, &tab.idx, d);
+                        acc
+                    };
+                    let (dqt, dkt, dvt) = (sum(&dq), sum(&dk), sum(&dv));
+                    let mut dxt = sum(&dxin);
+                    lin_bwd_into(w, &mut g, &db.sa.q, rows, &tab.x, &dqt, &mut dxt);
+                    lin_bwd_into(w, &mut g, &db.sa.k, rows, &tab.x, &dkt, &mut dxt);
+                    lin_bwd_into(w, &mut g, &db.sa.v, rows, &tab.x, &dvt, &mut dxt);
+                    dx = dxt; // per index from here on
+                }
+                _ => {
+                    lin_bwd_into(w, &mut g, &db.sa.q, m_dec, &t.x, &dq, &mut dxin);
+                    lin_bwd_into(w, &mut g, &db.sa.k, m_dec, &t.x, &dk, &mut dxin);
+                    lin_bwd_into(w, &mut g, &db.sa.v, m_dec, &t.x, &dv, &mut dxin);
+                    dx = dxin;
+                }
+            }
+        }
+        if self.main_tree {
+            add_into(&mut d_rep, &drepq);
+        } else {
+            scatter_rows(&mut d_rep, &drepq, r, n, &tree.query, d);
+        }
+        // Action embedding.
+        match (&table, act_tape) {
+            (Some(tab), _) => {
+                let dge = ln_bwd(w, &mut g, &lay.act_ln, d, &tab.ln, &dx);
+                let de0 = gelu_bwd(&tab.e0, &dge);
+                add_into(&mut g[lay.act.w.clone()], &de0);
+            }
+            (None, Some((e0, ln_a))) => {
+                let dge = ln_bwd(w, &mut g, &lay.act_ln, d, &ln_a, &dx);
+                let de0 = gelu_bwd(&e0, &dge);
+                lin_bwd(w, &mut g, &lay.act, m_dec, &act_in, &de0, false);
+            }
+            (None, None) => unreachable!("one of the two embeddings ran"),
+        }
+        // Encoder blocks, last first.
+        let mut dxe = d_rep;
+        for (e, t) in lay.enc.iter().zip(&enc_tapes).rev() {
+            let ds2 = ln_bwd(w, &mut g, &e.ln2, d, &t.ln2, &dxe);
+            let mut dx1 = ds2.clone();
+            let dgg = lin_bwd(w, &mut g, &e.fc2, m_enc, &t.g, &ds2, true).expect("dx");
+            let dm1 = gelu_bwd(&t.m1, &dgg);
+            lin_bwd_into(w, &mut g, &e.fc1, m_enc, &t.x1, &dm1, &mut dx1);
+            let ds1 = ln_bwd(w, &mut g, &e.ln1, d, &t.ln1, &dx1);
+            let dctx = lin_bwd(w, &mut g, &e.attn.o, m_enc, &t.sa.ctx, &ds1, true).expect("dx");
+            let (dq, dk, dv) = attn_bwd(&t.sa.q, &t.sa.k, &t.sa.v, &t.sa.att, &dctx, None, r, n, n, d, h);
+            let mut dxin = ds1;
+            lin_bwd_into(w, &mut g, &e.attn.q, m_enc, &t.x, &dq, &mut dxin);
+            lin_bwd_into(w, &mut g, &e.attn.k, m_enc, &t.x, &dk, &mut dxin);
+            lin_bwd_into(w, &mut g, &e.attn.v, m_enc, &t.x, &dv, &mut dxin);
+            dxe = dxin;
+        }
+        let dg1 = ln_bwd(w, &mut g, &lay.emb_ln, d, &ln_e, &dxe);
+        let dz1 = gelu_bwd(&z1, &dg1);
+        let dy0 = lin_bwd(w, &mut g, &lay.obs_fc, m_enc, &y0, &dz1, true).expect("dx");
+        ln_bwd(w, &mut g, &lay.obs_ln, od, &ln0, &dy0);
+        (g, sums)
+    }
+
+    /// Action inputs of every token: discrete one-hot indices (0 = start) or continuous vectors.
+    fn action_tokens(&self, b: &TrainBatch<'_>, r0: usize, r: usize) -> (Vec<f32>, Option<Vec<usize>>) {
+        let (n, tree) = (self.n, self.tree);
+        let l = tree.len();
+        let t_len = branch_len(n);
+        match (b.actions, self.p.cfg.action) {
+            (HostActions::Discrete(taken), ActionKind::Discrete { .. }) => {
+                let branch = match b.branch {
+                    Some(HostActions::Discrete(x)) => x,
+                    _ => &[],
+                };
+                let mut idx = Vec::with_capacity(r * l);
+                for row in r0..r0 + r {
+                    for src in &tree.action {
+                        idx.push(match *src {
+                            ActionSource::Start => 0,
+                            ActionSource::Taken(j) => taken[row * n + j] as usize + 1,
+                            ActionSource::Branch(q) => branch[row * t_len + q] as usize + 1,
+                        });
+                    }
+                }
+                (Vec::new(), Some(idx))
+            }
+            (HostActions::Continuous(taken), ActionKind::Continuous { dim }) => {
+                let branch = match b.branch {
+                    Some(HostActions::Continuous(x)) => x,
+                    _ => &[],
+                };
+                let mut x = vec![0.0f32; r * l * dim];
+                for (ri, row) in (r0..r0 + r).enumerate() {
+                    for (k, src) in tree.action.iter().enumerate() {
+                        let from = match *src {
+                            ActionSource::Start => continue,
+                            ActionSource::Taken(j) => &taken[(row * n + j) * dim..(row * n + j + 1) * dim],
+                            ActionSource::Branch(q) => &branch[(row * t_len + q) * dim..(row * t_len + q + 1) * dim],
+                        };
+                        x[(ri * l + k) * dim..(ri * l + k + 1) * dim].copy_from_slice(from);
+                    }
+                }
+                (x, None)
+            }
+            _ => unreachable!("checked by the caller"),
+        }
+    }
+}
+
+/// Huber loss and its derivative.
+fn huber(e: f32, delta: f32) -> (f32, f32) {
+    let a = e.abs();
+    if a <= delta { (0.5 * e * e, e) } else { (delta * (a - 0.5 * delta), delta * e.signum()) }
+}
+
+/// Clipped surrogate of one log-prob: its gradient and (loss, kl, clipped) contributions.
+fn surrogate(lp: f32, old: f32, adv: f32, mask: f32, count: f32, clip: f32) -> (f32, (f64, f64, f64)) {
+    let lr = lp - old;
+    let ratio = lr.exp();
+    let s1 = ratio * adv;
+    let rc = ratio.clamp(1.0 - clip, 1.0 + clip);
+    let s2 = rc * adv;
+    let inside = ratio > 1.0 - clip && ratio < 1.0 + clip;
+    // d min(s1, s2) / d lp: rho A through the unclipped branch, or through the clipped one
+    // while the ratio is inside the clip range; 0 where the clip is active.
+    let dmin = if s1 <= s2 || inside { ratio * adv } else { 0.0 };
+    let grad = -mask / count * dmin;
+    let loss = -f64::from(mask * s1.min(s2));
+    let kl = f64::from(mask * ((ratio - 1.0) - lr));
+    let clipped = if (ratio - 1.0).abs() > clip { f64::from(mask) } else { 0.0 };
+    (grad, (loss, kl, clipped))
+}
+
+/// Loss and gradients of a minibatch.
+pub fn loss_and_grad(p: &FlatParams, b: &LossBatch<'_>, coefs: LossCoefs) -> Result<FusedOutput, ModelError> {
+    let cfg = &p.cfg;
+    let tb = &b.batch;
+    let (rows, n) = (tb.rows, tb.n);
+    let w = cfg.action.width();
+    if rows == 0 || n == 0 || tb.obs.len() != rows * n * cfg.obs_dim {
+        return Err(ModelError::Input(format!(
+            "batch of {rows} rows x {n} agents with {} obs floats does not fit obs_dim {}",
+            tb.obs.len(),
+            cfg.obs_dim
+        )));
+    }
+    for (name, len, want) in [
+        ("old_log_prob", b.old_log_prob.len(), rows * n * w),
+        ("advantages", b.advantages.len(), rows * n),
+        ("old_values", b.old_values.len(), rows * n),
+        ("targets", b.targets.len(), rows * n),
+        ("policy_mask", b.policy_mask.len(), rows * n),
+        ("value_mask", b.value_mask.len(), rows * n),
+    ] {
+        if len != want {
+            return Err(ModelError::Input(format!("{name} has {len} values, expected {want}")));
+        }
+    }
+    let tree = TokenTree::for_config(cfg, n);
+    match (tb.actions, cfg.action) {
+        (HostActions::Discrete(a), ActionKind::Discrete { n: na }) if a.len() == rows * n => {
+            if let Some(x) = a.iter().find(|&&x| x as usize >= na) {
+                return Err(ModelError::Input(format!("action {x} out of range 0..{na}")));
+            }
+        }
+        (HostActions::Continuous(a), ActionKind::Continuous { dim }) if a.len() == rows * n * dim => {}
+        _ => return Err(ModelError::Input("actions do not match the model's action space".into())),
+    }
+    if cfg.needs_branches() {
+        let want = rows * branch_len(n) * w;
+        let ok = match tb.branch {
+            Some(HostActions::Discrete(x)) => x.len() == want,
+            Some(HostActions::Continuous(x)) => x.len() == want,
+            None => false,
+        };
+        if !ok {
+            return Err(ModelError::Input("greedy successors need the branch actions of every row".into()));
+        }
+    }
+    let plan = Plan {
+        p,
+        main_tree: tree.len() == n,
+        hidden: tree.hidden.clone(),
+        tree: &tree,
+        n,
+        coefs,
+        p_count: b.policy_mask.iter().sum::<f32>().max(1.0),
+        v_count: b.value_mask.iter().sum::<f32>().max(1.0),
+    };
+    let chunks: Vec<(usize, usize)> = (0..rows).step_by(CHUNK_ROWS).map(|r0| (r0, CHUNK_ROWS.min(rows - r0))).collect();
+    let parts: Vec<(Vec<f32>, Sums)> = chunks.par_iter().map(|&(r0, r)| plan.chunk(b, r0, r)).collect();
+    let mut grads = vec![0.0f32; p.data.len()];
+    let mut s = Sums::default();
+    for (g, cs) in parts {
+        add_into(&mut grads, &g);
+        s.policy += cs.policy;
+        s.value += cs.value;
+        s.entropy += cs.entropy;
+        s.kl += cs.kl;
+        s.clipped += cs.clipped;
+    }
+    let pc = f64::from(plan.p_count);
+    let vc = f64::from(plan.v_count);
+    let policy = s.policy / pc;
+    let value = s.value / vc;
+    let entropy = s.entropy / pc;
+    Ok(FusedOutput {
+        grads,
+        total: policy - f64::from(coefs.entropy_coef) * entropy + f64::from(coefs.value_coef) * value,
+        policy,
+        value,
+        entropy,
+        approx_kl: s.kl / (pc * w as f64),
+        clip_fraction: s.clipped / (pc * w as f64),
+    })
+}

@@ -1,0 +1,894 @@
+//! The rollout path: KV-cached autoregressive decode on plain `f32` buffers.
+//!
+//! [`Inference`] copies the weights of an [`SrsvNet`] once (after each PPO update) and decodes
+//! joint actions without per-token tensor overhead: one fused step per token, batched over the
+//! rows of a chunk, with every block's keys and values cached, so agent i costs one token pass
+//! instead of MAT's re-run of the whole decoder. Rows are split into chunks of a fixed size that
+//! run in parallel; the split does not depend on the thread count, so results do not either.
+//!
+//! With values requested, the same pass yields every value mode:
+//! - `srsv` + `greedy`: after agent i's logits, branch i continues greedily from the cached
+//!   prefix (cache positions i+1..n, then the appended token at position n), and the branch is
+//!   discarded by the next main token, which overwrites position i+1;
+//! - `srsv` + `taken`: after the main sequence, one appended token per agent at position n;
+//! - `srsv-prefix`: the last block's cross-attention row of each main token;
+//! - `mat`: the encoder's value head.
+
+use rand::{Rng, RngExt};
+use rand_distr::{Distribution, StandardNormal};
+use rayon::prelude::*;
+
+use crate::config::{ActionKind, SrsvConfig, Successors, ValueMode, branch_len, branch_offset};
+use crate::error::ModelError;
+use crate::heads::UNAVAILABLE_LOGIT;
+use crate::kernels::{View, axpy, dot, gelu_all, layer_norm_rows, matmul, softmax};
+use crate::net::SrsvNet;
+
+/// Rows decoded together; chunks run in parallel.
+pub const CHUNK_ROWS: usize = 8;
+/// From this many keys on, attention rows use gemm instead of plain loops.
+const GEMM_KEYS: usize = 48;
+const LN_EPS: f32 = 1e-5;
+
+fn to_vec<const D: usize>(t: burn::prelude::Tensor<D>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().expect("f32 parameters")
+}
+
+/// `y = x W + b` with `W` `[d_in, d_out]` row-major.
+#[derive(Clone, Debug)]
+struct Lin {
+    w: Vec<f32>,
+    b: Option<Vec<f32>>,
+    d_in: usize,
+    d_out: usize,
+}
+
+impl Lin {
+    fn of(l: &burn::nn::Linear) -> Self {
+        let [d_in, d_out] = l.weight.val().dims();
+        Lin { w: to_vec(l.weight.val()), b: l.bias.as_ref().map(|b| to_vec(b.val())), d_in, d_out }
+    }
+
+    /// `out[m, d_out] = x[m, d_in] W + b`.
+    fn apply(&self, m: usize, x: &[f32], out: &mut [f32]) {
+        matmul(
+            m,
+            self.d_in,
+            self.d_out,
+            View::rows(x, self.d_in),
+            View::rows(&self.w, self.d_out),
+            out,
+            self.d_out,
+            false,
+        );
+        if let Some(b) = &self.b {
+            for row in out[..m * self.d_out].chunks_mut(self.d_out) {
+                axpy(1.0, b, row);
+            }
+        }
+    }
+
+    fn out(&self, m: usize, x: &[f32]) -> Vec<f32> {
+        let mut y = vec![0.0; m * self.d_out];
+        self.apply(m, x, &mut y);
+        y
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Ln {
+    g: Vec<f32>,
+    b: Vec<f32>,
+}
+
+impl Ln {
+    fn of(l: &burn::nn::LayerNorm) -> Self {
+        let g = to_vec(l.gamma.val());
+        let b = l.beta.as_ref().map_or_else(|| vec![0.0; g.len()], |b| to_vec(b.val()));
+        Ln { g, b }
+    }
+
+    fn apply(&self, x: &mut [f32]) {
+        layer_norm_rows(x, self.g.len(), &self.g, &self.b, LN_EPS);
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Attn {
+    q: Lin,
+    k: Lin,
+    v: Lin,
+    o: Lin,
+    heads: usize,
+}
+
+impl Attn {
+    fn of(a: &crate::attention::Attention) -> Self {
+        Attn { q: Lin::of(&a.query), k: Lin::of(&a.key), v: Lin::of(&a.value), o: Lin::of(&a.out), heads: a.n_head }
+    }
+}
+
+#[derive(Clone, Debug)]
+struct HeadW {
+    fc1: Lin,
+    ln: Ln,
+    fc2: Lin,
+}
+
+impl HeadW {
+    fn of(h: &crate::layers::Head) -> Self {
+        HeadW { fc1: Lin::of(&h.fc1), ln: Ln::of(&h.ln), fc2: Lin::of(&h.fc2) }
+    }
+
+    fn apply(&self, m: usize, x: &[f32]) -> Vec<f32> {
+        let mut h = self.fc1.out(m, x);
+        gelu_all(&mut h);
+        self.ln.apply(&mut h);
+        self.fc2.out(m, &h)
+    }
+}
+
+#[derive(Clone, Debug)]
+struct EncBlock {
+    attn: Attn,
+    ln1: Ln,
+    fc1: Lin,
+    fc2: Lin,
+    ln2: Ln,
+}
+
+#[derive(Clone, Debug)]
+struct DecBlock {
+    sa: Attn,
+    ln1: Ln,
+    ca: Attn,
+    ln2: Ln,
+    fc1: Lin,
+    fc2: Lin,
+    ln3: Ln,
+}
+
+#[derive(Clone, Debug)]
+struct ValueW {
+    obs: Lin,
+    emb: Lin,
+    ln: Ln,
+    out: Lin,
+}
+
+/// Decoded joint actions.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ActionsOut {
+    /// `[rows * k]` indices.
+    Discrete(Vec<u32>),
+    /// `[rows * k * D]` raw actions.
+    Continuous(Vec<f32>),
+}
+
+/// What to decode.
+#[derive(Clone, Copy, Debug)]
+pub struct DecodeRequest<'a> {
+    /// Rows (env copies).
+    pub rows: usize,
+    /// Agents per row.
+    pub n: usize,
+    /// `[rows * n * obs_dim]`.
+    pub obs: &'a [f32],
+    /// `[rows * n * A]` availability (discrete).
+    pub available: Option<&'a [bool]>,
+    /// Take the argmax / mean instead of sampling.
+    pub greedy: bool,
+    /// Also compute the values (and the greedy branches they need).
+    pub values: bool,
+    /// Also return the main sequence's masked logits / means (tests and tools).
+    pub keep_logits: bool,
+}
+
+/// The result of a decode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Decoded {
+    /// Joint actions `[rows * n (* D)]`.
+    pub actions: ActionsOut,
+    /// Log-prob of each action `[rows * n * W]` (W = 1 discrete, D continuous).
+    pub log_prob: Vec<f32>,
+    /// Values `[rows * n]` (empty unless requested).
+    pub values: Vec<f32>,
+    /// Greedy branch actions `[rows * n(n+1)/2 (* D)]` (`srsv` + `greedy` with values).
+    pub branch: Option<ActionsOut>,
+    /// Masked logits / means `[rows * n * out]` (with `keep_logits`).
+    pub logits: Vec<f32>,
+}
+
+/// Plain-`f32` copy of an [`SrsvNet`] for fast decoding.
+#[derive(Clone, Debug)]
+pub struct Inference {
+    cfg: SrsvConfig,
+    obs_ln: Ln,
+    obs_fc: Lin,
+    emb_ln: Ln,
+    enc: Vec<EncBlock>,
+    mat_value: Option<HeadW>,
+    act: Lin,
+    act_ln: Ln,
+    dec: Vec<DecBlock>,
+    policy: HeadW,
+    value: Option<ValueW>,
+    sigma: Option<Vec<f32>>,
+}
+
+/// Per-chunk decode state.
+struct Chunk {
+    r: usize,
+    n: usize,
+    d: usize,
+    cap: usize,
+    rep: Vec<f32>,
+    q_cross: Vec<Vec<f32>>,
+    v_obs: Vec<f32>,
+    k_self: Vec<Vec<f32>>,
+    v_self: Vec<Vec<f32>>,
+    k_cross: Vec<Vec<f32>>,
+    v_cross: Vec<Vec<f32>>,
+    /// f_theta at each cache position `[r * cap]`.
+    f: Vec<f32>,
+}
+
+impl Inference {
+    /// Copies the weights of `net`.
+    pub fn new(net: &SrsvNet) -> Self {
+        let enc = net
+            .encoder
+            .blocks
+            .iter()
+            .map(|b| EncBlock {
+                attn: Attn::of(&b.attn),
+                ln1: Ln::of(&b.ln1),
+                fc1: Lin::of(&b.mlp.fc1),
+                fc2: Lin::of(&b.mlp.fc2),
+                ln2: Ln::of(&b.ln2),
+            })
+            .collect();
+        let dec = net
+            .blocks
+            .iter()
+            .map(|b| DecBlock {
+                sa: Attn::of(&b.self_attn),
+                ln1: Ln::of(&b.ln1),
+                ca: Attn::of(&b.cross_attn),
+                ln2: Ln::of(&b.ln2),
+                fc1: Lin::of(&b.mlp.fc1),
+                fc2: Lin::of(&b.mlp.fc2),
+                ln3: Ln::of(&b.ln3),
+            })
+            .collect();
+        Inference {
+            cfg: net.config.clone(),
+            obs_ln: Ln::of(&net.encoder.obs_ln),
+            obs_fc: Lin::of(&net.encoder.obs_fc),
+            emb_ln: Ln::of(&net.encoder.emb_ln),
+            enc,
+            mat_value: net.mat_value.as_ref().map(|h| HeadW::of(&h.head)),
+            act: Lin::of(&net.action_embed.fc),
+            act_ln: Ln::of(&net.action_embed.ln),
+            dec,
+            policy: HeadW::of(&net.policy_head),
+            value: net.value_mlp.as_ref().map(|v| ValueW {
+                obs: Lin::of(&v.fc_obs),
+                emb: Lin::of(&v.fc_emb),
+                ln: Ln::of(&v.ln),
+                out: Lin::of(&v.fc_out),
+            }),
+            sigma: net.sigma(),
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SrsvConfig {
+        &self.cfg
+    }
+
+    fn out_width(&self) -> usize {
+        match self.cfg.action {
+            ActionKind::Discrete { n } => n,
+            ActionKind::Continuous { dim } => dim,
+        }
+    }
+
+    /// Decodes one joint action per row; `rngs[r]` drives row r's sampling.
+    pub fn decode<R: Rng + Send>(&self, req: &DecodeRequest<'_>, rngs: &mut [R]) -> Result<Decoded, ModelError> {
+        let (rows, n) = (req.rows, req.n);
+        let cfg = &self.cfg;
+        if rows == 0 || n == 0 {
+            return Err(ModelError::Input(format!("empty decode ({rows} rows x {n} agents)")));
+        }
+        if req.obs.len() != rows * n * cfg.obs_dim {
+            return Err(ModelError::Input(format!(
+                "obs has {} floats, expected {rows} x {n} x obs_dim {}",
+                req.obs.len(),
+                cfg.obs_dim
+            )));
+        }
+        if rngs.len() != rows {
+            return Err(ModelError::Input(format!("{} generators for {rows} rows", rngs.len())));
+        }
+        if let (Some(av), ActionKind::Discrete { n: na }) = (req.available, cfg.action) {
+            if av.len() != rows * n * na {
+                return Err(ModelError::Input(format!("available has {} flags, expected {}", av.len(), rows * n * na)));
+            }
+            if let Some(k) = av.chunks(na).position(|a| !a.iter().any(|&x| x)) {
+                return Err(ModelError::Input(format!("row {} agent {} has no available action", k / n, k % n)));
+            }
+        }
+        let w = cfg.action.width();
+        let t = branch_len(n);
+        let branches = req.values && cfg.needs_branches();
+        let obs_w = n * cfg.obs_dim;
+        let av_w = n * self.out_width();
+        let parts: Vec<ChunkOut> = rngs
+            .par_chunks_mut(CHUNK_ROWS)
+            .enumerate()
+            .map(|(c, rng)| {
+                let r0 = c * CHUNK_ROWS;
+                let r = rng.len();
+                let obs = &req.obs[r0 * obs_w..(r0 + r) * obs_w];
+                let av = match (req.available, cfg.action) {
+                    (Some(a), ActionKind::Discrete { .. }) => Some(&a[r0 * av_w..(r0 + r) * av_w]),
+                    _ => None,
+                };
+                self.decode_chunk(r, n, obs, av, req, rng)
+            })
+            .collect();
+        let mut out = Decoded {
+            actions: match cfg.action {
+                ActionKind::Discrete { .. } => ActionsOut::Discrete(Vec::with_capacity(rows * n)),
+                ActionKind::Continuous { .. } => ActionsOut::Continuous(Vec::with_capacity(rows * n * w)),
+            },
+            log_prob: Vec::with_capacity(rows * n * w),
+            values: Vec::new(),
+            branch: branches.then(|| match cfg.action {
+                ActionKind::Discrete { .. } => ActionsOut::Discrete(Vec::with_capacity(rows * t)),
+                ActionKind::Continuous { .. } => ActionsOut::Continuous(Vec::with_capacity(rows * t * w)),
+            }),
+            logits: Vec::new(),
+        };
+        for p in parts {
+            match (&mut out.actions, p.actions) {
+                (ActionsOut::Discrete(a), ActionsOut::Discrete(b)) => a.extend(b),
+                (ActionsOut::Continuous(a), ActionsOut::Continuous(b)) => a.extend(b),
+                _ => unreachable!(),
+            }
+            match (&mut out.branch, p.branch) {
+                (Some(ActionsOut::Discrete(a)), Some(ActionsOut::Discrete(b))) => a.extend(b),
+                (Some(ActionsOut::Continuous(a)), Some(ActionsOut::Continuous(b))) => a.extend(b),
+                _ => {}
+            }
+            out.log_prob.extend(p.log_prob);
+            out.values.extend(p.values);
+            out.logits.extend(p.logits);
+        }
+        Ok(out)
+    }
+
+    /// The encoder over `r * n` tokens: ô `[r * n * d]`.
+    fn encode(&self, r: usize, n: usize, obs: &[f32]) -> Vec<f32> {
+        let d = self.cfg.n_embd;
+        let m = r * n;
+        let mut x = obs.to_vec();
+        self.obs_ln.apply(&mut x);
+        let mut h = self.obs_fc.out(m, &x);
+        gelu_all(&mut h);
+        self.emb_ln.apply(&mut h);
+        for b in &self.enc {
+            let q = b.attn.q.out(m, &h);
+            let k = b.attn.k.out(m, &h);
+            let v = b.attn.v.out(m, &h);
+            let mut ctx = vec![0.0; m * d];
+            let mut scores = vec![0.0; n * n];
+            let heads = b.attn.heads;
+            let dh = d / heads;
+            let scale = 1.0 / (dh as f32).sqrt();
+            for row in 0..r {
+                let base = row * n * d;
+                for hh in 0..heads {
+                    let off = base + hh * dh;
+                    // scores[i, j] = q_i . k_j for this head.
+                    matmul(
+                        n,
+                        dh,
+                        n,
+                        View { data: &q[off..], rs: d, cs: 1 },
+                        View { data: &k[off..], rs: 1, cs: d },
+                        &mut scores,
+                        n,
+                        false,
+                    );
+                    for s in scores.chunks_mut(n) {
+                        s.iter_mut().for_each(|v| *v *= scale);
+                        softmax(s);
+                    }
+                    matmul(
+                        n,
+                        n,
+                        dh,
+                        View::rows(&scores, n),
+                        View { data: &v[off..], rs: d, cs: 1 },
+                        &mut ctx[off..],
+                        d,
+                        false,
+                    );
+                }
+            }
+            let a = b.attn.o.out(m, &ctx);
+            axpy(1.0, &a, &mut h);
+            b.ln1.apply(&mut h);
+            let mut f = b.fc1.out(m, &h);
+            gelu_all(&mut f);
+            let f2 = b.fc2.out(m, &f);
+            axpy(1.0, &f2, &mut h);
+            b.ln2.apply(&mut h);
+        }
+        h
+    }
+
+    /// Embeds one action token per row into `x` `[r * d]`.
+    fn embed(&self, r: usize, input: &TokenInput<'_>, x: &mut [f32]) {
+        let d = self.cfg.n_embd;
+        match (input, self.cfg.action) {
+            (TokenInput::Start, ActionKind::Discrete { .. }) => {
+                for row in x.chunks_mut(d) {
+                    row.copy_from_slice(&self.act.w[..d]);
+                }
+            }
+            (TokenInput::Discrete(a), ActionKind::Discrete { .. }) => {
+                for (row, &a) in x.chunks_mut(d).zip(a.iter()) {
+                    let i = a as usize + 1;
+                    row.copy_from_slice(&self.act.w[i * d..(i + 1) * d]);
+                }
+            }
+            (TokenInput::Start, ActionKind::Continuous { dim }) => {
+                let zeros = vec![0.0; r * dim];
+                self.act.apply(r, &zeros, x);
+            }
+            (TokenInput::Continuous(a), ActionKind::Continuous { .. }) => self.act.apply(r, a, x),
+            _ => unreachable!("token input matches the action kind"),
+        }
+        gelu_all(x);
+        self.act_ln.apply(x);
+    }
+
+    /// One decoder token for every row of the chunk at cache position `pos`, querying agent
+    /// `q_agent`; it sees positions `0..=pos`. `x` `[r * d]` holds the embedded action on entry
+    /// and h on exit. With `weights`, writes the last block's cross-attention weights
+    /// `[r * (pos + 1)]`.
+    fn token(&self, ch: &mut Chunk, pos: usize, q_agent: usize, x: &mut [f32], mut weights: Option<&mut [f32]>) {
+        let (r, d, cap, n) = (ch.r, ch.d, ch.cap, ch.n);
+        let last = self.dec.len() - 1;
+        let mut q = vec![0.0; r * d];
+        let mut kv = vec![0.0; r * d];
+        let mut ctx = vec![0.0; r * d];
+        let mut a = vec![0.0; r * d];
+        for (bi, b) in self.dec.iter().enumerate() {
+            // Masked self-attention over the action stream.
+            b.sa.q.apply(r, x, &mut q);
+            b.sa.k.apply(r, x, &mut kv);
+            for row in 0..r {
+                ch.k_self[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
+                    .copy_from_slice(&kv[row * d..(row + 1) * d]);
+            }
+            b.sa.v.apply(r, x, &mut kv);
+            for row in 0..r {
+                ch.v_self[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
+                    .copy_from_slice(&kv[row * d..(row + 1) * d]);
+            }
+            for row in 0..r {
+                let kc = &ch.k_self[bi][row * cap * d..(row * cap + pos + 1) * d];
+                let vc = &ch.v_self[bi][row * cap * d..(row * cap + pos + 1) * d];
+                attend(&q[row * d..(row + 1) * d], kc, vc, pos + 1, b.sa.heads, &mut ctx[row * d..(row + 1) * d], None);
+            }
+            b.sa.o.apply(r, &ctx, &mut a);
+            axpy(1.0, &a, x);
+            b.ln1.apply(x);
+            // Cross-attention: query and residual ô of the query agent, keys/values the stream.
+            b.ca.k.apply(r, x, &mut kv);
+            for row in 0..r {
+                ch.k_cross[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
+                    .copy_from_slice(&kv[row * d..(row + 1) * d]);
+            }
+            b.ca.v.apply(r, x, &mut kv);
+            for row in 0..r {
+                ch.v_cross[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
+                    .copy_from_slice(&kv[row * d..(row + 1) * d]);
+            }
+            for row in 0..r {
+                let qa = &ch.q_cross[bi][(row * n + q_agent) * d..(row * n + q_agent + 1) * d];
+                let kc = &ch.k_cross[bi][row * cap * d..(row * cap + pos + 1) * d];
+                let vc = &ch.v_cross[bi][row * cap * d..(row * cap + pos + 1) * d];
+                let wout = match (&mut weights, bi == last) {
+                    (Some(w), true) => Some(&mut w[row * (pos + 1)..(row + 1) * (pos + 1)]),
+                    _ => None,
+                };
+                attend(qa, kc, vc, pos + 1, b.ca.heads, &mut ctx[row * d..(row + 1) * d], wout);
+            }
+            b.ca.o.apply(r, &ctx, &mut a);
+            for row in 0..r {
+                let rep = &ch.rep[(row * n + q_agent) * d..(row * n + q_agent + 1) * d];
+                for ((xv, av), rv) in x[row * d..(row + 1) * d].iter_mut().zip(&a[row * d..(row + 1) * d]).zip(rep) {
+                    *xv = rv + av;
+                }
+            }
+            b.ln2.apply(x);
+            // MLP.
+            let mut hid = b.fc1.out(r, x);
+            gelu_all(&mut hid);
+            b.fc2.apply(r, &hid, &mut a);
+            axpy(1.0, &a, x);
+            b.ln3.apply(x);
+        }
+    }
+
+    /// f_theta for every row: `f[row * cap + pos] = f([ô^q_agent; h_row])`.
+    fn f_value(&self, ch: &mut Chunk, pos: usize, q_agent: usize, h: &[f32]) {
+        let v = self.value.as_ref().expect("srsv modes have f_theta");
+        let (r, d, n, cap) = (ch.r, ch.d, ch.n, ch.cap);
+        let mut z = v.emb.out(r, h);
+        for row in 0..r {
+            axpy(1.0, &ch.v_obs[(row * n + q_agent) * d..(row * n + q_agent + 1) * d], &mut z[row * d..(row + 1) * d]);
+        }
+        gelu_all(&mut z);
+        v.ln.apply(&mut z);
+        let out = v.out.out(r, &z);
+        for row in 0..r {
+            ch.f[row * cap + pos] = out[row];
+        }
+    }
+
+    fn decode_chunk<R: Rng>(
+        &self,
+        r: usize,
+        n: usize,
+        obs: &[f32],
+        available: Option<&[bool]>,
+        req: &DecodeRequest<'_>,
+        rngs: &mut [R],
+    ) -> ChunkOut {
+        let cfg = &self.cfg;
+        let d = cfg.n_embd;
+        let cap = n + 1;
+        let rep = self.encode(r, n, obs);
+        let q_cross = self.dec.iter().map(|b| b.ca.q.out(r * n, &rep)).collect();
+        let srsv_values = req.values && cfg.value != ValueMode::Mat;
+        let v_obs = if srsv_values { self.value.as_ref().expect("f_theta").obs.out(r * n, &rep) } else { Vec::new() };
+        let cache = || (0..self.dec.len()).map(|_| vec![0.0f32; r * cap * d]).collect::<Vec<_>>();
+        let mut ch = Chunk {
+            r,
+            n,
+            d,
+            cap,
+            q_cross,
+            v_obs,
+            k_self: cache(),
+            v_self: cache(),
+            k_cross: cache(),
+            v_cross: cache(),
+            f: vec![0.0; r * cap],
+            rep,
+        };
+        let na = self.out_width();
+        let w = cfg.action.width();
+        let t_len = branch_len(n);
+        let mut out = ChunkOut::new(cfg.action, r, n, req, cfg.needs_branches());
+        if req.values && cfg.value == ValueMode::Mat {
+            let v = self.mat_value.as_ref().expect("mat head").apply(r * n, &ch.rep);
+            out.values.copy_from_slice(&v);
+        }
+        let mut x = vec![0.0; r * d];
+        let mut wts = vec![0.0; r * cap];
+        let mut prev = Prev::Start;
+        for t in 0..n {
+            self.embed(r, &prev.input(), &mut x);
+            let want_w = srsv_values && cfg.value == ValueMode::SrsvPrefix;
+            self.token(&mut ch, t, t, &mut x, want_w.then(|| &mut wts[..r * (t + 1)]));
+            if srsv_values {
+                self.f_value(&mut ch, t, t, &x);
+            }
+            let mut logits = self.policy.apply(r, &x);
+            let av_t = |row: usize| available.map(|a| &a[(row * n + t) * na..(row * n + t + 1) * na]);
+            if let ActionKind::Discrete { .. } = cfg.action {
+                for row in 0..r {
+                    if let Some(m) = av_t(row) {
+                        mask(&mut logits[row * na..(row + 1) * na], m);
+                    }
+                }
+            }
+            if req.keep_logits {
+                for row in 0..r {
+                    out.logits[(row * n + t) * na..(row * n + t + 1) * na]
+                        .copy_from_slice(&logits[row * na..(row + 1) * na]);
+                }
+            }
+            // Pick agent t's action in every row.
+            let mut chosen_d = vec![0u32; r];
+            let mut chosen_c = vec![0.0f32; r * w];
+            for row in 0..r {
+                let lg = &logits[row * na..(row + 1) * na];
+                match cfg.action {
+                    ActionKind::Discrete { .. } => {
+                        let (a, lp) = pick_discrete(lg, req.greedy, &mut rngs[row]);
+                        chosen_d[row] = a;
+                        out.set_discrete(row, t, a, lp);
+                    }
+                    ActionKind::Continuous { dim } => {
+                        let sigma = self.sigma.as_ref().expect("continuous sigma");
+                        let a = &mut chosen_c[row * dim..(row + 1) * dim];
+                        for k in 0..dim {
+                            let eps: f32 = if req.greedy { 0.0 } else { StandardNormal.sample(&mut rngs[row]) };
+                            a[k] = lg[k] + sigma[k] * eps;
+                        }
+                        let lp: Vec<f32> = (0..dim).map(|k| gauss_logp(a[k], lg[k], sigma[k])).collect();
+                        out.set_continuous(row, t, a, &lp);
+                    }
+                }
+            }
+            if srsv_values {
+                match (cfg.value, cfg.successors) {
+                    (ValueMode::SrsvPrefix, _) => {
+                        for row in 0..r {
+                            let ws = &wts[row * (t + 1)..(row + 1) * (t + 1)];
+                            out.values[row * n + t] = dot(ws, &ch.f[row * cap..row * cap + t + 1]);
+                        }
+                    }
+                    (ValueMode::Srsv, Successors::Greedy) => {
+                        self.branch(&mut ch, t, &logits, available, &mut wts, &mut out, t_len);
+                    }
+                    _ => {}
+                }
+            }
+            prev = match cfg.action {
+                ActionKind::Discrete { .. } => Prev::Discrete(chosen_d),
+                ActionKind::Continuous { .. } => Prev::Continuous(chosen_c),
+            };
+        }
+        if srsv_values && cfg.value == ValueMode::Srsv && cfg.successors == Successors::Taken {
+            // Appended token per agent at position n, reading a^n; it sees 0..n-1 and itself.
+            for i in 0..n {
+                self.embed(r, &prev.input(), &mut x);
+                self.token(&mut ch, n, i, &mut x, Some(&mut wts[..r * cap]));
+                self.f_value(&mut ch, n, i, &x);
+                for row in 0..r {
+                    out.values[row * n + i] = dot(&wts[row * cap..(row + 1) * cap], &ch.f[row * cap..(row + 1) * cap]);
+                }
+            }
+        }
+        out
+    }
+
+    /// Greedy branch of agent `i` from the cached prefix `0..=i`: positions i+1..n-1, then the
+    /// appended token at position n; writes the branch actions and V^i.
+    #[allow(clippy::too_many_arguments)]
+    fn branch(
+        &self,
+        ch: &mut Chunk,
+        i: usize,
+        logits_i: &[f32],
+        available: Option<&[bool]>,
+        wts: &mut [f32],
+        out: &mut ChunkOut,
+        t_len: usize,
+    ) {
+        let cfg = &self.cfg;
+        let (r, n, d, cap) = (ch.r, ch.n, ch.d, ch.cap);
+        let na = self.out_width();
+        let w = cfg.action.width();
+        let off = branch_offset(n, i);
+        // The branch's action of agent i is the greedy pick from the shared logits.
+        let mut g = greedy_rows(cfg.action, logits_i, r, na);
+        out.set_branch(&g, off, t_len, w);
+        let mut x = vec![0.0; r * d];
+        for p in (i + 1)..n {
+            self.embed(r, &g.input(), &mut x);
+            self.token(ch, p, p, &mut x, None);
+            self.f_value(ch, p, p, &x);
+            let mut lg = self.policy.apply(r, &x);
+            if let (Some(av), ActionKind::Discrete { .. }) = (available, cfg.action) {
+                for row in 0..r {
+                    mask(&mut lg[row * na..(row + 1) * na], &av[(row * n + p) * na..(row * n + p + 1) * na]);
+                }
+            }
+            g = greedy_rows(cfg.action, &lg, r, na);
+            out.set_branch(&g, off + (p - i), t_len, w);
+        }
+        self.embed(r, &g.input(), &mut x);
+        self.token(ch, n, i, &mut x, Some(&mut wts[..r * cap]));
+        self.f_value(ch, n, i, &x);
+        for row in 0..r {
+            out.values[row * n + i] = dot(&wts[row * cap..(row + 1) * cap], &ch.f[row * cap..(row + 1) * cap]);
+        }
+    }
+}
+
+/// The action input of the next token, per row.
+enum TokenInput<'a> {
+    Start,
+    Discrete(&'a [u32]),
+    Continuous(&'a [f32]),
+}
+
+/// Previous actions of a chunk's rows.
+enum Prev {
+    Start,
+    Discrete(Vec<u32>),
+    Continuous(Vec<f32>),
+}
+
+impl Prev {
+    fn input(&self) -> TokenInput<'_> {
+        match self {
+            Prev::Start => TokenInput::Start,
+            Prev::Discrete(a) => TokenInput::Discrete(a),
+            Prev::Continuous(a) => TokenInput::Continuous(a),
+        }
+    }
+}
+
+fn greedy_rows(kind: ActionKind, logits: &[f32], r: usize, na: usize) -> Prev {
+    match kind {
+        ActionKind::Discrete { .. } => {
+            Prev::Discrete((0..r).map(|row| argmax(&logits[row * na..(row + 1) * na])).collect())
+        }
+        ActionKind::Continuous { .. } => Prev::Continuous(logits[..r * na].to_vec()),
+    }
+}
+
+/// Outputs of one chunk.
+struct ChunkOut {
+    actions: ActionsOut,
+    log_prob: Vec<f32>,
+    values: Vec<f32>,
+    branch: Option<ActionsOut>,
+    logits: Vec<f32>,
+    n: usize,
+    w: usize,
+}
+
+impl ChunkOut {
+    fn new(kind: ActionKind, r: usize, n: usize, req: &DecodeRequest<'_>, branches: bool) -> Self {
+        let w = kind.width();
+        let out_w = match kind {
+            ActionKind::Discrete { n } => n,
+            ActionKind::Continuous { dim } => dim,
+        };
+        let t = branch_len(n);
+        let zeros = |k: usize| match kind {
+            ActionKind::Discrete { .. } => ActionsOut::Discrete(vec![0; k]),
+            ActionKind::Continuous { .. } => ActionsOut::Continuous(vec![0.0; k * w]),
+        };
+        ChunkOut {
+            actions: zeros(r * n),
+            log_prob: vec![0.0; r * n * w],
+            values: if req.values { vec![0.0; r * n] } else { Vec::new() },
+            branch: (req.values && branches).then(|| zeros(r * t)),
+            logits: if req.keep_logits { vec![0.0; r * n * out_w] } else { Vec::new() },
+            n,
+            w,
+        }
+    }
+
+    fn set_discrete(&mut self, row: usize, t: usize, a: u32, lp: f32) {
+        if let ActionsOut::Discrete(v) = &mut self.actions {
+            v[row * self.n + t] = a;
+        }
+        self.log_prob[row * self.n + t] = lp;
+    }
+
+    fn set_continuous(&mut self, row: usize, t: usize, a: &[f32], lp: &[f32]) {
+        let k = (row * self.n + t) * self.w;
+        if let ActionsOut::Continuous(v) = &mut self.actions {
+            v[k..k + self.w].copy_from_slice(a);
+        }
+        self.log_prob[k..k + self.w].copy_from_slice(lp);
+    }
+
+    /// Stores one greedy action per row at branch slot `slot`.
+    fn set_branch(&mut self, g: &Prev, slot: usize, t_len: usize, w: usize) {
+        match (&mut self.branch, g) {
+            (Some(ActionsOut::Discrete(b)), Prev::Discrete(a)) => {
+                for (row, &a) in a.iter().enumerate() {
+                    b[row * t_len + slot] = a;
+                }
+            }
+            (Some(ActionsOut::Continuous(b)), Prev::Continuous(a)) => {
+                for (row, a) in a.chunks(w).enumerate() {
+                    let k = (row * t_len + slot) * w;
+                    b[k..k + w].copy_from_slice(a);
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+fn mask(logits: &mut [f32], available: &[bool]) {
+    for (l, &a) in logits.iter_mut().zip(available) {
+        if !a {
+            *l = UNAVAILABLE_LOGIT;
+        }
+    }
+}
+
+/// First index of the maximum.
+fn argmax(x: &[f32]) -> u32 {
+    let mut best = 0;
+    for (i, &v) in x.iter().enumerate() {
+        if v > x[best] {
+            best = i;
+        }
+    }
+    best as u32
+}
+
+/// Samples (inverse CDF) or takes the argmax; returns the action and its log-prob.
+fn pick_discrete<R: Rng>(logits: &[f32], greedy: bool, rng: &mut R) -> (u32, f32) {
+    let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let z: f32 = logits.iter().map(|l| (l - m).exp()).sum();
+    let log_z = m + z.ln();
+    let a = if greedy {
+        argmax(logits)
+    } else {
+        let u: f32 = rng.random::<f32>() * z;
+        let mut acc = 0.0;
+        let mut pick = None;
+        for (i, l) in logits.iter().enumerate() {
+            let p = (l - m).exp();
+            acc += p;
+            // An unavailable action has p == 0 exactly and is never picked.
+            if p > 0.0 && u < acc {
+                pick = Some(i as u32);
+                break;
+            }
+        }
+        pick.unwrap_or_else(|| argmax(logits))
+    };
+    (a, logits[a as usize] - log_z)
+}
+
+fn gauss_logp(x: f32, mean: f32, sigma: f32) -> f32 {
+    let z = (x - mean) / sigma;
+    -0.5 * z * z - sigma.ln() - 0.918_938_5
+}
+
+/// One attention row: query `q` `[d]` over `len` cached keys/values `[len * d]`, `heads` heads.
+/// Writes the output `[d]` and, with `weights`, the head-averaged weights `[len]`.
+fn attend(q: &[f32], k: &[f32], v: &[f32], len: usize, heads: usize, out: &mut [f32], mut weights: Option<&mut [f32]>) {
+    let d = q.len();
+    let dh = d / heads;
+    let scale = 1.0 / (dh as f32).sqrt();
+    let mut s = vec![0.0f32; len];
+    if let Some(w) = weights.as_deref_mut() {
+        w.fill(0.0);
+    }
+    for hh in 0..heads {
+        let o = hh * dh;
+        let qh = &q[o..o + dh];
+        if len >= GEMM_KEYS {
+            matmul(1, dh, len, View::rows(qh, dh), View { data: &k[o..], rs: 1, cs: d }, &mut s, len, false);
+        } else {
+            for (j, sj) in s.iter_mut().enumerate() {
+                *sj = dot(qh, &k[j * d + o..j * d + o + dh]);
+            }
+        }
+        s.iter_mut().for_each(|x| *x *= scale);
+        softmax(&mut s);
+        let oh = &mut out[o..o + dh];
+        if len >= GEMM_KEYS {
+            matmul(1, len, dh, View::rows(&s, len), View { data: &v[o..], rs: d, cs: 1 }, oh, dh, false);
+        } else {
+            oh.fill(0.0);
+            for (j, &wj) in s.iter().enumerate() {
+                axpy(wj, &v[j * d + o..j * d + o + dh], oh);
+            }
+        }
+        if let Some(w) = weights.as_deref_mut() {
+            axpy(1.0 / heads as f32, &s, w);
+        }
+    }
+}

@@ -1,0 +1,124 @@
+//! MAT's initialisation: orthogonal weights with per-layer gains, zero biases, LayerNorm (1, 0).
+//!
+//! Weights are drawn from our own seeded generator (not Burn's global one), so a model seed gives
+//! the same weights whatever else the process has drawn.
+
+use burn::module::Param;
+use burn::nn::{LayerNorm, LayerNormConfig, Linear};
+use burn::prelude::*;
+use burn::tensor::TensorData;
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use rand_xoshiro::Xoshiro256PlusPlus;
+
+/// Gain of layers followed by an activation (PyTorch's `calculate_gain('relu')`).
+pub const GAIN_ACT: f64 = std::f64::consts::SQRT_2;
+/// MAT's default gain (attention projections, second MLP layers, output layers).
+pub const GAIN_DEFAULT: f64 = 0.01;
+
+/// A seeded source of initial parameters on one device.
+pub struct Init {
+    rng: Xoshiro256PlusPlus,
+    device: Device,
+}
+
+impl Init {
+    /// Parameters drawn from `seed`, created on `device`.
+    pub fn new(seed: u64, device: &Device) -> Self {
+        Init { rng: Xoshiro256PlusPlus::seed_from_u64(seed), device: device.clone() }
+    }
+
+    /// The device parameters are created on.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// A `Linear(d_in -> d_out)` with an orthogonal weight times `gain` and a zero bias.
+    pub fn linear(&mut self, d_in: usize, d_out: usize, gain: f64, bias: bool) -> Linear {
+        let w = orthogonal(d_out, d_in, gain, &mut self.rng);
+        // Burn stores [d_in, d_out] (y = x W): transpose PyTorch's [d_out, d_in].
+        let mut wt = vec![0.0f32; d_in * d_out];
+        for o in 0..d_out {
+            for i in 0..d_in {
+                wt[i * d_out + o] = w[o * d_in + i];
+            }
+        }
+        let weight = Tensor::<2>::from_data(TensorData::new(wt, [d_in, d_out]), &self.device);
+        let bias = bias.then(|| Param::from_tensor(Tensor::<1>::zeros([d_out], &self.device)));
+        Linear { weight: Param::from_tensor(weight), bias }
+    }
+
+    /// A LayerNorm over `d` features (eps 1e-5, weight 1, bias 0).
+    pub fn layer_norm(&self, d: usize) -> LayerNorm {
+        LayerNormConfig::new(d).with_epsilon(1e-5).init(&self.device)
+    }
+
+    /// A constant vector parameter.
+    pub fn constant(&self, len: usize, value: f32) -> Param<Tensor<1>> {
+        Param::from_tensor(Tensor::<1>::full([len], value, &self.device))
+    }
+}
+
+/// A `[rows, cols]` (row-major) matrix with orthonormal rows or columns, times `gain`, as
+/// PyTorch's `orthogonal_`: QR of a Gaussian matrix with the signs of R's diagonal made positive
+/// (here by modified Gram-Schmidt in f64, which yields exactly that factor).
+pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut Xoshiro256PlusPlus) -> Vec<f32> {
+    let (r, c) = if rows >= cols { (rows, cols) } else { (cols, rows) };
+    // Tall r x c Gaussian, column-major for the column sweeps.
+    let mut a: Vec<f64> = (0..r * c).map(|_| StandardNormal.sample(rng)).collect();
+    for j in 0..c {
+        for k in 0..j {
+            let dot: f64 = (0..r).map(|i| a[k * r + i] * a[j * r + i]).sum();
+            for i in 0..r {
+                a[j * r + i] -= dot * a[k * r + i];
+            }
+        }
+        let norm = (0..r).map(|i| a[j * r + i] * a[j * r + i]).sum::<f64>().sqrt().max(1e-300);
+        for i in 0..r {
+            a[j * r + i] /= norm;
+        }
+    }
+    let mut out = vec![0.0f32; rows * cols];
+    for row in 0..rows {
+        for col in 0..cols {
+            // Tall case: out = Q (r = rows); wide case: out = Q^T (r = cols).
+            let v = if rows >= cols { a[col * r + row] } else { a[row * r + col] };
+            out[row * cols + col] = (gain * v) as f32;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gram(m: &[f32], rows: usize, cols: usize, by_rows: bool) -> Vec<f64> {
+        let (k, len) = if by_rows { (rows, cols) } else { (cols, rows) };
+        let at = |a: usize, i: usize| if by_rows { m[a * cols + i] } else { m[i * cols + a] } as f64;
+        let mut g = vec![0.0; k * k];
+        for a in 0..k {
+            for b in 0..k {
+                g[a * k + b] = (0..len).map(|i| at(a, i) * at(b, i)).sum();
+            }
+        }
+        g
+    }
+
+    #[test]
+    fn orthogonal_has_orthonormal_rows_or_columns_times_gain() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
+        for (rows, cols) in [(8, 8), (16, 5), (5, 16)] {
+            let m = orthogonal(rows, cols, 2.0, &mut rng);
+            let by_rows = rows < cols;
+            let g = gram(&m, rows, cols, by_rows);
+            let k = rows.min(cols);
+            for a in 0..k {
+                for b in 0..k {
+                    let want = if a == b { 4.0 } else { 0.0 };
+                    assert!((g[a * k + b] - want).abs() < 1e-4, "{rows}x{cols} [{a},{b}] = {}", g[a * k + b]);
+                }
+            }
+        }
+    }
+}

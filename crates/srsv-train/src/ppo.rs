@@ -1,0 +1,568 @@
+//! The PPO update, as MAT trains: clipped surrogate per agent token, entropy bonus, clipped
+//! Huber value loss on the ValueNorm scale, one Adam, global gradient-norm clipping.
+//!
+//! For one minibatch, with `rho = exp(log pi - log pi_old)` per token (per dimension for
+//! continuous actions) and normalised advantages `A`:
+//!
+//! ```text
+//! L_pi = -mean_tokens sum_dims min(rho A, clip(rho, 1 - eps, 1 + eps) A)
+//! L_v  = mean_tokens max(huber(R~ - v), huber(R~ - v_clip)),  v_clip = v_old + clip(v - v_old, -eps, eps)
+//! L    = L_pi - c_ent H + c_v L_v
+//! ```
+//! where `R~` is the return normalised with ValueNorm after folding this minibatch's returns in.
+
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use burn::tensor::TensorData;
+use rand::seq::SliceRandom;
+use serde::{Deserialize, Serialize};
+use srsv_envs::EnvRng;
+use srsv_model::SrsvNet;
+use srsv_model::flat::FlatParams;
+use srsv_model::fused::{self, LossBatch, LossCoefs};
+
+use crate::buffer::{Buffer, Minibatch};
+use crate::clip::clip_global_norm;
+use crate::config::{Engine, PpoSection};
+use crate::error::{Error, Result};
+use crate::value_norm::ValueNorm;
+
+/// Averages over the gradient steps of one update.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct UpdateStats {
+    /// Clipped surrogate loss.
+    pub policy_loss: f64,
+    /// Value loss.
+    pub value_loss: f64,
+    /// Mean entropy per token.
+    pub entropy: f64,
+    /// Approximate KL(old || new), `E[(rho - 1) - log rho]`.
+    pub approx_kl: f64,
+    /// Fraction of ratios outside the clip range.
+    pub clip_fraction: f64,
+    /// Global gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Gradient steps taken.
+    pub steps: usize,
+}
+
+impl UpdateStats {
+    fn add(&mut self, s: &UpdateStats) {
+        self.policy_loss += s.policy_loss;
+        self.value_loss += s.value_loss;
+        self.entropy += s.entropy;
+        self.approx_kl += s.approx_kl;
+        self.clip_fraction += s.clip_fraction;
+        self.grad_norm += s.grad_norm;
+        self.steps += s.steps;
+    }
+
+    fn averaged(mut self) -> Self {
+        let k = self.steps.max(1) as f64;
+        for v in [
+            &mut self.policy_loss,
+            &mut self.value_loss,
+            &mut self.entropy,
+            &mut self.approx_kl,
+            &mut self.clip_fraction,
+            &mut self.grad_norm,
+        ] {
+            *v /= k;
+        }
+        self
+    }
+}
+
+/// The trainable model, its optimiser and the value normaliser.
+pub struct Learner {
+    net: Option<SrsvNet>,
+    optim: ModuleOptimizer,
+    /// Running statistics of the value targets.
+    pub value_norm: ValueNorm,
+    cfg: PpoSection,
+    /// Flat copy of the weights for the fused engine.
+    flat: Option<FlatParams>,
+}
+
+/// The device a learner's model lives on (Burn's optimiser works on autodiff modules; the
+/// fused engine hands it gradients on the inner device, as autodiff would).
+pub fn learner_device(_engine: Engine) -> Device {
+    Device::flex().autodiff()
+}
+
+fn huber(e: Tensor<2>, delta: f32) -> Tensor<2> {
+    // quad = min(|e|, delta): huber = quad^2 / 2 + delta * (|e| - quad).
+    let a = e.abs();
+    let quad = a.clone().clamp_max(delta);
+    quad.clone().square().mul_scalar(0.5) + (a - quad).mul_scalar(delta)
+}
+
+/// Everything the losses read, `[B, n]` or `[B, n, W]`.
+pub struct LossInputs {
+    /// Current log-probs `[B, n, W]` (with gradients).
+    pub log_prob: Tensor<3>,
+    /// Rollout log-probs `[B, n, W]`.
+    pub old_log_prob: Tensor<3>,
+    /// Normalised advantages `[B, n]`.
+    pub advantages: Tensor<2>,
+    /// Entropies `[B, n, W]`.
+    pub entropy: Tensor<3>,
+    /// Current values, normalised scale `[B, n]`.
+    pub values: Tensor<2>,
+    /// Rollout values `[B, n]`.
+    pub old_values: Tensor<2>,
+    /// Normalised returns `[B, n]`.
+    pub targets: Tensor<2>,
+    /// 1 where a token's policy loss counts `[B, n]`.
+    pub policy_mask: Tensor<2>,
+    /// 1 where a token's value loss counts `[B, n]`.
+    pub value_mask: Tensor<2>,
+}
+
+/// The losses of a minibatch; only `total` carries gradients to use.
+pub struct Losses {
+    /// `L_pi - c_ent H + c_v L_v`.
+    pub total: Tensor<1>,
+    /// Clipped surrogate loss (detached).
+    pub policy: Tensor<1>,
+    /// Value loss (detached).
+    pub value: Tensor<1>,
+    /// Mean entropy (detached).
+    pub entropy: Tensor<1>,
+    /// `E[(rho - 1) - log rho]` (detached).
+    pub approx_kl: Tensor<1>,
+    /// Fraction of clipped ratios (detached).
+    pub clip_fraction: Tensor<1>,
+}
+
+/// The PPO losses, reading top to bottom like the math in the module doc.
+pub fn ppo_losses(x: LossInputs, c: &PpoSection) -> Losses {
+    let [rows, n, w] = x.log_prob.dims();
+    let p_count = x.policy_mask.clone().sum().clamp_min(1.0);
+    let v_count = x.value_mask.clone().sum().clamp_min(1.0);
+
+    // Policy: clipped surrogate per token, summed over action dimensions.
+    let log_ratio = x.log_prob - x.old_log_prob;
+    let ratio = log_ratio.clone().exp();
+    let adv = x.advantages.unsqueeze_dim::<3>(2).expand([rows, n, w]);
+    let surr1 = ratio.clone() * adv.clone();
+    let surr2 = ratio.clone().clamp(1.0 - c.clip, 1.0 + c.clip) * adv;
+    let per_token = surr1.min_pair(surr2).sum_dim(2).reshape([rows, n]).neg();
+    let policy = (per_token * x.policy_mask.clone()).sum() / p_count.clone();
+    let entropy = (x.entropy.sum_dim(2).reshape([rows, n]) * x.policy_mask.clone()).sum() / p_count.clone();
+
+    // Value: clipped Huber on the normalised scale.
+    let err = x.targets.clone() - x.values.clone();
+    let vl = if c.value_clip {
+        let v_clip = x.old_values.clone() + (x.values - x.old_values).clamp(-c.clip, c.clip);
+        huber(err, c.huber_delta).max_pair(huber(x.targets - v_clip, c.huber_delta))
+    } else {
+        huber(err, c.huber_delta)
+    };
+    let value = (vl * x.value_mask).sum() / v_count;
+    let total = policy.clone() - entropy.clone().mul_scalar(c.entropy_coef) + value.clone().mul_scalar(c.value_coef);
+
+    // Diagnostics.
+    let mask3 = x.policy_mask.unsqueeze_dim::<3>(2).expand([rows, n, w]);
+    let count3 = p_count.mul_scalar(w as f32);
+    let (lr_d, r_d) = (log_ratio.detach(), ratio.detach());
+    let approx_kl = ((r_d.clone() - 1.0 - lr_d) * mask3.clone()).sum() / count3.clone();
+    let clip_fraction = ((r_d - 1.0).abs().greater_elem(c.clip).float() * mask3).sum() / count3;
+    Losses {
+        total,
+        policy: policy.detach(),
+        value: value.detach(),
+        entropy: entropy.detach(),
+        approx_kl,
+        clip_fraction,
+    }
+}
+
+fn scalar(t: Tensor<1>) -> f64 {
+    f64::from(t.into_scalar::<f32>())
+}
+
+impl Learner {
+    /// A learner for `net` (on an autodiff device).
+    pub fn new(net: SrsvNet, cfg: &PpoSection) -> Self {
+        let optim = AdamConfig::new().with_epsilon(cfg.adam_eps as f32).init();
+        let flat = (cfg.engine == Engine::Fused).then(|| FlatParams::new(&net));
+        Learner { net: Some(net), optim, value_norm: ValueNorm::new(cfg.value_norm), cfg: cfg.clone(), flat }
+    }
+
+    /// The current model.
+    pub fn net(&self) -> &SrsvNet {
+        self.net.as_ref().expect("the learner always holds its model between steps")
+    }
+
+    /// The optimiser (for checkpoints).
+    pub fn optimizer(&self) -> &ModuleOptimizer {
+        &self.optim
+    }
+
+    /// Replaces the optimiser state (resume).
+    pub fn set_optimizer(&mut self, optim: ModuleOptimizer) {
+        self.optim = optim;
+    }
+
+    /// PPO epochs over the buffer's rows in random minibatches.
+    pub fn update(&mut self, buf: &Buffer, lr: f64, rng: &mut EnvRng) -> Result<UpdateStats> {
+        let rows = buf.shape.rows();
+        let per = rows / self.cfg.minibatches;
+        let mut total = UpdateStats::default();
+        let mut order: Vec<usize> = (0..rows).collect();
+        for _ in 0..self.cfg.epochs {
+            order.shuffle(rng);
+            for chunk in order.chunks(per) {
+                let mb = buf.minibatch(chunk);
+                total.add(&self.step(&mb, lr)?);
+            }
+        }
+        Ok(total.averaged())
+    }
+
+    /// One gradient step on a minibatch.
+    pub fn step(&mut self, mb: &Minibatch, lr: f64) -> Result<UpdateStats> {
+        match self.cfg.engine {
+            Engine::Fused => self.step_fused(mb, lr),
+            Engine::Autodiff => self.step_autodiff(mb, lr),
+        }
+    }
+
+    fn loss_masks(&self, mb: &Minibatch) -> (Vec<f32>, Vec<f32>) {
+        let active: Vec<f32> = mb.active.iter().map(|&a| if a { 1.0 } else { 0.0 }).collect();
+        let ones = vec![1.0; active.len()];
+        let p = if self.cfg.policy_active_masks { active.clone() } else { ones.clone() };
+        let v = if self.cfg.value_active_masks { active } else { ones };
+        (p, v)
+    }
+
+    /// Fused engine: loss and gradients on flat buffers, then Burn's Adam.
+    fn step_fused(&mut self, mb: &Minibatch, lr: f64) -> Result<UpdateStats> {
+        let c = self.cfg.clone();
+        self.value_norm.update(&mb.returns);
+        let targets: Vec<f32> = mb.returns.iter().map(|&r| self.value_norm.normalize(r)).collect();
+        let (pm, vm) = self.loss_masks(mb);
+        let flat = self.flat.as_mut().expect("fused engine keeps flat weights");
+        let out = fused::loss_and_grad(
+            flat,
+            &LossBatch {
+                batch: mb.batch(),
+                old_log_prob: &mb.old_log_prob,
+                advantages: &mb.advantages,
+                old_values: &mb.old_values,
+                targets: &targets,
+                policy_mask: &pm,
+                value_mask: &vm,
+            },
+            LossCoefs {
+                clip: c.clip,
+                entropy_coef: c.entropy_coef,
+                value_coef: c.value_coef,
+                huber_delta: c.huber_delta,
+                value_clip: c.value_clip,
+            },
+        )
+        .map_err(|e| Error::Internal(e.to_string()))?;
+        if !out.total.is_finite() {
+            return Err(Error::Internal(format!(
+                "non-finite loss {} (policy {}, value {}, entropy {}): stopping; the last checkpoint is intact",
+                out.total, out.policy, out.value, out.entropy
+            )));
+        }
+        let mut grads = out.grads;
+        let norm = grads.iter().map(|&g| f64::from(g) * f64::from(g)).sum::<f64>().sqrt() as f32;
+        if !norm.is_finite() {
+            return Err(Error::Internal(format!(
+                "non-finite gradient norm {norm}: stopping; the last checkpoint is intact"
+            )));
+        }
+        if norm > c.max_grad_norm {
+            let coef = c.max_grad_norm / (norm + 1e-6);
+            grads.iter_mut().for_each(|g| *g *= coef);
+        }
+        let net = self.net.take().expect("model present");
+        let gp = flat.gradients(&grads, &net.device().without_autodiff());
+        let net = self.optim.step(lr, net, gp);
+        flat.refresh(&net);
+        self.net = Some(net);
+        Ok(UpdateStats {
+            policy_loss: out.policy,
+            value_loss: out.value,
+            entropy: out.entropy,
+            approx_kl: out.approx_kl,
+            clip_fraction: out.clip_fraction,
+            grad_norm: f64::from(norm),
+            steps: 1,
+        })
+    }
+
+    /// Autodiff engine: Burn's forward, losses and backward.
+    fn step_autodiff(&mut self, mb: &Minibatch, lr: f64) -> Result<UpdateStats> {
+        let c = &self.cfg;
+        let net = self.net.take().expect("model present");
+        let device = net.device();
+        let out = match net.forward_train(&mb.batch()) {
+            Ok(o) => o,
+            Err(e) => {
+                self.net = Some(net);
+                return Err(Error::Internal(e.to_string()));
+            }
+        };
+        let (rows, n) = (mb.rows, mb.n);
+        let w = out.log_prob.dims()[2];
+        let t2 = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [rows, n]), &device);
+        let active = t2(mb.active.iter().map(|&a| if a { 1.0 } else { 0.0 }).collect());
+        let ones = Tensor::<2>::ones([rows, n], &device);
+        // Fold this minibatch's returns into ValueNorm, then normalise them (MAT's order).
+        self.value_norm.update(&mb.returns);
+        let targets = t2(mb.returns.iter().map(|&r| self.value_norm.normalize(r)).collect());
+        let losses = ppo_losses(
+            LossInputs {
+                log_prob: out.log_prob,
+                old_log_prob: Tensor::<3>::from_data(TensorData::new(mb.old_log_prob.clone(), [rows, n, w]), &device),
+                advantages: t2(mb.advantages.clone()),
+                entropy: out.entropy,
+                values: out.values,
+                old_values: t2(mb.old_values.clone()),
+                targets,
+                policy_mask: if c.policy_active_masks { active.clone() } else { ones.clone() },
+                value_mask: if c.value_active_masks { active } else { ones },
+            },
+            c,
+        );
+        let loss = losses.total;
+        let stats = UpdateStats {
+            policy_loss: scalar(losses.policy),
+            value_loss: scalar(losses.value),
+            entropy: scalar(losses.entropy),
+            approx_kl: scalar(losses.approx_kl),
+            clip_fraction: scalar(losses.clip_fraction),
+            grad_norm: 0.0,
+            steps: 1,
+        };
+        let total = scalar(loss.clone().detach());
+        if !total.is_finite() {
+            self.net = Some(net);
+            return Err(Error::Internal(format!(
+                "non-finite loss {total} (policy {}, value {}, entropy {}): stopping; the last checkpoint is intact",
+                stats.policy_loss, stats.value_loss, stats.entropy
+            )));
+        }
+        let mut grads = GradientsParams::from_grads(loss.backward(), &net);
+        let norm = clip_global_norm(&net, &mut grads, c.max_grad_norm);
+        if !norm.is_finite() {
+            self.net = Some(net);
+            return Err(Error::Internal(format!(
+                "non-finite gradient norm {norm}: stopping; the last checkpoint is intact"
+            )));
+        }
+        self.net = Some(self.optim.step(lr, net, grads));
+        Ok(UpdateStats { grad_norm: f64::from(norm), ..stats })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn huber_is_quadratic_then_linear() {
+        let dev = Device::flex();
+        let e = Tensor::<2>::from_data(TensorData::new(vec![0.5f32, -2.0, 12.0, -30.0], [1, 4]), &dev);
+        let h: Vec<f32> = huber(e, 10.0).into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(h, vec![0.125, 2.0, 10.0 * (12.0 - 5.0), 10.0 * (30.0 - 5.0)]);
+    }
+
+    /// Fused gradients equal Burn autodiff's for every value mode and both action kinds.
+    #[test]
+    fn fused_gradients_equal_autodiff() {
+        use burn::module::{Module, ModuleVisitor, Param};
+        use srsv_model::infer::{DecodeRequest, Inference};
+        use srsv_model::{ActionKind, SrsvConfig, Successors, ValueMode};
+        struct Noise;
+        impl burn::module::ModuleMapper for Noise {
+            fn map_float<const D: usize>(&mut self, p: Param<Tensor<D>>) -> Param<Tensor<D>> {
+                p.map(|t| {
+                    let n = Tensor::<D>::random(t.dims(), burn::tensor::Distribution::Normal(0.0, 0.3), &t.device());
+                    (t + n).detach().require_grad()
+                })
+            }
+        }
+        for action in [ActionKind::Discrete { n: 5 }, ActionKind::Continuous { dim: 2 }] {
+            for (value, succ) in [
+                (ValueMode::Mat, Successors::Greedy),
+                (ValueMode::SrsvPrefix, Successors::Greedy),
+                (ValueMode::Srsv, Successors::Taken),
+                (ValueMode::Srsv, Successors::Greedy),
+            ] {
+                let cfg = SrsvConfig::new(7, action).with_value(value).with_successors(succ).with_sizes(2, 16, 2);
+                let dev = Device::flex().autodiff();
+                dev.seed(3);
+                let net = SrsvNet::new(&cfg, 4, &dev).unwrap().map(&mut Noise);
+                let (rows, n) = (70, 4); // two fused chunks
+                let obs: Vec<f32> = (0..rows * n * 7).map(|k| ((k as f32) * 0.37).sin()).collect();
+                let avail: Option<Vec<bool>> = match action {
+                    ActionKind::Discrete { n: na } => {
+                        Some((0..rows * n * na).map(|k| k % na == 0 || (k * 7) % 3 != 0).collect())
+                    }
+                    _ => None,
+                };
+                let inf = Inference::new(&net.valid());
+                let mut rngs: Vec<EnvRng> = (0..rows).map(|k| srsv_envs::stream_rng(1, "t", k as u64)).collect();
+                let dec = inf
+                    .decode(
+                        &DecodeRequest {
+                            rows,
+                            n,
+                            obs: &obs,
+                            available: avail.as_deref(),
+                            greedy: false,
+                            values: true,
+                            keep_logits: false,
+                        },
+                        &mut rngs,
+                    )
+                    .unwrap();
+                let mb = crate::buffer::Minibatch {
+                    rows,
+                    n,
+                    obs,
+                    actions: dec.actions,
+                    branch: dec.branch,
+                    available: avail,
+                    active: (0..rows * n).map(|k| k % 5 != 0).collect(),
+                    // Shifted old log-probs so that some ratios leave the clip range.
+                    old_log_prob: dec
+                        .log_prob
+                        .iter()
+                        .enumerate()
+                        .map(|(k, l)| l + ((k % 7) as f32 - 3.0) * 0.1)
+                        .collect(),
+                    old_values: dec.values.iter().map(|v| v - 0.1).collect(),
+                    returns: dec.values.iter().enumerate().map(|(k, v)| v + (k % 3) as f32 - 1.0).collect(),
+                    advantages: (0..rows * n).map(|k| ((k * 13 % 11) as f32 - 5.0) / 5.0).collect(),
+                };
+                let ppo = PpoSection { value_active_masks: true, entropy_coef: 0.05, ..PpoSection::default() };
+                // Autodiff reference.
+                let mut reference = Learner::new(net.clone(), &PpoSection { engine: Engine::Autodiff, ..ppo.clone() });
+                reference.value_norm.update(&mb.returns);
+                let targets: Vec<f32> = mb.returns.iter().map(|&r| reference.value_norm.normalize(r)).collect();
+                let out = net.forward_train(&mb.batch()).unwrap();
+                let (pm, vm) = reference.loss_masks(&mb);
+                let t2 = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [rows, n]), &dev);
+                let w = out.log_prob.dims()[2];
+                let losses = ppo_losses(
+                    LossInputs {
+                        log_prob: out.log_prob,
+                        old_log_prob: Tensor::<3>::from_data(
+                            TensorData::new(mb.old_log_prob.clone(), [rows, n, w]),
+                            &dev,
+                        ),
+                        advantages: t2(mb.advantages.clone()),
+                        entropy: out.entropy,
+                        values: out.values,
+                        old_values: t2(mb.old_values.clone()),
+                        targets: t2(targets.clone()),
+                        policy_mask: t2(pm.clone()),
+                        value_mask: t2(vm.clone()),
+                    },
+                    &ppo,
+                );
+                let total_ref = scalar(losses.total.clone().detach());
+                let grads = GradientsParams::from_grads(losses.total.backward(), &net);
+                // Fused.
+                let flat = FlatParams::new(&net);
+                let fo = fused::loss_and_grad(
+                    &flat,
+                    &LossBatch {
+                        batch: mb.batch(),
+                        old_log_prob: &mb.old_log_prob,
+                        advantages: &mb.advantages,
+                        old_values: &mb.old_values,
+                        targets: &targets,
+                        policy_mask: &pm,
+                        value_mask: &vm,
+                    },
+                    LossCoefs {
+                        clip: ppo.clip,
+                        entropy_coef: ppo.entropy_coef,
+                        value_coef: ppo.value_coef,
+                        huber_delta: ppo.huber_delta,
+                        value_clip: true,
+                    },
+                )
+                .unwrap();
+                let tag = format!("{action:?}/{value:?}/{succ:?}");
+                assert!(
+                    (fo.total - total_ref).abs() < 1e-4 * (1.0 + total_ref.abs()),
+                    "{tag}: loss {} vs {total_ref}",
+                    fo.total
+                );
+                assert!((fo.policy - scalar(losses.policy)).abs() < 1e-4, "{tag}: policy loss");
+                assert!((fo.approx_kl - scalar(losses.approx_kl)).abs() < 1e-5, "{tag}: kl");
+                struct Cmp<'a> {
+                    grads: &'a GradientsParams,
+                    flat: &'a FlatParams,
+                    fused: &'a [f32],
+                    worst: (f32, String),
+                }
+                impl ModuleVisitor for Cmp<'_> {
+                    fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                        let slot = self.flat.slots.iter().find(|s| s.id == p.id).expect("every parameter has a slot");
+                        let want: Vec<f32> = self
+                            .grads
+                            .get::<D>(p.id)
+                            .map(|g| g.into_data().try_to_vec::<f32>().unwrap())
+                            .unwrap_or_else(|| vec![0.0; slot.range.len()]);
+                        let got = &self.fused[slot.range.clone()];
+                        // Relative to the tensor's largest gradient; key biases have a true
+                        // gradient of exactly 0 (softmax ignores a per-row shift), so floor it.
+                        let scale = want.iter().map(|x| x.abs()).fold(1e-4f32, f32::max);
+                        let err = want.iter().zip(got).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max) / scale;
+                        if err > self.worst.0 {
+                            self.worst = (err, format!("{:?} {:?}", p.id, slot.shape));
+                        }
+                    }
+                }
+                let mut c = Cmp { grads: &grads, flat: &flat, fused: &fo.grads, worst: (0.0, String::new()) };
+                net.visit(&mut c);
+                assert!(c.worst.0 < 2e-3, "{tag}: worst relative gradient error {} at {}", c.worst.0, c.worst.1);
+            }
+        }
+    }
+
+    fn t(v: Vec<f32>, dims: [usize; 2]) -> Tensor<2> {
+        Tensor::<2>::from_data(TensorData::new(v, dims), &Device::flex())
+    }
+
+    #[test]
+    fn clipped_losses_match_hand_computation() {
+        let c =
+            PpoSection { clip: 0.2, entropy_coef: 0.0, value_coef: 1.0, huber_delta: 10.0, ..PpoSection::default() };
+        // Two tokens: ratio e^0.5 (clipped for A > 0) and e^-0.5 (clipped for A < 0); the third is masked.
+        let lp = t(vec![0.5, -0.5, 3.0], [1, 3]).unsqueeze_dim::<3>(2);
+        let x = LossInputs {
+            log_prob: lp,
+            old_log_prob: Tensor::<3>::zeros([1, 3, 1], &Device::flex()),
+            advantages: t(vec![1.0, -2.0, 5.0], [1, 3]),
+            entropy: Tensor::<3>::ones([1, 3, 1], &Device::flex()),
+            values: t(vec![1.0, 0.0, 0.0], [1, 3]),
+            old_values: t(vec![0.0, 0.0, 0.0], [1, 3]),
+            targets: t(vec![2.0, 0.0, 0.0], [1, 3]),
+            policy_mask: t(vec![1.0, 1.0, 0.0], [1, 3]),
+            value_mask: t(vec![1.0, 1.0, 1.0], [1, 3]),
+        };
+        let l = ppo_losses(x, &c);
+        // Token 1: min(e^.5 * 1, 1.2 * 1) = 1.2; token 2: min(e^-.5 * -2, 0.8 * -2) = -1.6 (the
+        // clipped one is smaller). Loss = -(1.2 - 1.6) / 2.
+        assert!((scalar(l.policy) - 0.2).abs() < 1e-6);
+        // Value token 1: v = 1 but v_clip = 0.2; max(huber(1), huber(1.8)) = 1.62; others 0.
+        assert!((scalar(l.value) - 1.62 / 3.0).abs() < 1e-6);
+        assert!((scalar(l.entropy) - 1.0).abs() < 1e-6);
+        assert!((scalar(l.clip_fraction) - 1.0).abs() < 1e-6, "both unmasked ratios lie outside [0.8, 1.2]");
+        let kl = ((0.5f64.exp() - 1.0 - 0.5) + ((-0.5f64).exp() - 1.0 + 0.5)) / 2.0;
+        assert!((scalar(l.approx_kl) - kl).abs() < 1e-6);
+        assert!((scalar(l.total) - (0.2 + 1.62 / 3.0)).abs() < 1e-6);
+    }
+}

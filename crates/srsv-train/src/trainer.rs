@@ -1,0 +1,465 @@
+//! The epoch loop: rollout, GAE, PPO update, metrics, evaluation, checkpoints.
+//!
+//! One epoch = one rollout of `train.steps` steps in each of `train.envs` env copies + one PPO
+//! update (the paper's tables count these). Everything a run needs to continue exactly is saved
+//! at epoch boundaries: model, optimiser, ValueNorm, env states, every random stream, counters.
+
+use std::io::Write;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::AdamConfig;
+use burn::prelude::*;
+use indicatif::ProgressBar;
+use serde::{Deserialize, Serialize};
+use srsv_envs::{ActionSpace, EnvRng, EnvSpec, EpisodeMetrics, VecEnv, derive_seed, stream_rng};
+use srsv_model::infer::Inference;
+use srsv_model::{ActionKind, SrsvConfig, SrsvNet, checkpoint};
+use tracing::info;
+
+use crate::buffer::{Buffer, BufferShape};
+use crate::config::Experiment;
+use crate::error::{Error, Result};
+use crate::evaluate::{EvalRequest, ModelActor, PopulationResult, evaluate};
+use crate::ppo::{Learner, UpdateStats};
+use crate::rollout::{Collector, CollectorState};
+use crate::run_dir::{CONFIG_FILE, EVAL_FILE, EnvIdentity, METRICS_FILE, OPTIM_FILE, RunDir, STATE_FILE, write_atomic};
+use crate::value_norm::ValueNorm;
+
+/// The model configuration an experiment needs for an env.
+pub fn model_config(exp: &Experiment, spec: &EnvSpec) -> SrsvConfig {
+    let action = match spec.action {
+        ActionSpace::Discrete { n } => ActionKind::Discrete { n },
+        ActionSpace::Continuous { dim } => ActionKind::Continuous { dim },
+    };
+    let m = &exp.model;
+    SrsvConfig {
+        obs_dim: spec.obs_dim,
+        action,
+        n_block: m.n_block,
+        n_embd: m.n_embd,
+        n_head: m.n_head,
+        value: m.value,
+        successors: m.successors,
+        std_init: m.std_init,
+    }
+}
+
+/// Trainer state at an epoch boundary (`state.json` of a checkpoint).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrainState {
+    /// srsv version that wrote it.
+    pub version: String,
+    /// Completed epochs.
+    pub epoch: usize,
+    /// Env steps so far (per copy summed over copies).
+    pub env_steps: u64,
+    /// Finished episodes so far.
+    pub episodes: u64,
+    /// Training wall time so far (s).
+    pub wall_s: f64,
+    /// The env the model was trained on.
+    pub env: EnvIdentity,
+    /// ValueNorm statistics.
+    pub value_norm: ValueNorm,
+    /// Minibatch shuffling stream.
+    pub trainer_rng: EnvRng,
+    /// Env copies and policy streams.
+    pub collector: CollectorState,
+    /// Best evaluation so far: (epoch, selection metric mean).
+    pub best: Option<(usize, f64)>,
+}
+
+/// How a training run ended.
+#[derive(Clone, Debug)]
+pub struct TrainSummary {
+    /// Completed epochs.
+    pub epochs: usize,
+    /// Env steps.
+    pub env_steps: u64,
+    /// Interrupted by Ctrl-C (a checkpoint was written).
+    pub interrupted: bool,
+    /// Last evaluation.
+    pub last_eval: Option<PopulationResult>,
+}
+
+/// Inputs of a training run.
+pub struct TrainRun<'a> {
+    /// The run folder (new, or the one being resumed).
+    pub run: &'a RunDir,
+    /// The resolved experiment.
+    pub exp: &'a Experiment,
+    /// Continue from the run's latest checkpoint.
+    pub resume: bool,
+    /// Progress display (hidden when stderr is not a terminal).
+    pub progress: ProgressBar,
+    /// Set by Ctrl-C: write a checkpoint and stop at the next safe point.
+    pub stop: Arc<AtomicBool>,
+}
+
+/// Time columns of `metrics.csv` (everything else is reproducible from the seed).
+pub const TIME_COLUMNS: &[&str] = &["wall_s", "env_steps_per_s", "env_s", "decode_s", "update_s"];
+
+fn metric_columns(env_metrics: &[String]) -> Vec<String> {
+    let mut h: Vec<String> =
+        ["epoch", "env_steps", "episodes", "wall_s", "env_steps_per_s", "episode_return", "episode_length"]
+            .map(String::from)
+            .to_vec();
+    h.extend(env_metrics.iter().cloned());
+    h.extend(
+        [
+            "policy_loss",
+            "value_loss",
+            "entropy",
+            "approx_kl",
+            "clip_fraction",
+            "grad_norm",
+            "explained_variance",
+            "lr",
+            "env_s",
+            "decode_s",
+            "update_s",
+        ]
+        .map(String::from),
+    );
+    h
+}
+
+fn mean_of(eps: &[EpisodeMetrics], name: &str) -> f64 {
+    let xs: Vec<f64> = eps.iter().filter_map(|m| m.get(name)).collect();
+    if xs.is_empty() { f64::NAN } else { xs.iter().sum::<f64>() / xs.len() as f64 }
+}
+
+fn fmt(x: f64) -> String {
+    if x.is_nan() { String::new() } else { format!("{x:.6}") }
+}
+
+fn pool(threads: usize) -> Result<rayon::ThreadPool> {
+    let mut b = rayon::ThreadPoolBuilder::new();
+    if threads > 0 {
+        b = b.num_threads(threads);
+    }
+    b.build().map_err(|e| Error::Internal(format!("thread pool: {e}")))
+}
+
+fn model_err(e: srsv_model::ModelError) -> Error {
+    match e {
+        srsv_model::ModelError::Checkpoint { .. } | srsv_model::ModelError::Config(_) => Error::input(e.to_string()),
+        other => Error::Internal(other.to_string()),
+    }
+}
+
+/// Everything the loop holds.
+struct Session<'a> {
+    exp: &'a Experiment,
+    run: &'a RunDir,
+    spec: EnvSpec,
+    metric_names: Vec<String>,
+    learner: Learner,
+    collector: Collector,
+    trainer_rng: EnvRng,
+    state: TrainState,
+}
+
+impl Session<'_> {
+    fn save_checkpoint(&self, which: &str, state: &TrainState) -> Result<()> {
+        let staged = self.run.staging_checkpoint(which)?;
+        checkpoint::save_model(self.learner.net(), &staged).map_err(model_err)?;
+        let optim = staged.join(OPTIM_FILE);
+        self.learner
+            .optimizer()
+            .save(&optim)
+            .map_err(|e| Error::Internal(format!("saving the optimiser to {}: {e}", optim.display())))?;
+        let json = serde_json::to_vec(state).expect("state serialises");
+        write_atomic(&staged.join(STATE_FILE), &json)?;
+        self.run.commit_checkpoint(which, &staged)
+    }
+
+    fn evaluate(&self, inf: &Inference) -> Result<PopulationResult> {
+        let e = &self.exp.eval;
+        let req = EvalRequest {
+            env: self.exp.env.clone(),
+            populations: vec![self.spec.n_agents],
+            episodes: e.episodes,
+            seed: e.seed,
+            seeds: e.seeds,
+            record: None,
+            progress: false,
+        };
+        let greedy = e.greedy;
+        let mut res =
+            evaluate(&req, |spec, seed| Ok(Box::new(ModelActor::new(inf.clone(), spec, seed, greedy)?) as _))?;
+        Ok(res.remove(0))
+    }
+}
+
+/// Runs (or resumes) a training run to `train.epochs` epochs.
+pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
+    let exp = opts.exp;
+    let t = &exp.train;
+    let env_pool = pool(t.threads)?;
+    // The fused engine splits rows into fixed chunks and sums them in order, so it may use every
+    // thread and stay bit-reproducible; Burn's autodiff runs single-threaded (faster at these
+    // sizes, and reproducible).
+    let learner_pool = match exp.ppo.engine {
+        crate::config::Engine::Fused => pool(t.threads)?,
+        crate::config::Engine::Autodiff => pool(1)?,
+    };
+    let make = |_: usize| exp.env.build();
+    let mut envs = VecEnv::new(t.envs, t.seed, "env", true, make)?;
+    env_pool.install(|| envs.reset())?;
+    let spec = envs.spec().clone();
+    let metric_names: Vec<String> = envs.env(0).metrics().names().map(String::from).collect();
+    let cfg = model_config(exp, &spec);
+    let device = crate::ppo::learner_device(exp.ppo.engine);
+    let identity = EnvIdentity { env: spec.name.clone(), obs_dim: spec.obs_dim, n_agents: spec.n_agents };
+    let (net, optim, state) = if opts.resume {
+        let dir = opts.run.checkpoint_path("latest").ok_or_else(|| Error::input("no checkpoint to resume"))?;
+        let net = checkpoint::load_model(&dir, &device, Some(&cfg)).map_err(model_err)?;
+        let text = std::fs::read_to_string(dir.join(STATE_FILE)).map_err(|e| Error::io(dir.join(STATE_FILE), e))?;
+        let state: TrainState = serde_json::from_str(&text)
+            .map_err(|e| Error::input(format!("{}: {e}", dir.join(STATE_FILE).display())))?;
+        if state.env != identity {
+            return Err(Error::input(format!(
+                "{}: the checkpoint was trained on {:?}, the config gives {:?}",
+                dir.display(),
+                state.env,
+                identity
+            )));
+        }
+        let optim = AdamConfig::new()
+            .with_epsilon(exp.ppo.adam_eps as f32)
+            .init()
+            .load(dir.join(OPTIM_FILE))
+            .map_err(|e| Error::input(format!("{}: {e}", dir.join(OPTIM_FILE).display())))?;
+        (net, Some(optim), state)
+    } else {
+        let net = SrsvNet::new(&cfg, derive_seed(t.seed, "model", 0), &device).map_err(model_err)?;
+        let state = TrainState {
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            epoch: 0,
+            env_steps: 0,
+            episodes: 0,
+            wall_s: 0.0,
+            env: identity,
+            value_norm: ValueNorm::new(exp.ppo.value_norm),
+            trainer_rng: stream_rng(t.seed, "trainer", 0),
+            collector: CollectorState { envs: serde_json::Value::Null, rngs: vec![], orders: None },
+            best: None,
+        };
+        (net, None, state)
+    };
+    let mut learner = Learner::new(net, &exp.ppo);
+    if let Some(o) = optim {
+        learner.set_optimizer(o);
+    }
+    learner.value_norm = state.value_norm.clone();
+    let mut collector = Collector::new(envs, derive_seed(t.seed, "policy", 0), t.shuffle_agents);
+    if opts.resume {
+        collector.restore(&state.collector)?;
+    }
+    let mut s = Session {
+        exp,
+        run: opts.run,
+        trainer_rng: state.trainer_rng.clone(),
+        spec: spec.clone(),
+        metric_names,
+        learner,
+        collector,
+        state,
+    };
+    let columns = metric_columns(&s.metric_names);
+    let metrics_path = s.run.file(METRICS_FILE);
+    if opts.resume {
+        // Drop rows logged after the checkpoint (a crash may have left some).
+        s.run.truncate_lines(METRICS_FILE, 1, s.state.epoch)?;
+        let evals = std::fs::read_to_string(s.run.file(EVAL_FILE)).unwrap_or_default();
+        let keep = evals
+            .lines()
+            .take_while(|l| {
+                serde_json::from_str::<serde_json::Value>(l)
+                    .ok()
+                    .and_then(|v| v["epoch"].as_u64())
+                    .is_some_and(|e| e as usize <= s.state.epoch)
+            })
+            .count();
+        s.run.truncate_lines(EVAL_FILE, 0, keep)?;
+    } else {
+        write_atomic(&s.run.file(CONFIG_FILE), exp.to_toml().as_bytes())?;
+        write_atomic(&metrics_path, format!("{}\n", columns.join(",")).as_bytes())?;
+        write_atomic(&s.run.file(EVAL_FILE), b"")?;
+    }
+    let mut metrics_out =
+        std::fs::OpenOptions::new().append(true).open(&metrics_path).map_err(|e| Error::io(&metrics_path, e))?;
+    let eval_path = s.run.file(EVAL_FILE);
+    let mut eval_out =
+        std::fs::OpenOptions::new().append(true).open(&eval_path).map_err(|e| Error::io(&eval_path, e))?;
+
+    let shape = BufferShape {
+        steps: t.steps,
+        copies: t.envs,
+        n: spec.n_agents,
+        obs_dim: spec.obs_dim,
+        action: cfg.action,
+        branches: cfg.needs_branches(),
+    };
+    let mut buf = Buffer::new(shape);
+    let bar = opts.progress;
+    bar.set_length(t.epochs as u64);
+    bar.set_position(s.state.epoch as u64);
+    let primary = spec.primary_metric.clone();
+    let selection = spec.selection_metric.clone();
+    let mut last_eval = None;
+    let mut interrupted = false;
+    info!(run = %s.run.path().display(), env = %spec.name, agents = spec.n_agents, obs = spec.obs_dim, value = cfg.value.name(), "training");
+
+    while s.state.epoch < t.epochs {
+        let epoch = s.state.epoch + 1;
+        let t_epoch = Instant::now();
+        let boundary = s.collector.state();
+        let inf = Inference::new(&s.learner.net().valid());
+        // Rollout.
+        let stop = opts.stop.clone();
+        let rollout = env_pool.install(|| s.collector.collect(&inf, &mut buf));
+        let rollout = rollout?;
+        if stop.load(Ordering::SeqCst) {
+            // Abandon the partial epoch: the checkpoint is the last boundary.
+            let state = TrainState { collector: boundary, trainer_rng: s.trainer_rng.clone(), ..s.state.clone() };
+            s.save_checkpoint("latest", &state)?;
+            interrupted = true;
+            break;
+        }
+        // Update.
+        let t_update = Instant::now();
+        buf.compute_returns(&s.learner.value_norm, exp.ppo.gamma, exp.ppo.gae_lambda);
+        let ev = buf.explained_variance(&s.learner.value_norm);
+        buf.normalize_advantages();
+        let lr = if exp.ppo.lr_decay { exp.ppo.lr * (1.0 - (epoch - 1) as f64 / t.epochs as f64) } else { exp.ppo.lr };
+        let (learner, rng) = (&mut s.learner, &mut s.trainer_rng);
+        let stats: UpdateStats = learner_pool.install(|| learner.update(&buf, lr, rng))?;
+        let update_s = t_update.elapsed().as_secs_f64();
+
+        // Bookkeeping.
+        let steps = (t.steps * t.envs) as u64;
+        s.state.epoch = epoch;
+        s.state.env_steps += steps;
+        s.state.episodes += rollout.episodes.len() as u64;
+        let epoch_s = t_epoch.elapsed().as_secs_f64();
+        s.state.wall_s += epoch_s;
+        s.state.value_norm = s.learner.value_norm.clone();
+        s.state.trainer_rng = s.trainer_rng.clone();
+        let mut row = vec![
+            epoch.to_string(),
+            s.state.env_steps.to_string(),
+            s.state.episodes.to_string(),
+            format!("{:.3}", s.state.wall_s),
+            format!("{:.1}", steps as f64 / epoch_s),
+            fmt(mean_of(&rollout.episodes, "return")),
+            fmt(mean_of(&rollout.episodes, "length")),
+        ];
+        row.extend(s.metric_names.iter().map(|m| fmt(mean_of(&rollout.episodes, m))));
+        row.extend([
+            fmt(stats.policy_loss),
+            fmt(stats.value_loss),
+            fmt(stats.entropy),
+            fmt(stats.approx_kl),
+            fmt(stats.clip_fraction),
+            fmt(stats.grad_norm),
+            fmt(ev),
+            format!("{lr:e}"),
+            format!("{:.3}", rollout.env_s),
+            format!("{:.3}", rollout.decode_s),
+            format!("{update_s:.3}"),
+        ]);
+        writeln!(metrics_out, "{}", row.join(",")).map_err(|e| Error::io(&metrics_path, e))?;
+        metrics_out.flush().map_err(|e| Error::io(&metrics_path, e))?;
+        let train_primary = mean_of(&rollout.episodes, &primary);
+
+        // Evaluation and checkpoints.
+        let last = epoch == t.epochs;
+        let do_eval = (t.eval_every > 0 && epoch.is_multiple_of(t.eval_every)) || last;
+        let mut improved = false;
+        if do_eval {
+            let inf = Inference::new(&s.learner.net().valid());
+            let res = env_pool.install(|| s.evaluate(&inf))?;
+            let m: serde_json::Map<String, serde_json::Value> = res
+                .metrics
+                .iter()
+                .map(|(k, v)| (k.clone(), serde_json::json!({"mean": v.mean, "std": v.std})))
+                .collect();
+            let line = serde_json::json!({
+                "epoch": epoch, "env_steps": s.state.env_steps, "agents": res.agents,
+                "episodes": res.episodes, "greedy": exp.eval.greedy, "metrics": m,
+            });
+            writeln!(eval_out, "{line}").map_err(|e| Error::io(&eval_path, e))?;
+            eval_out.flush().map_err(|e| Error::io(&eval_path, e))?;
+            if let Some(p) = res.get(&selection)
+                && s.state.best.is_none_or(|(_, b)| p.mean > b)
+            {
+                s.state.best = Some((epoch, p.mean));
+                improved = true;
+            }
+            let summary: Vec<String> = res.metrics.iter().map(|(k, v)| format!("{k} {v:.3}")).collect();
+            info!(epoch, "evaluation: {}", summary.join(", "));
+            last_eval = Some(res);
+        }
+        let state = TrainState { collector: s.collector.state(), ..s.state.clone() };
+        if improved {
+            s.save_checkpoint("best", &state)?;
+        }
+        let do_ckpt = (t.checkpoint_every > 0 && epoch.is_multiple_of(t.checkpoint_every))
+            || last
+            || opts.stop.load(Ordering::SeqCst);
+        if do_ckpt {
+            s.save_checkpoint("latest", &state)?;
+        }
+        info!(
+            epoch,
+            env_steps = s.state.env_steps,
+            sps = format!("{:.0}", steps as f64 / epoch_s),
+            ret = format!("{:.3}", mean_of(&rollout.episodes, "return")),
+            primary = format!("{train_primary:.3}"),
+            kl = format!("{:.4}", stats.approx_kl),
+            "epoch"
+        );
+        bar.set_position(epoch as u64);
+        bar.set_message(format!(
+            "{:.0} env-steps/s | {primary} {}",
+            steps as f64 / epoch_s,
+            if train_primary.is_nan() { "-".to_string() } else { format!("{train_primary:.3}") }
+        ));
+        if opts.stop.load(Ordering::SeqCst) {
+            interrupted = true;
+            break;
+        }
+    }
+    bar.finish_and_clear();
+    Ok(TrainSummary { epochs: s.state.epoch, env_steps: s.state.env_steps, interrupted, last_eval })
+}
+
+/// Loads the model a run folder (or a checkpoint folder) holds, for evaluation.
+///
+/// A run folder gives its `best` checkpoint, or `latest` when there is no best.
+pub fn load_for_eval(path: &std::path::Path) -> Result<(Experiment, SrsvNet, TrainState)> {
+    let (run_root, ckpt) = if path.join(checkpoint::WEIGHTS_FILE).is_file() {
+        let root = path.parent().and_then(|p| p.parent()).map(|p| p.to_path_buf());
+        (root, path.to_path_buf())
+    } else {
+        let run = RunDir::existing(path)?;
+        let ck = run.checkpoint_path("best").or_else(|| run.checkpoint_path("latest"));
+        (
+            Some(run.path().to_path_buf()),
+            ck.ok_or_else(|| Error::input(format!("{} has no checkpoint", path.display())))?,
+        )
+    };
+    let root =
+        run_root.ok_or_else(|| Error::input(format!("{}: cannot find the run's {CONFIG_FILE}", path.display())))?;
+    let exp = Experiment::load(&root.join(CONFIG_FILE), &[])?;
+    let net = checkpoint::load_model(&ckpt, &Device::flex(), None).map_err(model_err)?;
+    let text = std::fs::read_to_string(ckpt.join(STATE_FILE)).map_err(|e| Error::io(ckpt.join(STATE_FILE), e))?;
+    let state: TrainState =
+        serde_json::from_str(&text).map_err(|e| Error::input(format!("{}: {e}", ckpt.display())))?;
+    Ok((exp, net, state))
+}

@@ -1,0 +1,256 @@
+//! End-to-end tests of `srsv train`, `eval --checkpoint`, `plot` and `config show` with tiny
+//! budgets: the run folder, checkpoints, resume, determinism and the errors a user meets.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn srsv(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_srsv")).args(args).output().expect("srsv runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+const TINY: &str = r#"
+[env]
+name = "dubins"
+agents = 3
+max_steps = 12
+
+[model]
+n_embd = 16
+
+[ppo]
+epochs = 2
+minibatches = 2
+
+[train]
+epochs = 4
+envs = 2
+steps = 8
+eval_every = 2
+checkpoint_every = 1
+
+[eval]
+episodes = 2
+"#;
+
+fn write_config(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// The single run folder under `runs`.
+fn only_run(runs: &Path) -> PathBuf {
+    let dirs: Vec<PathBuf> = std::fs::read_dir(runs).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(dirs.len(), 1, "{dirs:?}");
+    dirs[0].clone()
+}
+
+fn train(cfg: &Path, runs: &Path, extra: &[&str]) -> PathBuf {
+    let mut args = vec!["train", "--config", cfg.to_str().unwrap(), "--runs", runs.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let o = srsv(&args);
+    assert!(o.status.success(), "train failed: {}", stderr(&o));
+    only_run(runs)
+}
+
+/// metrics.csv without the time columns.
+fn metrics_without_time(run: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<usize> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| !["wall_s", "env_steps_per_s", "env_s", "decode_s", "update_s"].contains(h))
+        .map(|(i, _)| i)
+        .collect();
+    lines
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| cells[i].to_string()).collect()
+        })
+        .collect()
+}
+
+/// Exit code 2 and exactly one `error:` line (log lines of a resumed run may precede it) that
+/// contains every needle.
+fn assert_bad_input(o: &Output, needles: &[&str]) {
+    let err = stderr(o);
+    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
+    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("error")).collect();
+    assert_eq!(lines.len(), 1, "one error line, got: {err}");
+    assert!(err.trim_end().ends_with(lines[0]), "the error comes last: {err}");
+    for n in needles {
+        assert!(lines[0].contains(n), "`{n}` not in: {err}");
+    }
+}
+
+#[test]
+fn train_writes_a_run_folder_then_eval_and_plot_read_it() {
+    let d = scratch("train_eval");
+    let cfg = write_config(&d, "tiny.toml", TINY);
+    let runs = d.join("runs");
+    let run = train(&cfg, &runs, &["--name", "tiny"]);
+    assert!(run.file_name().unwrap().to_string_lossy().starts_with("tiny-"));
+    for f in [
+        "config.toml",
+        "metrics.csv",
+        "eval.jsonl",
+        "train.log",
+        "checkpoints/latest/model.bpk",
+        "checkpoints/latest/optim.bpk",
+        "checkpoints/latest/state.json",
+        "checkpoints/best/model.json",
+    ] {
+        assert!(run.join(f).is_file(), "missing {f}");
+    }
+    let rows = metrics_without_time(&run);
+    assert_eq!(rows.len(), 4, "one row per epoch");
+    assert_eq!(rows[3][1], "64", "env steps = 4 epochs x 2 envs x 8 steps");
+    let evals = std::fs::read_to_string(run.join("eval.jsonl")).unwrap();
+    assert_eq!(evals.lines().count(), 2, "evaluations at epochs 2 and 4");
+    assert!(std::fs::read_to_string(run.join("train.log")).unwrap().contains("epoch"));
+
+    // Zero-shot evaluation at other populations from the checkpoint.
+    let o = srsv(&["eval", "--checkpoint", run.to_str().unwrap(), "--agents", "3,12", "--episodes", "2", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    assert_eq!(v["populations"].as_array().unwrap().len(), 2);
+    assert_eq!(v["populations"][1]["agents"], 12);
+    let o = srsv(&[
+        "eval",
+        "--checkpoint",
+        run.join("checkpoints/latest").to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--sample",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("epoch 4 (sampled)"), "{}", stdout(&o));
+
+    // Curves.
+    let png = d.join("curves.png");
+    let o = srsv(&["plot", run.to_str().unwrap(), "-o", png.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(std::fs::metadata(&png).unwrap().len() > 1000);
+    let svg = d.join("curves.svg");
+    let o = srsv(&[
+        "plot",
+        run.to_str().unwrap(),
+        "--source",
+        "eval",
+        "--metric",
+        "success_ratio",
+        "-o",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn same_seed_gives_identical_metrics_apart_from_time() {
+    let d = scratch("determinism");
+    let cfg = write_config(&d, "tiny.toml", TINY);
+    let a = train(&cfg, &d.join("a"), &["--seed", "7"]);
+    let b = train(&cfg, &d.join("b"), &["--seed", "7"]);
+    assert_eq!(metrics_without_time(&a), metrics_without_time(&b));
+    assert_eq!(
+        std::fs::read_to_string(a.join("eval.jsonl")).unwrap(),
+        std::fs::read_to_string(b.join("eval.jsonl")).unwrap()
+    );
+    let c = train(&cfg, &d.join("c"), &["--seed", "8"]);
+    assert_ne!(metrics_without_time(&a), metrics_without_time(&c));
+}
+
+#[test]
+fn resume_continues_the_same_curve() {
+    let d = scratch("resume");
+    let cfg = write_config(&d, "tiny.toml", TINY);
+    let full = train(&cfg, &d.join("full"), &[]);
+    // Stop after 2 epochs, then resume to 4.
+    let part = train(&cfg, &d.join("part"), &["--set", "train.epochs=2"]);
+    assert_eq!(metrics_without_time(&part).len(), 2);
+    let o = srsv(&["train", "--resume", part.to_str().unwrap(), "--set", "train.epochs=4"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(metrics_without_time(&part), metrics_without_time(&full));
+    // Resuming a finished run does nothing new; changing anything but the schedule is refused.
+    let o = srsv(&["train", "--resume", part.to_str().unwrap(), "--set", "ppo.lr=1e-3"]);
+    assert_bad_input(&o, &["ppo.lr", "resuming"]);
+}
+
+#[test]
+fn bad_training_input_gets_one_line_and_writes_nothing() {
+    let d = scratch("bad_input");
+    let runs = d.join("runs");
+    let r = runs.to_str().unwrap();
+    let missing = d.join("nope.toml");
+    assert_bad_input(&srsv(&["train", "--config", missing.to_str().unwrap(), "--runs", r]), &["nope.toml"]);
+    let syntax = write_config(&d, "syntax.toml", "[ppo]\nlr = = 3\n");
+    assert_bad_input(&srsv(&["train", "--config", syntax.to_str().unwrap(), "--runs", r]), &["syntax.toml:2:"]);
+    let unknown = write_config(&d, "unknown.toml", "[ppo]\nlearning_rate = 3\n");
+    assert_bad_input(
+        &srsv(&["train", "--config", unknown.to_str().unwrap(), "--runs", r]),
+        &["unknown.toml:2:", "learning_rate"],
+    );
+    let typed = write_config(&d, "typed.toml", "[train]\nepochs = \"many\"\n");
+    assert_bad_input(&srsv(&["train", "--config", typed.to_str().unwrap(), "--runs", r]), &["typed.toml:2:", "many"]);
+    let range = write_config(&d, "range.toml", "[ppo]\nclip = 2.0\n");
+    assert_bad_input(&srsv(&["train", "--config", range.to_str().unwrap(), "--runs", r]), &["ppo.clip", "2"]);
+    let ok = write_config(&d, "tiny.toml", TINY);
+    assert_bad_input(
+        &srsv(&["train", "--config", ok.to_str().unwrap(), "--runs", r, "--set", "ppo.lr.fast=1"]),
+        &["ppo.lr.fast"],
+    );
+    assert_bad_input(
+        &srsv(&["train", "--config", ok.to_str().unwrap(), "--runs", r, "--set", "model.valu=\"mat\""]),
+        &["valu"],
+    );
+    assert_bad_input(&srsv(&["train", "--resume", d.to_str().unwrap()]), &["not a run folder"]);
+    assert!(!runs.exists(), "no run folder was created");
+    assert_bad_input(&srsv(&["config", "show", "--config", range.to_str().unwrap()]), &["ppo.clip"]);
+}
+
+#[test]
+fn a_checkpoint_refuses_an_env_of_another_shape() {
+    let d = scratch("mismatch");
+    let cfg = write_config(&d, "tiny.toml", &TINY.replace("epochs = 4", "epochs = 1"));
+    let run = train(&cfg, &d.join("runs"), &[]);
+    let o = srsv(&["eval", "--checkpoint", run.to_str().unwrap(), "--set", "env.neighbours=4", "--episodes", "1"]);
+    assert_bad_input(&o, &["obs width 82", "obs width 62"]);
+    assert_bad_input(&srsv(&["eval", "--checkpoint", run.to_str().unwrap(), "--agents", "8,0"]), &["--agents"]);
+    // A run whose config was edited to another observation width cannot resume.
+    let text = std::fs::read_to_string(run.join("config.toml")).unwrap().replace("neighbours = 8", "neighbours = 4");
+    std::fs::write(run.join("config.toml"), text).unwrap();
+    let o = srsv(&["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=2"]);
+    assert_bad_input(&o, &["obs_dim"]);
+}
+
+#[test]
+fn config_show_prints_the_resolved_config() {
+    let o = srsv(&[
+        "config",
+        "show",
+        "--config",
+        concat!(env!("CARGO_MANIFEST_DIR"), "/configs/quickstart.toml"),
+        "--set",
+        "ppo.lr=3e-4",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    assert!(out.contains("lr = 0.0003") && out.contains("[env]") && out.contains("huber_delta"), "{out}");
+}
