@@ -93,7 +93,7 @@ pub struct EnvBenchArgs {
     #[arg(long, default_value = "3m,2s3z,27m_vs_30m")]
     map: String,
     /// Actions: nominal / heuristic (the env's scripted policy) or random; default nominal for
-    /// DubinsCar, random for SMAC (as the SMAX figures were measured).
+    /// DubinsCar, random otherwise (as the SMAX figures were measured).
     #[arg(long)]
     policy: Option<String>,
     /// Copies per population: enough for about this many agents in total.
@@ -119,9 +119,12 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
             let env = env_with_overrides(&a.env, &a.sets)?;
             let envs = match &env {
                 srsv_envs::EnvConfig::Smac(_) => super::with_maps(&env, &a.map)?,
-                _ => parse_agents(&a.agents)?.into_iter().map(|n| env.with_agents(n)).collect::<Result<Vec<_>, _>>()?,
+                srsv_envs::EnvConfig::Dubins(_) => {
+                    parse_agents(&a.agents)?.into_iter().map(|n| env.with_agents(n)).collect::<Result<Vec<_>, _>>()?
+                }
+                srsv_envs::EnvConfig::MujocoHalfcheetah(_) => vec![env.clone()],
             };
-            let default_policy = if matches!(env, srsv_envs::EnvConfig::Smac(_)) { "random" } else { "nominal" };
+            let default_policy = if matches!(env, srsv_envs::EnvConfig::Dubins(_)) { "nominal" } else { "random" };
             let policy: srsv_train::evaluate::ReferencePolicy =
                 a.policy.as_deref().unwrap_or(default_policy).parse()?;
             let all = a.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));

@@ -58,6 +58,8 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
                 sets.push(format!("train.seed={s}"));
             }
             let exp = Experiment::load(cfg, &sets)?;
+            // Fail before creating the run folder if the env cannot be built here.
+            exp.env.build()?;
             let name = a
                 .name
                 .clone()

@@ -7,6 +7,7 @@ pub mod dubins;
 pub mod env;
 pub mod error;
 pub mod grid;
+pub mod mujoco;
 pub mod record;
 pub mod registry;
 pub mod rng;

@@ -6,10 +6,11 @@ use serde::{Deserialize, Deserializer, Serialize};
 use crate::dubins::{DubinsCar, DubinsConfig};
 use crate::env::MultiAgentEnv;
 use crate::error::EnvError;
+use crate::mujoco::HalfCheetahConfig;
 use crate::smac::{Smac, SmacConfig};
 
 /// Names accepted by `name = "..."` in `[env]` and by `--env`.
-pub const ENV_NAMES: &[&str] = &["dubins", "smac"];
+pub const ENV_NAMES: &[&str] = &["dubins", "smac", "mujoco-halfcheetah"];
 
 /// An env choice with its options, as written in `[env]` (`name` selects the variant and
 /// defaults to `"dubins"`; write it first).
@@ -23,6 +24,9 @@ pub enum EnvConfig {
     Dubins(DubinsConfig),
     /// SMAC-like combat.
     Smac(SmacConfig),
+    /// Multi-agent MuJoCo HalfCheetah (real MuJoCo; the `mujoco` cargo feature).
+    #[serde(rename = "mujoco-halfcheetah")]
+    MujocoHalfcheetah(HalfCheetahConfig),
 }
 
 impl Default for EnvConfig {
@@ -37,6 +41,7 @@ impl EnvConfig {
         match name {
             "dubins" => Ok(EnvConfig::Dubins(DubinsConfig::default())),
             "smac" => Ok(EnvConfig::Smac(SmacConfig::default())),
+            "mujoco-halfcheetah" => Ok(EnvConfig::MujocoHalfcheetah(HalfCheetahConfig::default())),
             other => Err(EnvError::UnknownEnv(other.to_string(), ENV_NAMES.join(", "))),
         }
     }
@@ -46,6 +51,7 @@ impl EnvConfig {
         match self {
             EnvConfig::Dubins(_) => "dubins",
             EnvConfig::Smac(_) => "smac",
+            EnvConfig::MujocoHalfcheetah(_) => "mujoco-halfcheetah",
         }
     }
 
@@ -53,6 +59,7 @@ impl EnvConfig {
     pub fn label(&self) -> String {
         match self {
             EnvConfig::Dubins(_) => "dubins".into(),
+            EnvConfig::MujocoHalfcheetah(c) => format!("mujoco-halfcheetah/{}", c.partition),
             EnvConfig::Smac(c) => match &c.map_file {
                 Some(p) => format!("smac/{}", p.display()),
                 None => format!("smac/{}", c.map),
@@ -65,6 +72,7 @@ impl EnvConfig {
         match self {
             EnvConfig::Dubins(c) => Ok(c.agents),
             EnvConfig::Smac(c) => Ok(c.map_spec()?.n_allies()),
+            EnvConfig::MujocoHalfcheetah(c) => Ok(c.partition()?.n_agents()),
         }
     }
 
@@ -85,6 +93,14 @@ impl EnvConfig {
                     ))
                 }
             }
+            EnvConfig::MujocoHalfcheetah(c) => {
+                let have = c.partition()?.n_agents();
+                if have == n {
+                    Ok(self.clone())
+                } else {
+                    Err(EnvError::config("agents", n, format!("partition {} has {have} agents", c.partition)))
+                }
+            }
         }
     }
 
@@ -93,6 +109,7 @@ impl EnvConfig {
         match self {
             EnvConfig::Dubins(c) => c.validate(),
             EnvConfig::Smac(c) => c.validate(),
+            EnvConfig::MujocoHalfcheetah(c) => c.validate(),
         }
     }
 
@@ -101,6 +118,7 @@ impl EnvConfig {
         match self {
             EnvConfig::Dubins(c) => Ok(Box::new(DubinsCar::new(c.clone())?)),
             EnvConfig::Smac(c) => Ok(Box::new(Smac::new(c.clone())?)),
+            EnvConfig::MujocoHalfcheetah(c) => crate::mujoco::build(c),
         }
     }
 }
@@ -129,6 +147,7 @@ impl<'de> Visitor<'de> for EnvVisitor {
         };
         let fields = match name.as_str() {
             "smac" => struct_fields::<SmacConfig>(),
+            "mujoco-halfcheetah" => struct_fields::<HalfCheetahConfig>(),
             _ => struct_fields::<DubinsConfig>(),
         };
         let defaulted = pending.is_some();
@@ -137,6 +156,7 @@ impl<'de> Visitor<'de> for EnvVisitor {
         match name.as_str() {
             "dubins" => Ok(EnvConfig::Dubins(DubinsConfig::deserialize(access)?)),
             "smac" => Ok(EnvConfig::Smac(SmacConfig::deserialize(access)?)),
+            "mujoco-halfcheetah" => Ok(EnvConfig::MujocoHalfcheetah(HalfCheetahConfig::deserialize(access)?)),
             other => Err(de::Error::unknown_variant(other, ENV_NAMES)),
         }
     }

@@ -1,0 +1,134 @@
+//! End-to-end tests of the SMAC-like env through the binary: `env info`, reference policies,
+//! recording and rendering, benchmarks, and bad map input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn srsv(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_srsv")).args(args).output().expect("srsv runs")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn assert_bad_input(o: &Output, needles: &[&str]) {
+    let err = stderr(o);
+    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "one error line, got: {err}");
+    for n in needles {
+        assert!(lines[0].contains(n), "`{n}` not in: {err}");
+    }
+}
+
+#[test]
+fn env_info_lists_smac_sizes_with_and_without_agent_id() {
+    let o = srsv(&["env", "info", "--env", "smac", "--map", "3s5z,MMM2", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows: Vec<serde_json::Value> = stdout(&o).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(rows[0]["n_agents"], 8);
+    assert_eq!(rows[0]["n_actions"], 14);
+    assert_eq!(rows[0]["obs_smac"], 128);
+    assert_eq!(rows[0]["obs_with_agent_id"], 136);
+    assert_eq!(rows[0]["state"], 216);
+    assert_eq!(rows[1]["obs_smac"], 176);
+    assert_eq!(rows[1]["max_reward"], 1205.0);
+}
+
+#[test]
+fn heuristic_beats_random_and_a_battle_renders() {
+    let d = scratch("smac_eval");
+    let rec = d.join("battle.jsonl");
+    let eval = |policy: &str, record: bool| {
+        let mut args = vec!["eval", "--env", "smac", "--map", "3m", "--policy", policy, "--episodes", "20", "--json"];
+        if record {
+            args.extend(["--record", rec.to_str().unwrap()]);
+        }
+        let o = srsv(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+        v["populations"][0]["metrics"].clone()
+    };
+    let heuristic = eval("heuristic", true);
+    let random = eval("random", false);
+    assert!(heuristic["win_rate"]["mean"].as_f64().unwrap() > random["win_rate"]["mean"].as_f64().unwrap());
+    assert!(heuristic["return"]["mean"].as_f64().unwrap() <= 20.0 + 1e-3);
+    let png = d.join("battle.png");
+    let o = srsv(&["render", rec.to_str().unwrap(), "-o", png.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(std::fs::metadata(&png).unwrap().len() > 1000);
+}
+
+#[test]
+fn bad_smac_input_gets_one_line_and_exit_code_2() {
+    let d = scratch("smac_bad");
+    assert_bad_input(&srsv(&["eval", "--env", "smac", "--map", "4m"]), &["4m", "unknown map"]);
+    assert_bad_input(&srsv(&["env", "info", "--env", "smac", "--set", "env.map=\"MMM3\""]), &["MMM3"]);
+    let map = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/crates/srsv-envs/maps/3m.toml")).unwrap();
+    let missing = d.join("missing.toml");
+    std::fs::write(&missing, map.replace("limit = 60\n", "")).unwrap();
+    let set = format!("env.map_file=\"{}\"", missing.display());
+    assert_bad_input(&srsv(&["env", "info", "--env", "smac", "--set", &set]), &["missing.toml", "limit"]);
+    let outside = d.join("outside.toml");
+    std::fs::write(&outside, map.replace("enemy_spawn = [23.0, 16.0]", "enemy_spawn = [31.9, 16.0]")).unwrap();
+    let set = format!("env.map_file=\"{}\"", outside.display());
+    assert_bad_input(&srsv(&["env", "info", "--env", "smac", "--set", &set]), &["outside the walkable area"]);
+    let unit = d.join("unit.toml");
+    std::fs::write(&unit, map.replace("type = \"marine\"", "type = \"ultralisk\"")).unwrap();
+    let set = format!("env.map_file=\"{}\"", unit.display());
+    assert_bad_input(&srsv(&["env", "info", "--env", "smac", "--set", &set]), &["ultralisk"]);
+    assert_bad_input(&srsv(&["eval", "--env", "smac", "--agents", "5"]), &["3m has 3 agents"]);
+}
+
+#[test]
+fn bench_env_runs_smac_maps() {
+    let o = srsv(&[
+        "bench",
+        "env",
+        "--env",
+        "smac",
+        "--map",
+        "3m,2s3z",
+        "--min-seconds",
+        "0.01",
+        "--threads",
+        "2",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows: Vec<serde_json::Value> = stdout(&o).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(rows.len(), 4);
+    assert_eq!(rows[2]["env"], "smac/2s3z");
+    assert!(rows.iter().all(|r| r["env_steps_per_s"].as_f64().unwrap() > 0.0));
+}
+
+#[test]
+fn a_tiny_smac_run_trains_and_evaluates() {
+    let d = scratch("smac_train");
+    let cfg = d.join("smac.toml");
+    std::fs::write(
+        &cfg,
+        "[env]\nname = \"smac\"\nmap = \"3m\"\n[model]\nn_embd = 16\n[ppo]\nepochs = 2\n[train]\nepochs = 2\nenvs = 2\nsteps = 10\neval_every = 2\n[eval]\nepisodes = 2\n",
+    )
+    .unwrap();
+    let runs = d.join("runs");
+    let o = srsv(&["train", "--config", cfg.to_str().unwrap(), "--runs", runs.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let run = std::fs::read_dir(&runs).unwrap().next().unwrap().unwrap().path();
+    let header = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    assert!(header.lines().next().unwrap().contains("win_rate,dead_ratio"), "{header}");
+    let o = srsv(&["eval", "--checkpoint", run.to_str().unwrap(), "--episodes", "2", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
