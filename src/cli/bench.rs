@@ -15,6 +15,24 @@ pub enum BenchCommand {
     Decode(DecodeBenchArgs),
     /// One teacher-forced PPO step (forward, backward, global clip, Adam) per value mode.
     TrainStep(TrainStepBenchArgs),
+    /// Training throughput (rollout + update) of a config per value mode, with time shares.
+    Train(TrainBenchArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct TrainBenchArgs {
+    /// Experiment TOML.
+    #[arg(long, default_value = "configs/dubins8.toml")]
+    config: std::path::PathBuf,
+    /// Epochs timed per mode (after one warm-up epoch).
+    #[arg(long, default_value_t = 3)]
+    epochs: usize,
+    /// Override a key (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// Print JSON lines.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -180,6 +198,48 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                         opt(r.cached_values_s, 1e3, 3),
                         opt(r.naive_s, 1e3, 1),
                         opt(r.naive_s.map(|v| v / r.cached_s), 1.0, 0),
+                    ]
+                })
+                .collect();
+            print_table(&header, &body);
+            Ok(())
+        }
+        BenchCommand::Train(a) => {
+            use srsv_model::{Successors, ValueMode};
+            let exp = srsv_train::config::Experiment::load(&a.config, &a.sets)?;
+            let modes = [
+                (ValueMode::Mat, Successors::Greedy),
+                (ValueMode::SrsvPrefix, Successors::Greedy),
+                (ValueMode::Srsv, Successors::Taken),
+                (ValueMode::Srsv, Successors::Greedy),
+            ];
+            let rows = srsv_train::bench::bench_train(&exp, &modes, a.epochs.max(1))?;
+            if a.json {
+                for r in &rows {
+                    println!("{}", serde_json::to_string(r)?);
+                }
+                return Ok(());
+            }
+            println!(
+                "{}: {} envs x {} steps per epoch, {} PPO epochs x {} minibatches",
+                a.config.display(),
+                exp.train.envs,
+                exp.train.steps,
+                exp.ppo.epochs,
+                exp.ppo.minibatches
+            );
+            let header: Vec<String> =
+                ["mode", "env-steps/s", "epoch_s", "env", "decode", "update"].map(String::from).to_vec();
+            let body: Vec<Vec<String>> = rows
+                .iter()
+                .map(|r| {
+                    vec![
+                        r.mode.clone(),
+                        format!("{:.0}", r.env_steps_per_s),
+                        format!("{:.2}", r.epoch_s),
+                        format!("{:.1}%", 100.0 * r.env_share),
+                        format!("{:.1}%", 100.0 * r.decode_share),
+                        format!("{:.1}%", 100.0 * r.update_share),
                     ]
                 })
                 .collect();

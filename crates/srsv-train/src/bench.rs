@@ -301,3 +301,85 @@ pub fn bench_train_step(
     }
     Ok(out)
 }
+
+/// One row of `srsv bench train`.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainBenchRow {
+    /// Value mode.
+    pub mode: String,
+    /// Epochs timed (after one warm-up epoch).
+    pub epochs: usize,
+    /// Env steps per second over the timed epochs (rollout + update).
+    pub env_steps_per_s: f64,
+    /// Seconds per epoch.
+    pub epoch_s: f64,
+    /// Share of the time stepping envs.
+    pub env_share: f64,
+    /// Share of the time decoding (actions, values, branches, bootstraps).
+    pub decode_share: f64,
+    /// Share of the time in the PPO update.
+    pub update_share: f64,
+}
+
+/// Trains `exp` for `epochs` + 1 epochs per value mode in a scratch folder and reports the
+/// throughput of the last `epochs` (evaluation and checkpoints off).
+pub fn bench_train(
+    exp: &crate::config::Experiment,
+    modes: &[(srsv_model::ValueMode, srsv_model::Successors)],
+    epochs: usize,
+) -> Result<Vec<TrainBenchRow>> {
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
+    let scratch = std::env::temp_dir().join(format!("srsv-bench-train-{}", std::process::id()));
+    let mut rows = Vec::new();
+    for &(value, successors) in modes {
+        let mut e = exp.clone();
+        e.model.value = value;
+        e.model.successors = successors;
+        e.train.epochs = epochs + 1;
+        e.train.eval_every = 0;
+        e.train.checkpoint_every = 0;
+        let run = crate::run_dir::RunDir::create(&scratch, "bench")?;
+        crate::trainer::train(crate::trainer::TrainRun {
+            run: &run,
+            exp: &e,
+            resume: false,
+            progress: indicatif::ProgressBar::hidden(),
+            stop: Arc::new(AtomicBool::new(false)),
+        })?;
+        let path = run.file(crate::run_dir::METRICS_FILE);
+        let mut rdr =
+            csv::Reader::from_path(&path).map_err(|err| Error::Internal(format!("{}: {err}", path.display())))?;
+        let headers = rdr.headers().map_err(|err| Error::Internal(err.to_string()))?.clone();
+        let col = |name: &str| headers.iter().position(|h| h == name).expect("metrics column");
+        let (c_env, c_dec, c_upd, c_wall) = (col("env_s"), col("decode_s"), col("update_s"), col("wall_s"));
+        let recs: Vec<csv::StringRecord> =
+            rdr.records().collect::<std::result::Result<_, _>>().map_err(|err| Error::Internal(err.to_string()))?;
+        let num = |r: &csv::StringRecord, c: usize| r.get(c).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+        let timed = &recs[1..];
+        let wall = num(&recs[recs.len() - 1], c_wall) - num(&recs[0], c_wall);
+        let (env_s, dec_s, upd_s) = timed
+            .iter()
+            .fold((0.0, 0.0, 0.0), |(a, b, c), r| (a + num(r, c_env), b + num(r, c_dec), c + num(r, c_upd)));
+        let parts = env_s + dec_s + upd_s;
+        let steps = (e.train.steps * e.train.envs * epochs) as f64;
+        let name = match (value, successors) {
+            (srsv_model::ValueMode::Srsv, s) => {
+                format!("srsv/{}", if s == srsv_model::Successors::Greedy { "greedy" } else { "taken" })
+            }
+            (v, _) => v.name().to_string(),
+        };
+        rows.push(TrainBenchRow {
+            mode: name,
+            epochs,
+            env_steps_per_s: steps / wall,
+            epoch_s: wall / epochs as f64,
+            env_share: env_s / parts,
+            decode_share: dec_s / parts,
+            update_share: upd_s / parts,
+        });
+        let _ = std::fs::remove_dir_all(run.path());
+    }
+    let _ = std::fs::remove_dir_all(&scratch);
+    Ok(rows)
+}

@@ -141,6 +141,10 @@ pub struct TrainSection {
     pub threads: usize,
     /// Shuffle the agent order per episode (MAT's `random_agent_order`).
     pub shuffle_agents: bool,
+    /// Where the learner's parameters live: `"cpu"` (Burn's flex backend), or `"gpu"`, the
+    /// first GPU backend this srsv was built with (`--features cuda` or `wgpu`). Rollouts and
+    /// the fused engine's arithmetic always run on the CPU.
+    pub device: String,
 }
 
 impl Default for TrainSection {
@@ -154,6 +158,7 @@ impl Default for TrainSection {
             checkpoint_every: 10,
             threads: 0,
             shuffle_agents: false,
+            device: "cpu".into(),
         }
     }
 }
@@ -344,6 +349,9 @@ impl Experiment {
         if t.steps == 0 {
             return Err(bad("train.steps", &t.steps, "must be at least 1"));
         }
+        if !matches!(t.device.as_str(), "cpu" | "gpu") {
+            return Err(bad("train.device", &t.device, "expected \"cpu\" or \"gpu\""));
+        }
         let rows = t.envs * t.steps;
         if !rows.is_multiple_of(p.minibatches) {
             return Err(bad(
@@ -417,6 +425,8 @@ mod tests {
         assert!(err.contains("env.area"), "{err}");
         let err = load("[env]\nname = \"nope\"\n", &[]).unwrap_err().to_string();
         assert!(err.starts_with("x.toml:2:") && err.contains("unknown env `nope`"), "{err}");
+        let err = load("[train]\ndevice = \"tpu\"\n", &[]).unwrap_err().to_string();
+        assert!(err.contains("`train.device` = tpu"), "{err}");
     }
 
     #[test]

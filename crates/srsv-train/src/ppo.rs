@@ -90,6 +90,25 @@ pub fn learner_device(_engine: Engine) -> Device {
     Device::flex().autodiff()
 }
 
+/// The learner device named by `train.device`: `"cpu"` (flex) or `"gpu"`, the GPU backend this
+/// build enables (Burn's default device when a GPU feature is on).
+pub fn named_device(name: &str) -> Result<Device> {
+    match name {
+        "cpu" => Ok(Device::flex().autodiff()),
+        "gpu" => {
+            let d = Device::default();
+            if d == Device::flex() {
+                Err(Error::input(
+                    "train.device = \"gpu\": this srsv was built without a GPU backend (build with --features cuda or --features wgpu)",
+                ))
+            } else {
+                Ok(d.autodiff())
+            }
+        }
+        other => Err(Error::input(format!("train.device = {other:?}: expected \"cpu\" or \"gpu\""))),
+    }
+}
+
 fn huber(e: Tensor<2>, delta: f32) -> Tensor<2> {
     // quad = min(|e|, delta): huber = quad^2 / 2 + delta * (|e| - quad).
     let a = e.abs();
@@ -372,6 +391,17 @@ mod tests {
         let e = Tensor::<2>::from_data(TensorData::new(vec![0.5f32, -2.0, 12.0, -30.0], [1, 4]), &dev);
         let h: Vec<f32> = huber(e, 10.0).into_data().try_to_vec::<f32>().unwrap();
         assert_eq!(h, vec![0.125, 2.0, 10.0 * (12.0 - 5.0), 10.0 * (30.0 - 5.0)]);
+    }
+
+    #[test]
+    fn device_names_are_checked() {
+        assert!(named_device("cpu").is_ok());
+        let err = named_device("tpu").unwrap_err().to_string();
+        assert!(err.contains("train.device = \"tpu\""), "{err}");
+        if cfg!(not(any(feature = "cuda", feature = "wgpu"))) {
+            let err = named_device("gpu").unwrap_err().to_string();
+            assert!(err.contains("--features cuda"), "{err}");
+        }
     }
 
     /// Fused gradients equal Burn autodiff's for every value mode and both action kinds.

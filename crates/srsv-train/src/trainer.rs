@@ -213,7 +213,7 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     let spec = envs.spec().clone();
     let metric_names: Vec<String> = envs.env(0).metrics().names().map(String::from).collect();
     let cfg = model_config(exp, &spec);
-    let device = crate::ppo::learner_device(exp.ppo.engine);
+    let device = crate::ppo::named_device(&t.device)?;
     let identity = EnvIdentity { env: spec.name.clone(), obs_dim: spec.obs_dim, n_agents: spec.n_agents };
     let (net, optim, state) = if opts.resume {
         let dir = opts.run.checkpoint_path("latest").ok_or_else(|| Error::input("no checkpoint to resume"))?;
