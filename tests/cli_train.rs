@@ -173,6 +173,18 @@ fn same_seed_gives_identical_metrics_apart_from_time() {
         std::fs::read_to_string(a.join("eval.jsonl")).unwrap(),
         std::fs::read_to_string(b.join("eval.jsonl")).unwrap()
     );
+    // The thread count changes nothing but speed (enough rows for several learner chunks).
+    let big = ["--set", "train.envs=6", "--set", "train.steps=24", "--set", "train.epochs=2"];
+    let with = |name: &str, threads: &str| {
+        let mut args = big.to_vec();
+        args.extend(["--set", threads]);
+        train(&cfg, &d.join(name), &args)
+    };
+    let one = with("one", "train.threads=1");
+    let two = with("two", "train.threads=2");
+    let three = with("three", "train.threads=3");
+    assert_eq!(metrics_without_time(&one), metrics_without_time(&two));
+    assert_eq!(metrics_without_time(&one), metrics_without_time(&three));
     let c = train(&cfg, &d.join("c"), &["--seed", "8"]);
     assert_ne!(metrics_without_time(&a), metrics_without_time(&c));
 }

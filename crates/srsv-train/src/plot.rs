@@ -149,6 +149,18 @@ const PALETTE: [RGBColor; 8] = [
     RGBColor(23, 190, 207),
 ];
 
+/// Axis label for an env-step count: `0`, `250k`, `1.5M`.
+fn steps_label(x: f64) -> String {
+    let trim = |v: f64| format!("{v:.2}").trim_end_matches('0').trim_end_matches('.').to_string();
+    if x.abs() >= 1e6 {
+        format!("{}M", trim(x / 1e6))
+    } else if x.abs() >= 1e3 {
+        format!("{}k", trim(x / 1e3))
+    } else {
+        trim(x)
+    }
+}
+
 impl Drawing for Plot {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> std::result::Result<(), String> {
         let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
@@ -171,7 +183,13 @@ impl Drawing for Plot {
             .y_label_area_size(56)
             .build_cartesian_2d(0.0..x1 * 1.02, (y0 - pad)..(y1 + pad))
             .map_err(e)?;
-        chart.configure_mesh().x_desc("env steps").y_desc(self.metric.as_str()).draw().map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("env steps")
+            .x_label_formatter(&|x| steps_label(*x))
+            .y_desc(self.metric.as_str())
+            .draw()
+            .map_err(e)?;
         for (k, g) in self.groups.iter().enumerate() {
             let col = PALETTE[k % PALETTE.len()];
             if g.runs > 1 {
@@ -214,4 +232,17 @@ pub fn plot(runs: &[PathBuf], metric: Option<&str>, source: CurveSource, out: &P
     let curves = runs.iter().map(|r| read_curve(r, &metric, source)).collect::<Result<Vec<_>>>()?;
     let plot = Plot { metric, groups: groups(runs, &curves) };
     draw_to_file(out, (1000, 640), &plot)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::steps_label;
+
+    #[test]
+    fn step_labels_are_short() {
+        assert_eq!(steps_label(0.0), "0");
+        assert_eq!(steps_label(250_000.0), "250k");
+        assert_eq!(steps_label(1_500_000.0), "1.5M");
+        assert_eq!(steps_label(10_000_000.0), "10M");
+    }
 }

@@ -132,6 +132,11 @@ fn mean_of(eps: &[EpisodeMetrics], name: &str) -> f64 {
     if xs.is_empty() { f64::NAN } else { xs.iter().sum::<f64>() / xs.len() as f64 }
 }
 
+/// Three decimals, or "-" when no episode finished in this epoch (long episodes span epochs).
+fn fmt_or_dash(x: f64) -> String {
+    if x.is_nan() { "-".to_string() } else { format!("{x:.3}") }
+}
+
 fn fmt(x: f64) -> String {
     if x.is_nan() { String::new() } else { format!("{x:.6}") }
 }
@@ -419,8 +424,8 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
             epoch,
             env_steps = s.state.env_steps,
             sps = format!("{:.0}", steps as f64 / epoch_s),
-            ret = format!("{:.3}", mean_of(&rollout.episodes, "return")),
-            primary = format!("{train_primary:.3}"),
+            ret = fmt_or_dash(mean_of(&rollout.episodes, "return")),
+            primary = fmt_or_dash(train_primary),
             kl = format!("{:.4}", stats.approx_kl),
             "epoch"
         );
@@ -428,7 +433,7 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
         bar.set_message(format!(
             "{:.0} env-steps/s | {primary} {}",
             steps as f64 / epoch_s,
-            if train_primary.is_nan() { "-".to_string() } else { format!("{train_primary:.3}") }
+            fmt_or_dash(train_primary)
         ));
         if opts.stop.load(Ordering::SeqCst) {
             interrupted = true;
