@@ -151,49 +151,71 @@ struct LnTape {
     inv: Vec<f32>,
 }
 
+/// Sum in eight interleaved lanes so the loop vectorises; the order is fixed, so the result is
+/// the same on every run and thread count.
+#[inline]
+fn lane_sum(a: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let chunks = a.chunks_exact(8);
+    let rest = chunks.remainder().iter().sum::<f32>();
+    for c in chunks {
+        for (s, v) in acc.iter_mut().zip(c) {
+            *s += v;
+        }
+    }
+    acc.iter().sum::<f32>() + rest
+}
+
+/// Dot product in eight interleaved lanes (see [`lane_sum`]).
+#[inline]
+fn lane_dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let rest = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum::<f32>();
+    for (x, y) in ca.zip(cb) {
+        for ((s, u), v) in acc.iter_mut().zip(x).zip(y) {
+            *s += u * v;
+        }
+    }
+    acc.iter().sum::<f32>() + rest
+}
+
 fn ln_fwd(w: &[f32], l: &LnL, d: usize, x: &[f32]) -> (Vec<f32>, LnTape) {
     let rows = x.len() / d;
     let (g, b) = (&w[l.g.clone()], &w[l.b.clone()]);
-    let mut y = vec![0.0; x.len()];
-    let mut xhat = vec![0.0; x.len()];
-    let mut inv = vec![0.0; rows];
-    for r in 0..rows {
-        let xr = &x[r * d..(r + 1) * d];
-        let mean = xr.iter().sum::<f32>() / d as f32;
-        let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
-        let iv = 1.0 / (var + LN_EPS).sqrt();
-        inv[r] = iv;
-        for j in 0..d {
-            let h = (xr[j] - mean) * iv;
-            xhat[r * d + j] = h;
-            y[r * d + j] = h * g[j] + b[j];
-        }
+    // Built by extension, not zero-filled then overwritten: these buffers are large.
+    let mut y = Vec::with_capacity(x.len());
+    let mut xhat = Vec::with_capacity(x.len());
+    let mut inv = Vec::with_capacity(rows);
+    for xr in x.chunks_exact(d) {
+        let mean = lane_sum(xr) / d as f32;
+        let at = xhat.len();
+        xhat.extend(xr.iter().map(|v| v - mean));
+        let xh = &mut xhat[at..];
+        let iv = 1.0 / (lane_dot(xh, xh) / d as f32 + LN_EPS).sqrt();
+        xh.iter_mut().for_each(|h| *h *= iv);
+        inv.push(iv);
+        y.extend(xh.iter().zip(g).zip(b).map(|((h, g), b)| h * g + b));
     }
     (y, LnTape { xhat, inv })
 }
 
 fn ln_bwd(w: &[f32], gr: &mut [f32], l: &LnL, d: usize, t: &LnTape, dy: &[f32]) -> Vec<f32> {
-    let rows = dy.len() / d;
     let g = &w[l.g.clone()];
-    let mut dx = vec![0.0; dy.len()];
+    let mut dx = Vec::with_capacity(dy.len());
     let mut dg = vec![0.0f32; d];
     let mut db = vec![0.0f32; d];
-    for r in 0..rows {
-        let (dyr, xh) = (&dy[r * d..(r + 1) * d], &t.xhat[r * d..(r + 1) * d]);
-        let mut m1 = 0.0f32;
-        let mut m2 = 0.0f32;
-        for j in 0..d {
-            let dxh = dyr[j] * g[j];
-            m1 += dxh;
-            m2 += dxh * xh[j];
-            dg[j] += dyr[j] * xh[j];
-            db[j] += dyr[j];
+    let mut dxh = vec![0.0f32; d];
+    for ((dyr, xh), &iv) in dy.chunks_exact(d).zip(t.xhat.chunks_exact(d)).zip(&t.inv) {
+        for (((o, &u), &h), (gj, bj)) in dxh.iter_mut().zip(dyr).zip(xh).zip(dg.iter_mut().zip(db.iter_mut())) {
+            *gj += u * h;
+            *bj += u;
+            *o = u;
         }
-        m1 /= d as f32;
-        m2 /= d as f32;
-        for j in 0..d {
-            dx[r * d + j] = t.inv[r] * (dyr[j] * g[j] - m1 - xh[j] * m2);
-        }
+        dxh.iter_mut().zip(g).for_each(|(o, gj)| *o *= gj);
+        let m1 = lane_sum(&dxh) / d as f32;
+        let m2 = lane_dot(&dxh, xh) / d as f32;
+        dx.extend(dxh.iter().zip(xh).map(|(u, h)| iv * (u - m1 - h * m2)));
     }
     add_into(&mut gr[l.g.clone()], &dg);
     add_into(&mut gr[l.b.clone()], &db);
@@ -260,9 +282,12 @@ fn attn_fwd(
                     sr[j] = if hidden.is_some_and(|m| m[i * lk + j]) { MASKED } else { sr[j] * scale };
                     mx = mx.max(sr[j]);
                 }
+                // A hidden entry's exp(MASKED - mx) underflows to exactly 0 unless the whole row
+                // is hidden; writing the 0 skips the slow underflow path of `exp`.
+                let mask_row = hidden.filter(|_| mx > MASKED).map(|m| &m[i * lk..(i + 1) * lk]);
                 let mut z = 0.0;
-                for x in sr.iter_mut() {
-                    *x = (*x - mx).exp();
+                for (j, x) in sr.iter_mut().enumerate() {
+                    *x = if mask_row.is_some_and(|m| m[j]) { 0.0 } else { (*x - mx).exp() };
                     z += *x;
                 }
                 let iz = 1.0 / z;
@@ -353,11 +378,10 @@ fn attn_bwd(
 
 /// `y[row, t] = x[row, idx[t]]` over rows of `n` source tokens and `idx.len()` targets.
 fn gather_rows(x: &[f32], r: usize, n: usize, idx: &[usize], d: usize) -> Vec<f32> {
-    let l = idx.len();
-    let mut y = vec![0.0; r * l * d];
+    let mut y = Vec::with_capacity(r * idx.len() * d);
     for row in 0..r {
-        for (t, &s) in idx.iter().enumerate() {
-            y[(row * l + t) * d..(row * l + t + 1) * d].copy_from_slice(&x[(row * n + s) * d..(row * n + s + 1) * d]);
+        for &s in idx {
+            y.extend_from_slice(&x[(row * n + s) * d..(row * n + s + 1) * d]);
         }
     }
     y
