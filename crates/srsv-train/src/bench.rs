@@ -143,6 +143,23 @@ fn time_median(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
     Ok(median(ts))
 }
 
+/// Median seconds of each of `fs` over `reps` rounds; each round runs every function once, in
+/// order, after one untimed warm-up round.
+fn time_round_robin(reps: usize, fs: &mut [Box<dyn FnMut() -> Result<()> + '_>]) -> Result<Vec<f64>> {
+    for f in fs.iter_mut() {
+        f()?;
+    }
+    let mut ts = vec![Vec::with_capacity(reps); fs.len()];
+    for _ in 0..reps.max(1) {
+        for (f, t) in fs.iter_mut().zip(ts.iter_mut()) {
+            let t0 = Instant::now();
+            f()?;
+            t.push(t0.elapsed().as_secs_f64());
+        }
+    }
+    Ok(ts.into_iter().map(median).collect())
+}
+
 /// One row of `srsv bench decode`.
 #[derive(Clone, Debug, Serialize)]
 pub struct DecodeBenchRow {
@@ -245,7 +262,9 @@ pub fn bench_train_step(
     let mut out = Vec::new();
     for &engine in engines {
         for &(rows, n) in shapes {
-            let mut mat_s = f64::NAN;
+            // Every mode of this shape is set up first and then timed in round-robin, so a
+            // disturbance of the machine hits all modes alike and the ratios stay fair.
+            let mut cases = Vec::new();
             for (value, successors, name) in modes {
                 if value != ValueMode::Mat && modes_filter.is_some_and(|f| !f.iter().any(|m| m == name)) {
                     continue;
@@ -282,17 +301,26 @@ pub fn bench_train_step(
                     advantages: (0..rows * n).map(|k| ((k * 37 % 17) as f32 - 8.0) / 8.0).collect(),
                 };
                 let ppo = crate::config::PpoSection { engine, ..crate::config::PpoSection::default() };
-                let mut learner = crate::ppo::Learner::new(net, &ppo);
-                let step_s = p.install(|| time_median(reps, || learner.step(&mb, 5e-4).map(|_| ())))?;
-                if value == ValueMode::Mat {
-                    mat_s = step_s;
-                }
+                let learner = crate::ppo::Learner::new(net, &ppo);
+                cases.push((name, srsv_model::net::tokens_per_row(&cfg, n), learner, mb));
+            }
+            let times = p.install(|| {
+                let mut steps: Vec<Box<dyn FnMut() -> Result<()> + '_>> = cases
+                    .iter_mut()
+                    .map(|(_, _, learner, mb)| {
+                        Box::new(move || learner.step(mb, 5e-4).map(|_| ())) as Box<dyn FnMut() -> Result<()>>
+                    })
+                    .collect();
+                time_round_robin(reps, &mut steps)
+            })?;
+            let mat_s = times[0]; // `mat` is always the first case
+            for ((name, tokens_per_row, _, _), step_s) in cases.iter().zip(times) {
                 out.push(TrainStepBenchRow {
-                    mode: name.into(),
+                    mode: (*name).into(),
                     engine: format!("{engine:?}").to_lowercase(),
                     rows,
                     agents: n,
-                    tokens_per_row: srsv_model::net::tokens_per_row(&cfg, n),
+                    tokens_per_row: *tokens_per_row,
                     step_s,
                     vs_mat: step_s / mat_s,
                 });
