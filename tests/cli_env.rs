@@ -1,40 +1,9 @@
 //! End-to-end tests of the `srsv` binary: env evaluation, recording, rendering, benchmarks and
 //! the errors a user meets on bad input.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn srsv(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_srsv")).args(args).output().expect("srsv runs")
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-/// A fresh scratch folder under the target dir.
-fn scratch(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-/// Asserts exit code 2 and a single error line containing every `needle`.
-fn assert_bad_input(o: &Output, needles: &[&str]) {
-    let err = stderr(o);
-    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
-    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
-    assert_eq!(lines.len(), 1, "one error line, got: {err}");
-    assert!(lines[0].starts_with("error: "), "{err}");
-    for n in needles {
-        assert!(lines[0].contains(n), "`{n}` not in: {err}");
-    }
-}
+use common::{assert_one_error_line, scratch, srsv, stderr, stdout};
 
 #[test]
 fn nominal_eval_reports_the_three_ratios_as_json() {
@@ -98,21 +67,21 @@ fn malformed_recording_is_refused_without_output() {
     std::fs::write(&rec, "{\"type\":\"step\"}\n").unwrap();
     let img = d.join("bad.svg");
     let o = srsv(&["render", rec.to_str().unwrap(), "-o", img.to_str().unwrap()]);
-    assert_bad_input(&o, &["bad.jsonl:1", "header"]);
+    assert_one_error_line(&o, &["bad.jsonl:1", "header"]);
     assert_eq!(std::fs::read_dir(&d).unwrap().count(), 1, "only the input is left");
 }
 
 #[test]
 fn bad_env_input_gets_one_line_and_exit_code_2() {
-    assert_bad_input(&srsv(&["eval", "--env", "nope"]), &["nope", "dubins"]);
-    assert_bad_input(&srsv(&["eval", "--agents", "8,0"]), &["--agents"]);
-    assert_bad_input(&srsv(&["eval", "--agents", "eight"]), &["eight"]);
-    assert_bad_input(&srsv(&["eval", "--set", "env.area=-3"]), &["env.area", "-3"]);
-    assert_bad_input(&srsv(&["eval", "--set", "env.obstacle_size=[0.5, 0.1]"]), &["obstacle_size"]);
-    assert_bad_input(&srsv(&["eval", "--set", "env.wheels=4"]), &["wheels"]);
-    assert_bad_input(&srsv(&["eval", "--policy", "clever"]), &["clever"]);
+    assert_one_error_line(&srsv(&["eval", "--env", "nope"]), &["nope", "dubins"]);
+    assert_one_error_line(&srsv(&["eval", "--agents", "8,0"]), &["--agents"]);
+    assert_one_error_line(&srsv(&["eval", "--agents", "eight"]), &["eight"]);
+    assert_one_error_line(&srsv(&["eval", "--set", "env.area=-3"]), &["env.area", "-3"]);
+    assert_one_error_line(&srsv(&["eval", "--set", "env.obstacle_size=[0.5, 0.1]"]), &["obstacle_size"]);
+    assert_one_error_line(&srsv(&["eval", "--set", "env.wheels=4"]), &["wheels"]);
+    assert_one_error_line(&srsv(&["eval", "--policy", "clever"]), &["clever"]);
     let o = srsv(&["eval", "--set", "env.area=0.3", "--set", "env.placement_restarts=1"]);
-    assert_bad_input(&o, &["area 0.3", "too small"]);
+    assert_one_error_line(&o, &["area 0.3", "too small"]);
 }
 
 #[test]

@@ -1,37 +1,9 @@
 //! End-to-end tests of the SMAC-like env through the binary: `env info`, reference policies,
 //! recording and rendering, benchmarks, and bad map input.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn srsv(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_srsv")).args(args).output().expect("srsv runs")
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn assert_bad_input(o: &Output, needles: &[&str]) {
-    let err = stderr(o);
-    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
-    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
-    assert_eq!(lines.len(), 1, "one error line, got: {err}");
-    for n in needles {
-        assert!(lines[0].contains(n), "`{n}` not in: {err}");
-    }
-}
+use common::{assert_one_error_line, scratch, srsv, stderr, stdout};
 
 #[test]
 fn env_info_lists_smac_sizes_with_and_without_agent_id() {
@@ -74,22 +46,22 @@ fn heuristic_beats_random_and_a_battle_renders() {
 #[test]
 fn bad_smac_input_gets_one_line_and_exit_code_2() {
     let d = scratch("smac_bad");
-    assert_bad_input(&srsv(&["eval", "--env", "smac", "--map", "4m"]), &["4m", "unknown map"]);
-    assert_bad_input(&srsv(&["env", "info", "--env", "smac", "--set", "env.map=\"MMM3\""]), &["MMM3"]);
+    assert_one_error_line(&srsv(&["eval", "--env", "smac", "--map", "4m"]), &["4m", "unknown map"]);
+    assert_one_error_line(&srsv(&["env", "info", "--env", "smac", "--set", "env.map=\"MMM3\""]), &["MMM3"]);
     let map = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/crates/srsv-envs/maps/3m.toml")).unwrap();
     let missing = d.join("missing.toml");
     std::fs::write(&missing, map.replace("limit = 60\n", "")).unwrap();
     let set = format!("env.map_file=\"{}\"", missing.display());
-    assert_bad_input(&srsv(&["env", "info", "--env", "smac", "--set", &set]), &["missing.toml", "limit"]);
+    assert_one_error_line(&srsv(&["env", "info", "--env", "smac", "--set", &set]), &["missing.toml", "limit"]);
     let outside = d.join("outside.toml");
     std::fs::write(&outside, map.replace("enemy_spawn = [23.0, 16.0]", "enemy_spawn = [31.9, 16.0]")).unwrap();
     let set = format!("env.map_file=\"{}\"", outside.display());
-    assert_bad_input(&srsv(&["env", "info", "--env", "smac", "--set", &set]), &["outside the walkable area"]);
+    assert_one_error_line(&srsv(&["env", "info", "--env", "smac", "--set", &set]), &["outside the walkable area"]);
     let unit = d.join("unit.toml");
     std::fs::write(&unit, map.replace("type = \"marine\"", "type = \"ultralisk\"")).unwrap();
     let set = format!("env.map_file=\"{}\"", unit.display());
-    assert_bad_input(&srsv(&["env", "info", "--env", "smac", "--set", &set]), &["ultralisk"]);
-    assert_bad_input(&srsv(&["eval", "--env", "smac", "--agents", "5"]), &["3m has 3 agents"]);
+    assert_one_error_line(&srsv(&["env", "info", "--env", "smac", "--set", &set]), &["ultralisk"]);
+    assert_one_error_line(&srsv(&["eval", "--env", "smac", "--agents", "5"]), &["3m has 3 agents"]);
 }
 
 #[test]

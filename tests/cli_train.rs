@@ -1,27 +1,11 @@
 //! End-to-end tests of `srsv train`, `eval --checkpoint`, `plot` and `config show` with tiny
 //! budgets: the run folder, checkpoints, resume, determinism and the errors a user meets.
 
+mod common;
+
+use common::{scratch, srsv, stderr, stdout};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn srsv(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_srsv")).args(args).output().expect("srsv runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use std::process::Output;
 
 const TINY: &str = r#"
 [env]
