@@ -96,6 +96,9 @@ struct Group {
 fn config_key(run: &Path) -> Option<String> {
     let mut exp = Experiment::load(&run.join(CONFIG_FILE), &[]).ok()?;
     exp.train.seed = 0;
+    // The thread count changes speed, never the numbers: runs that differ only in it are seeds
+    // of one experiment.
+    exp.train.threads = 0;
     Some(exp.to_toml())
 }
 
@@ -126,7 +129,8 @@ fn groups(runs: &[PathBuf], curves: &[Curve]) -> Vec<Group> {
         let label = if members.len() == 1 {
             first.name.clone()
         } else {
-            format!("{} (+{} seeds, mean ± std)", first.name, members.len() - 1)
+            let more = members.len() - 1;
+            format!("{} (+{more} seed{}, mean ± std)", first.name, if more == 1 { "" } else { "s" })
         };
         out.push(Group { label, points: pts, runs: members.len() });
     }
