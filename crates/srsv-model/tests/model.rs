@@ -6,7 +6,7 @@ use burn::optim::GradientsParams;
 use burn::prelude::*;
 use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
-use srsv_model::infer::{ActionsOut, DecodeRequest, Inference};
+use srsv_model::infer::{ActionsOut, DecodeRequest, Decoded, Inference};
 use srsv_model::net::PolicyOutputs;
 use srsv_model::{ActionKind, HostActions, SrsvConfig, SrsvNet, Successors, TrainBatch, ValueMode, branch_len};
 
@@ -14,6 +14,12 @@ const OBS: usize = 6;
 
 fn rngs(n: usize, seed: u64) -> Vec<Xoshiro256PlusPlus> {
     (0..n).map(|k| Xoshiro256PlusPlus::seed_from_u64(seed * 1000 + k as u64)).collect()
+}
+
+/// One sampled joint action with SrSv values per row (what a rollout decodes).
+fn sample_with_values(inf: &Inference, rows: usize, n: usize, o: &[f32], seed: u64) -> Decoded {
+    let req = DecodeRequest { rows, n, obs: o, available: None, greedy: false, values: true, keep_logits: false };
+    inf.decode(&req, &mut rngs(rows, seed)).unwrap()
 }
 
 fn obs(rows: usize, n: usize, seed: u64) -> Vec<f32> {
@@ -136,20 +142,7 @@ fn appended_token_values_equal_one_full_pass_per_agent() {
         let inf = Inference::new(&net);
         let n = 5;
         let o = obs(1, n, 9);
-        let dec = inf
-            .decode(
-                &DecodeRequest {
-                    rows: 1,
-                    n,
-                    obs: &o,
-                    available: None,
-                    greedy: false,
-                    values: true,
-                    keep_logits: false,
-                },
-                &mut rngs(1, 3),
-            )
-            .unwrap();
+        let dec = sample_with_values(&inf, 1, n, &o, 3);
         for i in 0..n {
             // S_i: taken actions before i, then (greedy) the argmax of a full pass per agent.
             let seq: ActionsOut = match (&dec.actions, cfg.successors) {
@@ -207,20 +200,7 @@ fn later_actions_never_change_earlier_outputs() {
         let n = 6;
         let o = obs(1, n, 4);
         let inf = Inference::new(&net);
-        let dec = inf
-            .decode(
-                &DecodeRequest {
-                    rows: 1,
-                    n,
-                    obs: &o,
-                    available: None,
-                    greedy: false,
-                    values: true,
-                    keep_logits: false,
-                },
-                &mut rngs(1, 8),
-            )
-            .unwrap();
+        let dec = sample_with_values(&inf, 1, n, &o, 8);
         for k in 0..n {
             // Change agent k's action (and keep the stored branch actions as data).
             let changed = match &dec.actions {
@@ -327,20 +307,7 @@ fn the_same_weights_run_at_8_and_1024_agents() {
     let inf = Inference::new(&net);
     for n in [8usize, 1024] {
         let o = obs(1, n, 2);
-        let dec = inf
-            .decode(
-                &DecodeRequest {
-                    rows: 1,
-                    n,
-                    obs: &o,
-                    available: None,
-                    greedy: false,
-                    values: true,
-                    keep_logits: false,
-                },
-                &mut rngs(1, 1),
-            )
-            .unwrap();
+        let dec = sample_with_values(&inf, 1, n, &o, 1);
         assert_eq!(dec.values.len(), n);
         let b = TrainBatch { rows: 1, n, obs: &o, actions: host(&dec.actions), available: None, branch: None };
         let t = net.forward_train(&b).unwrap();
@@ -372,12 +339,7 @@ fn gradients_reach_every_parameter_in_every_mode() {
         let inf = Inference::new(&net.valid());
         let (rows, n) = (4, 5);
         let o = obs(rows, n, 3);
-        let dec = inf
-            .decode(
-                &DecodeRequest { rows, n, obs: &o, available: None, greedy: false, values: true, keep_logits: false },
-                &mut rngs(rows, 2),
-            )
-            .unwrap();
+        let dec = sample_with_values(&inf, rows, n, &o, 2);
         let b = TrainBatch {
             rows,
             n,

@@ -158,6 +158,50 @@ pub enum Recording {
     Smac(SmacEpisode),
 }
 
+/// The closing line's metrics, by name.
+type Metrics = Vec<(String, f64)>;
+
+/// The step lines of a recording after its header: each frame parsed and `check`ed (an error
+/// message for a bad frame), plus the closing line's metrics. Errors name the line.
+fn read_steps<F: serde::de::DeserializeOwned>(
+    lines: &[(usize, &str)],
+    header_line: usize,
+    at: &dyn Fn(usize, String) -> Error,
+    check: impl Fn(&F) -> std::result::Result<(), String>,
+) -> Result<(Vec<F>, Metrics)> {
+    let mut frames = Vec::new();
+    let mut metrics = Vec::new();
+    for &(k, line) in lines {
+        let v: serde_json::Value = serde_json::from_str(line).map_err(|e| at(k + 1, format!("not JSON: {e}")))?;
+        match v["type"].as_str() {
+            Some("step") => {
+                let f: F = serde_json::from_value(v).map_err(|e| at(k + 1, format!("bad step: {e}")))?;
+                check(&f).map_err(|msg| at(k + 1, msg))?;
+                frames.push(f);
+            }
+            Some("end") => {
+                metrics = v["metrics"]
+                    .as_object()
+                    .map(|m| m.iter().filter_map(|(k, v)| v.as_f64().map(|x| (k.clone(), x))).collect())
+                    .unwrap_or_default();
+            }
+            other => return Err(at(k + 1, format!("unknown line type {other:?}"))),
+        }
+    }
+    if frames.is_empty() {
+        return Err(at(header_line + 1, "the recording has no steps".into()));
+    }
+    Ok((frames, metrics))
+}
+
+/// An error naming the first per-unit array whose length is not `n`.
+fn lengths(lens: &[(&str, usize)], n: usize, header_says: &str) -> std::result::Result<(), String> {
+    match lens.iter().find(|&&(_, len)| len != n) {
+        Some((name, len)) => Err(format!("`{name}` has {len} values, the header {header_says}")),
+        None => Ok(()),
+    }
+}
+
 /// Reads and checks a recording; errors name the file and line.
 pub fn read_recording(path: &Path) -> Result<Recording> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
@@ -169,12 +213,6 @@ pub fn read_recording(path: &Path) -> Result<Recording> {
         return Err(at(hl + 1, "the first line must be the header (`\"type\": \"header\"`)".into()));
     }
     let lines: Vec<(usize, &str)> = lines.collect();
-    let parse_end = |v: &serde_json::Value| -> Vec<(String, f64)> {
-        v["metrics"]
-            .as_object()
-            .map(|m| m.iter().filter_map(|(k, v)| v.as_f64().map(|x| (k.clone(), x))).collect())
-            .unwrap_or_default()
-    };
     match head["env"].as_str() {
         Some("dubins") => {
             let header: DubinsHeader =
@@ -183,75 +221,31 @@ pub fn read_recording(path: &Path) -> Result<Recording> {
             if header.goals.len() != n {
                 return Err(at(hl + 1, format!("{} goals for {n} cars", header.goals.len())));
             }
-            let mut frames = Vec::new();
-            let mut metrics = Vec::new();
-            for &(k, line) in &lines {
-                let v: serde_json::Value =
-                    serde_json::from_str(line).map_err(|e| at(k + 1, format!("not JSON: {e}")))?;
-                match v["type"].as_str() {
-                    Some("step") => {
-                        let f: DubinsFrame =
-                            serde_json::from_value(v).map_err(|e| at(k + 1, format!("bad step: {e}")))?;
-                        for (name, len) in [
-                            ("x", f.x.len()),
-                            ("y", f.y.len()),
-                            ("reached", f.reached.len()),
-                            ("collided", f.collided.len()),
-                        ] {
-                            if len != n {
-                                return Err(at(k + 1, format!("`{name}` has {len} values, the header says {n} cars")));
-                            }
-                        }
-                        frames.push(f);
-                    }
-                    Some("end") => metrics = parse_end(&v),
-                    other => return Err(at(k + 1, format!("unknown line type {other:?}"))),
-                }
-            }
-            if frames.is_empty() {
-                return Err(at(hl + 1, "the recording has no steps".into()));
-            }
+            let (frames, metrics) = read_steps(&lines, hl, &at, |f: &DubinsFrame| {
+                let lens =
+                    [("x", f.x.len()), ("y", f.y.len()), ("reached", f.reached.len()), ("collided", f.collided.len())];
+                lengths(&lens, n, &format!("says {n} cars"))
+            })?;
             Ok(Recording::Dubins(DubinsEpisode { header, frames, metrics }))
         }
         Some("smac") => {
             let header: SmacHeader =
                 serde_json::from_value(head).map_err(|e| at(hl + 1, format!("bad smac header: {e}")))?;
             let n = header.units.len();
-            let mut frames = Vec::new();
-            let mut metrics = Vec::new();
-            for &(k, line) in &lines {
-                let v: serde_json::Value =
-                    serde_json::from_str(line).map_err(|e| at(k + 1, format!("not JSON: {e}")))?;
-                match v["type"].as_str() {
-                    Some("step") => {
-                        let f: SmacFrame =
-                            serde_json::from_value(v).map_err(|e| at(k + 1, format!("bad step: {e}")))?;
-                        for (name, len) in [
-                            ("x", f.x.len()),
-                            ("y", f.y.len()),
-                            ("hp", f.hp.len()),
-                            ("shield", f.shield.len()),
-                            ("attacking", f.attacking.len()),
-                        ] {
-                            if len != n {
-                                return Err(at(
-                                    k + 1,
-                                    format!("`{name}` has {len} values, the header lists {n} units"),
-                                ));
-                            }
-                        }
-                        if let Some(&bad) = f.attacking.iter().find(|&&t| t >= n as i64) {
-                            return Err(at(k + 1, format!("attack target {bad} is not a unit")));
-                        }
-                        frames.push(f);
-                    }
-                    Some("end") => metrics = parse_end(&v),
-                    other => return Err(at(k + 1, format!("unknown line type {other:?}"))),
+            let (frames, metrics) = read_steps(&lines, hl, &at, |f: &SmacFrame| {
+                let lens = [
+                    ("x", f.x.len()),
+                    ("y", f.y.len()),
+                    ("hp", f.hp.len()),
+                    ("shield", f.shield.len()),
+                    ("attacking", f.attacking.len()),
+                ];
+                lengths(&lens, n, &format!("lists {n} units"))?;
+                match f.attacking.iter().find(|&&t| t >= n as i64) {
+                    Some(bad) => Err(format!("attack target {bad} is not a unit")),
+                    None => Ok(()),
                 }
-            }
-            if frames.is_empty() {
-                return Err(at(hl + 1, "the recording has no steps".into()));
-            }
+            })?;
             Ok(Recording::Smac(SmacEpisode { header, frames, metrics }))
         }
         other => Err(at(hl + 1, format!("cannot render env {other:?}"))),
