@@ -103,4 +103,45 @@ fn a_tiny_smac_run_trains_and_evaluates() {
     assert!(header.lines().next().unwrap().contains("win_rate,dead_ratio"), "{header}");
     let o = srsv(&["eval", "--checkpoint", run.to_str().unwrap(), "--episodes", "2", "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
+    // New runs store SMAC's clock; evaluating on the other clock must be asked for.
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(config.contains("timing = \"smac\""), "{config}");
+    let ck = run.to_str().unwrap();
+    let other = ["eval", "--checkpoint", ck, "--episodes", "2", "--json", "--set", "env.timing=\"smaclite\""];
+    assert_one_error_line(&srsv(&other), &["env.timing", "\"smac\"", "--cross-timing"]);
+    let o = srsv(&[&other[..], &["--cross-timing"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn a_run_stored_before_timing_existed_keeps_smaclites_clock() {
+    let d = scratch("smac_old_run");
+    let cfg = d.join("smac.toml");
+    std::fs::write(
+        &cfg,
+        "[env]\nname = \"smac\"\nmap = \"3m\"\n[model]\nn_embd = 16\n[ppo]\nepochs = 1\n[train]\nepochs = 1\nenvs = 2\nsteps = 10\neval_every = 1\n[eval]\nepisodes = 1\n",
+    )
+    .unwrap();
+    let runs = d.join("runs");
+    let o = srsv(&["train", "--config", cfg.to_str().unwrap(), "--runs", runs.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let run = std::fs::read_dir(&runs).unwrap().next().unwrap().unwrap().path();
+    // Make it look like a run of the previous release: no `timing` in config or checkpoints.
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    std::fs::write(run.join("config.toml"), config.replace("timing = \"smac\"\n", "")).unwrap();
+    for ck in std::fs::read_dir(run.join("checkpoints")).unwrap() {
+        let state = ck.unwrap().path().join("state.json");
+        let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&state).unwrap()).unwrap();
+        v["env"].as_object_mut().unwrap().remove("timing");
+        std::fs::write(&state, v.to_string()).unwrap();
+    }
+    let o = srsv(&["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(config.contains("timing = \"smaclite\""), "resuming keeps the old clock: {config}");
+    let ck = run.to_str().unwrap();
+    let o = srsv(&["eval", "--checkpoint", ck, "--episodes", "1", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let smac = ["eval", "--checkpoint", ck, "--episodes", "1", "--set", "env.timing=\"smac\""];
+    assert_one_error_line(&srsv(&smac), &["trained with timing \"smaclite\""]);
 }

@@ -58,7 +58,8 @@ pub fn run(what: EnvCommand) -> anyhow::Result<()> {
             let with_id = Smac::new(srsv_envs::smac::SmacConfig { obs_agent_id: true, ..sc.clone() })?;
             row["obs_smac"] = json!(plain.spec().obs_dim);
             row["obs_with_agent_id"] = json!(with_id.spec().obs_dim);
-            row["max_reward"] = json!(m.max_reward());
+            row["max_reward"] = json!(m.max_reward(sc.reward_death, sc.reward_win));
+            row["timing"] = json!(sc.timing.name());
             let groups = |g: &Vec<srsv_envs::smac::maps::Group>| {
                 g.iter().map(|g| format!("{} {}", g.count, g.unit.name())).collect::<Vec<_>>().join(" + ")
             };
@@ -78,7 +79,7 @@ pub fn run(what: EnvCommand) -> anyhow::Result<()> {
         ["env", "n_agents", "n_actions", "obs", "state", "episode_limit"].map(String::from).to_vec();
     if smac {
         header.splice(3..4, ["obs (SMAC)".to_string(), "obs (+agent id)".to_string()]);
-        header.extend(["max_reward".to_string(), "allies".to_string(), "enemies".to_string()]);
+        header.extend(["max_reward".to_string(), "timing".to_string(), "allies".to_string(), "enemies".to_string()]);
     }
     let body: Vec<Vec<String>> = rows
         .iter()
@@ -95,7 +96,7 @@ pub fn run(what: EnvCommand) -> anyhow::Result<()> {
             }
             row.extend([cell("state"), cell("episode_limit")]);
             if smac {
-                row.extend([cell("max_reward"), cell("allies"), cell("enemies")]);
+                row.extend([cell("max_reward"), cell("timing"), cell("allies"), cell("enemies")]);
             }
             row
         })

@@ -53,6 +53,10 @@ pub struct EvalArgs {
     /// Record episode 0 of the first seed to this JSONL file (see `srsv render`).
     #[arg(long, value_name = "FILE")]
     record: Option<PathBuf>,
+    /// Evaluate a SMAC checkpoint on another clock than the one it was trained on (with
+    /// `--set env.timing=...`); without it a mismatch is an error.
+    #[arg(long)]
+    cross_timing: bool,
     /// Override an env option, e.g. `--set env.area=10` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
@@ -79,6 +83,17 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             }
             let (exp, net, state) = load_for_eval(dir)?;
             let env = if sets.is_empty() { exp.env.clone() } else { env_overrides(&exp, &sets)? };
+            if let (srsv_envs::EnvConfig::Smac(c), Some(trained)) = (&env, state.env.timing())
+                && trained != c.timing.name()
+                && !a.cross_timing
+            {
+                return Err(UsageError(format!(
+                    "env.timing = \"{}\": {} was trained with timing \"{trained}\" (add --cross-timing to evaluate it anyway)",
+                    c.timing.name(),
+                    dir.display()
+                ))
+                .into());
+            }
             let greedy = if a.greedy {
                 true
             } else if a.sample {

@@ -81,7 +81,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
                 .into());
             }
             let run = RunDir::open(dir)?;
-            let exp = Experiment::load(&run.file(CONFIG_FILE), &a.sets)?;
+            let exp = Experiment::load_run(&run.file(CONFIG_FILE), &a.sets)?;
             // The extended limits become part of the run's config.
             srsv_train::run_dir::write_atomic(&run.file(CONFIG_FILE), exp.to_toml().as_bytes())?;
             (run, exp, true)

@@ -258,6 +258,24 @@ impl Experiment {
         Self::from_toml(&text, &path.display().to_string(), sets)
     }
 
+    /// Reads a run folder's stored config: like [`Experiment::load`], except that a SMAC env
+    /// stored before `env.timing` existed keeps the clock it ran on, `"smaclite"` (the default
+    /// of new configs is `"smac"`), so resuming or evaluating an old run changes nothing.
+    pub fn load_run(path: &Path, sets: &[String]) -> Result<Self, ConfigError> {
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        let mut table: toml::Table =
+            toml::from_str(&text).map_err(|e| toml_error(&path.display().to_string(), &text, &e))?;
+        let text = match table.get_mut("env").and_then(|e| e.as_table_mut()) {
+            Some(env) if env.get("name").and_then(|n| n.as_str()) == Some("smac") && !env.contains_key("timing") => {
+                env.insert("timing".into(), toml::Value::String("smaclite".into()));
+                toml::to_string_pretty(&table).expect("a parsed table serialises")
+            }
+            _ => text,
+        };
+        Self::from_toml(&text, &path.display().to_string(), sets)
+    }
+
     /// Parses TOML `text` (named `source` in errors), applies `sets`, validates.
     pub fn from_toml(text: &str, source: &str, sets: &[String]) -> Result<Self, ConfigError> {
         let mut table: toml::Table = toml::from_str(text).map_err(|e| toml_error(source, text, &e))?;

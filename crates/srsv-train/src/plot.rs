@@ -33,7 +33,7 @@ pub struct Curve {
 
 /// The env's primary metric for a run (what `plot` draws by default).
 pub fn primary_metric(run: &Path) -> Result<String> {
-    let exp = Experiment::load(&run.join(CONFIG_FILE), &[])?;
+    let exp = Experiment::load_run(&run.join(CONFIG_FILE), &[])?;
     let env = exp.env.build()?;
     Ok(env.spec().primary_metric.clone())
 }
@@ -94,7 +94,7 @@ struct Group {
 }
 
 fn config_key(run: &Path) -> Option<String> {
-    let mut exp = Experiment::load(&run.join(CONFIG_FILE), &[]).ok()?;
+    let mut exp = Experiment::load_run(&run.join(CONFIG_FILE), &[]).ok()?;
     exp.train.seed = 0;
     // The thread count changes speed, never the numbers: runs that differ only in it are seeds
     // of one experiment.

@@ -178,6 +178,38 @@ pub struct EnvIdentity {
     pub obs_dim: usize,
     /// Agents during training.
     pub n_agents: usize,
+    /// The battle clock of a SMAC env (`env.timing`); a checkpoint written before the key
+    /// existed has none, which means `"smaclite"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timing: Option<String>,
+}
+
+impl EnvIdentity {
+    /// The identity of `env` with `obs_dim` and `n_agents`.
+    pub fn of(env: &srsv_envs::EnvConfig, obs_dim: usize, n_agents: usize) -> Self {
+        let timing = match env {
+            srsv_envs::EnvConfig::Smac(c) => Some(c.timing.name().to_string()),
+            _ => None,
+        };
+        EnvIdentity { env: env.name().to_string(), obs_dim, n_agents, timing }
+    }
+
+    /// The SMAC clock this identity stands for (old SMAC checkpoints: `"smaclite"`).
+    pub fn timing(&self) -> Option<&str> {
+        match (&self.timing, self.env.as_str()) {
+            (Some(t), _) => Some(t),
+            (None, "smac") => Some("smaclite"),
+            (None, _) => None,
+        }
+    }
+
+    /// Same env, comparing an old checkpoint's missing timing as `"smaclite"`.
+    pub fn matches(&self, other: &EnvIdentity) -> bool {
+        self.env == other.env
+            && self.obs_dim == other.obs_dim
+            && self.n_agents == other.n_agents
+            && self.timing() == other.timing()
+    }
 }
 
 #[cfg(test)]

@@ -219,14 +219,14 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     let metric_names: Vec<String> = envs.env(0).metrics().names().map(String::from).collect();
     let cfg = model_config(exp, &spec);
     let device = crate::ppo::named_device(&t.device)?;
-    let identity = EnvIdentity { env: spec.name.clone(), obs_dim: spec.obs_dim, n_agents: spec.n_agents };
+    let identity = EnvIdentity::of(&exp.env, spec.obs_dim, spec.n_agents);
     let (net, optim, state) = if opts.resume {
         let dir = opts.run.checkpoint_path("latest").ok_or_else(|| Error::input("no checkpoint to resume"))?;
         let net = checkpoint::load_model(&dir, &device, Some(&cfg)).map_err(model_err)?;
         let text = std::fs::read_to_string(dir.join(STATE_FILE)).map_err(|e| Error::io(dir.join(STATE_FILE), e))?;
         let state: TrainState = serde_json::from_str(&text)
             .map_err(|e| Error::input(format!("{}: {e}", dir.join(STATE_FILE).display())))?;
-        if state.env != identity {
+        if !state.env.matches(&identity) {
             return Err(Error::input(format!(
                 "{}: the checkpoint was trained on {:?}, the config gives {:?}",
                 dir.display(),
@@ -461,7 +461,7 @@ pub fn load_for_eval(path: &std::path::Path) -> Result<(Experiment, SrsvNet, Tra
     };
     let root =
         run_root.ok_or_else(|| Error::input(format!("{}: cannot find the run's {CONFIG_FILE}", path.display())))?;
-    let exp = Experiment::load(&root.join(CONFIG_FILE), &[])?;
+    let exp = Experiment::load_run(&root.join(CONFIG_FILE), &[])?;
     let net = checkpoint::load_model(&ckpt, &Device::flex(), None).map_err(model_err)?;
     let text = std::fs::read_to_string(ckpt.join(STATE_FILE)).map_err(|e| Error::io(ckpt.join(STATE_FILE), e))?;
     let state: TrainState =

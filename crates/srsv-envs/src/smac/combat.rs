@@ -1,28 +1,27 @@
-//! The battle engine: 8 ticks of 1/16 s per env step, simultaneous damage, overlap push-apart.
+//! The battle engine: 8 ticks per env step (of 1/22.4 s or 1/16 s: [`super::clock`]),
+//! simultaneous damage, overlap push-apart.
 //!
 //! Each tick: the enemy AI picks targets; every unit turns its command into a velocity and
-//! (when in range with its weapon ready) an attack against the tick's starting state; attacks
-//! land together; units move, are kept on walkable ground and pushed apart; cooldowns,
-//! shields, energy and zerg hit points regenerate; units at 0 hp die.
+//! (when in range with its weapon ready) an attack or a heal against the tick's starting state;
+//! attacks land together; units at 0 hp die, and only then do heals land, on the living (a heal
+//! queued for a unit that this tick's damage killed is lost); units move, are kept on walkable
+//! ground and pushed apart; cooldowns, shields, energy and zerg hit points regenerate.
 
 use parry2d::math::Vector;
 use parry2d::query::PointQuery;
 use parry2d::shape::Cuboid;
 use serde::{Deserialize, Serialize};
 
+use super::clock::{Clock, Timing};
 use super::maps::MapSpec;
-use super::units::{
-    ENERGY_REGEN, HEAL_MIN_ENERGY, HEAL_PER_ENERGY, HEAL_RATE, Health, SHIELD_DELAY, SHIELD_REGEN, Special, UnitStats,
-    UnitType, hit_damage,
-};
+use super::units::{HEAL_MIN_ENERGY, HEAL_PER_ENERGY, Health, Special, UnitStats, UnitType, hit_damage};
 
-/// Ticks per second.
-pub const TICKS_PER_SECOND: f32 = 16.0;
-/// Ticks per env step.
+/// Ticks per env step (SMAC's `step_mul`, SMAClite's `STEP_MUL`).
 pub const TICKS_PER_STEP: usize = 8;
 /// Distance of a move order (SMAC's `move_amount`).
 pub const MOVE_AMOUNT: f32 = 2.0;
-/// The enemy AI acquires targets within this distance (edge to edge).
+/// The enemy AI acquires targets whose centre is closer than this plus the target's radius
+/// (SMAClite's `minimum_scan_range`, `has_within_scan_range`).
 pub const SCAN_RANGE: f32 = 5.0;
 
 /// What a unit was told to do.
@@ -140,6 +139,12 @@ pub struct Battle {
     pub size: [f32; 2],
     /// Where the enemies attack-move to.
     pub attack_point: [f32; 2],
+    /// Tick length and rates (`env.timing`; not in snapshots: the env's config gives it).
+    #[serde(skip)]
+    clock: Clock,
+    /// The largest unit radius on the map (SMAClite's neighbour query adds it to the scan range).
+    #[serde(skip)]
+    max_radius: f32,
     #[serde(skip)]
     hits: Vec<Hit>,
     #[serde(skip)]
@@ -153,28 +158,46 @@ pub struct Battle {
 }
 
 impl Battle {
-    /// A battle with the given units (allies first).
-    pub fn new(map: &MapSpec, units: Vec<Unit>) -> Self {
+    /// A battle with the given units (allies first) on the clock of `timing`.
+    pub fn new(map: &MapSpec, units: Vec<Unit>, timing: Timing) -> Self {
         let n_allies = units.iter().filter(|u| u.ally).count();
-        Battle {
+        let mut b = Battle {
             units,
             n_allies,
             walkable: map.walkable,
             size: map.size,
             attack_point: map.attack_point,
+            clock: timing.clock(),
+            max_radius: 0.0,
             hits: Vec::new(),
             heals: Vec::new(),
             vel: Vec::new(),
             fires: Vec::new(),
             intents: Vec::new(),
-        }
+        };
+        b.refresh(timing);
+        b
     }
 
-    /// Restores the cached stats after deserialisation.
-    pub fn refresh(&mut self) {
+    /// Restores the cached stats and the clock after deserialisation.
+    pub fn refresh(&mut self, timing: Timing) {
         for u in &mut self.units {
             u.stats = u.ty.stats();
         }
+        self.clock = timing.clock();
+        self.max_radius = self.units.iter().map(|u| u.stats.radius).fold(0.0, f32::max);
+    }
+
+    /// The clock's numbers.
+    pub fn clock(&self) -> &Clock {
+        &self.clock
+    }
+
+    /// Is ally `a` ordered to attack unit `e`? (SMAClite's `unit.target` of an agent: the target
+    /// of its attack command, in range or not.)
+    #[inline]
+    fn ally_targets(&self, a: usize, e: usize) -> bool {
+        matches!(self.units[a].command, Command::Attack(t) if t == e)
     }
 
     /// Is a point walkable for a ground unit of radius `r`?
@@ -196,73 +219,126 @@ impl Battle {
         }
     }
 
-    /// The SMAClite enemy AI: keep, drop and acquire targets.
+    /// The SMAClite enemy AI (`unit_command.py`, `smaclite.py::__world_step`): keep, drop and
+    /// acquire targets. Damage dealers first, so that a healer sees who is fighting this tick.
     fn enemy_targets(&mut self) {
         let n = self.units.len();
-        let allies_heal = self.units[..self.n_allies].iter().any(|u| u.healer() && u.alive());
-        for e in self.n_allies..n {
-            if !self.units[e].alive() {
+        let na = self.n_allies;
+        let allies_heal = self.units[..na].iter().any(|u| u.healer() && u.alive());
+        // SMAClite's neighbour query radius; the scan test inside it uses the target's radius.
+        let query = SCAN_RANGE + self.max_radius;
+        for e in na..n {
+            if !self.units[e].alive() || self.units[e].healer() {
                 continue;
             }
-            let me = &self.units[e];
-            if me.healer() {
-                // Heal the most damaged friendly unit within scan range.
-                let mut best: Option<(f32, usize)> = None;
-                for (j, f) in self.units.iter().enumerate().skip(self.n_allies) {
-                    if j == e || !f.alive() || f.healer() || f.health.hp >= f.stats.hp {
-                        continue;
-                    }
-                    if dist(me.pos, f.pos) <= SCAN_RANGE + f.stats.radius + me.stats.radius
-                        && best.is_none_or(|(hp, _)| f.health.hp < hp)
-                    {
-                        best = Some((f.health.hp, j));
-                    }
-                }
-                let tgt = if me.energy >= HEAL_MIN_ENERGY || me.target.is_some() { best.map(|b| b.1) } else { None };
-                self.units[e].target = tgt;
-                continue;
-            }
-            // Drop a target that died, or went out of range unless it is attacking us.
-            if let Some(t) = me.target {
+            // Drop a dead target; keep a living one that is attacking us; otherwise drop it
+            // once it is out of attack range.
+            if let Some(t) = self.units[e].target {
                 let tu = &self.units[t];
-                let keep = tu.alive() && (tu.attacking == Some(e) || in_range(me, tu));
+                let keep = tu.alive() && (self.ally_targets(t, e) || in_range(&self.units[e], tu));
                 if !keep {
                     self.units[e].target = None;
                 }
             }
             let me = &self.units[e];
-            let current_is_healer = me.target.is_some_and(|t| self.units[t].healer());
-            if me.target.is_none() || (allies_heal && !current_is_healer) {
-                // Candidates: allies in scan range, or attacking us; healers first, then nearest.
-                let mut best: Option<(u8, f32, usize)> = None;
-                for (a, au) in self.units[..self.n_allies].iter().enumerate() {
-                    if !au.alive() || !can_hit(me, au) {
-                        continue;
-                    }
-                    let d = dist(me.pos, au.pos);
-                    let in_scan = d <= SCAN_RANGE + me.stats.radius + au.stats.radius;
-                    if !(in_scan || au.attacking == Some(e)) {
-                        continue;
-                    }
-                    // A unit that already has a target only switches to a healer in scan range.
-                    if me.target.is_some() && !(au.healer() && in_scan) {
-                        continue;
-                    }
-                    let key = (if au.healer() { 0 } else { 1 }, d, a);
-                    if best.is_none_or(|b| (key.0, key.1) < (b.0, b.1)) {
-                        best = Some(key);
-                    }
+            // A targetless unit acquires; while the allies have a living healer, a unit whose
+            // target is not a healer re-picks every tick (SMAClite's priority targets).
+            let targetless = me.target.is_none();
+            if !(targetless || (allies_heal && me.target.is_some_and(|t| !self.units[t].healer()))) {
+                continue;
+            }
+            let mut best: Option<(u8, f32, usize)> = None;
+            for (a, au) in self.units[..na].iter().enumerate() {
+                if !au.alive() || !can_hit(me, au) {
+                    continue;
                 }
-                if let Some((_, _, a)) = best {
-                    self.units[e].target = Some(a);
+                let d = dist(me.pos, au.pos);
+                let attacks_me = self.ally_targets(a, e);
+                let d_key = if d < query && (d < SCAN_RANGE + au.stats.radius || attacks_me) {
+                    d
+                } else if targetless && attacks_me {
+                    // An attacker anywhere on the map is a candidate of a targetless unit,
+                    // ranked after every unit in scan range (SMAClite appends it at 2e9).
+                    2e9
+                } else {
+                    continue;
+                };
+                // Healers first, then nearest (`CombatType.priority`: HEALING 0, DAMAGE 1).
+                let key = (u8::from(!au.healer()), d_key, a);
+                if best.is_none_or(|b| (key.0, key.1) < (b.0, b.1)) {
+                    best = Some(key);
                 }
             }
+            if let Some((_, _, a)) = best {
+                self.units[e].target = Some(a);
+            }
+        }
+        for e in na..n {
+            if self.units[e].alive() && self.units[e].healer() {
+                self.units[e].target = self.heal_target(e);
+            }
+        }
+    }
+
+    /// An enemy healer's target: the current one while it is alive, damaged and within heal
+    /// range; otherwise, with at least [`HEAL_MIN_ENERGY`], the friend with the lowest hp among
+    /// those in scan range that are damaged or fighting (SMAClite's `__pick_target_healing`).
+    /// Medivacs heal neither themselves nor other medivacs (SC2: biological units only; SMAC's
+    /// heal mask says the same).
+    fn heal_target(&self, e: usize) -> Option<usize> {
+        let me = &self.units[e];
+        if let Some(t) = me.target {
+            let tu = &self.units[t];
+            if tu.alive() && tu.health.hp < tu.stats.hp && in_range(me, tu) {
+                return Some(t);
+            }
+        }
+        if me.energy < HEAL_MIN_ENERGY {
+            return None;
+        }
+        let mut best: Option<(f32, usize)> = None;
+        for (j, f) in self.units.iter().enumerate().skip(self.n_allies) {
+            if j == e || !f.alive() || f.healer() {
+                continue;
+            }
+            let wanted = f.health.hp < f.stats.hp || f.target.is_some();
+            if wanted
+                && dist(me.pos, f.pos) < SCAN_RANGE + f.stats.radius
+                && best.is_none_or(|(hp, _)| f.health.hp < hp)
+            {
+                best = Some((f.health.hp, j));
+            }
+        }
+        best.map(|b| b.1)
+    }
+
+    /// Where a targetless enemy healer goes, and how fast: to its nearest living friend at the
+    /// slowest living friend's speed, so it moves with its army and never ahead of it (SMAClite
+    /// caps a healer at its slowest candidate's speed; with no candidate it would fly on to the
+    /// attack point alone). With no friend left it attack-moves.
+    fn escort(&self, e: usize) -> ([f32; 2], f32) {
+        let me = &self.units[e];
+        let friends =
+            self.units.iter().enumerate().skip(self.n_allies).filter(|&(j, f)| j != e && f.alive() && !f.healer());
+        let mut nearest: Option<(f32, [f32; 2])> = None;
+        let mut slowest = me.stats.speed;
+        for (_, f) in friends {
+            slowest = slowest.min(f.stats.speed);
+            let d = dist(me.pos, f.pos);
+            if nearest.is_none_or(|(dn, _)| d < dn) {
+                nearest = Some((d, f.pos));
+            }
+        }
+        match nearest {
+            Some((_, p)) => (p, slowest),
+            None => (self.attack_point, me.stats.speed),
         }
     }
 
     /// One tick.
     fn tick(&mut self) {
-        let dt = 1.0 / TICKS_PER_SECOND;
+        let clock = self.clock;
+        let dt = clock.dt;
         self.enemy_targets();
         let n = self.units.len();
         self.hits.clear();
@@ -279,12 +355,18 @@ impl Battle {
             if !u.alive() {
                 continue;
             }
+            let mut speed = u.stats.speed;
             let order = if u.ally {
                 u.command
             } else {
                 match u.target {
                     Some(t) if u.healer() => Command::Heal(t),
                     Some(t) => Command::Attack(t),
+                    None if u.healer() => {
+                        let (p, v) = self.escort(i);
+                        speed = v;
+                        Command::Move(p)
+                    }
                     None => Command::AttackMove(self.attack_point),
                 }
             };
@@ -293,8 +375,11 @@ impl Battle {
                 Command::Move(p) | Command::AttackMove(p) => Some(p),
                 Command::Attack(t) => {
                     let tu = &self.units[t];
-                    if !tu.alive() || !can_hit(u, tu) {
+                    if !tu.alive() {
                         None
+                    } else if !can_hit(u, tu) {
+                        // SMAClite: a unit ordered to attack what its weapon cannot hit follows it.
+                        Some(tu.pos)
                     } else if in_range(u, tu) {
                         intents[i] = Some(t);
                         if u.cooldown <= 0.0 {
@@ -311,11 +396,15 @@ impl Battle {
                     if !tu.alive() || tu.health.hp >= tu.stats.hp {
                         None
                     } else if in_range(u, tu) {
-                        let amount = (HEAL_RATE * dt).min(tu.stats.hp - tu.health.hp).min(u.energy * HEAL_PER_ENERGY);
+                        let amount =
+                            (clock.heal_rate * dt).min(tu.stats.hp - tu.health.hp).min(u.energy * HEAL_PER_ENERGY);
                         if amount > 0.0 {
                             self.heals.push((i, t, amount));
                         }
-                        None
+                        // The enemy's healer keeps hovering over its patient, so it moves with the
+                        // army instead of idling up to 4 + radii behind it; an agent's heal
+                        // order holds position in range, as SMAClite's does.
+                        if u.ally { None } else { Some(tu.pos) }
                     } else {
                         Some(tu.pos)
                     }
@@ -324,7 +413,7 @@ impl Battle {
             if let Some(p) = goal {
                 let (dx, dy) = (p[0] - u.pos[0], p[1] - u.pos[1]);
                 let d = (dx * dx + dy * dy).sqrt();
-                let step = u.stats.speed * dt;
+                let step = speed * dt;
                 if d > 1e-6 {
                     let k = step.min(d) / d / dt;
                     self.vel[i] = [dx * k, dy * k];
@@ -347,9 +436,20 @@ impl Battle {
             self.units[h.target].health.take_hits(h.damage, h.hits, armor);
         }
         self.hits = hits;
+        // Deaths are settled before heals land: a unit at 0 hp after this tick's damage is dead,
+        // whatever heals were queued for it (the healer keeps its energy).
+        for u in &mut self.units {
+            if u.health.hp <= 0.0 {
+                u.health.hp = 0.0;
+                u.health.shield = 0.0;
+            }
+        }
         let heals = std::mem::take(&mut self.heals);
         for &(m, t, amount) in &heals {
             let tu = &mut self.units[t];
+            if !tu.alive() {
+                continue;
+            }
             tu.health.hp = (tu.health.hp + amount).min(tu.stats.hp);
             self.units[m].energy -= amount / HEAL_PER_ENERGY;
         }
@@ -370,20 +470,14 @@ impl Battle {
             }
             u.cooldown = (u.cooldown - dt).max(0.0);
             u.health.since_damage += dt;
-            if u.health.since_damage >= SHIELD_DELAY {
-                u.health.shield = (u.health.shield + SHIELD_REGEN * dt).min(u.stats.shield);
+            if u.health.since_damage >= clock.shield_delay {
+                u.health.shield = (u.health.shield + clock.shield_regen * dt).min(u.stats.shield);
             }
             if u.stats.energy.1 > 0.0 {
-                u.energy = (u.energy + ENERGY_REGEN * dt).min(u.stats.energy.1);
+                u.energy = (u.energy + clock.energy_regen * dt).min(u.stats.energy.1);
             }
             if u.stats.hp_regen > 0.0 {
                 u.health.hp = (u.health.hp + u.stats.hp_regen * dt).min(u.stats.hp);
-            }
-        }
-        for u in &mut self.units {
-            if u.health.hp <= 0.0 {
-                u.health.hp = 0.0;
-                u.health.shield = 0.0;
             }
         }
     }
@@ -470,7 +564,11 @@ mod tests {
 
     fn duel(a: UnitType, b: UnitType, gap: f32) -> Battle {
         let map = MapSpec::built_in("3m").unwrap();
-        Battle::new(&map, vec![Unit::new(a, true, [10.0, 16.0]), Unit::new(b, false, [10.0 + gap, 16.0])])
+        Battle::new(
+            &map,
+            vec![Unit::new(a, true, [10.0, 16.0]), Unit::new(b, false, [10.0 + gap, 16.0])],
+            Timing::Smaclite,
+        )
     }
 
     #[test]
@@ -485,7 +583,7 @@ mod tests {
             ticks += 1;
             assert!(ticks < 200);
         }
-        // 8 shots, the first at tick 1, one every 0.61 s (10 ticks at 1/16 s, cooldown reset to 0.61).
+        // SMAClite's clock: 8 shots, the first at tick 1, one every 0.61 s (10 ticks at 1/16 s).
         let expected = 1 + 7 * (0.61f32 * 16.0).ceil() as usize;
         assert_eq!(ticks, expected, "8 hits of 6 on 45 hp");
     }
@@ -497,7 +595,8 @@ mod tests {
         m.command = Command::Heal(1);
         let mut marine = Unit::new(UnitType::Marine, true, [11.0, 16.0]);
         marine.health.hp = 20.0;
-        let mut b = Battle::new(&map, vec![m, marine, Unit::new(UnitType::Marine, false, [30.0, 16.0])]);
+        let mut b =
+            Battle::new(&map, vec![m, marine, Unit::new(UnitType::Marine, false, [30.0, 16.0])], Timing::Smaclite);
         b.step();
         // 8 ticks of 9/16 hp: 4.5 hp for 1.5 energy (plus 8/16 * 0.5625 regeneration).
         assert!((b.units[1].health.hp - 24.5).abs() < 1e-4, "{}", b.units[1].health.hp);
@@ -537,7 +636,7 @@ mod tests {
         for p in [[15.0, 16.0], [15.0, 17.2], [15.0, 14.8], [16.5, 16.0]] {
             units.push(Unit::new(UnitType::Zealot, false, p));
         }
-        let mut b = Battle::new(&map, units);
+        let mut b = Battle::new(&map, units, Timing::Smaclite);
         b.units[1..].iter_mut().for_each(|u| u.cooldown = 10.0);
         b.tick();
         let hurt: Vec<bool> = b.units[1..].iter().map(|u| u.health.shield < 50.0).collect();
@@ -550,10 +649,142 @@ mod tests {
         let mut b = Battle::new(
             &map,
             vec![Unit::new(UnitType::Marine, true, [10.0, 8.4]), Unit::new(UnitType::Marine, true, [10.1, 8.4])],
+            Timing::Smaclite,
         );
         b.tick();
         let d = dist(b.units[0].pos, b.units[1].pos);
         assert!(d >= 0.75 - 1e-4, "{d}");
         assert!(b.units.iter().all(|u| u.pos[1] >= 8.0 + 0.375 - 1e-5));
+    }
+
+    fn unit(ty: UnitType, ally: bool, p: [f32; 2]) -> Unit {
+        Unit::new(ty, ally, p)
+    }
+
+    #[test]
+    fn the_smac_clock_moves_and_fires_per_game_loop() {
+        // SMAC: 8 loops of 1/22.4 s per step, so a marine walks 3.15 * 8 / 22.4 = 1.125 per
+        // step (SMAClite: 1.575) and fires every ceil(0.61 * 22.4) = 14 ticks.
+        for (timing, walk, period) in [(Timing::Smac, 1.125, 14), (Timing::Smaclite, 1.575, 10)] {
+            let map = MapSpec::built_in("3m").unwrap();
+            let mut b = Battle::new(&map, vec![unit(UnitType::Marine, true, [4.0, 16.0])], timing);
+            b.units[0].command = Command::Move([20.0, 16.0]);
+            b.step();
+            assert!((b.units[0].pos[0] - 4.0 - walk).abs() < 1e-4, "{timing:?}: {:?}", b.units[0].pos);
+            let mut d = duel(UnitType::Marine, UnitType::Marine, 3.0);
+            d.refresh(timing);
+            d.units[0].command = Command::Attack(1);
+            let mut shots = vec![];
+            for tick in 0..40 {
+                d.units[1].cooldown = 10.0;
+                let hp = d.units[1].health.hp;
+                d.tick();
+                if d.units[1].health.hp < hp {
+                    shots.push(tick);
+                }
+            }
+            assert_eq!(shots[1] - shots[0], period, "{timing:?}: {shots:?}");
+        }
+    }
+
+    #[test]
+    fn a_unit_killed_in_a_tick_is_not_healed_back() {
+        let map = MapSpec::built_in("MMM").unwrap();
+        let mut m = unit(UnitType::Medivac, true, [10.0, 16.0]);
+        m.command = Command::Heal(1);
+        let mut marine = unit(UnitType::Marine, true, [11.0, 16.0]);
+        marine.health.hp = 4.0;
+        // The medivac is out of the enemy's scan (7 > 5 + 0.75) but within heal range.
+        m.pos = [8.0, 16.0];
+        let mut b = Battle::new(&map, vec![m, marine, unit(UnitType::Marine, false, [15.0, 16.0])], Timing::Smac);
+        b.units[1].command = Command::Stop;
+        // The enemy's 6-damage shot lands on 4 hp in the same tick as a heal of 0.56.
+        b.tick();
+        assert!(!b.units[1].alive(), "hp {}", b.units[1].health.hp);
+        assert_eq!(b.units[0].energy, 50.0 + b.clock().energy_regen * b.clock().dt, "no energy spent on the dead");
+        for _ in 0..20 {
+            b.tick();
+        }
+        assert!(!b.units[1].alive(), "the dead stay dead");
+    }
+
+    #[test]
+    fn enemies_scan_by_the_targets_radius_only() {
+        // SMAClite acquires when the centre distance is < 5 + the target's radius (5.375 for a
+        // marine), not + both radii (5.75, which is the attack range).
+        for (gap, acquired) in [(5.3, true), (5.5, false)] {
+            let mut b = duel(UnitType::Marine, UnitType::Marine, gap);
+            b.units[0].command = Command::Stop;
+            b.enemy_targets();
+            assert_eq!(b.units[1].target.is_some(), acquired, "gap {gap}");
+        }
+    }
+
+    #[test]
+    fn enemies_repick_the_nearest_every_tick_while_the_allies_have_a_healer() {
+        // Enemy 3 targets far ally 1 (in range); ally 2 is nearer. With an allied medivac alive
+        // (out of scan) SMAClite re-picks the nearest; without one, the target is kept.
+        for with_healer in [true, false] {
+            let map = MapSpec::built_in("MMM").unwrap();
+            let healer_ty = if with_healer { UnitType::Medivac } else { UnitType::Marine };
+            let units = vec![
+                unit(healer_ty, true, [2.0, 9.0]),
+                unit(UnitType::Marine, true, [10.0, 16.0]),
+                unit(UnitType::Marine, true, [13.0, 19.0]),
+                unit(UnitType::Marine, false, [15.0, 16.0]),
+            ];
+            let mut b = Battle::new(&map, units, Timing::Smac);
+            for a in 0..3 {
+                b.units[a].command = Command::Stop;
+            }
+            b.units[3].target = Some(1);
+            b.enemy_targets();
+            assert_eq!(b.units[3].target, Some(if with_healer { 2 } else { 1 }), "healer {with_healer}");
+        }
+    }
+
+    #[test]
+    fn a_target_the_weapon_cannot_hit_is_followed() {
+        let map = MapSpec::built_in("MMM").unwrap();
+        let mut b = Battle::new(
+            &map,
+            vec![unit(UnitType::Marauder, true, [10.0, 16.0]), unit(UnitType::Medivac, false, [20.0, 16.0])],
+            Timing::Smac,
+        );
+        b.units[0].command = Command::Attack(1);
+        b.units[1].energy = 0.0; // no heal target: it escorts nobody and attack-moves
+        b.step();
+        assert!(b.units[0].pos[0] > 10.5, "the marauder walks after the medivac: {:?}", b.units[0].pos);
+        assert_eq!(b.units[1].health.hp, 150.0);
+    }
+
+    #[test]
+    fn an_enemy_healer_heals_fighting_friends_and_never_outruns_them() {
+        let map = MapSpec::built_in("MMM").unwrap();
+        // An undamaged enemy marine fighting an ally: the medivac picks it (damaged *or* fighting).
+        let units = vec![
+            unit(UnitType::Marine, true, [10.0, 16.0]),
+            unit(UnitType::Marine, false, [14.0, 16.0]),
+            unit(UnitType::Medivac, false, [17.0, 16.0]),
+        ];
+        let mut b = Battle::new(&map, units, Timing::Smac);
+        b.units[0].command = Command::Stop;
+        b.enemy_targets();
+        assert_eq!(b.units[1].target, Some(0), "the marine fights");
+        assert_eq!(b.units[2].target, Some(1), "the medivac stays with the fighting marine");
+        // With nobody to heal it keeps pace with its slowest friend instead of flying ahead.
+        let units = vec![
+            unit(UnitType::Marine, true, [2.0, 9.0]),
+            unit(UnitType::Marine, false, [22.0, 16.0]),
+            unit(UnitType::Medivac, false, [22.0, 16.0]),
+        ];
+        let mut b = Battle::new(&map, units, Timing::Smac);
+        b.units[0].command = Command::Stop;
+        for _ in 0..10 {
+            b.step();
+            let gap = dist(b.units[1].pos, b.units[2].pos);
+            assert!(gap < 0.5, "medivac {:?} marine {:?}", b.units[2].pos, b.units[1].pos);
+        }
+        assert!(b.units[1].pos[0] < 14.0, "the army advanced: {:?}", b.units[1].pos);
     }
 }

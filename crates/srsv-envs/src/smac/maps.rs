@@ -143,8 +143,15 @@ impl MapSpec {
         Ok(())
     }
 
-    /// Allied (or enemy) unit types and positions before jitter: a square grid of
-    /// ceil(sqrt(n)) columns centred on the spawn point (the enemy's mirrored), in group order.
+    /// Allied (or enemy) unit types and positions before jitter, in agent (unit) order.
+    ///
+    /// The layout is SMAClite's `__place_group`: the side's units in group order fill a square
+    /// grid of ceil(sqrt(n)) columns row by row, each unit packed against the previous one by
+    /// their radii plus a 0.05 gap, each row as tall as its largest unit, the block centred on
+    /// the spawn point by its widest row and its total height; the enemy's block is the same
+    /// turned by 180 degrees. The allies are then numbered as SMAC numbers its agents: sorted by
+    /// unit type (the order of `ally_types`), then x, then y (`init_units`); the enemies keep
+    /// the group order.
     pub fn formation(&self, allies: bool) -> Vec<(UnitType, [f32; 2])> {
         let groups = if allies { &self.allies } else { &self.enemies };
         let units: Vec<UnitType> = groups.iter().flat_map(|g| std::iter::repeat_n(g.unit, g.count)).collect();
@@ -152,21 +159,40 @@ impl MapSpec {
         if n == 0 {
             return Vec::new();
         }
-        let cols = (n as f32).sqrt().ceil() as usize;
-        let rows = n.div_ceil(cols);
-        let cell = units.iter().map(|u| 2.0 * u.stats().radius).fold(0.0f32, f32::max) + GROUP_BUFFER;
+        let side = (n as f32).sqrt().ceil() as usize;
+        let rows: Vec<&[UnitType]> = units.chunks(side).collect();
+        let radius = |u: &UnitType| u.stats().radius;
+        let row_radii: Vec<f32> = rows.iter().map(|r| r.iter().map(radius).fold(0.0, f32::max)).collect();
+        // SMAClite counts all `side` rows in the height, empty ones included (radius 0).
+        let height = 2.0 * row_radii.iter().sum::<f32>() + (side as f32 - 1.0) * GROUP_BUFFER;
+        let width = rows.iter().map(|r| r.iter().map(|u| 2.0 * radius(u)).sum::<f32>()).fold(0.0, f32::max);
         let centre = if allies { self.ally_spawn } else { self.enemy_spawn };
-        let sign = if allies { 1.0 } else { -1.0 };
-        units
-            .into_iter()
-            .enumerate()
-            .map(|(k, u)| {
-                let (c, r) = ((k % cols) as f32, (k / cols) as f32);
-                let dx = (c - (cols as f32 - 1.0) / 2.0) * cell;
-                let dy = (r - (rows as f32 - 1.0) / 2.0) * cell;
-                (u, [centre[0] + sign * dx, centre[1] + sign * dy])
-            })
-            .collect()
+        let m = if allies { 1.0 } else { -1.0 };
+        let x0 = centre[0] - m * width / 2.0;
+        let mut y = centre[1] - m * height / 2.0;
+        let mut prev_row = 0.0;
+        let mut placed = Vec::with_capacity(n);
+        for (row, &rr) in rows.iter().zip(&row_radii) {
+            let mut x = x0;
+            y += m * (prev_row + rr);
+            prev_row = rr;
+            let mut prev_unit = 0.0;
+            for u in row.iter() {
+                let r = radius(u);
+                x += m * (prev_unit + r);
+                prev_unit = r;
+                placed.push((*u, [x, y]));
+                x += m * GROUP_BUFFER;
+            }
+            y += m * GROUP_BUFFER;
+        }
+        if allies {
+            let rank = |t: UnitType| self.ally_types.iter().position(|&a| a == t).unwrap_or(self.ally_types.len());
+            placed.sort_by(|(ta, pa), (tb, pb)| {
+                (rank(*ta), pa[0], pa[1]).partial_cmp(&(rank(*tb), pb[0], pb[1])).expect("finite spawn positions")
+            });
+        }
+        placed
     }
 
     /// Number of allied units (agents).
@@ -185,10 +211,11 @@ impl MapSpec {
         groups.iter().any(|g| g.unit.is_protoss())
     }
 
-    /// SMAC's reward normaliser: 10 per enemy + 200 for the win + the enemies' hp and shields.
-    pub fn max_reward(&self) -> f32 {
+    /// SMAC's reward normaliser: `reward_death` per enemy + `reward_win` + the enemies' hp and
+    /// shields (`max_reward` in SMAC's `__init__` and `init_units`).
+    pub fn max_reward(&self, reward_death: f32, reward_win: f32) -> f32 {
         let pool: f32 = self.enemies.iter().map(|g| g.count as f32 * (g.unit.stats().hp + g.unit.stats().shield)).sum();
-        10.0 * self.n_enemies() as f32 + 200.0 + pool
+        reward_death * self.n_enemies() as f32 + reward_win + pool
     }
 }
 
@@ -215,8 +242,31 @@ mod tests {
             ("3s_vs_5z", 1000.0),
             ("27m_vs_30m", 1850.0),
         ] {
-            assert_eq!(MapSpec::built_in(name).unwrap().max_reward(), want, "{name}");
+            assert_eq!(MapSpec::built_in(name).unwrap().max_reward(10.0, 200.0), want, "{name}");
         }
+        // The kill and win rewards scale it (SMAC), so a changed value still tops out at 20.
+        assert_eq!(MapSpec::built_in("3m").unwrap().max_reward(5.0, 100.0), 3.0 * 5.0 + 100.0 + 135.0);
+    }
+
+    #[test]
+    fn mmm_layout_is_smaclites_and_agents_are_numbered_as_in_smac() {
+        let m = MapSpec::built_in("MMM").unwrap();
+        let f = m.formation(true);
+        let close = |p: [f32; 2], q: [f32; 2]| (p[0] - q[0]).abs() < 1e-4 && (p[1] - q[1]).abs() < 1e-4;
+        // SMAC's agent order: marauders, marines, medivac (by type id), each by x then y.
+        let types: Vec<&str> = f.iter().map(|(t, _)| t.name()).collect();
+        assert_eq!(types, [&["marauder"; 2][..], &["marine"; 7][..], &["medivac"][..]].concat());
+        // SMAClite's `__place_group` for {medivac: 1, marine: 7, marauder: 2} at (9, 16), worked
+        // by hand: width 3.75 (the first row), height 2 * 1.6875 + 3 * 0.05.
+        assert!(close(f[9].1, [7.875, 14.9875]), "medivac {:?}", f[9].1);
+        assert!(close(f[0].1, [7.6875, 17.15]), "marauder {:?}", f[0].1);
+        assert!(close(f[1].1, [8.8625, 17.15]), "marauder {:?}", f[1].1);
+        assert!(close(f[2].1, [7.5, 16.1625]), "first marine {:?}", f[2].1);
+        assert!(close(f[8].1, [10.65, 14.9875]), "last marine {:?}", f[8].1);
+        // The enemy block is the same turned about its spawn point, in group order.
+        let e = m.formation(false);
+        assert_eq!(e[0].0, UnitType::Medivac);
+        assert!(close(e[0].1, [23.0 + 9.0 - 7.875, 16.0 + 16.0 - 14.9875]), "enemy medivac {:?}", e[0].1);
     }
 
     #[test]

@@ -1,11 +1,12 @@
 //! A SMAC-like combat simulator with SMAC's action, observation and state layouts.
 //!
 //! The allies are the agents; the enemy follows SMAClite's attack-move AI. Units have
-//! SMAClite's mechanics ([`units`]), maps are data ([`maps`]), a step is 8 ticks of 1/16 s
-//! ([`combat`]). Actions: 0 no-op (dead agents only), 1 stop, 2-5 move north/south/east/west by
+//! SMAClite's mechanics ([`units`]), maps are data ([`maps`]), a step is 8 ticks ([`combat`]) of
+//! SMAC's 1/22.4 s or SMAClite's 1/16 s ([`clock`], `timing`). Actions: 0 no-op (dead agents only), 1 stop, 2-5 move north/south/east/west by
 //! 2, 6 + k attack enemy k (a medivac heals ally k). Observations, state and the shaped reward
 //! (maximum episode return 20) follow SMAC's defaults ([`observe`]).
 
+pub mod clock;
 pub mod combat;
 pub mod maps;
 pub mod observe;
@@ -20,6 +21,7 @@ use serde_json::json;
 use crate::env::{ActionSpace, Actions, ActionsMut, EnvSpec, EpisodeMetrics, MultiAgentEnv, StepOutcome};
 use crate::error::EnvError;
 use crate::rng::EnvRng;
+pub use clock::Timing;
 use combat::{Battle, Command, MOVE_AMOUNT, Unit};
 use maps::MapSpec;
 use observe::Layout;
@@ -33,6 +35,9 @@ pub struct SmacConfig {
     pub map: String,
     /// A map file instead (same fields as the built-in ones).
     pub map_file: Option<PathBuf>,
+    /// The battle clock: `"smac"` (8 game loops of 1/22.4 s per step, SMAC's) or `"smaclite"`
+    /// (8 ticks of 1/16 s, SMAClite's). A stored run config without it means `"smaclite"`.
+    pub timing: Timing,
     /// Append a one-hot agent id to each observation (MAT does).
     pub obs_agent_id: bool,
     /// Include each visible ally's last action in observations (SMAC default: off).
@@ -56,6 +61,7 @@ impl Default for SmacConfig {
         SmacConfig {
             map: "3m".into(),
             map_file: None,
+            timing: Timing::Smac,
             obs_agent_id: true,
             obs_last_action: false,
             state_last_action: true,
@@ -135,9 +141,9 @@ impl Smac {
             primary_metric: "win_rate".into(),
             selection_metric: "win_rate".into(),
         };
-        let battle = Battle::new(&map, Vec::new());
+        let battle = Battle::new(&map, Vec::new(), cfg.timing);
         Ok(Smac {
-            max_reward: map.max_reward(),
+            max_reward: map.max_reward(cfg.reward_death, cfg.reward_win),
             obs: vec![0.0; n * layout.obs_dim],
             masks: vec![false; n * layout.n_actions],
             active: vec![true; n],
@@ -282,7 +288,7 @@ impl MultiAgentEnv for Smac {
                 units.push(u);
             }
         }
-        self.battle = Battle::new(&self.map, units);
+        self.battle = Battle::new(&self.map, units, self.cfg.timing);
         // Jitter may overlap or leave the walkable area: settle the formation once.
         for i in 0..self.battle.units.len() {
             let u = &self.battle.units[i];
@@ -450,7 +456,7 @@ impl MultiAgentEnv for Smac {
                 battle.n_allies, self.spec.n_agents
             )));
         }
-        battle.refresh();
+        battle.refresh(self.cfg.timing);
         self.battle = battle;
         self.progress = progress;
         self.observe();
@@ -558,7 +564,7 @@ mod tests {
         assert!(err.contains("agent 2"), "{err}");
         let err = e.step(Actions::Discrete(&[1, 1, 40]), &mut rng).unwrap_err().to_string();
         assert!(err.contains("out of range"), "{err}");
-        // Marauders cannot shoot the flying medivac.
+        // As in SMAC, a marauder may be ordered onto the flying medivac it cannot shoot.
         let mut mmm = env("MMM", false);
         let med = mmm.battle().units.iter().position(|u| !u.ally && u.ty == units::UnitType::Medivac).unwrap();
         let marauder = mmm.battle().units.iter().position(|u| u.ally && u.ty == units::UnitType::Marauder).unwrap();
@@ -567,7 +573,169 @@ mod tests {
         mmm.refresh();
         let na = 16;
         let slot = 6 + med - 10;
-        assert!(!mmm.action_mask().unwrap()[marauder * na + slot]);
+        assert!(mmm.action_mask().unwrap()[marauder * na + slot]);
+    }
+
+    #[test]
+    fn medivac_interface_is_smacs() {
+        let mut e = env("MMM", false);
+        let (na, od) = (16, 160);
+        // SMAC's agent order on MMM: 2 marauders, 7 marines, the medivac last.
+        let types: Vec<_> = e.battle().units[..10].iter().map(|u| u.ty.name()).collect();
+        assert_eq!(types[..2], ["marauder"; 2]);
+        assert_eq!(types[2..9], ["marine"; 7]);
+        assert_eq!(types[9], "medivac");
+        let med = 9;
+        // Its move mask is the pathing grid (the corridor), as in SMAC, though it flies.
+        e.battle_mut().units[med].pos = [16.0, 8.6];
+        // Ally 0 within heal range, enemy 0 within sight: enemy 0's "attackable" bit is
+        // the heal slot 0 (SMAC copies avail_actions[6 + e_id]).
+        let p = e.battle().units[med].pos;
+        e.battle_mut().units[0].pos = [p[0] + 1.0, p[1] + 1.0];
+        e.battle_mut().units[10].pos = [p[0] + 3.0, p[1] + 1.0];
+        e.refresh();
+        let m = &e.action_mask().unwrap()[med * na..(med + 1) * na];
+        assert_eq!(&m[2..6], &[true, false, true, true], "north, south (off the corridor), east, west");
+        assert!(m[6], "heal ally 0");
+        let o = &e.obs()[med * od..(med + 1) * od];
+        let enemy_feats = 5 + 3;
+        assert_eq!(o[4], 1.0, "enemy 0's bit copies the heal slot");
+        assert_eq!(o[4 + enemy_feats], 0.0, "enemy 1 is out of sight");
+    }
+
+    #[test]
+    fn state_cooldown_is_smacs_game_loops_over_the_units_maximum() {
+        let mut e = env("3m", false);
+        e.battle_mut().units[0].cooldown = 0.5;
+        e.refresh();
+        // 0.5 Faster seconds = 11.2 game loops; SMAC's marine maximum is 15 loops.
+        let s = e.state();
+        assert!((s[1] - 0.5 * 22.4 / 15.0).abs() < 1e-6, "{}", s[1]);
+    }
+
+    /// Steps a 1-marine + medivac vs 5 marines battle until the marine dies; returns the step.
+    fn marine_death_step(heal: bool) -> usize {
+        let map = r#"
+name = "heal_test"
+size = [32.0, 32.0]
+walkable = [0.0, 8.0, 32.0, 24.0]
+limit = 100
+ally_spawn = [9.0, 16.0]
+enemy_spawn = [23.0, 16.0]
+attack_point = [9.0, 16.0]
+ally_types = ["marine", "medivac"]
+enemy_types = ["marine"]
+[[allies]]
+type = "medivac"
+count = 1
+[[allies]]
+type = "marine"
+count = 1
+[[enemies]]
+type = "marine"
+count = 5
+"#;
+        let dir = std::env::temp_dir().join(format!("srsv-heal-{}-{heal}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("heal_test.toml");
+        std::fs::write(&path, map).unwrap();
+        let cfg = SmacConfig { map_file: Some(path), spawn_jitter: 0.0, ..SmacConfig::default() };
+        let mut e = Smac::new(cfg).unwrap();
+        let mut rng = stream_rng(1, "env", 0);
+        e.reset(&mut rng).unwrap();
+        // Agent 0 the marine in front, within the enemies' range; agent 1 the medivac behind it,
+        // out of their scan range (> 5.75) but within heal range (< 5.125).
+        e.battle_mut().units[0].pos = [12.0, 16.0];
+        e.battle_mut().units[1].pos = [8.5, 16.0];
+        for (k, y) in [14.0, 15.0, 16.0, 17.0, 18.0].into_iter().enumerate() {
+            e.battle_mut().units[2 + k].pos = [16.5, y];
+        }
+        e.refresh();
+        for t in 1..=100 {
+            let heal_or_stop = if heal { 6 } else { 1 };
+            let acts = if e.battle().units[0].alive() { [1, heal_or_stop] } else { [0, 1] };
+            let o = e.step(Actions::Discrete(&acts), &mut rng).unwrap();
+            if !e.battle().units[0].alive() {
+                return t;
+            }
+            assert!(!o.finished(), "the marine outlived the battle");
+        }
+        panic!("the marine never died (heal {heal})");
+    }
+
+    #[test]
+    fn healing_does_not_keep_a_focused_marine_alive() {
+        let (alone, healed) = (marine_death_step(false), marine_death_step(true));
+        assert!(healed <= alone + 1, "dies at step {alone} unhealed, {healed} healed");
+    }
+
+    #[test]
+    fn the_enemy_medivac_stays_with_its_army() {
+        for seed in 0..8 {
+            medivac_stays_with_its_army(seed);
+        }
+    }
+
+    fn medivac_stays_with_its_army(seed: u64) {
+        let mut e = Smac::new(SmacConfig { map: "MMM".into(), ..SmacConfig::default() }).unwrap();
+        let mut rng = stream_rng(seed, "env", 0);
+        e.reset(&mut rng).unwrap();
+        let mut pick = stream_rng(seed, "policy", 0);
+        let med = e.battle().units.iter().position(|u| !u.ally && u.healer()).unwrap();
+        let na = 16;
+        for t in 0..30 {
+            let m = e.action_mask().unwrap().to_vec();
+            let acts: Vec<u32> = (0..10)
+                .map(|i| {
+                    let avail: Vec<u32> = (0..na as u32).filter(|&k| m[i * na + k as usize]).collect();
+                    avail[pick.random_range(0..avail.len())]
+                })
+                .collect();
+            let o = e.step(Actions::Discrete(&acts), &mut rng).unwrap();
+            let b = e.battle();
+            let mu = &b.units[med];
+            let nearest = b.units[10..]
+                .iter()
+                .filter(|u| u.alive() && !u.healer())
+                .map(|u| ((u.pos[0] - mu.pos[0]).powi(2) + (u.pos[1] - mu.pos[1]).powi(2)).sqrt())
+                .fold(f32::INFINITY, f32::min);
+            if mu.alive() && nearest.is_finite() {
+                assert!(nearest <= 3.0, "seed {seed} step {t}: the medivac is {nearest:.2} from its nearest friend");
+            }
+            if o.finished() {
+                break;
+            }
+        }
+    }
+
+    #[test]
+    fn a_changed_kill_or_win_reward_still_tops_out_at_twenty() {
+        let mut e = Smac::new(SmacConfig { reward_death: 3.0, reward_win: 50.0, ..SmacConfig::default() }).unwrap();
+        e.reset(&mut stream_rng(1, "env", 0)).unwrap();
+        let mut rng = stream_rng(0, "env", 0);
+        let mut total = 0.0;
+        let mut a = vec![0u32; 3];
+        loop {
+            for u in e.battle_mut().units.iter_mut().filter(|u| !u.ally) {
+                u.cooldown = 100.0;
+            }
+            e.refresh();
+            e.reference_actions(ActionsMut::Discrete(&mut a)).unwrap();
+            let o = e.step(Actions::Discrete(&a), &mut rng).unwrap();
+            total += o.reward;
+            if o.finished() {
+                break;
+            }
+        }
+        assert!((total - 20.0).abs() < 1e-4, "return {total}");
+    }
+
+    #[test]
+    fn timing_is_a_config_key_and_smac_is_the_default() {
+        assert_eq!(SmacConfig::default().timing, Timing::Smac);
+        let c: SmacConfig = toml::from_str("timing = \"smaclite\"").unwrap();
+        assert_eq!(c.timing, Timing::Smaclite);
+        assert!(toml::from_str::<SmacConfig>("timing = \"sc2\"").is_err());
     }
 
     #[test]

@@ -14,7 +14,8 @@
 //! every agent's last action one-hot.
 
 use super::SmacConfig;
-use super::combat::{Battle, MOVE_AMOUNT, can_hit};
+use super::clock::LOOPS_PER_SECOND;
+use super::combat::{Battle, MOVE_AMOUNT};
 use super::maps::MapSpec;
 use super::units::UnitType;
 
@@ -110,13 +111,9 @@ impl Layout {
             }
             m[1] = true;
             let probe = 0.5 * MOVE_AMOUNT;
+            // SMAC's `can_move` probes the pathing grid for every unit, the flying medivac too.
             for (k, (dx, dy)) in [(0.0, probe), (0.0, -probe), (probe, 0.0), (-probe, 0.0)].into_iter().enumerate() {
-                let p = [u.pos[0] + dx, u.pos[1] + dy];
-                m[2 + k] = if u.stats.air {
-                    p[0] >= 0.0 && p[0] <= self.size[0] && p[1] >= 0.0 && p[1] <= self.size[1]
-                } else {
-                    b.walkable_at(p, 0.0)
-                };
+                m[2 + k] = b.walkable_at([u.pos[0] + dx, u.pos[1] + dy], 0.0);
             }
             if u.healer() {
                 for (j, a) in b.units[..self.n].iter().enumerate() {
@@ -124,8 +121,10 @@ impl Layout {
                         j != i && a.alive() && !a.healer() && dist(u.pos, a.pos) <= AGENT_TARGET_RANGE;
                 }
             } else {
+                // As in both anchors, a target the weapon cannot hit (a marauder's medivac) is
+                // available: the attack order makes the unit follow it.
                 for (k, e) in b.units[self.n..].iter().enumerate() {
-                    m[N_FIXED_ACTIONS + k] = e.alive() && can_hit(u, e) && dist(u.pos, e.pos) <= AGENT_TARGET_RANGE;
+                    m[N_FIXED_ACTIONS + k] = e.alive() && dist(u.pos, e.pos) <= AGENT_TARGET_RANGE;
                 }
             }
         }
@@ -153,8 +152,9 @@ impl Layout {
                 let d = dist(u.pos, e.pos);
                 if e.alive() && d < SIGHT_RANGE {
                     let f = &mut o[at..at + self.enemy_feats];
-                    // A medivac's target slots index allies: it sees no "attackable" enemy.
-                    f[0] = if !u.healer() && m[N_FIXED_ACTIONS + k] { 1.0 } else { 0.0 };
+                    // SMAC and SMAClite copy the action slot, so a medivac sees the availability of
+                    // healing ally k in enemy k's bit.
+                    f[0] = if m[N_FIXED_ACTIONS + k] { 1.0 } else { 0.0 };
                     f[1] = d / SIGHT_RANGE;
                     f[2] = (e.pos[0] - u.pos[0]) / SIGHT_RANGE;
                     f[3] = (e.pos[1] - u.pos[1]) / SIGHT_RANGE;
@@ -225,12 +225,12 @@ impl Layout {
             }
             s.push(u.health.hp / u.stats.hp);
             if ally {
+                // SMAC: energy / max for a medivac, else the weapon cooldown in game loops over
+                // `unit_max_cooldown` (whatever the clock, a Faster second is 22.4 loops).
                 s.push(if u.stats.energy.1 > 0.0 {
                     u.energy / u.stats.energy.1
-                } else if u.stats.cooldown > 0.0 {
-                    u.cooldown / u.stats.cooldown
                 } else {
-                    0.0
+                    u.cooldown * LOOPS_PER_SECOND / u.stats.state_cooldown
                 });
             }
             s.push((u.pos[0] - 0.5 * w) / w);

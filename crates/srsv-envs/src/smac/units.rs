@@ -1,6 +1,7 @@
 //! Unit types with SMAClite's mechanics (Liquipedia "Legacy of the Void" stats, SC2 "Faster"
 //! speed): health, shields, armor, bonus damage, cooldowns, ranges, speed, radius, multi-hit,
 //! colossus line splash, baneling burst, medivac healing with energy, zerg regeneration.
+//! Time-based rates of the game's mechanics (shields, energy, heal) live in [`super::clock`].
 
 use serde::{Deserialize, Serialize};
 
@@ -124,7 +125,9 @@ pub struct UnitStats {
     pub energy: (f32, f32),
     /// Weapon special effect.
     pub special: Special,
-    /// Cooldown normaliser in the global state (SMAC's `unit_max_cooldown`, game loops).
+    /// Cooldown normaliser in the global state (SMAC's `unit_max_cooldown`, game loops): the
+    /// state holds the weapon cooldown in game loops over this, as SMAC's does (it can exceed 1
+    /// where SMAC's table is below the weapon's period, e.g. the hydralisk's 13.2 / 10).
     pub state_cooldown: f32,
 }
 
@@ -265,14 +268,6 @@ impl UnitType {
     }
 }
 
-/// Seconds without damage before shields regenerate.
-pub const SHIELD_DELAY: f32 = 10.0;
-/// Shield regeneration per second.
-pub const SHIELD_REGEN: f32 = 2.0;
-/// Energy regeneration per second.
-pub const ENERGY_REGEN: f32 = 0.5625;
-/// Medivac heal per second.
-pub const HEAL_RATE: f32 = 9.0;
 /// Hit points healed per point of energy.
 pub const HEAL_PER_ENERGY: f32 = 3.0;
 /// Below this energy a medivac does not pick a new heal target.
