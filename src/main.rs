@@ -17,6 +17,10 @@ static GLOBAL: MiMalloc = MiMalloc;
 fn main() -> ExitCode {
     let args = cli::Cli::parse();
     logging::init(args.verbose);
+    if let Err(e) = cli::signals::install() {
+        eprintln!("error: cannot install the signal handler: {e}");
+        return ExitCode::from(1);
+    }
     match cli::run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{scratch, srsv, stderr, stdout};
+use common::{metrics_without_time, scratch, srsv, stderr, stdout};
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
@@ -50,25 +50,6 @@ fn train(cfg: &Path, runs: &Path, extra: &[&str]) -> PathBuf {
     let o = srsv(&args);
     assert!(o.status.success(), "train failed: {}", stderr(&o));
     only_run(runs)
-}
-
-/// metrics.csv without the time columns.
-fn metrics_without_time(run: &Path) -> Vec<Vec<String>> {
-    let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let keep: Vec<usize> = header
-        .iter()
-        .enumerate()
-        .filter(|(_, h)| !["wall_s", "env_steps_per_s", "env_s", "decode_s", "update_s"].contains(h))
-        .map(|(i, _)| i)
-        .collect();
-    lines
-        .map(|l| {
-            let cells: Vec<&str> = l.split(',').collect();
-            keep.iter().map(|&i| cells[i].to_string()).collect()
-        })
-        .collect()
 }
 
 /// Exit code 2 and exactly one `error:` line (log lines of a resumed run may precede it) that

@@ -119,6 +119,12 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         Some(s) => parse_agents(s)?,
         None => vec![env.agents()?],
     };
+    if let Some(p) = &a.record {
+        // The recorder writes `FILE.tmp` and renames it when the episode is done.
+        let mut tmp = p.as_os_str().to_owned();
+        tmp.push(".tmp");
+        super::signals::remove_on_signal(PathBuf::from(tmp));
+    }
     let req = EvalRequest {
         env,
         populations,

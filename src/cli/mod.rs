@@ -7,6 +7,7 @@ mod eval;
 mod output;
 mod plot;
 mod render;
+pub mod signals;
 mod train;
 
 use clap::{Parser, Subcommand};

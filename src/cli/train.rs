@@ -1,8 +1,6 @@
 //! `srsv train`.
 
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -10,7 +8,7 @@ use srsv_train::config::Experiment;
 use srsv_train::run_dir::{CONFIG_FILE, LOG_FILE, RunDir};
 use srsv_train::trainer::{TrainRun, train};
 
-use super::UsageError;
+use super::{UsageError, signals};
 use crate::logging;
 
 #[derive(Debug, Args)]
@@ -40,32 +38,26 @@ pub struct TrainArgs {
 const RESUMABLE_KEYS: &[&str] = &["train.epochs", "train.eval_every", "train.checkpoint_every", "train.threads"];
 
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        // A second Ctrl-C aborts at once.
-        let _ = ctrlc::set_handler(move || {
-            if stop.swap(true, Ordering::SeqCst) {
-                std::process::exit(130);
-            }
-            tracing::warn!("interrupted: finishing this step, writing a checkpoint (Ctrl-C again to abort)");
-        });
-    }
-    let (run, exp, resume) = match (&a.config, &a.resume) {
+    // Everything is checked before anything is written: a new run folder is created only for
+    // a config whose env and device work here; a resumed run's config is rewritten and its log
+    // opened only once its checkpoint has loaded (`before_writes`).
+    let (run, exp, resume, _lock) = match (&a.config, &a.resume) {
         (Some(cfg), None) => {
             let mut sets = a.sets.clone();
             if let Some(s) = a.seed {
                 sets.push(format!("train.seed={s}"));
             }
             let exp = Experiment::load(cfg, &sets)?;
-            // Fail before creating the run folder if the env cannot be built here.
             exp.env.build()?;
+            srsv_train::ppo::named_device(&exp.train.device)?;
+            srsv_train::trainer::check_memory(&exp)?;
             let name = a
                 .name
                 .clone()
                 .unwrap_or_else(|| cfg.file_stem().map_or("run".into(), |s| s.to_string_lossy().into_owned()));
             let run = RunDir::create(&a.runs, &name)?;
-            (run, exp, false)
+            let lock = run.lock()?;
+            (run, exp, false, lock)
         }
         (None, Some(dir)) => {
             if a.seed.is_some() || a.name.is_some() {
@@ -81,38 +73,40 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
                 .into());
             }
             let run = RunDir::open(dir)?;
+            let lock = run.lock()?;
             let exp = Experiment::load_run(&run.file(CONFIG_FILE), &a.sets)?;
-            // The extended limits become part of the run's config.
-            srsv_train::run_dir::write_atomic(&run.file(CONFIG_FILE), exp.to_toml().as_bytes())?;
-            (run, exp, true)
+            srsv_train::ppo::named_device(&exp.train.device)?;
+            (run, exp, true, lock)
         }
         _ => unreachable!("clap enforces exactly one of --config and --resume"),
     };
-    logging::log_to_file(&run.file(LOG_FILE))?;
-    tracing::info!("run folder {}", run.path().display());
+    signals::set_resume_hint(run.path().to_path_buf());
     let bar = logging::bars().add(ProgressBar::new(exp.train.epochs as u64));
     bar.set_style(
         ProgressStyle::with_template("epoch {pos}/{len} [{bar:30}] {msg} | {elapsed_precise} ETA {eta_precise}")
             .expect("valid template"),
     );
-    let summary = train(TrainRun { run: &run, exp: &exp, resume, progress: bar, stop })?;
+    let before_writes = {
+        let (run, exp) = (run.clone(), exp.clone());
+        Box::new(move || -> srsv_train::Result<()> {
+            if resume {
+                // The extended limits become part of the run's config.
+                srsv_train::run_dir::write_atomic(&run.file(CONFIG_FILE), exp.to_toml().as_bytes())?;
+            }
+            logging::log_to_file(&run.file(LOG_FILE)).map_err(|e| srsv_train::Error::io(run.file(LOG_FILE), e))?;
+            tracing::info!("run folder {}", run.path().display());
+            Ok(())
+        })
+    };
+    let summary = train(TrainRun { run: &run, exp: &exp, resume, progress: bar, before_writes })?;
     let eval = summary
         .last_eval
         .as_ref()
         .map(|r| r.metrics.iter().map(|(k, s)| format!("{k} {s:.3}")).collect::<Vec<_>>().join(", "))
         .unwrap_or_default();
-    if summary.interrupted {
-        println!(
-            "interrupted after epoch {} ({} env steps); continue with: srsv train --resume {}",
-            summary.epochs,
-            summary.env_steps,
-            run.path().display()
-        );
-    } else {
-        println!("finished {} epochs ({} env steps) in {}", summary.epochs, summary.env_steps, run.path().display());
-        if !eval.is_empty() {
-            println!("last evaluation: {eval}");
-        }
+    println!("finished {} epochs ({} env steps) in {}", summary.epochs, summary.env_steps, run.path().display());
+    if !eval.is_empty() {
+        println!("last evaluation: {eval}");
     }
     Ok(())
 }

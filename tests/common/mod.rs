@@ -37,3 +37,22 @@ pub fn assert_one_error_line(o: &Output, needles: &[&str]) {
         assert!(lines[0].contains(n), "`{n}` not in: {err}");
     }
 }
+
+/// metrics.csv without the time columns (everything else is reproducible from the seed).
+pub fn metrics_without_time(run: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let keep: Vec<usize> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| !["wall_s", "env_steps_per_s", "env_s", "decode_s", "update_s"].contains(h))
+        .map(|(i, _)| i)
+        .collect();
+    lines
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| cells[i].to_string()).collect()
+        })
+        .collect()
+}

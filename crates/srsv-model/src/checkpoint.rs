@@ -79,3 +79,10 @@ pub fn load_model(dir: &Path, device: &Device, expected: Option<&SrsvConfig>) ->
         reason: format!("{e} (model config {cfg:?})"),
     })
 }
+
+/// Every weight of the model in folder `dir`, in the flat arena's order (for comparing two
+/// checkpoints by value: the files also hold Burn's random parameter ids, which differ).
+pub fn load_weights(dir: &Path) -> Result<Vec<f32>, ModelError> {
+    let net = load_model(dir, &Device::flex(), None)?;
+    Ok(crate::flat::FlatParams::new(&net).data)
+}

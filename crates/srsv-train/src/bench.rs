@@ -356,8 +356,6 @@ pub fn bench_train(
     modes: &[(srsv_model::ValueMode, srsv_model::Successors)],
     epochs: usize,
 ) -> Result<Vec<TrainBenchRow>> {
-    use std::sync::Arc;
-    use std::sync::atomic::AtomicBool;
     let scratch = std::env::temp_dir().join(format!("srsv-bench-train-{}", std::process::id()));
     let mut rows = Vec::new();
     for &(value, successors) in modes {
@@ -373,7 +371,7 @@ pub fn bench_train(
             exp: &e,
             resume: false,
             progress: indicatif::ProgressBar::hidden(),
-            stop: Arc::new(AtomicBool::new(false)),
+            before_writes: Box::new(|| Ok(())),
         })?;
         let path = run.file(crate::run_dir::METRICS_FILE);
         let mut rdr =

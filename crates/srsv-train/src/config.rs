@@ -370,7 +370,29 @@ impl Experiment {
         if !matches!(t.device.as_str(), "cpu" | "gpu") {
             return Err(bad("train.device", &t.device, "expected \"cpu\" or \"gpu\""));
         }
-        let rows = t.envs * t.steps;
+        // Bounds far above any real use, so that a typo is an error, not an allocation failure.
+        for (k, v, max) in [
+            ("model.n_block", m.n_block, 64),
+            ("model.n_embd", m.n_embd, 4096),
+            ("ppo.epochs", p.epochs, 100_000),
+            ("train.epochs", t.epochs, 100_000_000),
+            ("train.envs", t.envs, 65_536),
+            ("train.steps", t.steps, 10_000_000),
+            ("train.threads", t.threads, 4096),
+            ("eval.episodes", self.eval.episodes, 1_000_000),
+            ("eval.seeds", self.eval.seeds, 100_000),
+        ] {
+            if v > max {
+                return Err(bad(k, &v, &format!("must be at most {max}")));
+            }
+        }
+        let Some(rows) = t.envs.checked_mul(t.steps).filter(|&r| r <= 1 << 32) else {
+            return Err(bad(
+                "train.steps",
+                &t.steps,
+                &format!("train.envs * train.steps = {} x {} is too large", t.envs, t.steps),
+            ));
+        };
         if !rows.is_multiple_of(p.minibatches) {
             return Err(bad(
                 "ppo.minibatches",

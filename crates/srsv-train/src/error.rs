@@ -53,6 +53,9 @@ pub enum ConfigError {
     Other(String),
 }
 
+/// Exit code of a run that diverged (NaN or infinite numbers).
+pub const DIVERGED_EXIT_CODE: u8 = 3;
+
 /// Every error of the trainer crate.
 #[derive(Debug, Error)]
 pub enum Error {
@@ -70,16 +73,21 @@ pub enum Error {
         /// Cause.
         source: std::io::Error,
     },
-    /// A failure that is not the user's (a bug, or numbers that went bad during training).
+    /// Training diverged: a loss, a gradient, a weight, a value or an action is not finite.
+    /// Not bad input; the checkpoints of the last good epoch stay as they were.
+    #[error("training diverged: {0}")]
+    Diverged(String),
+    /// A failure that is not the user's (a bug).
     #[error("{0}")]
     Internal(String),
 }
 
 impl Error {
-    /// Process exit code: 2 for bad input, 1 for everything else.
+    /// Process exit code: 2 for bad input, 3 for a diverged run, 1 for everything else.
     pub fn exit_code(&self) -> u8 {
         match self {
             Error::Config(_) | Error::Env(_) => 2,
+            Error::Diverged(_) => DIVERGED_EXIT_CODE,
             Error::Io { .. } | Error::Internal(_) => 1,
         }
     }

@@ -7,6 +7,7 @@ pub mod clip;
 pub mod config;
 pub mod error;
 pub mod evaluate;
+pub mod fault;
 pub mod gae;
 pub mod plot;
 pub mod ppo;

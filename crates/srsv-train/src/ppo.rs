@@ -284,8 +284,8 @@ impl Learner {
         )
         .map_err(|e| Error::Internal(e.to_string()))?;
         if !out.total.is_finite() {
-            return Err(Error::Internal(format!(
-                "non-finite loss {} (policy {}, value {}, entropy {}): stopping; the last checkpoint is intact",
+            return Err(Error::Diverged(format!(
+                "non-finite loss {} (policy {}, value {}, entropy {}); the checkpoints hold the last good epoch (lower ppo.lr or ppo.max_grad_norm)",
                 out.total, out.policy, out.value, out.entropy
             )));
         }
@@ -363,8 +363,8 @@ impl Learner {
         let total = scalar(loss.clone().detach());
         if !total.is_finite() {
             self.net = Some(net);
-            return Err(Error::Internal(format!(
-                "non-finite loss {total} (policy {}, value {}, entropy {}): stopping; the last checkpoint is intact",
+            return Err(Error::Diverged(format!(
+                "non-finite loss {total} (policy {}, value {}, entropy {}); the checkpoints hold the last good epoch (lower ppo.lr or ppo.max_grad_norm)",
                 stats.policy_loss, stats.value_loss, stats.entropy
             )));
         }

@@ -45,6 +45,24 @@ pub struct Collector {
     orders: Option<Vec<Vec<usize>>>,
 }
 
+/// A diverged policy decodes NaN values, log-probs or actions: a training failure, caught here
+/// before the env would refuse the action as bad input.
+fn check_finite(dec: &Decoded, t: usize) -> Result<()> {
+    let bad = |what: &str| Err(Error::Diverged(format!("the policy produced a non-finite {what} at rollout step {t}")));
+    if dec.values.iter().any(|v| !v.is_finite()) {
+        return bad("value");
+    }
+    if dec.log_prob.iter().any(|v| v.is_nan()) {
+        return bad("log-probability");
+    }
+    if let ActionsOut::Continuous(a) = &dec.actions
+        && a.iter().any(|v| !v.is_finite())
+    {
+        return bad("action");
+    }
+    Ok(())
+}
+
 fn model_err(e: srsv_model::ModelError) -> Error {
     Error::Internal(format!("decode: {e}"))
 }
@@ -152,6 +170,7 @@ impl Collector {
             let obs = self.to_model(self.envs.obs(), d);
             let active = self.to_model(self.envs.active(), 1);
             let dec = self.decode(inf, &obs, false, true)?;
+            check_finite(&dec, t)?;
             let av = self.envs.masks().map(|m| self.to_model(m, m.len() / (copies * n)));
             buf.push_decode(t, &obs, av.as_deref(), &active, &dec);
             self.to_env_actions(&dec.actions, &mut act);

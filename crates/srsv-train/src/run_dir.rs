@@ -1,16 +1,25 @@
 //! Run folders: `runs/NAME-<time>/` with the resolved config, metrics, evaluations, logs and
-//! checkpoints. Every file that replaces an earlier one is written under a temporary name and
-//! renamed, and an existing run folder is never overwritten.
+//! checkpoints. An existing run folder is never overwritten; one process at a time holds it
+//! (`run.lock`).
 //!
 //! ```text
 //! runs/NAME-20261214-013000/
-//!   config.toml          the resolved experiment
-//!   metrics.csv          one row per epoch
-//!   eval.jsonl           one line per periodic greedy evaluation
-//!   train.log            the run's log
-//!   checkpoints/latest/  model.bpk, model.json, optim.bpk, state.json
-//!   checkpoints/best/    the same, at the best evaluation so far
+//!   config.toml               the resolved experiment
+//!   metrics.csv               one row per epoch
+//!   eval.jsonl                one line per periodic greedy evaluation
+//!   train.log                 the run's log
+//!   run.lock                  held (flock) by the process training in the folder
+//!   checkpoints/latest/       model.bpk, model.json, optim.bpk, state.json: every epoch
+//!   checkpoints/.latest.prev/ the checkpoint before it, the fallback if `latest` is damaged
+//!   checkpoints/best/         the same, at the best evaluation so far (+ `.best.prev/`)
+//!   checkpoints/epoch-NNNN/   numbered copies every `train.checkpoint_every` epochs
 //! ```
+//!
+//! Durability: a file that replaces an earlier one is written under a temporary name, synced,
+//! renamed and its folder synced. A checkpoint is written into a temporary folder, every file
+//! and the folder synced, then the current one becomes the previous one and the new one takes
+//! its place by renames: a crash at any moment leaves a complete `latest` or a complete
+//! previous checkpoint.
 
 use std::path::{Path, PathBuf};
 
@@ -31,11 +40,43 @@ pub const STATE_FILE: &str = "state.json";
 /// Optimiser state file inside a checkpoint.
 pub const OPTIM_FILE: &str = "optim.bpk";
 
-/// Writes `bytes` to `path` through a temporary sibling and a rename.
+/// Held while a checkpoint or an evaluation line is being written. A signal handler takes it
+/// before it exits the process, so a first Ctrl-C or SIGTERM never lands mid-write.
+pub static WRITE_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Lock file of a run folder.
+pub const LOCK_FILE: &str = "run.lock";
+
+/// Writes `bytes` to `path` through a temporary sibling, an fsync and a rename (then syncs the
+/// folder, so the rename itself survives a power cut).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = tmp_sibling(path);
-    std::fs::write(&tmp, bytes).map_err(|e| Error::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        f.write_all(bytes).map_err(|e| Error::io(&tmp, e))?;
+        f.sync_all().map_err(|e| Error::io(&tmp, e))?;
+    }
+    crate::fault::point();
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
+    sync_parent(path)
+}
+
+/// fsync of a file already written.
+pub fn sync_file(path: &Path) -> Result<()> {
+    std::fs::File::open(path).and_then(|f| f.sync_all()).map_err(|e| Error::io(path, e))
+}
+
+/// fsync of a folder (makes creations, renames and removals in it durable).
+pub fn sync_dir(path: &Path) -> Result<()> {
+    std::fs::File::open(path).and_then(|f| f.sync_all()).map_err(|e| Error::io(path, e))
+}
+
+fn sync_parent(path: &Path) -> Result<()> {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => sync_dir(p),
+        _ => sync_dir(Path::new(".")),
+    }
 }
 
 /// `dir/.name.tmp` for `dir/name`.
@@ -48,6 +89,12 @@ pub fn tmp_sibling(path: &Path) -> PathBuf {
 #[derive(Clone, Debug)]
 pub struct RunDir {
     path: PathBuf,
+}
+
+/// The lock on a run folder, held until dropped (or the process dies: the kernel releases it).
+#[derive(Debug)]
+pub struct RunLock {
+    _file: std::fs::File,
 }
 
 /// `YYYYmmdd-HHMMSS` (UTC) of now.
@@ -114,18 +161,36 @@ impl RunDir {
         self.path.join(name)
     }
 
-    /// The folder of checkpoint `which` (`latest` or `best`), if it exists (also finds one left
-    /// half-swapped by a crash during [`RunDir::commit_checkpoint`]).
-    pub fn checkpoint_path(&self, which: &str) -> Option<PathBuf> {
-        let dir = self.path.join("checkpoints").join(which);
-        let old = self.path.join("checkpoints").join(format!(".{which}.old"));
-        if dir.join(STATE_FILE).is_file() {
-            Some(dir)
-        } else if old.join(STATE_FILE).is_file() {
-            Some(old)
-        } else {
-            None
+    /// Takes the run folder's lock: a second process training in the same folder is refused.
+    pub fn lock(&self) -> Result<RunLock> {
+        let path = self.file(LOCK_FILE);
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|e| Error::io(&path, e))?;
+        match file.try_lock() {
+            Ok(()) => Ok(RunLock { _file: file }),
+            Err(std::fs::TryLockError::WouldBlock) => Err(Error::input(format!(
+                "{}: another srsv process is training in this run folder",
+                self.path.display()
+            ))),
+            Err(std::fs::TryLockError::Error(e)) => Err(Error::io(&path, e)),
         }
+    }
+
+    /// The folder of checkpoint `which` (`latest` or `best`), if one exists: the current one,
+    /// else the previous one (a crash between the two renames of a commit leaves only that).
+    pub fn checkpoint_path(&self, which: &str) -> Option<PathBuf> {
+        self.checkpoint_candidates(which).into_iter().next()
+    }
+
+    /// The current and previous folders of checkpoint `which` that exist, newest first.
+    pub fn checkpoint_candidates(&self, which: &str) -> Vec<PathBuf> {
+        let dir = self.path.join("checkpoints").join(which);
+        let prev = self.path.join("checkpoints").join(format!(".{which}.prev"));
+        [dir, prev].into_iter().filter(|d| d.join(STATE_FILE).is_file()).collect()
     }
 
     /// A fresh temporary folder to write checkpoint `which` into.
@@ -138,21 +203,32 @@ impl RunDir {
         Ok(tmp)
     }
 
-    /// Moves a fully written staging folder into place as checkpoint `which`.
+    /// Makes a fully written staging folder durable and moves it into place as checkpoint
+    /// `which`; the checkpoint it replaces becomes the previous one.
     pub fn commit_checkpoint(&self, which: &str, staged: &Path) -> Result<()> {
-        let dir = self.path.join("checkpoints").join(which);
-        let old = self.path.join("checkpoints").join(format!(".{which}.old"));
-        if old.exists() {
-            std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
+        let root = self.path.join("checkpoints");
+        for entry in std::fs::read_dir(staged).map_err(|e| Error::io(staged, e))? {
+            let p = entry.map_err(|e| Error::io(staged, e))?.path();
+            sync_file(&p)?;
         }
-        if dir.exists() {
-            std::fs::rename(&dir, &old).map_err(|e| Error::io(&dir, e))?;
+        sync_dir(staged)?;
+        crate::fault::point();
+        let dir = root.join(which);
+        let prev = root.join(format!(".{which}.prev"));
+        if dir.join(STATE_FILE).is_file() {
+            // The current checkpoint is complete: it becomes the previous one.
+            if prev.exists() {
+                std::fs::remove_dir_all(&prev).map_err(|e| Error::io(&prev, e))?;
+            }
+            crate::fault::point();
+            std::fs::rename(&dir, &prev).map_err(|e| Error::io(&dir, e))?;
+        } else if dir.exists() {
+            // A leftover without its state file (never a valid checkpoint): drop it.
+            std::fs::remove_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
         }
+        crate::fault::point();
         std::fs::rename(staged, &dir).map_err(|e| Error::io(&dir, e))?;
-        if old.exists() {
-            std::fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))?;
-        }
-        Ok(())
+        sync_dir(&root)
     }
 
     /// Keeps the first `keep` data lines of a text file with a header of `header` lines

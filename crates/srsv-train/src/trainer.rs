@@ -5,8 +5,7 @@
 //! at epoch boundaries: model, optimiser, ValueNorm, env states, every random stream, counters.
 
 use std::io::Write;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::path::Path;
 use std::time::Instant;
 
 use burn::module::Module;
@@ -25,7 +24,9 @@ use crate::error::{Error, Result};
 use crate::evaluate::{EvalRequest, ModelActor, PopulationResult, evaluate};
 use crate::ppo::{Learner, UpdateStats};
 use crate::rollout::{Collector, CollectorState};
-use crate::run_dir::{CONFIG_FILE, EVAL_FILE, EnvIdentity, METRICS_FILE, OPTIM_FILE, RunDir, STATE_FILE, write_atomic};
+use crate::run_dir::{
+    CONFIG_FILE, EVAL_FILE, EnvIdentity, METRICS_FILE, OPTIM_FILE, RunDir, STATE_FILE, WRITE_LOCK, write_atomic,
+};
 use crate::value_norm::ValueNorm;
 
 /// The model configuration an experiment needs for an env.
@@ -70,6 +71,26 @@ pub struct TrainState {
     pub collector: CollectorState,
     /// Best evaluation so far: (epoch, selection metric mean).
     pub best: Option<(usize, f64)>,
+    /// This epoch's evaluation is still to run (the checkpoint is written before it, so a
+    /// resume runs it first).
+    #[serde(default)]
+    pub pending_eval: bool,
+    /// The epoch count the lr schedule decays over, fixed when the run starts: extending
+    /// `train.epochs` on resume continues at the final lr (old checkpoints: the run's epochs).
+    #[serde(default)]
+    pub lr_epochs: Option<usize>,
+}
+
+/// The learning rate of epoch `epoch` (1-based): constant, or linear decay from `lr` over
+/// `total` epochs (MAT's schedule, `lr * (1 - (epoch - 1) / total)`); past `total` it stays
+/// at the final epoch's value, never below it.
+pub fn scheduled_lr(lr: f64, decay: bool, epoch: usize, total: usize) -> f64 {
+    if !decay {
+        return lr;
+    }
+    let total = total.max(1);
+    let done = (epoch.max(1) - 1).min(total - 1);
+    lr * (1.0 - done as f64 / total as f64)
 }
 
 /// How a training run ended.
@@ -79,8 +100,6 @@ pub struct TrainSummary {
     pub epochs: usize,
     /// Env steps.
     pub env_steps: u64,
-    /// Interrupted by Ctrl-C (a checkpoint was written).
-    pub interrupted: bool,
     /// Last evaluation.
     pub last_eval: Option<PopulationResult>,
 }
@@ -95,8 +114,9 @@ pub struct TrainRun<'a> {
     pub resume: bool,
     /// Progress display (hidden when stderr is not a terminal).
     pub progress: ProgressBar,
-    /// Set by Ctrl-C: write a checkpoint and stop at the next safe point.
-    pub stop: Arc<AtomicBool>,
+    /// Called once the envs, the device and (on resume) the checkpoint have been checked, and
+    /// before anything is written to the run folder: bad input writes nothing.
+    pub before_writes: Box<dyn FnOnce() -> Result<()> + 'a>,
 }
 
 /// Time columns of `metrics.csv` (everything else is reproducible from the seed).
@@ -170,13 +190,17 @@ struct Session<'a> {
 
 impl Session<'_> {
     fn save_checkpoint(&self, which: &str, state: &TrainState) -> Result<()> {
+        let _guard = WRITE_LOCK.lock().unwrap_or_else(|p| p.into_inner());
         let staged = self.run.staging_checkpoint(which)?;
         checkpoint::save_model(self.learner.net(), &staged).map_err(model_err)?;
+        crate::fault::point();
         let optim = staged.join(OPTIM_FILE);
         self.learner
             .optimizer()
             .save(&optim)
             .map_err(|e| Error::Internal(format!("saving the optimiser to {}: {e}", optim.display())))?;
+        crate::fault::point();
+        // The state file last: a folder without it is never taken for a checkpoint.
         let json = serde_json::to_vec(state).expect("state serialises");
         write_atomic(&staged.join(STATE_FILE), &json)?;
         self.run.commit_checkpoint(which, &staged)
@@ -198,9 +222,197 @@ impl Session<'_> {
             evaluate(&req, |spec, seed| Ok(Box::new(ModelActor::new(inf.clone(), spec, seed, greedy)?) as _))?;
         Ok(res.remove(0))
     }
+
+    /// The pending evaluation of the current epoch: a line in `eval.jsonl`, `best` if it
+    /// improved, then `latest` again with the evaluation no longer pending.
+    fn evaluate_epoch(
+        &mut self,
+        pool: &rayon::ThreadPool,
+        out: &mut std::fs::File,
+        path: &Path,
+    ) -> Result<PopulationResult> {
+        let epoch = self.state.epoch;
+        let inf = Inference::new(&self.learner.net().valid());
+        let res = pool.install(|| self.evaluate(&inf))?;
+        let m: serde_json::Map<String, serde_json::Value> =
+            res.metrics.iter().map(|(k, v)| (k.clone(), serde_json::json!({"mean": v.mean, "std": v.std}))).collect();
+        let line = serde_json::json!({
+            "epoch": epoch, "env_steps": self.state.env_steps, "agents": res.agents,
+            "episodes": res.episodes, "greedy": self.exp.eval.greedy, "metrics": m,
+        });
+        {
+            let _guard = WRITE_LOCK.lock().unwrap_or_else(|p| p.into_inner());
+            writeln!(out, "{line}").map_err(|e| Error::io(path, e))?;
+            out.flush().and_then(|_| out.sync_data()).map_err(|e| Error::io(path, e))?;
+        }
+        let summary: Vec<String> = res.metrics.iter().map(|(k, v)| format!("{k} {v:.3}")).collect();
+        info!(epoch, "evaluation: {}", summary.join(", "));
+        self.state.pending_eval = false;
+        if let Some(p) = res.get(&self.spec.selection_metric)
+            && self.state.best.is_none_or(|(_, b)| p.mean > b)
+        {
+            self.state.best = Some((epoch, p.mean));
+            self.save_checkpoint("best", &self.state)?;
+        }
+        self.save_checkpoint("latest", &self.state)?;
+        Ok(res)
+    }
+}
+
+/// Bytes of memory available to this process (Linux `MemAvailable`), if known.
+fn available_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
+fn gib(bytes: f64) -> String {
+    format!("{:.1} GiB", bytes / (1u64 << 30) as f64)
+}
+
+/// Refuses, before anything is allocated or written, a run whose envs, rollout buffer and
+/// update would not fit in the memory available, with the estimate in the message. The
+/// estimate is deliberately rough (env state ~8 KiB per agent, the buffer's floats per agent
+/// step, the update's activations ~24 floats per token, width and block of a minibatch).
+pub fn check_memory(exp: &Experiment) -> Result<()> {
+    let Some(avail) = available_memory() else { return Ok(()) };
+    let t = &exp.train;
+    let n = exp.env.agents()? as f64;
+    let envs_bytes = t.envs as f64 * n * 8192.0;
+    let too_big = |what: &str, bytes: f64| {
+        Err(Error::input(format!(
+            "train.envs = {}, train.steps = {}, {} agents: {what} needs about {}, only {} is available",
+            t.envs,
+            t.steps,
+            n,
+            gib(bytes),
+            gib(avail as f64)
+        )))
+    };
+    if envs_bytes > avail as f64 {
+        return too_big("the env copies alone", envs_bytes);
+    }
+    let env = exp.env.build()?;
+    let spec = env.spec();
+    let cfg = model_config(exp, spec);
+    let width = match spec.action {
+        ActionSpace::Discrete { n } => n,
+        ActionSpace::Continuous { dim } => 2 * dim,
+    };
+    let branches = if cfg.needs_branches() { n + 1.0 } else { 0.0 };
+    let rows = (t.steps * t.envs) as f64 * n;
+    let buffer = rows * (spec.obs_dim as f64 + width as f64 + 16.0 + branches) * 4.0;
+    let tokens = rows / exp.ppo.minibatches.max(1) as f64 * if cfg.needs_branches() { 1.0 + n / 2.0 } else { 1.0 };
+    let update = tokens * 24.0 * (exp.model.n_embd * exp.model.n_block.max(1)) as f64 * 4.0;
+    let total = envs_bytes + buffer + update;
+    if total > avail as f64 {
+        return too_big("the envs, the rollout buffer and the update", total);
+    }
+    Ok(())
+}
+
+/// A checkpoint loaded for resuming.
+struct Resumed {
+    net: SrsvNet,
+    optim: burn::optim::ModuleOptimizer,
+    state: TrainState,
+}
+
+/// Loads and checks every file of checkpoint folder `dir`.
+fn load_checkpoint(
+    dir: &Path,
+    cfg: &SrsvConfig,
+    device: &Device,
+    identity: &EnvIdentity,
+    adam_eps: f64,
+) -> Result<Resumed> {
+    let net = checkpoint::load_model(dir, device, Some(cfg)).map_err(model_err)?;
+    let path = dir.join(STATE_FILE);
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    let state: TrainState =
+        serde_json::from_str(&text).map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
+    if !state.env.matches(identity) {
+        return Err(Error::input(format!(
+            "{}: the checkpoint was trained on {:?}, the config gives {:?}",
+            dir.display(),
+            state.env,
+            identity
+        )));
+    }
+    let path = dir.join(OPTIM_FILE);
+    let optim = AdamConfig::new()
+        .with_epsilon(adam_eps as f32)
+        .init()
+        .load(&path)
+        .map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
+    Ok(Resumed { net, optim, state })
+}
+
+/// The run's latest checkpoint, or the previous one when the latest is damaged (with a warning
+/// naming what is wrong). A checkpoint of another env is an error, not damage.
+fn load_latest(
+    run: &RunDir,
+    cfg: &SrsvConfig,
+    device: &Device,
+    identity: &EnvIdentity,
+    adam_eps: f64,
+) -> Result<Resumed> {
+    let candidates = run.checkpoint_candidates("latest");
+    if candidates.is_empty() {
+        return Err(Error::input(format!("{} has no checkpoint to resume from", run.path().display())));
+    }
+    let mut damage = Vec::new();
+    for dir in &candidates {
+        match load_checkpoint(dir, cfg, device, identity, adam_eps) {
+            Ok(r) => {
+                if !damage.is_empty() {
+                    tracing::warn!("{}; resuming from {} (epoch {})", damage.join("; "), dir.display(), r.state.epoch);
+                }
+                return Ok(r);
+            }
+            Err(e) if e.to_string().contains("the checkpoint was trained on") => return Err(e),
+            Err(e) => damage.push(format!("damaged checkpoint: {e}")),
+        }
+    }
+    Err(Error::input(format!("{}: no usable checkpoint ({})", run.path().display(), damage.join("; "))))
+}
+
+/// Keeps the lines of `eval.jsonl` up to `epoch` (before it when its evaluation is pending):
+/// lines written after the checkpoint are dropped, and a damaged line is reported and dropped
+/// while the good ones after it are kept.
+fn trim_eval_file(run: &RunDir, epoch: usize, pending: bool) -> Result<()> {
+    let path = run.file(EVAL_FILE);
+    let Ok(text) = std::fs::read_to_string(&path) else { return Ok(()) };
+    let mut kept = String::new();
+    let mut damaged = Vec::new();
+    for (k, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        match serde_json::from_str::<serde_json::Value>(line).ok().and_then(|v| v["epoch"].as_u64()) {
+            Some(e) if (e as usize) < epoch || (e as usize == epoch && !pending) => {
+                kept.push_str(line);
+                kept.push('\n');
+            }
+            Some(_) => {}
+            None => damaged.push(k + 1),
+        }
+    }
+    if !damaged.is_empty() {
+        tracing::warn!("{}: dropped damaged line(s) {:?}, kept the others", path.display(), damaged);
+    }
+    if kept != text {
+        write_atomic(&path, kept.as_bytes())?;
+    }
+    Ok(())
 }
 
 /// Runs (or resumes) a training run to `train.epochs` epochs.
+///
+/// The `latest` checkpoint is written after every epoch (the epoch's evaluation, when due,
+/// runs after it and is marked pending in it), so a kill at any moment loses at most the epoch
+/// in flight. Signals are the binary's business: it exits once [`WRITE_LOCK`] is free.
 pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     let exp = opts.exp;
     let t = &exp.train;
@@ -221,25 +433,8 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     let device = crate::ppo::named_device(&t.device)?;
     let identity = EnvIdentity::of(&exp.env, spec.obs_dim, spec.n_agents);
     let (net, optim, state) = if opts.resume {
-        let dir = opts.run.checkpoint_path("latest").ok_or_else(|| Error::input("no checkpoint to resume"))?;
-        let net = checkpoint::load_model(&dir, &device, Some(&cfg)).map_err(model_err)?;
-        let text = std::fs::read_to_string(dir.join(STATE_FILE)).map_err(|e| Error::io(dir.join(STATE_FILE), e))?;
-        let state: TrainState = serde_json::from_str(&text)
-            .map_err(|e| Error::input(format!("{}: {e}", dir.join(STATE_FILE).display())))?;
-        if !state.env.matches(&identity) {
-            return Err(Error::input(format!(
-                "{}: the checkpoint was trained on {:?}, the config gives {:?}",
-                dir.display(),
-                state.env,
-                identity
-            )));
-        }
-        let optim = AdamConfig::new()
-            .with_epsilon(exp.ppo.adam_eps as f32)
-            .init()
-            .load(dir.join(OPTIM_FILE))
-            .map_err(|e| Error::input(format!("{}: {e}", dir.join(OPTIM_FILE).display())))?;
-        (net, Some(optim), state)
+        let r = load_latest(opts.run, &cfg, &device, &identity, exp.ppo.adam_eps)?;
+        (r.net, Some(r.optim), r.state)
     } else {
         let net = SrsvNet::new(&cfg, derive_seed(t.seed, "model", 0), &device).map_err(model_err)?;
         let state = TrainState {
@@ -253,6 +448,8 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
             trainer_rng: stream_rng(t.seed, "trainer", 0),
             collector: CollectorState { envs: serde_json::Value::Null, rngs: vec![], orders: None },
             best: None,
+            pending_eval: false,
+            lr_epochs: Some(t.epochs),
         };
         (net, None, state)
     };
@@ -265,6 +462,9 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     if opts.resume {
         collector.restore(&state.collector)?;
     }
+    // Everything is checked: from here on the run folder may be written.
+    (opts.before_writes)()?;
+    let lr_epochs = state.lr_epochs.unwrap_or(t.epochs);
     let mut s = Session {
         exp,
         run: opts.run,
@@ -280,17 +480,7 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     if opts.resume {
         // Drop rows logged after the checkpoint (a crash may have left some).
         s.run.truncate_lines(METRICS_FILE, 1, s.state.epoch)?;
-        let evals = std::fs::read_to_string(s.run.file(EVAL_FILE)).unwrap_or_default();
-        let keep = evals
-            .lines()
-            .take_while(|l| {
-                serde_json::from_str::<serde_json::Value>(l)
-                    .ok()
-                    .and_then(|v| v["epoch"].as_u64())
-                    .is_some_and(|e| e as usize <= s.state.epoch)
-            })
-            .count();
-        s.run.truncate_lines(EVAL_FILE, 0, keep)?;
+        trim_eval_file(s.run, s.state.epoch, s.state.pending_eval)?;
     } else {
         write_atomic(&s.run.file(CONFIG_FILE), exp.to_toml().as_bytes())?;
         write_atomic(&metrics_path, format!("{}\n", columns.join(",")).as_bytes())?;
@@ -315,36 +505,29 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     bar.set_length(t.epochs as u64);
     bar.set_position(s.state.epoch as u64);
     let primary = spec.primary_metric.clone();
-    let selection = spec.selection_metric.clone();
     let mut last_eval = None;
-    let mut interrupted = false;
     info!(run = %s.run.path().display(), env = %spec.name, agents = spec.n_agents, obs = spec.obs_dim, value = cfg.value.name(), "training");
 
+    if s.state.pending_eval {
+        // Killed during the last epoch's evaluation: run it now, as the uninterrupted run did.
+        last_eval = Some(s.evaluate_epoch(&env_pool, &mut eval_out, &eval_path)?);
+    }
     while s.state.epoch < t.epochs {
         let epoch = s.state.epoch + 1;
         let t_epoch = Instant::now();
-        let boundary = s.collector.state();
         let inf = Inference::new(&s.learner.net().valid());
         // Rollout.
-        let stop = opts.stop.clone();
-        let rollout = env_pool.install(|| s.collector.collect(&inf, &mut buf));
-        let rollout = rollout?;
-        if stop.load(Ordering::SeqCst) {
-            // Abandon the partial epoch: the checkpoint is the last boundary.
-            let state = TrainState { collector: boundary, trainer_rng: s.trainer_rng.clone(), ..s.state.clone() };
-            s.save_checkpoint("latest", &state)?;
-            interrupted = true;
-            break;
-        }
+        let rollout = env_pool.install(|| s.collector.collect(&inf, &mut buf))?;
         // Update.
         let t_update = Instant::now();
         buf.compute_returns(&s.learner.value_norm, exp.ppo.gamma, exp.ppo.gae_lambda);
         let ev = buf.explained_variance(&s.learner.value_norm);
         buf.normalize_advantages();
-        let lr = if exp.ppo.lr_decay { exp.ppo.lr * (1.0 - (epoch - 1) as f64 / t.epochs as f64) } else { exp.ppo.lr };
+        let lr = scheduled_lr(exp.ppo.lr, exp.ppo.lr_decay, epoch, lr_epochs);
         let (learner, rng) = (&mut s.learner, &mut s.trainer_rng);
         let stats: UpdateStats = learner_pool.install(|| learner.update(&buf, lr, rng))?;
         let update_s = t_update.elapsed().as_secs_f64();
+        check_update(&stats, s.learner.net(), epoch)?;
 
         // Bookkeeping.
         let steps = (t.steps * t.envs) as u64;
@@ -378,47 +561,22 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
             format!("{:.3}", rollout.decode_s),
             format!("{update_s:.3}"),
         ]);
+        // The row is durable before the checkpoint that counts it.
         writeln!(metrics_out, "{}", row.join(",")).map_err(|e| Error::io(&metrics_path, e))?;
-        metrics_out.flush().map_err(|e| Error::io(&metrics_path, e))?;
+        metrics_out.flush().and_then(|_| metrics_out.sync_data()).map_err(|e| Error::io(&metrics_path, e))?;
         let train_primary = mean_of(&rollout.episodes, &primary);
 
-        // Evaluation and checkpoints.
+        // Checkpoint every epoch, then the evaluation if due (marked pending in the checkpoint).
         let last = epoch == t.epochs;
         let do_eval = (t.eval_every > 0 && epoch.is_multiple_of(t.eval_every)) || last;
-        let mut improved = false;
+        s.state.collector = s.collector.state();
+        s.state.pending_eval = do_eval;
+        s.save_checkpoint("latest", &s.state)?;
         if do_eval {
-            let inf = Inference::new(&s.learner.net().valid());
-            let res = env_pool.install(|| s.evaluate(&inf))?;
-            let m: serde_json::Map<String, serde_json::Value> = res
-                .metrics
-                .iter()
-                .map(|(k, v)| (k.clone(), serde_json::json!({"mean": v.mean, "std": v.std})))
-                .collect();
-            let line = serde_json::json!({
-                "epoch": epoch, "env_steps": s.state.env_steps, "agents": res.agents,
-                "episodes": res.episodes, "greedy": exp.eval.greedy, "metrics": m,
-            });
-            writeln!(eval_out, "{line}").map_err(|e| Error::io(&eval_path, e))?;
-            eval_out.flush().map_err(|e| Error::io(&eval_path, e))?;
-            if let Some(p) = res.get(&selection)
-                && s.state.best.is_none_or(|(_, b)| p.mean > b)
-            {
-                s.state.best = Some((epoch, p.mean));
-                improved = true;
-            }
-            let summary: Vec<String> = res.metrics.iter().map(|(k, v)| format!("{k} {v:.3}")).collect();
-            info!(epoch, "evaluation: {}", summary.join(", "));
-            last_eval = Some(res);
+            last_eval = Some(s.evaluate_epoch(&env_pool, &mut eval_out, &eval_path)?);
         }
-        let state = TrainState { collector: s.collector.state(), ..s.state.clone() };
-        if improved {
-            s.save_checkpoint("best", &state)?;
-        }
-        let do_ckpt = (t.checkpoint_every > 0 && epoch.is_multiple_of(t.checkpoint_every))
-            || last
-            || opts.stop.load(Ordering::SeqCst);
-        if do_ckpt {
-            s.save_checkpoint("latest", &state)?;
+        if t.checkpoint_every > 0 && epoch.is_multiple_of(t.checkpoint_every) {
+            s.save_checkpoint(&format!("epoch-{epoch:04}"), &s.state)?;
         }
         info!(
             epoch,
@@ -435,13 +593,33 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
             steps as f64 / epoch_s,
             fmt_or_dash(train_primary)
         ));
-        if opts.stop.load(Ordering::SeqCst) {
-            interrupted = true;
-            break;
-        }
     }
     bar.finish_and_clear();
-    Ok(TrainSummary { epochs: s.state.epoch, env_steps: s.state.env_steps, interrupted, last_eval })
+    Ok(TrainSummary { epochs: s.state.epoch, env_steps: s.state.env_steps, last_eval })
+}
+
+/// A diverged update is a training failure (exit 3): nothing of it reaches a checkpoint.
+fn check_update(stats: &UpdateStats, net: &SrsvNet, epoch: usize) -> Result<()> {
+    if srsv_model::flat::FlatParams::new(net).data.iter().any(|w| !w.is_finite()) {
+        return Err(Error::Diverged(format!(
+            "a weight is not finite after the update of epoch {epoch}; the checkpoints hold epoch {} (lower ppo.lr)",
+            epoch - 1
+        )));
+    }
+    for (name, v) in [
+        ("policy loss", stats.policy_loss),
+        ("value loss", stats.value_loss),
+        ("entropy", stats.entropy),
+        ("gradient norm", stats.grad_norm),
+    ] {
+        if !v.is_finite() {
+            return Err(Error::Diverged(format!(
+                "{name} is {v} at epoch {epoch}; the checkpoints hold epoch {} (lower ppo.lr or raise ppo.max_grad_norm)",
+                epoch - 1
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// Loads the model a run folder (or a checkpoint folder) holds, for evaluation.

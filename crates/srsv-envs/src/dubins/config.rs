@@ -142,6 +142,20 @@ impl DubinsConfig {
         if self.agents == 0 {
             return Err(EnvError::config("agents", 0, "need at least one car"));
         }
+        // Bounds that keep a typo from allocating or looping for ever (far above any real use).
+        for (key, v, max) in [
+            ("agents", self.agents, 1usize << 20),
+            ("obstacles", self.obstacles.unwrap_or(0), 1 << 20),
+            ("max_steps", self.max_steps, 10_000_000),
+            ("n_rays", self.n_rays, 4096),
+            ("neighbours", self.neighbours, 1024),
+            ("placement_tries", self.placement_tries, 10_000_000),
+            ("placement_restarts", self.placement_restarts, 10_000),
+        ] {
+            if v > max {
+                return Err(EnvError::config(key, v, format!("must be at most {max}")));
+            }
+        }
         if let Some(a) = self.area {
             pos("area", a)?;
         }

@@ -67,6 +67,13 @@ pub fn built_in_names() -> Vec<&'static str> {
     BUILT_IN.iter().map(|(n, _)| *n).collect()
 }
 
+/// Largest map side accepted.
+const MAX_SIZE: f32 = 1.0e4;
+/// Largest episode limit accepted.
+const MAX_LIMIT: usize = 1_000_000;
+/// Most units on a map (both sides).
+const MAX_UNITS: usize = 4096;
+
 /// Gap between units of a formation.
 const GROUP_BUFFER: f32 = 0.05;
 
@@ -86,19 +93,52 @@ impl MapSpec {
         Self::parse(&text, &path.display().to_string())
     }
 
-    /// Parses and checks a map's TOML.
+    /// Parses and checks a map's TOML; syntax and schema errors name the line and column.
     pub fn parse(text: &str, source: &str) -> Result<Self, EnvError> {
-        let m: MapSpec = toml::from_str(text)
-            .map_err(|e| EnvError::config("map_file", source, e.message().trim().replace('\n', " ")))?;
+        let m: MapSpec = toml::from_str(text).map_err(|e| {
+            let at = e.span().map(|sp| {
+                let before = &text[..sp.start.min(text.len())];
+                let line = before.matches('\n').count() + 1;
+                let column = before.len() - before.rfind('\n').map_or(0, |k| k + 1) + 1;
+                format!("{source}:{line}:{column}")
+            });
+            EnvError::config(
+                "map_file",
+                at.unwrap_or_else(|| source.to_string()),
+                e.message().trim().replace('\n', " "),
+            )
+        })?;
         m.validate(source)?;
         Ok(m)
     }
 
     fn validate(&self, source: &str) -> Result<(), EnvError> {
         let bad = |what: String| Err(EnvError::config("map_file", source, what));
+        for (field, v) in [
+            ("size", &self.size[..]),
+            ("walkable", &self.walkable[..]),
+            ("ally_spawn", &self.ally_spawn[..]),
+            ("enemy_spawn", &self.enemy_spawn[..]),
+            ("attack_point", &self.attack_point[..]),
+        ] {
+            if v.iter().any(|x| !x.is_finite()) {
+                return bad(format!("{field} {v:?} must be finite numbers"));
+            }
+        }
         let [w, h] = self.size;
-        if !(w > 0.0 && h > 0.0) {
-            return bad(format!("size {:?} must be positive", self.size));
+        if !(w > 0.0 && h > 0.0 && w <= MAX_SIZE && h <= MAX_SIZE) {
+            return bad(format!("size {:?} must be positive and at most {MAX_SIZE}", self.size));
+        }
+        let [ax, ay] = self.attack_point;
+        if !(0.0..=w).contains(&ax) || !(0.0..=h).contains(&ay) {
+            return bad(format!("attack_point {:?} must lie inside the map", self.attack_point));
+        }
+        if self.limit > MAX_LIMIT {
+            return bad(format!("limit {} must be at most {MAX_LIMIT}", self.limit));
+        }
+        let units = self.allies.iter().chain(&self.enemies).map(|g| g.count).fold(0usize, |a, c| a.saturating_add(c));
+        if units > MAX_UNITS {
+            return bad(format!("{units} units: at most {MAX_UNITS} per map"));
         }
         let [x0, y0, x1, y1] = self.walkable;
         if !(0.0 <= x0 && x0 < x1 && x1 <= w && 0.0 <= y0 && y0 < y1 && y1 <= h) {
@@ -106,6 +146,21 @@ impl MapSpec {
         }
         if self.limit == 0 {
             return bad("limit must be at least 1".into());
+        }
+        // Every unit must fit where it moves (the walkable area, or the whole map if it flies).
+        for g in self.allies.iter().chain(&self.enemies).filter(|g| g.count > 0) {
+            let st = g.unit.stats();
+            let (span_w, span_h) = if st.air { (w, h) } else { (x1 - x0, y1 - y0) };
+            if 2.0 * st.radius > span_w.min(span_h) {
+                return bad(format!(
+                    "a {} (radius {}) does not fit in the {} {:.2} x {:.2}",
+                    g.unit.name(),
+                    st.radius,
+                    if st.air { "map" } else { "walkable area" },
+                    span_w,
+                    span_h
+                ));
+            }
         }
         if self.allies.iter().map(|g| g.count).sum::<usize>() == 0
             || self.enemies.iter().map(|g| g.count).sum::<usize>() == 0
@@ -280,5 +335,24 @@ mod tests {
         assert!(err.contains("outside the walkable area"), "{err}");
         let err = MapSpec::parse(&ok.replace("\"marine\"", "\"ultralisk\""), "z.toml").unwrap_err().to_string();
         assert!(err.contains("ultralisk"), "{err}");
+        // Syntax and type errors carry the line and column.
+        let line = ok.lines().position(|l| l.starts_with("limit = ")).unwrap() + 1;
+        let err = MapSpec::parse(&ok.replace("limit = 60", "limit = \"sixty\""), "w.toml").unwrap_err().to_string();
+        assert!(err.contains(&format!("w.toml:{line}:")), "{err}");
+        // Non-finite numbers, an attack point off the map, a unit too big for the map.
+        let err = MapSpec::parse(&ok.replace("attack_point = [9.0, 16.0]", "attack_point = [nan, 16.0]"), "n.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("attack_point") && err.contains("finite"), "{err}");
+        let err = MapSpec::parse(&ok.replace("attack_point = [9.0, 16.0]", "attack_point = [99.0, 16.0]"), "o.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("attack_point") && err.contains("inside"), "{err}");
+        let tiny = ok
+            .replace("size = [32.0, 32.0]", "size = [1.0, 1.0]")
+            .replace("walkable = [0.0, 8.0, 32.0, 24.0]", "walkable = [0.0, 0.0, 1.0, 0.5]")
+            .replace("attack_point = [9.0, 16.0]", "attack_point = [0.5, 0.25]");
+        let err = MapSpec::parse(&tiny, "t.toml").unwrap_err().to_string();
+        assert!(err.contains("does not fit"), "{err}");
     }
 }

@@ -92,6 +92,14 @@ impl SmacConfig {
         if self.limit == Some(0) {
             return Err(EnvError::config("limit", 0, "must be at least 1"));
         }
+        for (key, v) in [("reward_death", self.reward_death), ("reward_win", self.reward_win)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(EnvError::config(key, v, "must be a finite number >= 0"));
+            }
+        }
+        if self.limit.is_some_and(|l| l > 1_000_000) {
+            return Err(EnvError::config("limit", self.limit.unwrap_or(0), "must be at most 1000000"));
+        }
         if !(self.reward_scale_rate.is_finite() && self.reward_scale_rate > 0.0) {
             return Err(EnvError::config("reward_scale_rate", self.reward_scale_rate, "must be > 0"));
         }
@@ -455,6 +463,29 @@ impl MultiAgentEnv for Smac {
                 "snapshot has {} agents, env has {}",
                 battle.n_allies, self.spec.n_agents
             )));
+        }
+        // Same map: the same unit types on each side, in order (anything else would index out
+        // of the layout's slots).
+        let want: Vec<(bool, units::UnitType)> = self
+            .map
+            .formation(true)
+            .into_iter()
+            .map(|(t, _)| (true, t))
+            .chain(self.map.formation(false).into_iter().map(|(t, _)| (false, t)))
+            .collect();
+        let got: Vec<(bool, units::UnitType)> = battle.units.iter().map(|u| (u.ally, u.ty)).collect();
+        if got != want {
+            return Err(EnvError::BadSnapshot(format!("the snapshot is of another map than {}", self.map.name)));
+        }
+        let n_units = battle.units.len();
+        let bad_ref = battle.units.iter().any(|u| {
+            !(u.pos.iter().all(|x| x.is_finite()) && u.health.hp.is_finite() && u.health.shield.is_finite())
+                || u.target.is_some_and(|t| t >= n_units)
+                || u.attacking.is_some_and(|t| t >= n_units)
+                || matches!(u.command, Command::Attack(t) | Command::Heal(t) if t >= n_units)
+        });
+        if bad_ref || progress.last_actions.iter().any(|&a| a as usize >= self.layout.n_actions) {
+            return Err(EnvError::BadSnapshot("a unit or action index is out of range".into()));
         }
         battle.refresh(self.cfg.timing);
         self.battle = battle;

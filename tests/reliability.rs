@@ -1,0 +1,432 @@
+//! Fault injection through the binary: runs killed with SIGKILL at seeded random moments and
+//! aborted at every write step of a checkpoint resume to the same numbers and weights as an
+//! uninterrupted run; SIGINT/SIGTERM checkpoint and exit 130/143; a diverged run exits 3 with its
+//! checkpoints untouched; a second trainer on the same run folder is refused.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{metrics_without_time, scratch, srsv, stderr};
+
+const RUN: &str = r#"
+[env]
+name = "dubins"
+agents = 3
+max_steps = 12
+
+[model]
+n_embd = 16
+
+[ppo]
+epochs = 2
+minibatches = 2
+lr_decay = true
+
+[train]
+epochs = 60
+envs = 2
+steps = 8
+eval_every = 3
+checkpoint_every = 0
+
+[eval]
+episodes = 2
+"#;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_srsv"))
+}
+
+fn config(dir: &Path, text: &str) -> PathBuf {
+    let p = dir.join("run.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// The run folder under `runs`, if one exists.
+fn run_in(runs: &Path) -> Option<PathBuf> {
+    std::fs::read_dir(runs).ok()?.next().map(|e| e.unwrap().path())
+}
+
+fn start(cfg: &Path, runs: &Path, run: Option<&Path>, abort_at: Option<usize>) -> Child {
+    let mut c = bin();
+    match run {
+        Some(r) => c.args(["train", "--resume", r.to_str().unwrap()]),
+        None => c.args(["train", "--config", cfg.to_str().unwrap(), "--runs", runs.to_str().unwrap()]),
+    };
+    if let Some(k) = abort_at {
+        c.env("SRSV_FAULT_ABORT_AT", k.to_string());
+    }
+    c.stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap()
+}
+
+/// A run folder whose process died before its first checkpoint cannot be resumed: start over.
+fn resumable(runs: &Path) -> Option<PathBuf> {
+    let r = run_in(runs)?;
+    if r.join("checkpoints/latest/state.json").is_file() || r.join("checkpoints/.latest.prev/state.json").is_file() {
+        Some(r)
+    } else {
+        std::fs::remove_dir_all(&r).unwrap();
+        None
+    }
+}
+
+fn reference(d: &Path, cfg: &Path) -> PathBuf {
+    let runs = d.join("ref");
+    let o = srsv(&["train", "--config", cfg.to_str().unwrap(), "--runs", runs.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    run_in(&runs).unwrap()
+}
+
+/// `best` is the first evaluation with the highest selection metric (DubinsCar: success ratio).
+fn assert_best_is_the_best_evaluation(run: &Path) {
+    let evals: Vec<(u64, f64)> = std::fs::read_to_string(run.join("eval.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            (v["epoch"].as_u64().unwrap(), v["metrics"]["success_ratio"]["mean"].as_f64().unwrap())
+        })
+        .collect();
+    let top = evals.iter().map(|e| e.1).fold(f64::NEG_INFINITY, f64::max);
+    let first = evals.iter().find(|e| e.1 == top).unwrap().0;
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("checkpoints/best/state.json")).unwrap()).unwrap();
+    assert_eq!(state["epoch"].as_u64(), Some(first), "best checkpoint vs {evals:?}");
+}
+
+fn assert_same_run(a: &Path, b: &Path) {
+    assert_best_is_the_best_evaluation(a);
+    assert_best_is_the_best_evaluation(b);
+    let (ma, mb) = (metrics_without_time(a), metrics_without_time(b));
+    assert_eq!(ma.len(), mb.len(), "rows");
+    for (k, (x, y)) in ma.iter().zip(&mb).enumerate() {
+        assert_eq!(x, y, "metrics.csv row {} differs", k + 1);
+    }
+    let read = |r: &Path, f: &str| std::fs::read(r.join(f)).unwrap();
+    assert_eq!(read(a, "eval.jsonl"), read(b, "eval.jsonl"), "eval.jsonl");
+    for ck in ["checkpoints/latest", "checkpoints/best"] {
+        let w = |r: &Path| srsv_model::checkpoint::load_weights(&r.join(ck)).unwrap();
+        let (wa, wb) = (w(a), w(b));
+        assert!(!wa.is_empty());
+        assert!(wa.iter().zip(&wb).all(|(x, y)| x.to_bits() == y.to_bits()) && wa.len() == wb.len(), "{ck} weights");
+    }
+}
+
+/// A small deterministic generator for the kill schedule.
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self, lo: u64, hi: u64) -> u64 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        lo + (self.0 >> 33) % (hi - lo)
+    }
+}
+
+#[test]
+fn kill_9_at_random_moments_loses_nothing() {
+    let d = scratch("rel_kill9");
+    let cfg = config(&d, RUN);
+    let a = reference(&d, &cfg);
+    let runs = d.join("killed");
+    let mut rng = Lcg(20261215);
+    let (mut kills, mut resumes) = (0, 0);
+    loop {
+        let run = resumable(&runs);
+        resumes += usize::from(run.is_some());
+        let mut child = start(&cfg, &runs, run.as_deref(), None);
+        if kills < 24 {
+            std::thread::sleep(Duration::from_millis(rng.next(15, 150)));
+            if child.try_wait().unwrap().is_none() {
+                child.kill().unwrap();
+                kills += 1;
+            }
+        }
+        let out = child.wait_with_output().unwrap();
+        if out.status.success() {
+            break;
+        }
+        assert!(out.status.code().is_none(), "a resume failed: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    assert!(kills >= 20, "only {kills} kills landed");
+    eprintln!("{kills} kills (SIGKILL), {resumes} resumes, every row and weight identical");
+    assert!(resumes >= kills - 2, "{resumes} resumes for {kills} kills");
+    assert_same_run(&a, &run_in(&runs).unwrap());
+}
+
+#[test]
+fn an_abort_at_every_write_step_loses_nothing() {
+    let d = scratch("rel_abort");
+    let cfg = config(&d, RUN);
+    let a = reference(&d, &cfg);
+    let runs = d.join("aborted");
+    // Each process aborts at its k-th write step: config, metrics and eval files, then each
+    // file and rename of the checkpoints that follow, through an evaluation epoch's writes.
+    let mut aborted = 0;
+    for k in 1..=16 {
+        let run = resumable(&runs);
+        let out = start(&cfg, &runs, run.as_deref(), Some(k)).wait_with_output().unwrap();
+        assert!(!out.status.success(), "k = {k}: the process should have aborted");
+        assert!(String::from_utf8_lossy(&out.stderr).contains("aborting at write step"), "k = {k}");
+        aborted += 1;
+    }
+    let run = resumable(&runs);
+    let out = start(&cfg, &runs, run.as_deref(), None).wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(aborted, 16);
+    assert_same_run(&a, &run_in(&runs).unwrap());
+}
+
+/// Sends `sig` to the trainer once it has written `after` checkpoints' worth of metrics rows.
+fn signal_during_training(sig: &str, code: i32) {
+    let d = scratch(&format!("rel_signal_{sig}"));
+    let cfg = config(&d, &RUN.replace("epochs = 60", "epochs = 400"));
+    let runs = d.join("runs");
+    let mut child = start(&cfg, &runs, None, None);
+    let t0 = Instant::now();
+    loop {
+        let rows =
+            run_in(&runs).map(|r| std::fs::read_to_string(r.join("metrics.csv")).unwrap_or_default().lines().count());
+        if rows.unwrap_or(0) > 4 {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "no progress");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let sent = Instant::now();
+    assert!(Command::new("kill").args([&format!("-{sig}"), &child.id().to_string()]).status().unwrap().success());
+    let status = child.wait().unwrap();
+    assert!(sent.elapsed() < Duration::from_secs(2), "took {:?}", sent.elapsed());
+    assert_eq!(status.code(), Some(code), "{sig}");
+    let run = run_in(&runs).unwrap();
+    let rows = metrics_without_time(&run).len();
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("checkpoints/latest/state.json")).unwrap()).unwrap();
+    let epoch = state["epoch"].as_u64().unwrap() as usize;
+    assert!(epoch >= rows.saturating_sub(1) && epoch <= rows, "checkpoint epoch {epoch}, {rows} rows logged");
+    // And the run resumes from there.
+    let o = srsv(&["train", "--resume", run.to_str().unwrap(), "--set", &format!("train.epochs={}", epoch + 2)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let _ = child.kill();
+}
+
+#[test]
+fn sigint_and_sigterm_keep_the_last_epoch_and_exit_130_and_143() {
+    signal_during_training("INT", 130);
+    signal_during_training("TERM", 143);
+}
+
+#[test]
+fn a_diverged_run_exits_3_and_keeps_its_checkpoints() {
+    let d = scratch("rel_nan");
+    let cfg = config(&d, &RUN.replace("lr_decay = true", "lr_decay = false\nlr = 1e30\nmax_grad_norm = 1e30"));
+    let runs = d.join("runs");
+    let o = srsv(&["train", "--config", cfg.to_str().unwrap(), "--runs", runs.to_str().unwrap()]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(3), "{err}");
+    let line: Vec<&str> = err.lines().filter(|l| l.starts_with("error")).collect();
+    assert_eq!(line.len(), 1, "{err}");
+    assert!(line[0].contains("training diverged"), "{err}");
+    let run = run_in(&runs).unwrap();
+    let latest = run.join("checkpoints/latest/state.json");
+    if latest.is_file() {
+        let state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&latest).unwrap()).unwrap();
+        let epoch = state["epoch"].as_u64().unwrap() as usize;
+        assert_eq!(metrics_without_time(&run).len(), epoch, "no row of the diverged epoch");
+    }
+}
+
+#[test]
+fn a_second_trainer_on_the_same_run_is_refused() {
+    let d = scratch("rel_lock");
+    let cfg = config(&d, &RUN.replace("epochs = 60", "epochs = 400"));
+    let runs = d.join("runs");
+    let mut child = start(&cfg, &runs, None, None);
+    let t0 = Instant::now();
+    let run = loop {
+        if let Some(r) = resumable_quiet(&runs) {
+            break r;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60));
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let o = srsv(&["train", "--resume", run.to_str().unwrap()]);
+    child.kill().unwrap();
+    let _ = child.wait();
+    common::assert_one_error_line(&o, &["another srsv process"]);
+}
+
+fn resumable_quiet(runs: &Path) -> Option<PathBuf> {
+    let r = run_in(runs)?;
+    r.join("checkpoints/latest/state.json").is_file().then_some(r)
+}
+
+fn short_run(d: &Path, epochs: usize) -> PathBuf {
+    let cfg = config(d, &RUN.replace("epochs = 60", &format!("epochs = {epochs}")));
+    let runs = d.join("runs");
+    let o = srsv(&["train", "--config", cfg.to_str().unwrap(), "--runs", runs.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    run_in(&runs).unwrap()
+}
+
+#[test]
+fn a_damaged_latest_falls_back_and_a_bad_resume_writes_nothing() {
+    let d = scratch("rel_damage");
+    let run = short_run(&d, 4);
+    // A truncated model file: the previous checkpoint (epoch 3) takes over, with a warning.
+    let weights = run.join("checkpoints/latest/model.bpk");
+    let bytes = std::fs::read(&weights).unwrap();
+    std::fs::write(&weights, &bytes[..bytes.len() / 2]).unwrap();
+    let o = srsv(&["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=5"]);
+    let err = stderr(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("damaged checkpoint") && err.contains("model.bpk"), "{err}");
+    assert_eq!(metrics_without_time(&run).len(), 5);
+    let reference = short_run(&scratch("rel_damage_ref"), 4);
+    let o = srsv(&["train", "--resume", reference.to_str().unwrap(), "--set", "train.epochs=5"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(metrics_without_time(&run), metrics_without_time(&reference), "same numbers after the fallback");
+    // Both copies damaged: a one-line error, and neither the config nor the log is touched.
+    for ck in ["latest", ".latest.prev"] {
+        std::fs::write(run.join("checkpoints").join(ck).join("state.json"), "{").unwrap();
+    }
+    let before: Vec<Vec<u8>> = ["config.toml", "train.log", "metrics.csv", "eval.jsonl"]
+        .iter()
+        .map(|f| std::fs::read(run.join(f)).unwrap())
+        .collect();
+    let o = srsv(&["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=6"]);
+    common::assert_one_error_line(&o, &["no usable checkpoint", "state.json"]);
+    let after: Vec<Vec<u8>> = ["config.toml", "train.log", "metrics.csv", "eval.jsonl"]
+        .iter()
+        .map(|f| std::fs::read(run.join(f)).unwrap())
+        .collect();
+    assert!(before == after, "a refused resume wrote to the run folder");
+}
+
+#[test]
+fn a_gpu_run_on_a_cpu_build_leaves_no_run_folder() {
+    let d = scratch("rel_gpu");
+    let cfg = config(&d, RUN);
+    let runs = d.join("runs");
+    let o = srsv(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--runs",
+        runs.to_str().unwrap(),
+        "--set",
+        "train.device=\"gpu\"",
+    ]);
+    if o.status.success() {
+        return; // built with a GPU backend
+    }
+    common::assert_one_error_line(&o, &["train.device"]);
+    assert!(run_in(&runs).is_none(), "a run folder was left behind");
+}
+
+#[test]
+fn a_damaged_eval_line_is_reported_and_the_good_ones_kept() {
+    let d = scratch("rel_evalfile");
+    let run = short_run(&d, 6); // evaluations at epochs 3 and 6
+    let path = run.join("eval.jsonl");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 2);
+    std::fs::write(&path, format!("{}\n{}\n", &lines[0][..10], lines[1])).unwrap();
+    let o = srsv(&["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=7"]);
+    let err = stderr(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("eval.jsonl") && err.contains("damaged line"), "{err}");
+    let epochs: Vec<u64> = std::fs::read_to_string(&path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["epoch"].as_u64().unwrap())
+        .collect();
+    assert_eq!(epochs, vec![6, 7], "the line after the damaged one is kept");
+}
+
+#[test]
+fn extending_a_decaying_run_continues_at_its_final_lr() {
+    let d = scratch("rel_lr");
+    let run = short_run(&d, 4);
+    let o = srsv(&["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=6"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let mut lines = text.lines();
+    let col = lines.next().unwrap().split(',').position(|h| h == "lr").unwrap();
+    let lr: Vec<f64> = lines.map(|l| l.split(',').nth(col).unwrap().parse().unwrap()).collect();
+    // lr = 5e-4 * (1 - (epoch - 1) / 4), then held at the 4th epoch's value.
+    let want = [1.0, 0.75, 0.5, 0.25, 0.25, 0.25].map(|f| 5e-4 * f);
+    for (k, (a, b)) in lr.iter().zip(want).enumerate() {
+        assert!((a - b).abs() < 1e-12, "epoch {}: lr {a}, want {b}", k + 1);
+    }
+}
+
+#[test]
+fn a_second_signal_exits_at_once_and_the_run_still_resumes() {
+    let d = scratch("rel_double_signal");
+    let cfg = config(&d, &RUN.replace("epochs = 60", "epochs = 400"));
+    let runs = d.join("runs");
+    let mut child = start(&cfg, &runs, None, None);
+    let t0 = Instant::now();
+    while resumable_quiet(&runs).is_none() {
+        assert!(t0.elapsed() < Duration::from_secs(60));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let pid = child.id().to_string();
+    for _ in 0..2 {
+        assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    }
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130));
+    let run = run_in(&runs).unwrap();
+    let o = srsv(&["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=3"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn sizes_that_cannot_fit_in_memory_are_refused_up_front() {
+    let d = scratch("rel_memory");
+    let cfg = config(&d, RUN);
+    let runs = d.join("runs");
+    let o = srsv(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--runs",
+        runs.to_str().unwrap(),
+        "--set",
+        "train.envs=60000",
+        "--set",
+        "env.agents=1000",
+    ]);
+    common::assert_one_error_line(&o, &["train.envs = 60000", "GiB", "available"]);
+    assert!(run_in(&runs).is_none(), "a run folder was left behind");
+}
+
+#[test]
+fn an_interrupted_recording_leaves_no_temporary_file() {
+    let d = scratch("rel_record");
+    let rec = d.join("ep.jsonl");
+    // One long episode of random cars (about 30 s), interrupted while it is being recorded.
+    let mut child = bin()
+        .args(["eval", "--env", "dubins", "--policy", "random", "--agents", "256", "--episodes", "1"])
+        .args(["--set", "env.max_steps=200000", "--record", rec.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let tmp = d.join("ep.jsonl.tmp");
+    let t0 = Instant::now();
+    while !tmp.is_file() {
+        assert!(t0.elapsed() < Duration::from_secs(30), "no recording started");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap().success());
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130));
+    assert!(!tmp.exists() && !rec.exists(), "a half-written recording was left behind");
+}
