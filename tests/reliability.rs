@@ -74,6 +74,15 @@ fn resumable(runs: &Path) -> Option<PathBuf> {
     }
 }
 
+/// `srsv train --config CFG --runs RUNS --set ...` (a new run).
+fn train_new(cfg: &Path, runs: &Path, sets: &[&str]) -> std::process::Output {
+    let mut args = vec!["train", "--config", cfg.to_str().unwrap(), "--runs", runs.to_str().unwrap()];
+    for s in sets {
+        args.extend(["--set", s]);
+    }
+    srsv(&args)
+}
+
 fn reference(d: &Path, cfg: &Path) -> PathBuf {
     let runs = d.join("ref");
     let o = srsv(&["train", "--config", cfg.to_str().unwrap(), "--runs", runs.to_str().unwrap()]);
@@ -310,15 +319,7 @@ fn a_gpu_run_on_a_cpu_build_leaves_no_run_folder() {
     let d = scratch("rel_gpu");
     let cfg = config(&d, RUN);
     let runs = d.join("runs");
-    let o = srsv(&[
-        "train",
-        "--config",
-        cfg.to_str().unwrap(),
-        "--runs",
-        runs.to_str().unwrap(),
-        "--set",
-        "train.device=\"gpu\"",
-    ]);
+    let o = train_new(&cfg, &runs, &["train.device=\"gpu\""]);
     if o.status.success() {
         return; // built with a GPU backend
     }
@@ -391,17 +392,7 @@ fn sizes_that_cannot_fit_in_memory_are_refused_up_front() {
     let d = scratch("rel_memory");
     let cfg = config(&d, RUN);
     let runs = d.join("runs");
-    let o = srsv(&[
-        "train",
-        "--config",
-        cfg.to_str().unwrap(),
-        "--runs",
-        runs.to_str().unwrap(),
-        "--set",
-        "train.envs=60000",
-        "--set",
-        "env.agents=1000",
-    ]);
+    let o = train_new(&cfg, &runs, &["train.envs=60000", "env.agents=1000"]);
     common::assert_one_error_line(&o, &["train.envs = 60000", "GiB", "available"]);
     assert!(run_in(&runs).is_none(), "a run folder was left behind");
 }

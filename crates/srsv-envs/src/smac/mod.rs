@@ -536,7 +536,10 @@ mod tests {
 
     /// Plays the heuristic against an enemy that never shoots; returns (rewards, won).
     fn harmless_enemy_battle(map: &str) -> (Vec<f32>, bool) {
-        let mut e = env(map, true);
+        harmless_enemy_battle_in(env(map, true))
+    }
+
+    fn harmless_enemy_battle_in(mut e: Smac) -> (Vec<f32>, bool) {
         let mut rng = stream_rng(0, "env", 0);
         let mut rewards = vec![];
         let n = e.spec().n_agents;
@@ -743,22 +746,9 @@ count = 5
     fn a_changed_kill_or_win_reward_still_tops_out_at_twenty() {
         let mut e = Smac::new(SmacConfig { reward_death: 3.0, reward_win: 50.0, ..SmacConfig::default() }).unwrap();
         e.reset(&mut stream_rng(1, "env", 0)).unwrap();
-        let mut rng = stream_rng(0, "env", 0);
-        let mut total = 0.0;
-        let mut a = vec![0u32; 3];
-        loop {
-            for u in e.battle_mut().units.iter_mut().filter(|u| !u.ally) {
-                u.cooldown = 100.0;
-            }
-            e.refresh();
-            e.reference_actions(ActionsMut::Discrete(&mut a)).unwrap();
-            let o = e.step(Actions::Discrete(&a), &mut rng).unwrap();
-            total += o.reward;
-            if o.finished() {
-                break;
-            }
-        }
-        assert!((total - 20.0).abs() < 1e-4, "return {total}");
+        let (rewards, won) = harmless_enemy_battle_in(e);
+        let total: f32 = rewards.iter().sum();
+        assert!(won && (total - 20.0).abs() < 1e-4, "return {total}");
     }
 
     #[test]
