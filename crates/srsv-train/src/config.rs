@@ -135,7 +135,8 @@ pub struct TrainSection {
     pub seed: u64,
     /// Greedy evaluation every this many epochs (0 = never).
     pub eval_every: usize,
-    /// Checkpoint every this many epochs (the last epoch is always saved).
+    /// Keep a numbered copy `checkpoints/epoch-NNNN` every this many epochs (0: none); `latest`
+    /// is written after every epoch regardless.
     pub checkpoint_every: usize,
     /// Threads for env stepping (0 = all cores).
     pub threads: usize,
