@@ -137,7 +137,8 @@ impl Lcg {
 #[test]
 fn kill_9_at_random_moments_loses_nothing() {
     let d = scratch("rel_kill9");
-    let cfg = config(&d, RUN);
+    // Long enough that 24 kills land before it ends, however fast the machine.
+    let cfg = config(&d, &RUN.replace("epochs = 60", "epochs = 300"));
     let a = reference(&d, &cfg);
     let runs = d.join("killed");
     let mut rng = Lcg(20261215);
@@ -401,10 +402,10 @@ fn sizes_that_cannot_fit_in_memory_are_refused_up_front() {
 fn an_interrupted_recording_leaves_no_temporary_file() {
     let d = scratch("rel_record");
     let rec = d.join("ep.jsonl");
-    // One long episode of random cars (about 30 s), interrupted while it is being recorded.
+    // One long episode (no car ever freezes, 200,000 steps), interrupted while it is recorded.
     let mut child = bin()
         .args(["eval", "--env", "dubins", "--policy", "random", "--agents", "256", "--episodes", "1"])
-        .args(["--set", "env.max_steps=200000", "--record", rec.to_str().unwrap()])
+        .args(["--set", "env.max_steps=200000", "--set", "env.freeze_radius=0", "--record", rec.to_str().unwrap()])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
