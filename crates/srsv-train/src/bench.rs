@@ -350,7 +350,8 @@ pub struct TrainBenchRow {
 }
 
 /// Trains `exp` for `epochs` + 1 epochs per value mode in a scratch folder and reports the
-/// throughput of the last `epochs` (evaluation and checkpoints off).
+/// throughput of the last `epochs` (evaluation off; the per-epoch checkpoint is written outside
+/// the timed epoch).
 pub fn bench_train(
     exp: &crate::config::Experiment,
     modes: &[(srsv_model::ValueMode, srsv_model::Successors)],

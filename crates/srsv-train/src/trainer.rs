@@ -319,27 +319,13 @@ struct Resumed {
     state: TrainState,
 }
 
-/// Loads and checks every file of checkpoint folder `dir`.
-fn load_checkpoint(
-    dir: &Path,
-    cfg: &SrsvConfig,
-    device: &Device,
-    identity: &EnvIdentity,
-    adam_eps: f64,
-) -> Result<Resumed> {
+/// Loads every file of checkpoint folder `dir` (any failure means the checkpoint is damaged).
+fn load_checkpoint(dir: &Path, cfg: &SrsvConfig, device: &Device, adam_eps: f64) -> Result<Resumed> {
     let net = checkpoint::load_model(dir, device, Some(cfg)).map_err(model_err)?;
     let path = dir.join(STATE_FILE);
     let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
     let state: TrainState =
         serde_json::from_str(&text).map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
-    if !state.env.matches(identity) {
-        return Err(Error::input(format!(
-            "{}: the checkpoint was trained on {:?}, the config gives {:?}",
-            dir.display(),
-            state.env,
-            identity
-        )));
-    }
     let path = dir.join(OPTIM_FILE);
     let optim = AdamConfig::new()
         .with_epsilon(adam_eps as f32)
@@ -364,14 +350,21 @@ fn load_latest(
     }
     let mut damage = Vec::new();
     for dir in &candidates {
-        match load_checkpoint(dir, cfg, device, identity, adam_eps) {
+        match load_checkpoint(dir, cfg, device, adam_eps) {
+            Ok(r) if !r.state.env.matches(identity) => {
+                return Err(Error::input(format!(
+                    "{}: the checkpoint was trained on {:?}, the config gives {:?}",
+                    dir.display(),
+                    r.state.env,
+                    identity
+                )));
+            }
             Ok(r) => {
                 if !damage.is_empty() {
                     tracing::warn!("{}; resuming from {} (epoch {})", damage.join("; "), dir.display(), r.state.epoch);
                 }
                 return Ok(r);
             }
-            Err(e) if e.to_string().contains("the checkpoint was trained on") => return Err(e),
             Err(e) => damage.push(format!("damaged checkpoint: {e}")),
         }
     }
