@@ -127,6 +127,41 @@ fn train_writes_a_run_folder_then_eval_and_plot_read_it() {
     assert!(o.status.success(), "{}", stderr(&o));
 }
 
+/// Each architecture ablation trains on DubinsCar with 3 cars and its checkpoint runs zero-shot
+/// at 8 to 1024 cars; on SMAC 3m (discrete actions) it trains too.
+#[test]
+fn every_architecture_trains_and_evaluates_at_8_to_1024_agents() {
+    let d = scratch("arch_pops");
+    for (arch, value) in [("enc", "mat"), ("dec", "srsv"), ("mlp", "srsv"), ("gnn", "srsv")] {
+        let text = TINY.replace("[model]\n", &format!("[model]\narch = \"{arch}\"\nvalue = \"{value}\"\n"));
+        let cfg = write_config(&d, &format!("{arch}.toml"), &text);
+        let run = train(&cfg, &d.join(format!("runs_{arch}")), &[]);
+        let model: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("checkpoints/best/model.json")).unwrap()).unwrap();
+        assert_eq!(model["arch"], arch);
+        let o = srsv(&[
+            "eval",
+            "--checkpoint",
+            run.to_str().unwrap(),
+            "--agents",
+            "8,64,256,512,1024",
+            "--episodes",
+            "1",
+            "--set",
+            "env.max_steps=4",
+            "--json",
+        ]);
+        assert!(o.status.success(), "{arch}: {}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+        assert_eq!(v["populations"][4]["agents"], 1024, "{arch}");
+        let smac = TINY
+            .replace("name = \"dubins\"\nagents = 3\nmax_steps = 12", "name = \"smac\"\nmap = \"3m\"")
+            .replace("[model]\n", &format!("[model]\narch = \"{arch}\"\nvalue = \"{value}\"\n"));
+        let cfg = write_config(&d, &format!("{arch}_smac.toml"), &smac);
+        train(&cfg, &d.join(format!("runs_smac_{arch}")), &[]);
+    }
+}
+
 #[test]
 fn same_seed_gives_identical_metrics_apart_from_time() {
     let d = scratch("determinism");
@@ -196,6 +231,15 @@ fn bad_training_input_gets_one_line_and_writes_nothing() {
     assert_bad_input(
         &srsv(&["train", "--config", ok.to_str().unwrap(), "--runs", r, "--set", "model.valu=\"mat\""]),
         &["valu"],
+    );
+    // An architecture without a decoder has no appended-token value.
+    assert_bad_input(
+        &srsv(&["train", "--config", ok.to_str().unwrap(), "--runs", r, "--set", "model.arch=\"enc\""]),
+        &["model.arch", "enc", "model.value = \"mat\""],
+    );
+    assert_bad_input(
+        &srsv(&["train", "--config", ok.to_str().unwrap(), "--runs", r, "--set", "model.arch=\"cnn\""]),
+        &["cnn"],
     );
     assert_bad_input(&srsv(&["train", "--resume", d.to_str().unwrap()]), &["not a run folder"]);
     assert!(!runs.exists(), "no run folder was created");

@@ -90,14 +90,17 @@ fn reference(d: &Path, cfg: &Path) -> PathBuf {
     run_in(&runs).unwrap()
 }
 
-/// `best` is the first evaluation with the highest selection metric (DubinsCar: success ratio).
+/// `best` is the first evaluation with the highest selection metric (DubinsCar: success ratio,
+/// SMAC: win rate).
 fn assert_best_is_the_best_evaluation(run: &Path) {
     let evals: Vec<(u64, f64)> = std::fs::read_to_string(run.join("eval.jsonl"))
         .unwrap()
         .lines()
         .map(|l| {
             let v: serde_json::Value = serde_json::from_str(l).unwrap();
-            (v["epoch"].as_u64().unwrap(), v["metrics"]["success_ratio"]["mean"].as_f64().unwrap())
+            let m = &v["metrics"];
+            let sel = if m["success_ratio"].is_null() { &m["win_rate"] } else { &m["success_ratio"] };
+            (v["epoch"].as_u64().unwrap(), sel["mean"].as_f64().unwrap())
         })
         .collect();
     let top = evals.iter().map(|e| e.1).fold(f64::NEG_INFINITY, f64::max);
@@ -187,6 +190,53 @@ fn an_abort_at_every_write_step_loses_nothing() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(aborted, 16);
     assert_same_run(&a, &run_in(&runs).unwrap());
+}
+
+/// Every architecture ablation, on a continuous-action (DubinsCar) and a discrete-action (SMAC
+/// 3m) env: aborts at the first write steps and a SIGKILL mid-run resume to the uninterrupted
+/// run's numbers and weights.
+#[test]
+fn every_architecture_resumes_to_the_same_numbers_after_aborts_and_kills() {
+    let smac = RUN.replace("name = \"dubins\"\nagents = 3\nmax_steps = 12", "name = \"smac\"\nmap = \"3m\"");
+    for (env, base) in [("dubins", RUN.to_string()), ("smac", smac)] {
+        for (arch, value) in [("enc", "mat"), ("dec", "srsv"), ("mlp", "srsv"), ("gnn", "srsv-prefix")] {
+            let d = scratch(&format!("rel_arch_{env}_{arch}"));
+            let text = base
+                .replace("[model]\n", &format!("[model]\narch = \"{arch}\"\nvalue = \"{value}\"\n"))
+                .replace("epochs = 60", "epochs = 9");
+            let cfg = config(&d, &text);
+            let a = reference(&d, &cfg);
+            let runs = d.join("interrupted");
+            for k in [1usize, 4, 9] {
+                let run = resumable(&runs);
+                let out = start(&cfg, &runs, run.as_deref(), Some(k)).wait_with_output().unwrap();
+                assert!(!out.status.success(), "{env}/{arch} k = {k}: the process should have aborted");
+            }
+            // A SIGKILL once the run has a few epochs, then the rest.
+            let run = resumable(&runs);
+            let mut child = start(&cfg, &runs, run.as_deref(), None);
+            let t0 = Instant::now();
+            while metrics_rows(&runs) < 5
+                && t0.elapsed() < Duration::from_secs(60)
+                && child.try_wait().unwrap().is_none()
+            {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            let _ = child.kill();
+            let _ = child.wait();
+            let run = resumable(&runs);
+            let out = start(&cfg, &runs, run.as_deref(), None).wait_with_output().unwrap();
+            assert!(out.status.success(), "{env}/{arch}: {}", String::from_utf8_lossy(&out.stderr));
+            assert_same_run(&a, &run_in(&runs).unwrap());
+        }
+    }
+}
+
+/// Data rows of the run's `metrics.csv` under `runs` (0 before it exists).
+fn metrics_rows(runs: &Path) -> usize {
+    run_in(runs)
+        .and_then(|r| std::fs::read_to_string(r.join("metrics.csv")).ok())
+        .map_or(0, |t| t.lines().count().saturating_sub(1))
 }
 
 /// Sends `sig` to the trainer once it has written `after` checkpoints' worth of metrics rows.

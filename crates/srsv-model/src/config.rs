@@ -49,6 +49,54 @@ pub enum Successors {
     Taken,
 }
 
+/// Which network: the paper's encoder-decoder or one of its architecture ablations.
+///
+/// Each name is a composition of blocks described once in [`crate::arch`]; the Burn model,
+/// the fused training pass and the KV-cached decode all walk that description.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Arch {
+    /// MAT's encoder-decoder (SrSv and MAT).
+    #[default]
+    Transformer,
+    /// SrSv-enc: the encoder and a policy head on ô^i, actions sampled in parallel.
+    Enc,
+    /// SrSv-dec: no encoder (each agent's observation embedded alone), the decoder kept.
+    Dec,
+    /// SrSv-mlp: a token-wise MLP in every attention slot (no mixing across agents).
+    Mlp,
+    /// SrSv-gnn: GraphSAGE-style mean aggregation on the complete (causal in the decoder) graph.
+    Gnn,
+}
+
+impl Arch {
+    /// Every architecture, in README order.
+    pub const ALL: [Arch; 5] = [Arch::Transformer, Arch::Enc, Arch::Dec, Arch::Mlp, Arch::Gnn];
+
+    /// Config spelling.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Arch::Transformer => "transformer",
+            Arch::Enc => "enc",
+            Arch::Dec => "dec",
+            Arch::Mlp => "mlp",
+            Arch::Gnn => "gnn",
+        }
+    }
+
+    /// Whether a value mode is defined for this architecture (`Err` says why not).
+    pub fn check_value(&self, value: ValueMode) -> Result<(), String> {
+        match (self, value) {
+            (Arch::Enc, ValueMode::Srsv | ValueMode::SrsvPrefix) => Err(format!(
+                "model.arch = \"enc\" has no decoder, so there is no decoder attention for model.value = \"{}\"; \
+                 use model.value = \"mat\" (SrSv-enc's value f_theta(ô^i), as in MAT's encoder-only code)",
+                value.name()
+            )),
+            _ => Ok(()),
+        }
+    }
+}
+
 /// Kind and size of the per-agent action.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -96,6 +144,9 @@ pub struct SrsvConfig {
     /// Initial pre-sigmoid std parameter p of continuous actions: sigma = 0.5 sigmoid(p)
     /// (MAT initialises p to 1, sigma = 0.366).
     pub std_init: f32,
+    /// The network (files written before architectures existed hold none: the transformer).
+    #[serde(default)]
+    pub arch: Arch,
 }
 
 impl SrsvConfig {
@@ -110,7 +161,14 @@ impl SrsvConfig {
             value: ValueMode::Srsv,
             successors: Successors::Greedy,
             std_init: 1.0,
+            arch: Arch::Transformer,
         }
+    }
+
+    /// Builder: architecture.
+    pub fn with_arch(mut self, arch: Arch) -> Self {
+        self.arch = arch;
+        self
     }
 
     /// Builder: value mode.
@@ -134,6 +192,8 @@ impl SrsvConfig {
     }
 
     /// Does the value need the greedy branch actions of every agent?
+    ///
+    /// (Only decoder architectures accept `value = "srsv"`, see [`Arch::check_value`].)
     pub fn needs_branches(&self) -> bool {
         self.value == ValueMode::Srsv && self.successors == Successors::Greedy
     }
@@ -155,6 +215,9 @@ impl SrsvConfig {
         }
         if !self.std_init.is_finite() {
             return bad("std_init must be finite");
+        }
+        if let Err(why) = self.arch.check_value(self.value) {
+            return Err(ModelError::Config(why));
         }
         Ok(())
     }

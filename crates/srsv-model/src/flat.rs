@@ -11,7 +11,12 @@ use burn::optim::GradientsParams;
 use burn::prelude::*;
 use burn::tensor::TensorData;
 
+use crate::blocks::fusion_mlp::FusionMlpL;
+use crate::blocks::mean_agg::MeanAggL;
+use crate::blocks::token_mlp::TokenMlpL;
 use crate::config::SrsvConfig;
+use crate::decoder::FusionRef;
+use crate::encoder::MixerRef;
 use crate::net::SrsvNet;
 
 /// One parameter tensor in the arena.
@@ -71,11 +76,33 @@ pub struct HeadL {
     pub fc2: LinL,
 }
 
+/// A self-mixing slot's layout.
+#[derive(Clone, Debug)]
+pub enum MixL {
+    /// Attention.
+    Attn(AttnL),
+    /// Token-wise MLP.
+    Mlp(TokenMlpL),
+    /// Mean aggregation.
+    Mean(MeanAggL),
+}
+
+/// A fusion slot's layout.
+#[derive(Clone, Debug)]
+pub enum FuseL {
+    /// Cross-attention.
+    Attn(AttnL),
+    /// `MLP_f([x ; ô])`.
+    Mlp(FusionMlpL),
+    /// Mean aggregation with query ô.
+    Mean(MeanAggL),
+}
+
 /// Encoder block slots.
 #[derive(Clone, Debug)]
 pub struct EncL {
-    /// Attention.
-    pub attn: AttnL,
+    /// Mixing slot.
+    pub mix: MixL,
     /// Norm 1.
     pub ln1: LnL,
     /// MLP 1.
@@ -89,12 +116,12 @@ pub struct EncL {
 /// Decoder block slots.
 #[derive(Clone, Debug)]
 pub struct DecL {
-    /// Self-attention.
-    pub sa: AttnL,
+    /// Self-mixing slot.
+    pub mix: MixL,
     /// Norm 1.
     pub ln1: LnL,
-    /// Cross-attention.
-    pub ca: AttnL,
+    /// Fusion slot.
+    pub fuse: FuseL,
     /// Norm 2.
     pub ln2: LnL,
     /// MLP 1.
@@ -131,10 +158,10 @@ pub struct Layout {
     pub enc: Vec<EncL>,
     /// MAT value head.
     pub mat_value: Option<HeadL>,
-    /// Action embedding.
-    pub act: LinL,
+    /// Action embedding (architectures with a decoder).
+    pub act: Option<LinL>,
     /// Action embedding norm.
-    pub act_ln: LnL,
+    pub act_ln: Option<LnL>,
     /// Decoder blocks.
     pub dec: Vec<DecL>,
     /// Policy head.
@@ -192,6 +219,32 @@ impl Builder {
         AttnL { q: self.lin(&a.query), k: self.lin(&a.key), v: self.lin(&a.value), o: self.lin(&a.out) }
     }
 
+    fn mlp(&mut self, m: &crate::layers::Mlp) -> TokenMlpL {
+        TokenMlpL { fc1: self.lin(&m.fc1), fc2: self.lin(&m.fc2) }
+    }
+
+    fn mean(&mut self, g: &crate::blocks::mean_agg::MeanAgg) -> MeanAggL {
+        MeanAggL { self_fc: self.lin(&g.self_fc), neigh: self.lin(&g.neigh_fc) }
+    }
+
+    fn mixer(&mut self, m: MixerRef<'_>) -> MixL {
+        match m {
+            MixerRef::Attention(a) => MixL::Attn(self.attn(a)),
+            MixerRef::Mlp(m) => MixL::Mlp(self.mlp(m)),
+            MixerRef::Mean(g) => MixL::Mean(self.mean(g)),
+        }
+    }
+
+    fn fusion(&mut self, f: FusionRef<'_>) -> FuseL {
+        match f {
+            FusionRef::Attention(a) => FuseL::Attn(self.attn(a)),
+            FusionRef::Mlp(m) => {
+                FuseL::Mlp(FusionMlpL { fc_x: self.lin(&m.fc_x), fc_q: self.lin(&m.fc_q), fc2: self.lin(&m.fc2) })
+            }
+            FusionRef::Mean(g) => FuseL::Mean(self.mean(g)),
+        }
+    }
+
     fn head(&mut self, h: &crate::layers::Head) -> HeadL {
         HeadL { fc1: self.lin(&h.fc1), ln: self.ln(&h.ln), fc2: self.lin(&h.fc2) }
     }
@@ -209,7 +262,7 @@ impl FlatParams {
             .blocks
             .iter()
             .map(|e| EncL {
-                attn: b.attn(&e.attn),
+                mix: b.mixer(e.mixer()),
                 ln1: b.ln(&e.ln1),
                 fc1: b.lin(&e.mlp.fc1),
                 fc2: b.lin(&e.mlp.fc2),
@@ -217,15 +270,15 @@ impl FlatParams {
             })
             .collect();
         let mat_value = net.mat_value.as_ref().map(|h| b.head(&h.head));
-        let act = b.lin(&net.action_embed.fc);
-        let act_ln = b.ln(&net.action_embed.ln);
+        let act = net.action_embed.as_ref().map(|a| b.lin(&a.fc));
+        let act_ln = net.action_embed.as_ref().map(|a| b.ln(&a.ln));
         let dec = net
             .blocks
             .iter()
             .map(|d| DecL {
-                sa: b.attn(&d.self_attn),
+                mix: b.mixer(d.self_mixer()),
                 ln1: b.ln(&d.ln1),
-                ca: b.attn(&d.cross_attn),
+                fuse: b.fusion(d.fusion()),
                 ln2: b.ln(&d.ln2),
                 fc1: b.lin(&d.mlp.fc1),
                 fc2: b.lin(&d.mlp.fc2),

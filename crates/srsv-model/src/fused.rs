@@ -12,9 +12,12 @@
 
 use rayon::prelude::*;
 
+use crate::blocks::fusion_mlp::{self, FusionMlpTape};
+use crate::blocks::mean_agg::{self, Neighbours};
+use crate::blocks::token_mlp::{self, TokenMlpTape};
 use crate::config::{ActionKind, ValueMode, branch_len};
 use crate::error::ModelError;
-use crate::flat::{AttnL, FlatParams, HeadL, LinL, LnL};
+use crate::flat::{AttnL, FlatParams, FuseL, HeadL, LinL, LnL, MixL};
 use crate::heads::UNAVAILABLE_LOGIT;
 use crate::kernels::{View, gelu, matmul};
 use crate::net::{HostActions, TrainBatch};
@@ -82,7 +85,7 @@ pub struct FusedOutput {
 // ---------------------------------------------------------------------------------------------
 // Primitive layers (forward and backward on row-major buffers).
 
-fn lin_fwd(w: &[f32], l: &LinL, m: usize, x: &[f32]) -> Vec<f32> {
+pub(crate) fn lin_fwd(w: &[f32], l: &LinL, m: usize, x: &[f32]) -> Vec<f32> {
     // Start from the bias rows and accumulate the product: no separate zeroing or bias pass.
     let (mut y, acc) = match &l.b {
         Some(b) => (w[b.clone()].repeat(m), true),
@@ -93,7 +96,7 @@ fn lin_fwd(w: &[f32], l: &LinL, m: usize, x: &[f32]) -> Vec<f32> {
 }
 
 /// Accumulates dW, db of `y = x W + b` into `g` and `dx = dy W^T` into `dx_acc`.
-fn lin_bwd_into(w: &[f32], g: &mut [f32], l: &LinL, m: usize, x: &[f32], dy: &[f32], dx_acc: &mut [f32]) {
+pub(crate) fn lin_bwd_into(w: &[f32], g: &mut [f32], l: &LinL, m: usize, x: &[f32], dy: &[f32], dx_acc: &mut [f32]) {
     lin_bwd(w, g, l, m, x, dy, false);
     matmul(
         m,
@@ -108,7 +111,15 @@ fn lin_bwd_into(w: &[f32], g: &mut [f32], l: &LinL, m: usize, x: &[f32], dy: &[f
 }
 
 /// Accumulates dW, db of `y = x W + b` into `g`; returns dx when `want_dx`.
-fn lin_bwd(w: &[f32], g: &mut [f32], l: &LinL, m: usize, x: &[f32], dy: &[f32], want_dx: bool) -> Option<Vec<f32>> {
+pub(crate) fn lin_bwd(
+    w: &[f32],
+    g: &mut [f32],
+    l: &LinL,
+    m: usize,
+    x: &[f32],
+    dy: &[f32],
+    want_dx: bool,
+) -> Option<Vec<f32>> {
     matmul(
         l.d_in,
         m,
@@ -141,12 +152,12 @@ fn lin_bwd(w: &[f32], g: &mut [f32], l: &LinL, m: usize, x: &[f32], dy: &[f32], 
     })
 }
 
-fn add_into(acc: &mut [f32], x: &[f32]) {
+pub(crate) fn add_into(acc: &mut [f32], x: &[f32]) {
     acc.iter_mut().zip(x).for_each(|(a, b)| *a += b);
 }
 
 /// LayerNorm tape: normalised input and inverse std per row.
-struct LnTape {
+pub(crate) struct LnTape {
     xhat: Vec<f32>,
     inv: Vec<f32>,
 }
@@ -180,7 +191,7 @@ fn lane_dot(a: &[f32], b: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + rest
 }
 
-fn ln_fwd(w: &[f32], l: &LnL, d: usize, x: &[f32]) -> (Vec<f32>, LnTape) {
+pub(crate) fn ln_fwd(w: &[f32], l: &LnL, d: usize, x: &[f32]) -> (Vec<f32>, LnTape) {
     let rows = x.len() / d;
     let (g, b) = (&w[l.g.clone()], &w[l.b.clone()]);
     // Built by extension, not zero-filled then overwritten: these buffers are large.
@@ -200,7 +211,7 @@ fn ln_fwd(w: &[f32], l: &LnL, d: usize, x: &[f32]) -> (Vec<f32>, LnTape) {
     (y, LnTape { xhat, inv })
 }
 
-fn ln_bwd(w: &[f32], gr: &mut [f32], l: &LnL, d: usize, t: &LnTape, dy: &[f32]) -> Vec<f32> {
+pub(crate) fn ln_bwd(w: &[f32], gr: &mut [f32], l: &LnL, d: usize, t: &LnTape, dy: &[f32]) -> Vec<f32> {
     let g = &w[l.g.clone()];
     let mut dx = Vec::with_capacity(dy.len());
     let mut dg = vec![0.0f32; d];
@@ -222,13 +233,13 @@ fn ln_bwd(w: &[f32], gr: &mut [f32], l: &LnL, d: usize, t: &LnTape, dy: &[f32]) 
     dx
 }
 
-fn gelu_fwd(x: &[f32]) -> Vec<f32> {
+pub(crate) fn gelu_fwd(x: &[f32]) -> Vec<f32> {
     let mut y = x.to_vec();
     y.iter_mut().for_each(|v| *v = gelu(*v));
     y
 }
 
-fn gelu_bwd(x: &[f32], dy: &[f32]) -> Vec<f32> {
+pub(crate) fn gelu_bwd(x: &[f32], dy: &[f32]) -> Vec<f32> {
     let mut dx = dy.to_vec();
     for (d, &v) in dx.iter_mut().zip(x) {
         let cdf = 0.5 * (1.0 + crate::kernels::erf(v * std::f32::consts::FRAC_1_SQRT_2));
@@ -377,7 +388,7 @@ fn attn_bwd(
 }
 
 /// `y[row, t] = x[row, idx[t]]` over rows of `n` source tokens and `idx.len()` targets.
-fn gather_rows(x: &[f32], r: usize, n: usize, idx: &[usize], d: usize) -> Vec<f32> {
+pub(crate) fn gather_rows(x: &[f32], r: usize, n: usize, idx: &[usize], d: usize) -> Vec<f32> {
     let mut y = Vec::with_capacity(r * idx.len() * d);
     for row in 0..r {
         for &s in idx {
@@ -388,7 +399,7 @@ fn gather_rows(x: &[f32], r: usize, n: usize, idx: &[usize], d: usize) -> Vec<f3
 }
 
 /// Backward of [`gather_rows`]: scatter-adds `dy` into `dx` `[r * n * d]`.
-fn scatter_rows(dx: &mut [f32], dy: &[f32], r: usize, n: usize, idx: &[usize], d: usize) {
+pub(crate) fn scatter_rows(dx: &mut [f32], dy: &[f32], r: usize, n: usize, idx: &[usize], d: usize) {
     let l = idx.len();
     for row in 0..r {
         for (t, &s) in idx.iter().enumerate() {
@@ -435,9 +446,109 @@ fn qkv_fwd(w: &[f32], a: &AttnL, m: usize, x: &[f32]) -> (Vec<f32>, Vec<f32>, Ve
     (lin_fwd(w, &a.q, m, x), lin_fwd(w, &a.k, m, x), lin_fwd(w, &a.v, m, x))
 }
 
+/// What a self-mixing slot keeps for its backward.
+enum MixTape {
+    Attn(SelfAttnTape),
+    Mlp(TokenMlpTape),
+    /// The mean aggregation reads only its inputs.
+    Mean,
+}
+
+/// Sizes and visibility of a slot pass: `r` rows of `l` tokens.
+#[derive(Clone, Copy)]
+struct SlotShape<'a> {
+    r: usize,
+    l: usize,
+    d: usize,
+    h: usize,
+    hidden: Option<&'a [bool]>,
+    nb: Neighbours<'a>,
+}
+
+/// A self-mixing slot's output (before the residual) over `x` `[r * l * d]`. `qkv` are the
+/// attention's projections when the caller already has them (the discrete action table).
+fn mix_fwd(
+    w: &[f32],
+    mix: &MixL,
+    sh: SlotShape<'_>,
+    x: &[f32],
+    qkv: Option<(Vec<f32>, Vec<f32>, Vec<f32>)>,
+) -> (Vec<f32>, MixTape) {
+    let m = sh.r * sh.l;
+    match mix {
+        MixL::Attn(a) => {
+            let (q, k, v) = qkv.unwrap_or_else(|| qkv_fwd(w, a, m, x));
+            let (ctx, att) = attn_fwd(&q, &k, &v, sh.r, sh.l, sh.l, sh.d, sh.h, sh.hidden);
+            let out = lin_fwd(w, &a.o, m, &ctx);
+            (out, MixTape::Attn(SelfAttnTape { q, k, v, att, ctx }))
+        }
+        MixL::Mlp(l) => {
+            let (out, t) = token_mlp::fused_fwd(w, l, m, x);
+            (out, MixTape::Mlp(t))
+        }
+        MixL::Mean(l) => (mean_agg::fused_fwd(w, l, sh.r, sh.l, sh.l, x, x, sh.nb), MixTape::Mean),
+    }
+}
+
+/// The input gradients of a self-mixing slot whose q/k/v projections were taken from a table
+/// (the caller runs their backward per table row).
+struct QkvGrads {
+    dq: Vec<f32>,
+    dk: Vec<f32>,
+    dv: Vec<f32>,
+}
+
+/// Backward of [`mix_fwd`]: adds `dx` into `dx_acc`, or, with `split_qkv` (attention only),
+/// returns the q/k/v gradients instead of running their projections' backward.
+#[allow(clippy::too_many_arguments)]
+fn mix_bwd(
+    w: &[f32],
+    g: &mut [f32],
+    mix: &MixL,
+    sh: SlotShape<'_>,
+    x: &[f32],
+    t: &MixTape,
+    dout: &[f32],
+    dx_acc: &mut [f32],
+    split_qkv: bool,
+) -> Option<QkvGrads> {
+    let m = sh.r * sh.l;
+    match (mix, t) {
+        (MixL::Attn(a), MixTape::Attn(t)) => {
+            let dctx = lin_bwd(w, g, &a.o, m, &t.ctx, dout, true).expect("dx");
+            let (dq, dk, dv) = attn_bwd(&t.q, &t.k, &t.v, &t.att, &dctx, None, sh.r, sh.l, sh.l, sh.d, sh.h);
+            if split_qkv {
+                return Some(QkvGrads { dq, dk, dv });
+            }
+            lin_bwd_into(w, g, &a.q, m, x, &dq, dx_acc);
+            lin_bwd_into(w, g, &a.k, m, x, &dk, dx_acc);
+            lin_bwd_into(w, g, &a.v, m, x, &dv, dx_acc);
+            None
+        }
+        (MixL::Mlp(l), MixTape::Mlp(t)) => {
+            token_mlp::fused_bwd(w, g, l, m, x, t, dout, dx_acc);
+            None
+        }
+        (MixL::Mean(l), MixTape::Mean) => {
+            let (dq, dkv) = mean_agg::fused_bwd(w, g, l, sh.r, sh.l, sh.l, x, x, sh.nb, dout);
+            add_into(dx_acc, &dq);
+            add_into(dx_acc, &dkv);
+            None
+        }
+        _ => unreachable!("tape of another slot"),
+    }
+}
+
+/// What a fusion slot keeps for its backward.
+enum FuseTape {
+    Attn { qc: Vec<f32>, kc: Vec<f32>, vc: Vec<f32>, catt: AttnTape, cctx: Vec<f32> },
+    Mlp(FusionMlpTape),
+    Mean,
+}
+
 struct EncTape {
     x: Vec<f32>,
-    sa: SelfAttnTape,
+    mix: MixTape,
     ln1: LnTape,
     x1: Vec<f32>,
     m1: Vec<f32>,
@@ -445,28 +556,23 @@ struct EncTape {
     ln2: LnTape,
 }
 
-/// Discrete action embedding and first-block projections, one row per action index.
+/// Discrete action embedding (and, with an attention self slot, the first block's q/k/v
+/// projections), one row per action index.
 struct ActTable {
     idx: Vec<usize>,
     rows: usize,
     e0: Vec<f32>,
     ln: LnTape,
     x: Vec<f32>,
-    q: Vec<f32>,
-    k: Vec<f32>,
-    v: Vec<f32>,
+    qkv: Option<(Vec<f32>, Vec<f32>, Vec<f32>)>,
 }
 
 struct DecTape {
     x: Vec<f32>,
-    sa: SelfAttnTape,
+    mix: MixTape,
     ln1: LnTape,
     x1: Vec<f32>,
-    kc: Vec<f32>,
-    vc: Vec<f32>,
-    qc: Vec<f32>,
-    catt: AttnTape,
-    cctx: Vec<f32>,
+    fuse: FuseTape,
     ln2: LnTape,
     x2: Vec<f32>,
     m1: Vec<f32>,
@@ -518,11 +624,10 @@ impl Plan<'_> {
         let z1 = lin_fwd(w, &lay.obs_fc, m_enc, &y0);
         let g1 = gelu_fwd(&z1);
         let (mut x, ln_e) = ln_fwd(w, &lay.emb_ln, d, &g1);
+        let enc_shape = SlotShape { r, l: n, d, h, hidden: None, nb: Neighbours::All };
         let mut enc_tapes = Vec::with_capacity(lay.enc.len());
         for e in &lay.enc {
-            let (q, k, v) = qkv_fwd(w, &e.attn, m_enc, &x);
-            let (ctx, att) = attn_fwd(&q, &k, &v, r, n, n, d, h, None);
-            let mut s1 = lin_fwd(w, &e.attn.o, m_enc, &ctx);
+            let (mut s1, mix) = mix_fwd(w, &e.mix, enc_shape, &x, None);
             add_into(&mut s1, &x);
             let (x1, ln1) = ln_fwd(w, &e.ln1, d, &s1);
             let m1 = lin_fwd(w, &e.fc1, m_enc, &x1);
@@ -530,54 +635,77 @@ impl Plan<'_> {
             let mut s2 = lin_fwd(w, &e.fc2, m_enc, &gg);
             add_into(&mut s2, &x1);
             let (x2, ln2) = ln_fwd(w, &e.ln2, d, &s2);
-            enc_tapes.push(EncTape { x, sa: SelfAttnTape { q, k, v, att, ctx }, ln1, x1, m1, g: gg, ln2 });
+            enc_tapes.push(EncTape { x, mix, ln1, x1, m1, g: gg, ln2 });
             x = x2;
         }
         let rep = x;
 
-        // ---- Decoder input: action tokens.
-        let (act_in, act_idx) = self.action_tokens(&tb, r0, r);
+        // ---- Decoder input: action tokens (none without a decoder: the heads read ô).
+        let has_dec = !lay.dec.is_empty();
+        let dec_shape = SlotShape {
+            r,
+            l,
+            d,
+            h,
+            hidden: Some(&self.hidden[..]),
+            nb: Neighbours::Visible { prefix: &tree.prefix, own: &tree.own },
+        };
+        let (act_in, act_idx) = if has_dec { self.action_tokens(&tb, r0, r) } else { (Vec::new(), None) };
         // Discrete actions: a token's embedding and its first block's q, k, v depend on its
         // action index alone, so they are computed once per index (|A| + 1 rows) and gathered.
         let table = act_idx.as_ref().map(|idx| {
-            let e0 = w[lay.act.w.clone()].to_vec();
-            let rows = lay.act.d_in;
+            let act = lay.act.as_ref().expect("decoder");
+            let e0 = w[act.w.clone()].to_vec();
+            let rows = act.d_in;
             let ge = gelu_fwd(&e0);
-            let (x, ln) = ln_fwd(w, &lay.act_ln, d, &ge);
-            let (q, k, v) = qkv_fwd(w, &lay.dec[0].sa, rows, &x);
-            ActTable { idx: idx.clone(), rows, e0, ln, x, q, k, v }
+            let (x, ln) = ln_fwd(w, lay.act_ln.as_ref().expect("decoder"), d, &ge);
+            let qkv = match &lay.dec[0].mix {
+                MixL::Attn(a) => Some(qkv_fwd(w, a, rows, &x)),
+                _ => None,
+            };
+            ActTable { idx: idx.clone(), rows, e0, ln, x, qkv }
         });
-        let (mut x, act_tape) = match &table {
-            Some(t) => (gather_rows(&t.x, 1, t.rows, &t.idx, d), None),
-            None => {
-                let e0 = lin_fwd(w, &lay.act, m_dec, &act_in);
+        let (mut x, act_tape) = match (&table, has_dec) {
+            (Some(t), _) => (gather_rows(&t.x, 1, t.rows, &t.idx, d), None),
+            (None, true) => {
+                let e0 = lin_fwd(w, lay.act.as_ref().expect("decoder"), m_dec, &act_in);
                 let ge = gelu_fwd(&e0);
-                let (x, ln) = ln_fwd(w, &lay.act_ln, d, &ge);
+                let (x, ln) = ln_fwd(w, lay.act_ln.as_ref().expect("decoder"), d, &ge);
                 (x, Some((e0, ln)))
             }
+            (None, false) => (rep.clone(), None),
         };
         let repq = if self.main_tree { rep.clone() } else { gather_rows(&rep, r, n, &tree.query, d) };
-        let hidden = Some(&self.hidden[..]);
+        let gather_q = |qa: Vec<f32>| if self.main_tree { qa } else { gather_rows(&qa, r, n, &tree.query, d) };
         let mut dec_tapes = Vec::with_capacity(lay.dec.len());
         for (bi, db) in lay.dec.iter().enumerate() {
-            let (q, k, v) = match (&table, bi) {
-                (Some(t), 0) => (
-                    gather_rows(&t.q, 1, t.rows, &t.idx, d),
-                    gather_rows(&t.k, 1, t.rows, &t.idx, d),
-                    gather_rows(&t.v, 1, t.rows, &t.idx, d),
-                ),
-                _ => qkv_fwd(w, &db.sa, m_dec, &x),
+            let qkv = match (&table, bi) {
+                (Some(ActTable { qkv: Some((q, k, v)), idx, rows, .. }), 0) => Some((
+                    gather_rows(q, 1, *rows, idx, d),
+                    gather_rows(k, 1, *rows, idx, d),
+                    gather_rows(v, 1, *rows, idx, d),
+                )),
+                _ => None,
             };
-            let (ctx, att) = attn_fwd(&q, &k, &v, r, l, l, d, h, hidden);
-            let mut s1 = lin_fwd(w, &db.sa.o, m_dec, &ctx);
+            let (mut s1, mix) = mix_fwd(w, &db.mix, dec_shape, &x, qkv);
             add_into(&mut s1, &x);
             let (x1, ln1) = ln_fwd(w, &db.ln1, d, &s1);
-            let qa = lin_fwd(w, &db.ca.q, m_enc, &rep);
-            let qc = if self.main_tree { qa } else { gather_rows(&qa, r, n, &tree.query, d) };
-            let kc = lin_fwd(w, &db.ca.k, m_dec, &x1);
-            let vc = lin_fwd(w, &db.ca.v, m_dec, &x1);
-            let (cctx, catt) = attn_fwd(&qc, &kc, &vc, r, l, l, d, h, hidden);
-            let mut s2 = lin_fwd(w, &db.ca.o, m_dec, &cctx);
+            let (mut s2, fuse) = match &db.fuse {
+                FuseL::Attn(ca) => {
+                    let qc = gather_q(lin_fwd(w, &ca.q, m_enc, &rep));
+                    let kc = lin_fwd(w, &ca.k, m_dec, &x1);
+                    let vc = lin_fwd(w, &ca.v, m_dec, &x1);
+                    let (cctx, catt) = attn_fwd(&qc, &kc, &vc, r, l, l, d, h, dec_shape.hidden);
+                    let out = lin_fwd(w, &ca.o, m_dec, &cctx);
+                    (out, FuseTape::Attn { qc, kc, vc, catt, cctx })
+                }
+                FuseL::Mlp(fl) => {
+                    let qg = gather_q(lin_fwd(w, &fl.fc_q, m_enc, &rep));
+                    let (out, t) = fusion_mlp::fused_fwd(w, fl, m_dec, &x1, &qg);
+                    (out, FuseTape::Mlp(t))
+                }
+                FuseL::Mean(gl) => (mean_agg::fused_fwd(w, gl, r, l, l, &repq, &x1, dec_shape.nb), FuseTape::Mean),
+            };
             add_into(&mut s2, &repq);
             let (x2, ln2) = ln_fwd(w, &db.ln2, d, &s2);
             let m1 = lin_fwd(w, &db.fc1, m_dec, &x2);
@@ -585,24 +713,9 @@ impl Plan<'_> {
             let mut s3 = lin_fwd(w, &db.fc2, m_dec, &gg);
             add_into(&mut s3, &x2);
             let (x3, ln3) = ln_fwd(w, &db.ln3, d, &s3);
-            // With the table, block 0's input is only needed per index.
-            let x_in = if table.is_some() && bi == 0 { Vec::new() } else { x };
-            dec_tapes.push(DecTape {
-                x: x_in,
-                sa: SelfAttnTape { q, k, v, att, ctx },
-                ln1,
-                x1,
-                kc,
-                vc,
-                qc,
-                catt,
-                cctx,
-                ln2,
-                x2,
-                m1,
-                g: gg,
-                ln3,
-            });
+            // With an attention table, block 0's input is only needed per index.
+            let x_in = if table.as_ref().is_some_and(|t| t.qkv.is_some()) && bi == 0 { Vec::new() } else { x };
+            dec_tapes.push(DecTape { x: x_in, mix, ln1, x1, fuse, ln2, x2, m1, g: gg, ln3 });
             x = x3;
         }
         let hid = x; // [r * l * d]
@@ -621,6 +734,12 @@ impl Plan<'_> {
         let values: Vec<f32>;
         let mut mat_t = None;
         let mut f_t = None;
+        // The value weights: the last fusion slot's attention (head-averaged), or uniform over
+        // each token's visible tokens.
+        let attn_p = match dec_tapes.last().map(|t| &t.fuse) {
+            Some(FuseTape::Attn { catt, .. }) => Some(&catt.p),
+            _ => None,
+        };
         match cfg.value {
             ValueMode::Mat => {
                 let hl = lay.mat_value.as_ref().expect("mat head");
@@ -637,19 +756,27 @@ impl Plan<'_> {
                 let gz = gelu_fwd(&z);
                 let (yz, lnz) = ln_fwd(w, &vl.ln, d, &gz);
                 let f = lin_fwd(w, &vl.out, m_dec, &yz); // [r * l]
-                let pc = &dec_tapes.last().expect("at least one block").catt.p;
-                // Head-averaged weights of the rows the values read.
+                // Rows of the weights the values read.
                 let rows_of: Vec<usize> =
                     if mode == ValueMode::SrsvPrefix { (0..n).collect() } else { tree.appended.clone() };
                 let mut v = vec![0.0f32; m_enc];
                 for row in 0..r {
+                    let fr = &f[row * l..(row + 1) * l];
                     for (i, &t) in rows_of.iter().enumerate() {
-                        let mut acc = 0.0f32;
-                        for hh in 0..h {
-                            let pr = &pc[((row * h + hh) * l + t) * l..((row * h + hh) * l + t + 1) * l];
-                            acc += pr.iter().zip(&f[row * l..(row + 1) * l]).map(|(a, b)| a * b).sum::<f32>();
-                        }
-                        v[row * n + i] = acc / h as f32;
+                        v[row * n + i] = match attn_p {
+                            Some(pc) => {
+                                let mut acc = 0.0f32;
+                                for hh in 0..h {
+                                    let pr = &pc[((row * h + hh) * l + t) * l..((row * h + hh) * l + t + 1) * l];
+                                    acc += pr.iter().zip(fr).map(|(a, b)| a * b).sum::<f32>();
+                                }
+                                acc / h as f32
+                            }
+                            None => {
+                                let vis = (0..tree.prefix[t]).chain(tree.own[t].clone());
+                                vis.map(|j| fr[j]).sum::<f32>() / tree.visible_count(t) as f32
+                            }
+                        };
                     }
                 }
                 values = v;
@@ -772,27 +899,36 @@ impl Plan<'_> {
             _ => {
                 let vl = lay.value.as_ref().expect("f_theta");
                 let (z, lnz, yz, f, rows_of) = f_t.as_ref().expect("tape");
-                let pc = &dec_tapes.last().expect("block").catt.p;
-                // V_i = mean_h sum_j P[h, t_i, j] f_j.
+                // V_i = mean_h sum_j P[h, t_i, j] f_j (or sum over the visible j of f_j / count).
                 let mut df = vec![0.0f32; m_dec];
-                let mut dw = vec![0.0f32; r * l * l];
+                let mut dw = vec![0.0f32; if attn_p.is_some() { r * l * l } else { 0 }];
                 for row in 0..r {
                     for (i, &t) in rows_of.iter().enumerate() {
                         let dvi = dvalues[row * n + i];
                         if dvi == 0.0 {
                             continue;
                         }
-                        for j in 0..l {
-                            dw[(row * l + t) * l + j] += dvi * f[row * l + j];
-                            let mut pm = 0.0f32;
-                            for hh in 0..h {
-                                pm += pc[((row * h + hh) * l + t) * l + j];
+                        match attn_p {
+                            Some(pc) => {
+                                for j in 0..l {
+                                    dw[(row * l + t) * l + j] += dvi * f[row * l + j];
+                                    let mut pm = 0.0f32;
+                                    for hh in 0..h {
+                                        pm += pc[((row * h + hh) * l + t) * l + j];
+                                    }
+                                    df[row * l + j] += dvi * pm / h as f32;
+                                }
                             }
-                            df[row * l + j] += dvi * pm / h as f32;
+                            None => {
+                                let share = dvi / tree.visible_count(t) as f32;
+                                for j in (0..tree.prefix[t]).chain(tree.own[t].clone()) {
+                                    df[row * l + j] += share;
+                                }
+                            }
                         }
                     }
                 }
-                dw_last = Some(dw);
+                dw_last = attn_p.is_some().then_some(dw);
                 let dyz = lin_bwd(w, &mut g, &vl.out, m_dec, yz, &df, true).expect("dx");
                 let dgz = ln_bwd(w, &mut g, &vl.ln, d, lnz, &dyz);
                 let dz = gelu_bwd(z, &dgz);
@@ -807,11 +943,20 @@ impl Plan<'_> {
                 lin_bwd_into(w, &mut g, &vl.obs, m_enc, &rep, &doa, &mut d_rep);
             }
         }
+        let scatter_q = |dq: Vec<f32>| {
+            if self.main_tree {
+                dq
+            } else {
+                let mut acc = vec![0.0f32; m_enc * d];
+                scatter_rows(&mut acc, &dq, r, n, &tree.query, d);
+                acc
+            }
+        };
 
         // Decoder blocks, last first.
         let mut dx = dhid;
         let mut drepq = vec![0.0f32; m_dec * d];
-        let last = lay.dec.len() - 1;
+        let last = lay.dec.len().saturating_sub(1);
         for (bi, (db, t)) in lay.dec.iter().zip(&dec_tapes).enumerate().rev() {
             let ds3 = ln_bwd(w, &mut g, &db.ln3, d, &t.ln3, &dx);
             let mut dx2 = ds3.clone();
@@ -820,23 +965,31 @@ impl Plan<'_> {
             lin_bwd_into(w, &mut g, &db.fc1, m_dec, &t.x2, &dm1, &mut dx2);
             let ds2 = ln_bwd(w, &mut g, &db.ln2, d, &t.ln2, &dx2);
             add_into(&mut drepq, &ds2);
-            let dcctx = lin_bwd(w, &mut g, &db.ca.o, m_dec, &t.cctx, &ds2, true).expect("dx");
-            let extra = if bi == last { dw_last.as_deref() } else { None };
-            let (dqc, dkc, dvc) = attn_bwd(&t.qc, &t.kc, &t.vc, &t.catt, &dcctx, extra, r, l, l, d, h);
-            let dqa = if self.main_tree {
-                dqc
-            } else {
-                let mut acc = vec![0.0f32; m_enc * d];
-                scatter_rows(&mut acc, &dqc, r, n, &tree.query, d);
-                acc
+            let dx1 = match (&db.fuse, &t.fuse) {
+                (FuseL::Attn(ca), FuseTape::Attn { qc, kc, vc, catt, cctx }) => {
+                    let dcctx = lin_bwd(w, &mut g, &ca.o, m_dec, cctx, &ds2, true).expect("dx");
+                    let extra = if bi == last { dw_last.as_deref() } else { None };
+                    let (dqc, dkc, dvc) = attn_bwd(qc, kc, vc, catt, &dcctx, extra, r, l, l, d, h);
+                    lin_bwd_into(w, &mut g, &ca.q, m_enc, &rep, &scatter_q(dqc), &mut d_rep);
+                    let mut dx1 = lin_bwd(w, &mut g, &ca.k, m_dec, &t.x1, &dkc, true).expect("dx");
+                    lin_bwd_into(w, &mut g, &ca.v, m_dec, &t.x1, &dvc, &mut dx1);
+                    dx1
+                }
+                (FuseL::Mlp(fl), FuseTape::Mlp(ft)) => {
+                    let mut dx1 = vec![0.0f32; m_dec * d];
+                    let dqg = fusion_mlp::fused_bwd(w, &mut g, fl, m_dec, &t.x1, ft, &ds2, &mut dx1);
+                    lin_bwd_into(w, &mut g, &fl.fc_q, m_enc, &rep, &scatter_q(dqg), &mut d_rep);
+                    dx1
+                }
+                (FuseL::Mean(gl), FuseTape::Mean) => {
+                    let (dq, dkv) = mean_agg::fused_bwd(w, &mut g, gl, r, l, l, &repq, &t.x1, dec_shape.nb, &ds2);
+                    add_into(&mut drepq, &dq);
+                    dkv
+                }
+                _ => unreachable!("tape of another slot"),
             };
-            lin_bwd_into(w, &mut g, &db.ca.q, m_enc, &rep, &dqa, &mut d_rep);
-            let mut dx1 = lin_bwd(w, &mut g, &db.ca.k, m_dec, &t.x1, &dkc, true).expect("dx");
-            lin_bwd_into(w, &mut g, &db.ca.v, m_dec, &t.x1, &dvc, &mut dx1);
             let ds1 = ln_bwd(w, &mut g, &db.ln1, d, &t.ln1, &dx1);
-            let dctx = lin_bwd(w, &mut g, &db.sa.o, m_dec, &t.sa.ctx, &ds1, true).expect("dx");
-            let (dq, dk, dv) = attn_bwd(&t.sa.q, &t.sa.k, &t.sa.v, &t.sa.att, &dctx, None, r, l, l, d, h);
-            let mut dxin = ds1;
+            let mut dxin = ds1.clone();
             match (&table, bi) {
                 (Some(tab), 0) => {
                     // Sum the per-token gradients per action index, then back through the table.
@@ -846,39 +999,45 @@ impl Plan<'_> {
                         scatter_rows(&mut acc, dt, 1, rows, &tab.idx, d);
                         acc
                     };
-                    let (dqt, dkt, dvt) = (sum(&dq), sum(&dk), sum(&dv));
-                    let mut dxt = sum(&dxin);
-                    lin_bwd_into(w, &mut g, &db.sa.q, rows, &tab.x, &dqt, &mut dxt);
-                    lin_bwd_into(w, &mut g, &db.sa.k, rows, &tab.x, &dkt, &mut dxt);
-                    lin_bwd_into(w, &mut g, &db.sa.v, rows, &tab.x, &dvt, &mut dxt);
-                    dx = dxt; // per index from here on
+                    match mix_bwd(w, &mut g, &db.mix, dec_shape, &t.x, &t.mix, &ds1, &mut dxin, tab.qkv.is_some()) {
+                        Some(QkvGrads { dq, dk, dv }) => {
+                            let MixL::Attn(sa) = &db.mix else { unreachable!("q/k/v only from attention") };
+                            let (dqt, dkt, dvt) = (sum(&dq), sum(&dk), sum(&dv));
+                            let mut dxt = sum(&dxin);
+                            lin_bwd_into(w, &mut g, &sa.q, rows, &tab.x, &dqt, &mut dxt);
+                            lin_bwd_into(w, &mut g, &sa.k, rows, &tab.x, &dkt, &mut dxt);
+                            lin_bwd_into(w, &mut g, &sa.v, rows, &tab.x, &dvt, &mut dxt);
+                            dx = dxt; // per index from here on
+                        }
+                        None => dx = sum(&dxin),
+                    }
                 }
                 _ => {
-                    lin_bwd_into(w, &mut g, &db.sa.q, m_dec, &t.x, &dq, &mut dxin);
-                    lin_bwd_into(w, &mut g, &db.sa.k, m_dec, &t.x, &dk, &mut dxin);
-                    lin_bwd_into(w, &mut g, &db.sa.v, m_dec, &t.x, &dv, &mut dxin);
+                    mix_bwd(w, &mut g, &db.mix, dec_shape, &t.x, &t.mix, &ds1, &mut dxin, false);
                     dx = dxin;
                 }
             }
         }
-        if self.main_tree {
-            add_into(&mut d_rep, &drepq);
-        } else {
-            scatter_rows(&mut d_rep, &drepq, r, n, &tree.query, d);
+        if has_dec {
+            if self.main_tree {
+                add_into(&mut d_rep, &drepq);
+            } else {
+                scatter_rows(&mut d_rep, &drepq, r, n, &tree.query, d);
+            }
         }
-        // Action embedding.
+        // Action embedding (or, without a decoder, the heads' gradient on ô).
         match (&table, act_tape) {
             (Some(tab), _) => {
-                let dge = ln_bwd(w, &mut g, &lay.act_ln, d, &tab.ln, &dx);
+                let dge = ln_bwd(w, &mut g, lay.act_ln.as_ref().expect("decoder"), d, &tab.ln, &dx);
                 let de0 = gelu_bwd(&tab.e0, &dge);
-                add_into(&mut g[lay.act.w.clone()], &de0);
+                add_into(&mut g[lay.act.as_ref().expect("decoder").w.clone()], &de0);
             }
             (None, Some((e0, ln_a))) => {
-                let dge = ln_bwd(w, &mut g, &lay.act_ln, d, &ln_a, &dx);
+                let dge = ln_bwd(w, &mut g, lay.act_ln.as_ref().expect("decoder"), d, &ln_a, &dx);
                 let de0 = gelu_bwd(&e0, &dge);
-                lin_bwd(w, &mut g, &lay.act, m_dec, &act_in, &de0, false);
+                lin_bwd(w, &mut g, lay.act.as_ref().expect("decoder"), m_dec, &act_in, &de0, false);
             }
-            (None, None) => unreachable!("one of the two embeddings ran"),
+            (None, None) => add_into(&mut d_rep, &dx),
         }
         // Encoder blocks, last first.
         let mut dxe = d_rep;
@@ -889,12 +1048,8 @@ impl Plan<'_> {
             let dm1 = gelu_bwd(&t.m1, &dgg);
             lin_bwd_into(w, &mut g, &e.fc1, m_enc, &t.x1, &dm1, &mut dx1);
             let ds1 = ln_bwd(w, &mut g, &e.ln1, d, &t.ln1, &dx1);
-            let dctx = lin_bwd(w, &mut g, &e.attn.o, m_enc, &t.sa.ctx, &ds1, true).expect("dx");
-            let (dq, dk, dv) = attn_bwd(&t.sa.q, &t.sa.k, &t.sa.v, &t.sa.att, &dctx, None, r, n, n, d, h);
-            let mut dxin = ds1;
-            lin_bwd_into(w, &mut g, &e.attn.q, m_enc, &t.x, &dq, &mut dxin);
-            lin_bwd_into(w, &mut g, &e.attn.k, m_enc, &t.x, &dk, &mut dxin);
-            lin_bwd_into(w, &mut g, &e.attn.v, m_enc, &t.x, &dv, &mut dxin);
+            let mut dxin = ds1.clone();
+            mix_bwd(w, &mut g, &e.mix, enc_shape, &t.x, &t.mix, &ds1, &mut dxin, false);
             dxe = dxin;
         }
         let dg1 = ln_bwd(w, &mut g, &lay.emb_ln, d, &ln_e, &dxe);

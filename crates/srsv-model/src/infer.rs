@@ -18,7 +18,10 @@ use rand::{Rng, RngExt};
 use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
+use crate::blocks::mean_agg::MeanCache;
 use crate::config::{ActionKind, SrsvConfig, Successors, ValueMode, branch_len, branch_offset};
+use crate::decoder::FusionRef;
+use crate::encoder::MixerRef;
 use crate::error::ModelError;
 use crate::heads::UNAVAILABLE_LOGIT;
 use crate::kernels::{View, axpy, dot, gelu_all, layer_norm_rows, matmul, softmax};
@@ -128,9 +131,55 @@ impl HeadW {
     }
 }
 
+/// A self-mixing slot's weights.
+#[derive(Clone, Debug)]
+enum MixW {
+    Attn(Attn),
+    Mlp { fc1: Lin, fc2: Lin },
+    Mean { self_fc: Lin, neigh: Lin },
+}
+
+impl MixW {
+    fn of(m: MixerRef<'_>) -> Self {
+        match m {
+            MixerRef::Attention(a) => MixW::Attn(Attn::of(a)),
+            MixerRef::Mlp(m) => MixW::Mlp { fc1: Lin::of(&m.fc1), fc2: Lin::of(&m.fc2) },
+            MixerRef::Mean(g) => MixW::Mean { self_fc: Lin::of(&g.self_fc), neigh: Lin::of(&g.neigh_fc) },
+        }
+    }
+}
+
+/// A fusion slot's weights.
+#[derive(Clone, Debug)]
+enum FuseW {
+    Attn(Attn),
+    Mlp { fc_x: Lin, fc_q: Lin, fc2: Lin },
+    Mean { self_fc: Lin, neigh: Lin },
+}
+
+impl FuseW {
+    fn of(f: FusionRef<'_>) -> Self {
+        match f {
+            FusionRef::Attention(a) => FuseW::Attn(Attn::of(a)),
+            FusionRef::Mlp(m) => FuseW::Mlp { fc_x: Lin::of(&m.fc_x), fc_q: Lin::of(&m.fc_q), fc2: Lin::of(&m.fc2) },
+            FusionRef::Mean(g) => FuseW::Mean { self_fc: Lin::of(&g.self_fc), neigh: Lin::of(&g.neigh_fc) },
+        }
+    }
+
+    /// The per-agent part of the slot that depends on ô only: the attention's query, the
+    /// MLP's ô half, or the mean aggregation's `W_s ô + b`.
+    fn query_part(&self, m: usize, rep: &[f32]) -> Vec<f32> {
+        match self {
+            FuseW::Attn(a) => a.q.out(m, rep),
+            FuseW::Mlp { fc_q, .. } => fc_q.out(m, rep),
+            FuseW::Mean { self_fc, .. } => self_fc.out(m, rep),
+        }
+    }
+}
+
 #[derive(Clone, Debug)]
 struct EncBlock {
-    attn: Attn,
+    mix: MixW,
     ln1: Ln,
     fc1: Lin,
     fc2: Lin,
@@ -139,9 +188,9 @@ struct EncBlock {
 
 #[derive(Clone, Debug)]
 struct DecBlock {
-    sa: Attn,
+    mix: MixW,
     ln1: Ln,
-    ca: Attn,
+    fuse: FuseW,
     ln2: Ln,
     fc1: Lin,
     fc2: Lin,
@@ -208,8 +257,8 @@ pub struct Inference {
     emb_ln: Ln,
     enc: Vec<EncBlock>,
     mat_value: Option<HeadW>,
-    act: Lin,
-    act_ln: Ln,
+    act: Option<Lin>,
+    act_ln: Option<Ln>,
     dec: Vec<DecBlock>,
     policy: HeadW,
     value: Option<ValueW>,
@@ -225,10 +274,14 @@ struct Chunk {
     rep: Vec<f32>,
     q_cross: Vec<Vec<f32>>,
     v_obs: Vec<f32>,
+    /// Per block: the self slot's keys/values (attention) or running sums (mean).
     k_self: Vec<Vec<f32>>,
     v_self: Vec<Vec<f32>>,
+    mean_self: Vec<Option<MeanCache>>,
+    /// Per block: the fusion slot's keys/values (attention) or running sums (mean).
     k_cross: Vec<Vec<f32>>,
     v_cross: Vec<Vec<f32>>,
+    mean_cross: Vec<Option<MeanCache>>,
     /// f_theta at each cache position `[r * cap]`.
     f: Vec<f32>,
 }
@@ -241,7 +294,7 @@ impl Inference {
             .blocks
             .iter()
             .map(|b| EncBlock {
-                attn: Attn::of(&b.attn),
+                mix: MixW::of(b.mixer()),
                 ln1: Ln::of(&b.ln1),
                 fc1: Lin::of(&b.mlp.fc1),
                 fc2: Lin::of(&b.mlp.fc2),
@@ -252,9 +305,9 @@ impl Inference {
             .blocks
             .iter()
             .map(|b| DecBlock {
-                sa: Attn::of(&b.self_attn),
+                mix: MixW::of(b.self_mixer()),
                 ln1: Ln::of(&b.ln1),
-                ca: Attn::of(&b.cross_attn),
+                fuse: FuseW::of(b.fusion()),
                 ln2: Ln::of(&b.ln2),
                 fc1: Lin::of(&b.mlp.fc1),
                 fc2: Lin::of(&b.mlp.fc2),
@@ -268,8 +321,8 @@ impl Inference {
             emb_ln: Ln::of(&net.encoder.emb_ln),
             enc,
             mat_value: net.mat_value.as_ref().map(|h| HeadW::of(&h.head)),
-            act: Lin::of(&net.action_embed.fc),
-            act_ln: Ln::of(&net.action_embed.ln),
+            act: net.action_embed.as_ref().map(|a| Lin::of(&a.fc)),
+            act_ln: net.action_embed.as_ref().map(|a| Ln::of(&a.ln)),
             dec,
             policy: HeadW::of(&net.policy_head),
             value: net.value_mlp.as_ref().map(|v| ValueW {
@@ -379,46 +432,30 @@ impl Inference {
         gelu_all(&mut h);
         self.emb_ln.apply(&mut h);
         for b in &self.enc {
-            let q = b.attn.q.out(m, &h);
-            let k = b.attn.k.out(m, &h);
-            let v = b.attn.v.out(m, &h);
-            let mut ctx = vec![0.0; m * d];
-            let mut scores = vec![0.0; n * n];
-            let heads = b.attn.heads;
-            let dh = d / heads;
-            let scale = 1.0 / (dh as f32).sqrt();
-            for row in 0..r {
-                let base = row * n * d;
-                for hh in 0..heads {
-                    let off = base + hh * dh;
-                    // scores[i, j] = q_i . k_j for this head.
-                    matmul(
-                        n,
-                        dh,
-                        n,
-                        View { data: &q[off..], rs: d, cs: 1 },
-                        View { data: &k[off..], rs: 1, cs: d },
-                        &mut scores,
-                        n,
-                        false,
-                    );
-                    for s in scores.chunks_mut(n) {
-                        s.iter_mut().for_each(|v| *v *= scale);
-                        softmax(s);
-                    }
-                    matmul(
-                        n,
-                        n,
-                        dh,
-                        View::rows(&scores, n),
-                        View { data: &v[off..], rs: d, cs: 1 },
-                        &mut ctx[off..],
-                        d,
-                        false,
-                    );
+            let a = match &b.mix {
+                MixW::Attn(attn) => encode_attention(attn, r, n, d, &h),
+                MixW::Mlp { fc1, fc2 } => {
+                    let mut z = fc1.out(m, &h);
+                    gelu_all(&mut z);
+                    fc2.out(m, &z)
                 }
-            }
-            let a = b.attn.o.out(m, &ctx);
+                MixW::Mean { self_fc, neigh } => {
+                    // W_s x_i + b + mean_j W_n x_j over the row's agents.
+                    let y = neigh.out(m, &h);
+                    let mut a = self_fc.out(m, &h);
+                    for row in 0..r {
+                        let mut mean = vec![0.0f32; d];
+                        for j in 0..n {
+                            axpy(1.0, &y[(row * n + j) * d..(row * n + j + 1) * d], &mut mean);
+                        }
+                        mean.iter_mut().for_each(|v| *v /= n as f32);
+                        for j in 0..n {
+                            axpy(1.0, &mean, &mut a[(row * n + j) * d..(row * n + j + 1) * d]);
+                        }
+                    }
+                    a
+                }
+            };
             axpy(1.0, &a, &mut h);
             b.ln1.apply(&mut h);
             let mut f = b.fc1.out(m, &h);
@@ -433,27 +470,28 @@ impl Inference {
     /// Embeds one action token per row into `x` `[r * d]`.
     fn embed(&self, r: usize, input: &TokenInput<'_>, x: &mut [f32]) {
         let d = self.cfg.n_embd;
+        let (act, act_ln) = (self.act.as_ref().expect("decoder"), self.act_ln.as_ref().expect("decoder"));
         match (input, self.cfg.action) {
             (TokenInput::Start, ActionKind::Discrete { .. }) => {
                 for row in x.chunks_mut(d) {
-                    row.copy_from_slice(&self.act.w[..d]);
+                    row.copy_from_slice(&act.w[..d]);
                 }
             }
             (TokenInput::Discrete(a), ActionKind::Discrete { .. }) => {
                 for (row, &a) in x.chunks_mut(d).zip(a.iter()) {
                     let i = a as usize + 1;
-                    row.copy_from_slice(&self.act.w[i * d..(i + 1) * d]);
+                    row.copy_from_slice(&act.w[i * d..(i + 1) * d]);
                 }
             }
             (TokenInput::Start, ActionKind::Continuous { dim }) => {
                 let zeros = vec![0.0; r * dim];
-                self.act.apply(r, &zeros, x);
+                act.apply(r, &zeros, x);
             }
-            (TokenInput::Continuous(a), ActionKind::Continuous { .. }) => self.act.apply(r, a, x),
+            (TokenInput::Continuous(a), ActionKind::Continuous { .. }) => act.apply(r, a, x),
             _ => unreachable!("token input matches the action kind"),
         }
         gelu_all(x);
-        self.act_ln.apply(x);
+        act_ln.apply(x);
     }
 
     /// One decoder token for every row of the chunk at cache position `pos`, querying agent
@@ -468,48 +506,101 @@ impl Inference {
         let mut ctx = vec![0.0; r * d];
         let mut a = vec![0.0; r * d];
         for (bi, b) in self.dec.iter().enumerate() {
-            // Masked self-attention over the action stream.
-            b.sa.q.apply(r, x, &mut q);
-            b.sa.k.apply(r, x, &mut kv);
-            for row in 0..r {
-                ch.k_self[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
-                    .copy_from_slice(&kv[row * d..(row + 1) * d]);
+            // Self slot over the action stream (causal).
+            match &b.mix {
+                MixW::Attn(sa) => {
+                    sa.q.apply(r, x, &mut q);
+                    sa.k.apply(r, x, &mut kv);
+                    for row in 0..r {
+                        ch.k_self[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
+                            .copy_from_slice(&kv[row * d..(row + 1) * d]);
+                    }
+                    sa.v.apply(r, x, &mut kv);
+                    for row in 0..r {
+                        ch.v_self[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
+                            .copy_from_slice(&kv[row * d..(row + 1) * d]);
+                    }
+                    for row in 0..r {
+                        let kc = &ch.k_self[bi][row * cap * d..(row * cap + pos + 1) * d];
+                        let vc = &ch.v_self[bi][row * cap * d..(row * cap + pos + 1) * d];
+                        attend(
+                            &q[row * d..(row + 1) * d],
+                            kc,
+                            vc,
+                            pos + 1,
+                            sa.heads,
+                            &mut ctx[row * d..(row + 1) * d],
+                            None,
+                        );
+                    }
+                    sa.o.apply(r, &ctx, &mut a);
+                }
+                MixW::Mlp { fc1, fc2 } => {
+                    let mut z = fc1.out(r, x);
+                    gelu_all(&mut z);
+                    fc2.apply(r, &z, &mut a);
+                }
+                MixW::Mean { self_fc, neigh } => {
+                    neigh.apply(r, x, &mut kv);
+                    let mean = ch.mean_self[bi].as_mut().expect("mean cache").push(pos, &kv[..r * d]);
+                    self_fc.apply(r, x, &mut a);
+                    axpy(1.0, &mean, &mut a);
+                }
             }
-            b.sa.v.apply(r, x, &mut kv);
-            for row in 0..r {
-                ch.v_self[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
-                    .copy_from_slice(&kv[row * d..(row + 1) * d]);
-            }
-            for row in 0..r {
-                let kc = &ch.k_self[bi][row * cap * d..(row * cap + pos + 1) * d];
-                let vc = &ch.v_self[bi][row * cap * d..(row * cap + pos + 1) * d];
-                attend(&q[row * d..(row + 1) * d], kc, vc, pos + 1, b.sa.heads, &mut ctx[row * d..(row + 1) * d], None);
-            }
-            b.sa.o.apply(r, &ctx, &mut a);
             axpy(1.0, &a, x);
             b.ln1.apply(x);
-            // Cross-attention: query and residual ô of the query agent, keys/values the stream.
-            b.ca.k.apply(r, x, &mut kv);
-            for row in 0..r {
-                ch.k_cross[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
-                    .copy_from_slice(&kv[row * d..(row + 1) * d]);
+            // Fusion slot: query and residual ô of the query agent, the stream as keys.
+            let want_w = bi == last && weights.is_some();
+            match &b.fuse {
+                FuseW::Attn(ca) => {
+                    ca.k.apply(r, x, &mut kv);
+                    for row in 0..r {
+                        ch.k_cross[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
+                            .copy_from_slice(&kv[row * d..(row + 1) * d]);
+                    }
+                    ca.v.apply(r, x, &mut kv);
+                    for row in 0..r {
+                        ch.v_cross[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
+                            .copy_from_slice(&kv[row * d..(row + 1) * d]);
+                    }
+                    for row in 0..r {
+                        let qa = &ch.q_cross[bi][(row * n + q_agent) * d..(row * n + q_agent + 1) * d];
+                        let kc = &ch.k_cross[bi][row * cap * d..(row * cap + pos + 1) * d];
+                        let vc = &ch.v_cross[bi][row * cap * d..(row * cap + pos + 1) * d];
+                        let wout = match (&mut weights, want_w) {
+                            (Some(w), true) => Some(&mut w[row * (pos + 1)..(row + 1) * (pos + 1)]),
+                            _ => None,
+                        };
+                        attend(qa, kc, vc, pos + 1, ca.heads, &mut ctx[row * d..(row + 1) * d], wout);
+                    }
+                    ca.o.apply(r, &ctx, &mut a);
+                }
+                FuseW::Mlp { fc_x, fc2, .. } => {
+                    let mut z = fc_x.out(r, x);
+                    for row in 0..r {
+                        let qa = &ch.q_cross[bi][(row * n + q_agent) * d..(row * n + q_agent + 1) * d];
+                        axpy(1.0, qa, &mut z[row * d..(row + 1) * d]);
+                    }
+                    gelu_all(&mut z);
+                    fc2.apply(r, &z, &mut a);
+                }
+                FuseW::Mean { neigh, .. } => {
+                    neigh.apply(r, x, &mut kv);
+                    let mean = ch.mean_cross[bi].as_mut().expect("mean cache").push(pos, &kv[..r * d]);
+                    for row in 0..r {
+                        let qa = &ch.q_cross[bi][(row * n + q_agent) * d..(row * n + q_agent + 1) * d];
+                        for ((o, q), m) in a[row * d..(row + 1) * d].iter_mut().zip(qa).zip(&mean[row * d..]) {
+                            *o = q + m;
+                        }
+                    }
+                }
             }
-            b.ca.v.apply(r, x, &mut kv);
-            for row in 0..r {
-                ch.v_cross[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
-                    .copy_from_slice(&kv[row * d..(row + 1) * d]);
+            if want_w && !matches!(b.fuse, FuseW::Attn(_)) {
+                // Uniform value weights over the visible positions 0..=pos.
+                if let Some(w) = weights.as_deref_mut() {
+                    w[..r * (pos + 1)].fill(1.0 / (pos + 1) as f32);
+                }
             }
-            for row in 0..r {
-                let qa = &ch.q_cross[bi][(row * n + q_agent) * d..(row * n + q_agent + 1) * d];
-                let kc = &ch.k_cross[bi][row * cap * d..(row * cap + pos + 1) * d];
-                let vc = &ch.v_cross[bi][row * cap * d..(row * cap + pos + 1) * d];
-                let wout = match (&mut weights, bi == last) {
-                    (Some(w), true) => Some(&mut w[row * (pos + 1)..(row + 1) * (pos + 1)]),
-                    _ => None,
-                };
-                attend(qa, kc, vc, pos + 1, b.ca.heads, &mut ctx[row * d..(row + 1) * d], wout);
-            }
-            b.ca.o.apply(r, &ctx, &mut a);
             for row in 0..r {
                 let rep = &ch.rep[(row * n + q_agent) * d..(row * n + q_agent + 1) * d];
                 for ((xv, av), rv) in x[row * d..(row + 1) * d].iter_mut().zip(&a[row * d..(row + 1) * d]).zip(rep) {
@@ -555,10 +646,22 @@ impl Inference {
         let d = cfg.n_embd;
         let cap = n + 1;
         let rep = self.encode(r, n, obs);
-        let q_cross = self.dec.iter().map(|b| b.ca.q.out(r * n, &rep)).collect();
+        if self.dec.is_empty() {
+            return self.decode_parallel(r, n, rep, available, req, rngs);
+        }
+        let q_cross = self.dec.iter().map(|b| b.fuse.query_part(r * n, &rep)).collect();
         let srsv_values = req.values && cfg.value != ValueMode::Mat;
         let v_obs = if srsv_values { self.value.as_ref().expect("f_theta").obs.out(r * n, &rep) } else { Vec::new() };
-        let cache = || (0..self.dec.len()).map(|_| vec![0.0f32; r * cap * d]).collect::<Vec<_>>();
+        // Keys/values where a slot attends, running sums where it averages.
+        let kv_cache = |attn: &dyn Fn(&DecBlock) -> bool| {
+            self.dec.iter().map(|b| if attn(b) { vec![0.0f32; r * cap * d] } else { Vec::new() }).collect::<Vec<_>>()
+        };
+        let self_attn = |b: &DecBlock| matches!(b.mix, MixW::Attn(_));
+        let cross_attn = |b: &DecBlock| matches!(b.fuse, FuseW::Attn(_));
+        let mean_self =
+            self.dec.iter().map(|b| matches!(b.mix, MixW::Mean { .. }).then(|| MeanCache::new(r, cap, d))).collect();
+        let mean_cross =
+            self.dec.iter().map(|b| matches!(b.fuse, FuseW::Mean { .. }).then(|| MeanCache::new(r, cap, d))).collect();
         let mut ch = Chunk {
             r,
             n,
@@ -566,10 +669,12 @@ impl Inference {
             cap,
             q_cross,
             v_obs,
-            k_self: cache(),
-            v_self: cache(),
-            k_cross: cache(),
-            v_cross: cache(),
+            k_self: kv_cache(&self_attn),
+            v_self: kv_cache(&self_attn),
+            mean_self,
+            k_cross: kv_cache(&cross_attn),
+            v_cross: kv_cache(&cross_attn),
+            mean_cross,
             f: vec![0.0; r * cap],
             rep,
         };
@@ -662,6 +767,58 @@ impl Inference {
         out
     }
 
+    /// Architectures without a decoder: every agent's action from ô^i in one pass, sampled
+    /// independently (in agent order within a row, so a row's draws do not depend on the chunk).
+    fn decode_parallel<R: Rng>(
+        &self,
+        r: usize,
+        n: usize,
+        rep: Vec<f32>,
+        available: Option<&[bool]>,
+        req: &DecodeRequest<'_>,
+        rngs: &mut [R],
+    ) -> ChunkOut {
+        let cfg = &self.cfg;
+        let na = self.out_width();
+        let mut out = ChunkOut::new(cfg.action, r, n, req, false);
+        if req.values {
+            let v =
+                self.mat_value.as_ref().expect("checked: only MAT's value head without a decoder").apply(r * n, &rep);
+            out.values.copy_from_slice(&v);
+        }
+        let mut logits = self.policy.apply(r * n, &rep);
+        if let (Some(av), ActionKind::Discrete { .. }) = (available, cfg.action) {
+            for (lg, m) in logits.chunks_mut(na).zip(av.chunks(na)) {
+                mask(lg, m);
+            }
+        }
+        if req.keep_logits {
+            out.logits.copy_from_slice(&logits);
+        }
+        for row in 0..r {
+            for t in 0..n {
+                let lg = &logits[(row * n + t) * na..(row * n + t + 1) * na];
+                match cfg.action {
+                    ActionKind::Discrete { .. } => {
+                        let (a, lp) = pick_discrete(lg, req.greedy, &mut rngs[row]);
+                        out.set_discrete(row, t, a, lp);
+                    }
+                    ActionKind::Continuous { dim } => {
+                        let sigma = self.sigma.as_ref().expect("continuous sigma");
+                        let mut a = vec![0.0f32; dim];
+                        for k in 0..dim {
+                            let eps: f32 = if req.greedy { 0.0 } else { StandardNormal.sample(&mut rngs[row]) };
+                            a[k] = lg[k] + sigma[k] * eps;
+                        }
+                        let lp: Vec<f32> = (0..dim).map(|k| gauss_logp(a[k], lg[k], sigma[k])).collect();
+                        out.set_continuous(row, t, &a, &lp);
+                    }
+                }
+            }
+        }
+        out
+    }
+
     /// Greedy branch of agent `i` from the cached prefix `0..=i`: positions i+1..n-1, then the
     /// appended token at position n; writes the branch actions and V^i.
     #[allow(clippy::too_many_arguments)]
@@ -704,6 +861,43 @@ impl Inference {
             out.values[row * n + i] = dot(&wts[row * cap..(row + 1) * cap], &ch.f[row * cap..(row + 1) * cap]);
         }
     }
+}
+
+/// The encoder's unmasked self-attention over each row's `n` agents, `h` `[r * n * d]`:
+/// the slot's output (after the output projection).
+fn encode_attention(attn: &Attn, r: usize, n: usize, d: usize, h: &[f32]) -> Vec<f32> {
+    let m = r * n;
+    let q = attn.q.out(m, h);
+    let k = attn.k.out(m, h);
+    let v = attn.v.out(m, h);
+    let mut ctx = vec![0.0; m * d];
+    let mut scores = vec![0.0; n * n];
+    let heads = attn.heads;
+    let dh = d / heads;
+    let scale = 1.0 / (dh as f32).sqrt();
+    for row in 0..r {
+        let base = row * n * d;
+        for hh in 0..heads {
+            let off = base + hh * dh;
+            // scores[i, j] = q_i . k_j for this head.
+            matmul(
+                n,
+                dh,
+                n,
+                View { data: &q[off..], rs: d, cs: 1 },
+                View { data: &k[off..], rs: 1, cs: d },
+                &mut scores,
+                n,
+                false,
+            );
+            for s in scores.chunks_mut(n) {
+                s.iter_mut().for_each(|v| *v *= scale);
+                softmax(s);
+            }
+            matmul(n, n, dh, View::rows(&scores, n), View { data: &v[off..], rs: d, cs: 1 }, &mut ctx[off..], d, false);
+        }
+    }
+    attn.o.out(m, &ctx)
 }
 
 /// The action input of the next token, per row.

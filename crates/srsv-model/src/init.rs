@@ -33,6 +33,20 @@ impl Init {
         &self.device
     }
 
+    /// The two halves of one orthogonal `Linear(a + b -> d_out)` (gain `gain`): the first
+    /// `a` input rows with the zero bias, the last `b` rows without a bias.
+    pub fn split_linear(&mut self, a: usize, b: usize, d_out: usize, gain: f64) -> (Linear, Linear) {
+        let full = self.linear(a + b, d_out, gain, true);
+        let w: Vec<f32> = full.weight.val().into_data().try_to_vec::<f32>().expect("f32 weights");
+        let half = |rows: std::ops::Range<usize>| {
+            let data = TensorData::new(w[rows.start * d_out..rows.end * d_out].to_vec(), [rows.len(), d_out]);
+            Param::from_tensor(Tensor::<2>::from_data(data, &self.device))
+        };
+        let first = Linear { weight: half(0..a), bias: full.bias };
+        let second = Linear { weight: half(a..a + b), bias: None };
+        (first, second)
+    }
+
     /// A `Linear(d_in -> d_out)` with an orthogonal weight times `gain` and a zero bias.
     pub fn linear(&mut self, d_in: usize, d_out: usize, gain: f64, bias: bool) -> Linear {
         let w = orthogonal(d_out, d_in, gain, &mut self.rng);

@@ -7,7 +7,9 @@
 //! - [`checkpoint`]: weights in Burn's burnpack format with the config next to them.
 #![warn(missing_docs)]
 
+pub mod arch;
 pub mod attention;
+pub mod blocks;
 pub mod checkpoint;
 pub mod config;
 pub mod decoder;
@@ -24,6 +26,6 @@ pub mod net;
 pub mod tree;
 pub mod value;
 
-pub use config::{ActionKind, SrsvConfig, Successors, ValueMode, branch_len, branch_offset};
+pub use config::{ActionKind, Arch, SrsvConfig, Successors, ValueMode, branch_len, branch_offset};
 pub use error::ModelError;
 pub use net::{HostActions, SrsvNet, TrainBatch, TrainOutputs};

@@ -4,6 +4,7 @@ use burn::module::Param;
 use burn::prelude::*;
 use burn::tensor::TensorData;
 
+use crate::arch::Network;
 use crate::config::{ActionKind, SrsvConfig, Successors, ValueMode, branch_len};
 use crate::decoder::{ActionEmbed, DecoderBlock};
 use crate::encoder::Encoder;
@@ -67,11 +68,11 @@ pub struct SrsvNet {
     pub encoder: Encoder,
     /// MAT's value head (`value = "mat"` only).
     pub mat_value: Option<MatValueHead>,
-    /// Shifted-action embedding.
-    pub action_embed: ActionEmbed,
-    /// Decoder blocks.
+    /// Shifted-action embedding (architectures with a decoder).
+    pub action_embed: Option<ActionEmbed>,
+    /// Decoder blocks (none without a decoder).
     pub blocks: Vec<DecoderBlock>,
-    /// Policy head on h_j.
+    /// Policy head on h_j (on ô^j without a decoder).
     pub policy_head: Head,
     /// SrSv's individual value MLP f_theta (SrSv modes only).
     pub value_mlp: Option<ValueMlp>,
@@ -92,10 +93,16 @@ impl SrsvNet {
             ActionKind::Discrete { n } => n,
             ActionKind::Continuous { dim } => dim,
         };
-        let encoder = Encoder::new(&mut init, cfg.obs_dim, d, cfg.n_block, cfg.n_head);
+        // Draw order (encoder, MAT head, action embedding, decoder, heads) is part of the
+        // transformer's numbers: keep it.
+        let network = Network::of(cfg.arch, cfg.n_block);
+        let encoder = Encoder::new(&mut init, cfg.obs_dim, d, network.enc_blocks, cfg.n_head, network.enc_mixer);
         let mat_value = (cfg.value == ValueMode::Mat).then(|| MatValueHead::new(&mut init, d));
-        let action_embed = ActionEmbed::new(&mut init, cfg.action, d);
-        let blocks = (0..cfg.n_block).map(|_| DecoderBlock::new(&mut init, d, cfg.n_head)).collect();
+        let action_embed = network.decoder.map(|_| ActionEmbed::new(&mut init, cfg.action, d));
+        let blocks = match &network.decoder {
+            Some(spec) => (0..spec.blocks).map(|_| DecoderBlock::new(&mut init, d, cfg.n_head, spec)).collect(),
+            None => Vec::new(),
+        };
         let policy_head = Head::new(&mut init, d, out);
         let value_mlp = (cfg.value != ValueMode::Mat).then(|| ValueMlp::new(&mut init, d));
         let std_param = match cfg.action {
@@ -108,6 +115,15 @@ impl SrsvNet {
     /// The configuration.
     pub fn config(&self) -> &SrsvConfig {
         &self.config
+    }
+
+    /// The network's description.
+    pub fn network(&self) -> Network {
+        Network::of(self.config.arch, self.config.n_block)
+    }
+
+    fn embed(&self) -> &ActionEmbed {
+        self.action_embed.as_ref().expect("only decoder architectures embed actions")
     }
 
     /// The device the parameters live on.
@@ -188,7 +204,7 @@ impl SrsvNet {
                     }
                 }
                 let idx = Tensor::<2, Int>::from_data(TensorData::new(idx, [rows, l]), device);
-                self.action_embed.forward_discrete(idx)
+                self.embed().forward_discrete(idx)
             }
             (HostActions::Continuous(taken), ActionKind::Continuous { dim }) => {
                 let branch = match b.branch {
@@ -206,7 +222,7 @@ impl SrsvNet {
                         x[(r * l + k) * dim..(r * l + k + 1) * dim].copy_from_slice(from);
                     }
                 }
-                self.action_embed.forward_continuous(Tensor::<3>::from_data(TensorData::new(x, [rows, l, dim]), device))
+                self.embed().forward_continuous(Tensor::<3>::from_data(TensorData::new(x, [rows, l, dim]), device))
             }
             _ => unreachable!("checked by `check`"),
         }
@@ -214,8 +230,9 @@ impl SrsvNet {
 
     /// Runs the decoder over a token tree.
     ///
-    /// Returns the token embeddings h `[rows, L, d]` and, when `want_weights`, the last block's
-    /// cross-attention weights `[rows, L, L]`.
+    /// Returns the token embeddings h `[rows, L, d]` and, when `want_weights`, the SrSv value
+    /// weights `[rows, L, L]`: the last block's cross-attention weights, or the uniform weights
+    /// over each token's visible tokens when the fusion slot is not attention.
     fn decode_tree(
         &self,
         rep: Tensor<3>,
@@ -226,6 +243,7 @@ impl SrsvNet {
     ) -> (Tensor<3>, Option<Tensor<3>>) {
         let l = tree.len();
         let hidden = Tensor::<2, Bool>::from_data(TensorData::new(tree.hidden.clone(), [l, l]), device);
+        let uniform = crate::blocks::mean_agg::uniform_weights(&tree.hidden, l, device);
         let gather = |t: Tensor<3>| {
             if l == tree.n {
                 t // main tokens only: token j queries agent j
@@ -240,10 +258,13 @@ impl SrsvNet {
         let last = self.blocks.len() - 1;
         for (bi, block) in self.blocks.iter().enumerate() {
             // Project each agent's ô once, then gather it for every token that queries it.
-            let q_cross = gather(block.cross_attn.project_query(rep.clone()));
-            let (nx, w) = block.forward(x, rep_q.clone(), q_cross, &hidden, want_weights && bi == last);
+            let q_part = gather(block.fusion_query(rep.clone()));
+            let (nx, w) = block.forward(x, rep_q.clone(), q_part, &hidden, &uniform, want_weights && bi == last);
             x = nx;
             weights = w.or(weights);
+        }
+        if want_weights && weights.is_none() {
+            weights = Some(uniform.unsqueeze::<3>().expand([rep.dims()[0], l, l]));
         }
         (x, weights)
     }
@@ -262,6 +283,10 @@ impl SrsvNet {
         let (rows, n) = (b.rows, b.n);
         let obs = Tensor::<3>::from_data(TensorData::new(b.obs.to_vec(), [rows, n, cfg.obs_dim]), &device);
         let rep = self.encoder.forward(obs);
+        if self.blocks.is_empty() {
+            // No decoder: the policy head reads ô, and only MAT's value head exists.
+            return (rep.clone(), rep, None);
+        }
         let x = self.embed_tokens(b, tree, &device);
         let (h, w) = self.decode_tree(rep.clone(), x, tree, &device, want_f);
         let fw = want_f.then(|| {
@@ -317,8 +342,7 @@ impl SrsvNet {
         let mut query: Vec<usize> = (0..n).collect();
         query.push(i);
         let l = n + 1;
-        let hidden = (0..l * l).map(|k| k % l > k / l).collect();
-        let tree = TokenTree { n, action, query, hidden, appended: vec![n] };
+        let tree = TokenTree::from_visibility(n, action, query, (1..=l).collect(), vec![0..0; l], vec![n]);
         let plain = TrainBatch { branch: None, ..*b };
         let (_, _, fw) = self.forward_tree(&plain, &tree, true);
         let (f, w) = fw.expect("f requested");
@@ -396,17 +420,23 @@ impl SrsvNet {
         let rep = self.encoder.forward(obs_t);
         let mut acts = vec![0.0f32; rows * n * w];
         let mut disc = vec![0u32; rows * n];
-        for i in 0..n {
+        // Without a decoder every agent's output comes from one pass.
+        let passes = if self.blocks.is_empty() { 1 } else { n };
+        for i in 0..passes {
             let actions = match cfg.action {
                 ActionKind::Discrete { .. } => HostActions::Discrete(&disc),
                 ActionKind::Continuous { .. } => HostActions::Continuous(&acts),
             };
             let b = TrainBatch { rows, n, obs, actions, available: None, branch: None };
-            let x = self.embed_tokens(&b, &tree, &device);
-            let (h, _) = self.decode_tree(rep.clone(), x, &tree, &device, false);
+            let h = if self.blocks.is_empty() {
+                rep.clone()
+            } else {
+                let x = self.embed_tokens(&b, &tree, &device);
+                self.decode_tree(rep.clone(), x, &tree, &device, false).0
+            };
             let out: Vec<f32> = self.policy_head.forward(h).into_data().try_to_vec::<f32>().expect("f32");
             let ow = out.len() / (rows * n);
-            for r in 0..rows {
+            for (r, i) in (0..rows).flat_map(|r| (0..n).map(move |j| (r, j))).filter(|&(_, j)| passes == 1 || j == i) {
                 let row = &out[(r * n + i) * ow..(r * n + i + 1) * ow];
                 match cfg.action {
                     ActionKind::Discrete { .. } => {

@@ -41,6 +41,11 @@ pub struct TokenTree {
     pub hidden: Vec<bool>,
     /// Token index of each agent's appended value token (SrSv modes), in agent order.
     pub appended: Vec<usize>,
+    /// `[L]`: token `t` sees tokens `0..prefix[t]` (the shared main prefix) ...
+    pub prefix: Vec<usize>,
+    /// `[L]`: ... and the tokens `own[t]` of its own branch (empty for main tokens). The same
+    /// visibility as `hidden`, in the form the O(L) mean aggregation reads.
+    pub own: Vec<std::ops::Range<usize>>,
 }
 
 impl TokenTree {
@@ -57,8 +62,34 @@ impl TokenTree {
     /// The main sequence alone: n causal tokens (the MAT and `srsv-prefix` tree).
     pub fn main(n: usize) -> Self {
         let action = (0..n).map(|j| if j == 0 { ActionSource::Start } else { ActionSource::Taken(j - 1) }).collect();
-        let hidden = (0..n * n).map(|k| k % n > k / n).collect();
-        TokenTree { n, action, query: (0..n).collect(), hidden, appended: Vec::new() }
+        Self::from_visibility(n, action, (0..n).collect(), (1..=n).collect(), vec![0..0; n], Vec::new())
+    }
+
+    /// A tree from each token's visible main prefix and own range (builds `hidden`).
+    pub fn from_visibility(
+        n: usize,
+        action: Vec<ActionSource>,
+        query: Vec<usize>,
+        prefix: Vec<usize>,
+        own: Vec<std::ops::Range<usize>>,
+        appended: Vec<usize>,
+    ) -> Self {
+        let l = action.len();
+        let mut hidden = vec![true; l * l];
+        for t in 0..l {
+            for s in 0..prefix[t] {
+                hidden[t * l + s] = false;
+            }
+            for s in own[t].clone() {
+                hidden[t * l + s] = false;
+            }
+        }
+        TokenTree { n, action, query, hidden, appended, prefix, own }
+    }
+
+    /// Number of tokens token `t` sees.
+    pub fn visible_count(&self, t: usize) -> usize {
+        self.prefix[t] + self.own[t].len()
     }
 
     /// The tree a config needs at `n` agents.
@@ -99,17 +130,7 @@ impl TokenTree {
             }
             _ => {}
         }
-        let l = action.len();
-        let mut hidden = vec![true; l * l];
-        for t in 0..l {
-            for s in 0..main_prefix[t] {
-                hidden[t * l + s] = false;
-            }
-            for s in own[t].clone() {
-                hidden[t * l + s] = false;
-            }
-        }
-        TokenTree { n, action, query, hidden, appended }
+        Self::from_visibility(n, action, query, main_prefix, own, appended)
     }
 }
 

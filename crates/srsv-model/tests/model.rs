@@ -8,7 +8,7 @@ use rand::SeedableRng;
 use rand_xoshiro::Xoshiro256PlusPlus;
 use srsv_model::infer::{ActionsOut, DecodeRequest, Decoded, Inference};
 use srsv_model::net::PolicyOutputs;
-use srsv_model::{ActionKind, HostActions, SrsvConfig, SrsvNet, Successors, TrainBatch, ValueMode, branch_len};
+use srsv_model::{ActionKind, Arch, HostActions, SrsvConfig, SrsvNet, Successors, TrainBatch, ValueMode, branch_len};
 
 const OBS: usize = 6;
 
@@ -26,18 +26,24 @@ fn obs(rows: usize, n: usize, seed: u64) -> Vec<f32> {
     (0..rows * n * OBS).map(|k| ((k as f32 + 0.5) * 0.731 + seed as f32).sin() * 2.0).collect()
 }
 
-/// Every value mode, for a discrete and a continuous action space.
+/// Every valid architecture x value mode, for a discrete and a continuous action space.
 fn configs() -> Vec<SrsvConfig> {
     let mut v = vec![];
-    for action in [ActionKind::Discrete { n: 4 }, ActionKind::Continuous { dim: 2 }] {
-        for (mode, succ) in [
-            (ValueMode::Srsv, Successors::Greedy),
-            (ValueMode::Srsv, Successors::Taken),
-            (ValueMode::SrsvPrefix, Successors::Greedy),
-            (ValueMode::Mat, Successors::Greedy),
-        ] {
-            // Two blocks and two heads exercise the multi-block caches and head averaging.
-            v.push(SrsvConfig::new(OBS, action).with_value(mode).with_successors(succ).with_sizes(2, 16, 2));
+    for arch in Arch::ALL {
+        for action in [ActionKind::Discrete { n: 4 }, ActionKind::Continuous { dim: 2 }] {
+            for (mode, succ) in [
+                (ValueMode::Srsv, Successors::Greedy),
+                (ValueMode::Srsv, Successors::Taken),
+                (ValueMode::SrsvPrefix, Successors::Greedy),
+                (ValueMode::Mat, Successors::Greedy),
+            ] {
+                if arch.check_value(mode).is_err() {
+                    continue;
+                }
+                // Two blocks and two heads exercise the multi-block caches and head averaging.
+                let cfg = SrsvConfig::new(OBS, action).with_value(mode).with_successors(succ).with_sizes(2, 16, 2);
+                v.push(cfg.with_arch(arch));
+            }
         }
     }
     v
@@ -117,12 +123,12 @@ fn cached_decode_equals_full_recompute() {
             let PolicyOutputs { logits, values } = net.forward_policy(&batch).unwrap();
             let dl = max_diff(&dec.logits, &vec3(logits));
             let dv = max_diff(&dec.values, &vec2(values));
-            assert!(dl < 1e-4, "{:?} n={n}: logits differ by {dl}", cfg.value);
-            assert!(dv < 1e-4, "{:?}/{:?} n={n}: values differ by {dv}", cfg.value, cfg.successors);
+            assert!(dl < 1e-4, "{:?}/{:?} n={n}: logits differ by {dl}", cfg.arch, cfg.value);
+            assert!(dv < 1e-4, "{:?}/{:?}/{:?} n={n}: values differ by {dv}", cfg.arch, cfg.value, cfg.successors);
             // Log-probs of the sampled actions agree too.
             let lp = vec3(net.forward_train(&batch).unwrap().log_prob);
             let dlp = max_diff(&dec.log_prob, &lp);
-            assert!(dlp < 1e-3, "{:?} n={n}: log-probs differ by {dlp}", cfg.value);
+            assert!(dlp < 1e-3, "{:?}/{:?} n={n}: log-probs differ by {dlp}", cfg.arch, cfg.value);
             if cfg.needs_branches() {
                 let b = dec.branch.as_ref().unwrap();
                 let len = match b {
@@ -185,7 +191,8 @@ fn appended_token_values_equal_one_full_pass_per_agent() {
             let v_ref = net.reference_sequence_value(&b, i).unwrap();
             assert!(
                 (v_ref - dec.values[i]).abs() < 1e-4,
-                "{:?} agent {i}: reference {v_ref} vs decode {}",
+                "{:?}/{:?} agent {i}: reference {v_ref} vs decode {}",
+                cfg.arch,
                 cfg.successors,
                 dec.values[i]
             );
@@ -242,8 +249,16 @@ fn later_actions_never_change_earlier_outputs() {
             if prefix_causal {
                 assert_eq!(&v0[..=k], &v1[..=k], "{:?}/{:?}: values of agents <= {k}", cfg.value, cfg.successors);
             }
-            if k + 1 < n && cfg.value != ValueMode::Mat {
-                assert_ne!(&l0[(k + 1) * w..], &l1[(k + 1) * w..], "later agents do see agent {k}'s action");
+            if k + 1 < n && cfg.value != ValueMode::Mat && net.network().autoregressive() {
+                assert_ne!(
+                    &l0[(k + 1) * w..],
+                    &l1[(k + 1) * w..],
+                    "{:?}: later agents see agent {k}'s action",
+                    cfg.arch
+                );
+            }
+            if !net.network().autoregressive() {
+                assert_eq!(l0, l1, "{:?}: no agent sees another's action", cfg.arch);
             }
         }
     }
@@ -302,8 +317,15 @@ fn masked_actions_are_never_sampled_and_frequencies_match() {
 
 #[test]
 fn the_same_weights_run_at_8_and_1024_agents() {
-    let cfg = SrsvConfig::new(OBS, ActionKind::Continuous { dim: 2 }).with_value(ValueMode::SrsvPrefix);
-    let net = net(&cfg, 5);
+    for arch in Arch::ALL {
+        let value = if arch == Arch::Enc { ValueMode::Mat } else { ValueMode::SrsvPrefix };
+        let cfg = SrsvConfig::new(OBS, ActionKind::Continuous { dim: 2 }).with_value(value).with_arch(arch);
+        same_weights_at_8_and_1024(&cfg);
+    }
+}
+
+fn same_weights_at_8_and_1024(cfg: &SrsvConfig) {
+    let net = net(cfg, 5);
     let inf = Inference::new(&net);
     for n in [8usize, 1024] {
         let o = obs(1, n, 2);
@@ -313,7 +335,7 @@ fn the_same_weights_run_at_8_and_1024_agents() {
         let t = net.forward_train(&b).unwrap();
         assert_eq!(t.log_prob.dims(), [1, n, 2]);
         let dv = max_diff(&dec.values, &vec2(t.values));
-        assert!(dv < 1e-3, "n={n}: {dv}");
+        assert!(dv < 1e-3, "{:?} n={n}: {dv}", cfg.arch);
     }
 }
 
@@ -356,7 +378,8 @@ fn gradients_reach_every_parameter_in_every_mode() {
         assert!(c.seen > 20);
         assert!(
             c.dead.is_empty(),
-            "{:?}/{:?}/{:?}: no gradient for {:?}",
+            "{:?}/{:?}/{:?}/{:?}: no gradient for {:?}",
+            cfg.arch,
             cfg.action,
             cfg.value,
             cfg.successors,
@@ -381,4 +404,45 @@ fn model_files_round_trip_and_refuse_a_different_config() {
     let err = srsv_model::checkpoint::load_model(&dir, &Device::flex(), Some(&other)).unwrap_err().to_string();
     assert!(err.contains("obs_dim: 6") && err.contains("obs_dim: 7"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn an_encoder_only_network_has_no_appended_token_value() {
+    let cfg = SrsvConfig::new(OBS, ActionKind::Discrete { n: 4 }).with_arch(Arch::Enc);
+    let err = SrsvNet::new(&cfg, 1, &Device::flex()).unwrap_err().to_string();
+    assert!(err.contains("model.arch = \"enc\"") && err.contains("model.value = \"mat\""), "{err}");
+}
+
+/// A model file written before architectures existed (no `arch` key: srsv at commit ea4d79b,
+/// SMAC 3m, d = 8) loads as the transformer and decodes what that commit decoded (its greedy
+/// evaluation was checked identical to the old binary's when the fixture was made).
+#[test]
+fn model_files_from_before_architectures_load_and_decode_the_same() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/pre_arch_3m");
+    let text = std::fs::read_to_string(dir.join("model.json")).unwrap();
+    assert!(!text.contains("arch"), "the fixture predates the key");
+    let net = srsv_model::checkpoint::load_model(&dir, &Device::flex(), None).unwrap();
+    assert_eq!(net.config().arch, Arch::Transformer);
+    let (rows, n) = (2, 3);
+    let o: Vec<f32> = (0..rows * n * 33).map(|k| ((k as f32) * 0.61).sin()).collect();
+    let req = DecodeRequest { rows, n, obs: &o, available: None, greedy: true, values: true, keep_logits: true };
+    let dec = Inference::new(&net).decode(&req, &mut rngs(rows, 1)).unwrap();
+    let got = serde_json::json!({
+        "actions": match &dec.actions { ActionsOut::Discrete(a) => a.clone(), _ => unreachable!() },
+        "values": dec.values,
+        "log_prob": dec.log_prob,
+    });
+    let expected_path = dir.join("expected_decode.json");
+    if std::env::var_os("SRSV_BLESS").is_some() {
+        std::fs::write(&expected_path, serde_json::to_string_pretty(&got).unwrap()).unwrap();
+    }
+    let want: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&expected_path).unwrap()).unwrap();
+    assert_eq!(got["actions"], want["actions"]);
+    for key in ["values", "log_prob"] {
+        let (g, w) = (got[key].as_array().unwrap(), want[key].as_array().unwrap());
+        assert_eq!(g.len(), w.len());
+        for (a, b) in g.iter().zip(w) {
+            assert!((a.as_f64().unwrap() - b.as_f64().unwrap()).abs() < 1e-5, "{key}: {a} vs {b}");
+        }
+    }
 }

@@ -12,12 +12,15 @@ use srsv_envs::EnvConfig;
 
 use crate::error::ConfigError;
 
-pub use srsv_model::{Successors, ValueMode};
+pub use srsv_model::{Arch, Successors, ValueMode};
 
 /// `[model]`: the network.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ModelSection {
+    /// The network: `transformer` (SrSv and MAT) or an architecture ablation (`enc`, `dec`,
+    /// `mlp`, `gnn`).
+    pub arch: Arch,
     /// Encoder and decoder blocks.
     pub n_block: usize,
     /// Embedding width d.
@@ -35,6 +38,7 @@ pub struct ModelSection {
 impl Default for ModelSection {
     fn default() -> Self {
         ModelSection {
+            arch: Arch::Transformer,
             n_block: 1,
             n_embd: 64,
             n_head: 1,
@@ -325,6 +329,9 @@ impl Experiment {
         }
         if !m.std_init.is_finite() {
             return Err(bad("model.std_init", &m.std_init, "must be finite"));
+        }
+        if let Err(why) = m.arch.check_value(m.value) {
+            return Err(bad("model.arch", &format!("\"{}\"", m.arch.name()), &why));
         }
         let p = &self.ppo;
         if !(p.lr.is_finite() && p.lr > 0.0) {

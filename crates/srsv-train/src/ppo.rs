@@ -419,18 +419,37 @@ mod tests {
                 })
             }
         }
-        for action in [ActionKind::Discrete { n: 5 }, ActionKind::Continuous { dim: 2 }] {
-            for (value, succ) in [
-                (ValueMode::Mat, Successors::Greedy),
-                (ValueMode::SrsvPrefix, Successors::Greedy),
-                (ValueMode::Srsv, Successors::Taken),
-                (ValueMode::Srsv, Successors::Greedy),
-            ] {
-                let cfg = SrsvConfig::new(7, action).with_value(value).with_successors(succ).with_sizes(2, 16, 2);
+        // The small test network (2 blocks, 2 heads, d 16, n 4) and the shipped one (1 block,
+        // 1 head, d 64, n 8), for every architecture, value mode and action kind.
+        let shapes = [(2usize, 16usize, 2usize, 4usize), (1, 64, 1, 8)];
+        let mut combos = Vec::new();
+        for arch in srsv_model::Arch::ALL {
+            for &(blocks, d, heads, n) in &shapes {
+                for action in [ActionKind::Discrete { n: 5 }, ActionKind::Continuous { dim: 2 }] {
+                    for (value, succ) in [
+                        (ValueMode::Mat, Successors::Greedy),
+                        (ValueMode::SrsvPrefix, Successors::Greedy),
+                        (ValueMode::Srsv, Successors::Taken),
+                        (ValueMode::Srsv, Successors::Greedy),
+                    ] {
+                        if arch.check_value(value).is_ok() {
+                            combos.push((arch, blocks, d, heads, n, action, value, succ));
+                        }
+                    }
+                }
+            }
+        }
+        for (arch, blocks, d, heads, n, action, value, succ) in combos {
+            {
+                let cfg = SrsvConfig::new(7, action)
+                    .with_value(value)
+                    .with_successors(succ)
+                    .with_sizes(blocks, d, heads)
+                    .with_arch(arch);
                 let dev = Device::flex().autodiff();
                 dev.seed(3);
                 let net = SrsvNet::new(&cfg, 4, &dev).unwrap().map(&mut Noise);
-                let (rows, n) = (70, 4); // two fused chunks
+                let rows = 66; // two fused chunks
                 let obs: Vec<f32> = (0..rows * n * 7).map(|k| ((k as f32) * 0.37).sin()).collect();
                 let avail: Option<Vec<bool>> = match action {
                     ActionKind::Discrete { n: na } => {
@@ -454,6 +473,7 @@ mod tests {
                         &mut rngs,
                     )
                     .unwrap();
+                let dec_values = dec.values.clone();
                 let mb = crate::buffer::Minibatch {
                     rows,
                     n,
@@ -469,15 +489,31 @@ mod tests {
                         .enumerate()
                         .map(|(k, l)| l + ((k % 7) as f32 - 3.0) * 0.1)
                         .collect(),
-                    old_values: dec.values.iter().map(|v| v - 0.1).collect(),
+                    // Value changes of -0.3..0.3 against the clip 0.2: both sides of the clip.
+                    old_values: dec.values.iter().enumerate().map(|(k, v)| v - ((k % 5) as f32 - 2.0) * 0.15).collect(),
                     returns: dec.values.iter().enumerate().map(|(k, v)| v + (k % 3) as f32 - 1.0).collect(),
                     advantages: (0..rows * n).map(|k| ((k * 13 % 11) as f32 - 5.0) / 5.0).collect(),
                 };
-                let ppo = PpoSection { value_active_masks: true, entropy_coef: 0.05, ..PpoSection::default() };
+                // Huber delta 0.5 against errors of about -1, 0, 1: its quadratic and linear parts.
+                let ppo = PpoSection {
+                    value_active_masks: true,
+                    entropy_coef: 0.05,
+                    huber_delta: 0.5,
+                    ..PpoSection::default()
+                };
                 // Autodiff reference.
                 let mut reference = Learner::new(net.clone(), &PpoSection { engine: Engine::Autodiff, ..ppo.clone() });
                 reference.value_norm.update(&mb.returns);
-                let targets: Vec<f32> = mb.returns.iter().map(|&r| reference.value_norm.normalize(r)).collect();
+                // Normalised targets at -0.8, 0 and +0.8 from the values.
+                let targets: Vec<f32> =
+                    dec_values.iter().enumerate().map(|(k, v)| v + ((k % 3) as f32 - 1.0) * 0.8).collect();
+                // Both parts of the Huber and both sides of the value clip occur in this batch.
+                let frac =
+                    |f: &dyn Fn(usize) -> bool| (0..rows * n).filter(|&k| f(k)).count() as f32 / (rows * n) as f32;
+                let linear = frac(&|k| (targets[k] - dec_values[k]).abs() > ppo.huber_delta);
+                let clipped = frac(&|k| (dec_values[k] - mb.old_values[k]).abs() > ppo.clip);
+                assert!((0.05..0.95).contains(&linear), "Huber linear part on {linear} of the tokens");
+                assert!((0.05..0.95).contains(&clipped), "value clip active on {clipped} of the tokens");
                 let out = net.forward_train(&mb.batch()).unwrap();
                 let (pm, vm) = reference.loss_masks(&mb);
                 let t2 = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [rows, n]), &dev);
@@ -523,7 +559,7 @@ mod tests {
                     },
                 )
                 .unwrap();
-                let tag = format!("{action:?}/{value:?}/{succ:?}");
+                let tag = format!("{arch:?} d{d} n{n}/{action:?}/{value:?}/{succ:?}");
                 assert!(
                     (fo.total - total_ref).abs() < 1e-4 * (1.0 + total_ref.abs()),
                     "{tag}: loss {} vs {total_ref}",

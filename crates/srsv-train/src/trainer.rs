@@ -45,6 +45,7 @@ pub fn model_config(exp: &Experiment, spec: &EnvSpec) -> SrsvConfig {
         value: m.value,
         successors: m.successors,
         std_init: m.std_init,
+        arch: m.arch,
     }
 }
 
