@@ -27,6 +27,10 @@ pub struct TrainBenchArgs {
     /// Epochs timed per mode (after one warm-up epoch).
     #[arg(long, default_value_t = 3)]
     epochs: usize,
+    /// Architectures, comma separated (`transformer`, `enc`, `dec`, `mlp`, `gnn`, or `all`);
+    /// each is timed with every value mode it accepts. Default: the config's.
+    #[arg(long)]
+    archs: Option<String>,
     /// Override a key (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
@@ -205,14 +209,35 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
             Ok(())
         }
         BenchCommand::Train(a) => {
-            use srsv_model::{Successors, ValueMode};
+            use srsv_model::{Arch, Successors, ValueMode};
             let exp = srsv_train::config::Experiment::load(&a.config, &a.sets)?;
-            let modes = [
-                (ValueMode::Mat, Successors::Greedy),
-                (ValueMode::SrsvPrefix, Successors::Greedy),
-                (ValueMode::Srsv, Successors::Taken),
-                (ValueMode::Srsv, Successors::Greedy),
-            ];
+            let archs: Vec<Arch> = match a.archs.as_deref() {
+                None => vec![exp.model.arch],
+                Some("all") => Arch::ALL.to_vec(),
+                Some(list) => list
+                    .split(',')
+                    .map(|x| {
+                        Arch::ALL.into_iter().find(|a| a.name() == x.trim()).ok_or_else(|| {
+                            super::UsageError(format!(
+                                "--archs: `{x}` is not one of transformer, enc, dec, mlp, gnn, all"
+                            ))
+                        })
+                    })
+                    .collect::<Result<_, _>>()?,
+            };
+            let mut modes = Vec::new();
+            for arch in archs {
+                for (value, succ) in [
+                    (ValueMode::Mat, Successors::Greedy),
+                    (ValueMode::SrsvPrefix, Successors::Greedy),
+                    (ValueMode::Srsv, Successors::Taken),
+                    (ValueMode::Srsv, Successors::Greedy),
+                ] {
+                    if arch.check_value(value).is_ok() {
+                        modes.push((arch, value, succ));
+                    }
+                }
+            }
             let rows = srsv_train::bench::bench_train(&exp, &modes, a.epochs.max(1))?;
             if a.json {
                 for r in &rows {
@@ -229,11 +254,12 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                 exp.ppo.minibatches
             );
             let header: Vec<String> =
-                ["mode", "env-steps/s", "epoch_s", "env", "decode", "update"].map(String::from).to_vec();
+                ["arch", "mode", "env-steps/s", "epoch_s", "env", "decode", "update"].map(String::from).to_vec();
             let body: Vec<Vec<String>> = rows
                 .iter()
                 .map(|r| {
                     vec![
+                        r.arch.clone(),
                         r.mode.clone(),
                         format!("{:.0}", r.env_steps_per_s),
                         format!("{:.2}", r.epoch_s),

@@ -333,6 +333,8 @@ pub fn bench_train_step(
 /// One row of `srsv bench train`.
 #[derive(Clone, Debug, Serialize)]
 pub struct TrainBenchRow {
+    /// Architecture.
+    pub arch: String,
     /// Value mode.
     pub mode: String,
     /// Epochs timed (after one warm-up epoch).
@@ -349,18 +351,19 @@ pub struct TrainBenchRow {
     pub update_share: f64,
 }
 
-/// Trains `exp` for `epochs` + 1 epochs per value mode in a scratch folder and reports the
+/// Trains `exp` for `epochs` + 1 epochs per architecture x value mode in a scratch folder and reports the
 /// throughput of the last `epochs` (evaluation off; the per-epoch checkpoint is written outside
 /// the timed epoch).
 pub fn bench_train(
     exp: &crate::config::Experiment,
-    modes: &[(srsv_model::ValueMode, srsv_model::Successors)],
+    modes: &[(srsv_model::Arch, srsv_model::ValueMode, srsv_model::Successors)],
     epochs: usize,
 ) -> Result<Vec<TrainBenchRow>> {
     let scratch = std::env::temp_dir().join(format!("srsv-bench-train-{}", std::process::id()));
     let mut rows = Vec::new();
-    for &(value, successors) in modes {
+    for &(arch, value, successors) in modes {
         let mut e = exp.clone();
+        e.model.arch = arch;
         e.model.value = value;
         e.model.successors = successors;
         e.train.epochs = epochs + 1;
@@ -397,6 +400,7 @@ pub fn bench_train(
             (v, _) => v.name().to_string(),
         };
         rows.push(TrainBenchRow {
+            arch: arch.name().to_string(),
             mode: name,
             epochs,
             env_steps_per_s: steps / wall,
