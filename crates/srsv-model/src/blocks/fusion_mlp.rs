@@ -86,3 +86,69 @@ pub fn fused_bwd(
     lin_bwd_into(w, g, &l.fc_x, m, x, &dz, dx_acc);
     dz
 }
+
+#[cfg(test)]
+mod tests {
+    use burn::module::Param;
+    use burn::optim::GradientsParams;
+    use burn::tensor::TensorData;
+
+    use super::*;
+    use crate::blocks::test_util::{lin_l, max_diff, vec_of};
+
+    /// Fused forward/backward equal Burn autodiff; a few input-gradient entries equal finite
+    /// differences.
+    #[test]
+    fn fused_equals_autodiff_and_finite_differences() {
+        let dev = Device::flex().autodiff();
+        let (m, d) = (13, 8);
+        let f = FusionMlp::new(&mut Init::new(3, &dev), d);
+        // Larger output weights so that the check is not satisfied by tiny outputs.
+        let fc2 = Linear {
+            weight: Param::from_tensor(f.fc2.weight.val().mul_scalar(50.0).detach().require_grad()),
+            bias: f.fc2.bias.clone(),
+        };
+        let f = FusionMlp { fc2, ..f };
+        let mut data = Vec::new();
+        let lay = FusionMlpL {
+            fc_x: lin_l(&f.fc_x, &mut data),
+            fc_q: lin_l(&f.fc_q, &mut data),
+            fc2: lin_l(&f.fc2, &mut data),
+        };
+        let x: Vec<f32> = (0..m * d).map(|k| ((k as f32) * 0.37).sin()).collect();
+        let rep: Vec<f32> = (0..m * d).map(|k| ((k as f32) * 0.19).cos()).collect();
+        let dout: Vec<f32> = (0..m * d).map(|k| ((k as f32) * 0.53).sin()).collect();
+        let t3 = |v: &[f32]| Tensor::<3>::from_data(TensorData::new(v.to_vec(), [1, m, d]), &dev).require_grad();
+        let (xt, rt) = (t3(&x), t3(&rep));
+        let y = f.forward(xt.clone(), f.project_query(rt.clone()));
+        let loss = (y.clone() * Tensor::<3>::from_data(TensorData::new(dout.clone(), [1, m, d]), &dev)).sum();
+        let grads = loss.backward();
+        let (gx, gr) = (vec_of(xt.grad(&grads).unwrap()), vec_of(rt.grad(&grads).unwrap()));
+        let gp = GradientsParams::from_grads(grads, &f);
+        let qg = lin_fwd(&data, &lay.fc_q, m, &rep);
+        let (out, tape) = fused_fwd(&data, &lay, m, &x, &qg);
+        assert!(max_diff(&out, &vec_of(y)) < 1e-4, "forward");
+        let mut g = vec![0.0; data.len()];
+        let mut dx = vec![0.0; m * d];
+        let dqg = fused_bwd(&data, &mut g, &lay, m, &x, &tape, &dout, &mut dx);
+        let mut drep = vec![0.0; m * d];
+        crate::fused::lin_bwd_into(&data, &mut g, &lay.fc_q, m, &rep, &dqg, &mut drep);
+        assert!(max_diff(&dx, &gx) < 1e-3, "dx");
+        assert!(max_diff(&drep, &gr) < 1e-3, "d ô");
+        for (name, p, l) in [("fc_x", &f.fc_x, &lay.fc_x), ("fc_q", &f.fc_q, &lay.fc_q), ("fc2", &f.fc2, &lay.fc2)] {
+            let want = vec_of(gp.get::<2>(p.weight.id).unwrap());
+            assert!(max_diff(&g[l.w.clone()], &want) < 1e-3, "d{name}");
+        }
+        let loss_at = |x: &[f32]| -> f64 {
+            let (o, _) = fused_fwd(&data, &lay, m, x, &qg);
+            o.iter().zip(&dout).map(|(a, b)| f64::from(*a) * f64::from(*b)).sum()
+        };
+        for k in [0usize, 9, m * d - 1] {
+            let (mut p, mut q) = (x.clone(), x.clone());
+            p[k] += 1e-2;
+            q[k] -= 1e-2;
+            let fd = (loss_at(&p) - loss_at(&q)) / 2e-2;
+            assert!((fd - f64::from(dx[k])).abs() < 2e-2 * fd.abs().max(1.0), "entry {k}: fd {fd} vs {}", dx[k]);
+        }
+    }
+}

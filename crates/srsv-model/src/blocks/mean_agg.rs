@@ -262,27 +262,11 @@ mod tests {
     use burn::optim::GradientsParams;
 
     use super::*;
+    use crate::blocks::test_util::{lin_l, max_diff};
     use crate::tree::TokenTree;
-
-    fn lin_l(l: &Linear, data: &mut Vec<f32>) -> LinL {
-        let [d_in, d_out] = l.weight.val().dims();
-        let s = data.len();
-        data.extend(l.weight.val().into_data().try_to_vec::<f32>().unwrap());
-        let w = s..data.len();
-        let b = l.bias.as_ref().map(|b| {
-            let s = data.len();
-            data.extend(b.val().into_data().try_to_vec::<f32>().unwrap());
-            s..data.len()
-        });
-        LinL { w, b, d_in, d_out }
-    }
 
     fn grad_of(p: &Param<Tensor<2>>, g: &GradientsParams) -> Vec<f32> {
         g.get::<2>(p.id).unwrap().into_data().try_to_vec::<f32>().unwrap()
-    }
-
-    fn max_diff(a: &[f32], b: &[f32]) -> f32 {
-        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
     }
 
     /// Fused forward and backward equal Burn autodiff over a greedy value tree and the complete

@@ -46,3 +46,61 @@ pub fn fused_bwd(
     let dz = gelu_bwd(&t.z, &dg);
     lin_bwd_into(w, g, &l.fc1, m, x, &dz, dx_acc);
 }
+
+#[cfg(test)]
+mod tests {
+    use burn::module::Param;
+    use burn::nn::Linear;
+    use burn::optim::GradientsParams;
+    use burn::prelude::*;
+    use burn::tensor::TensorData;
+
+    use super::*;
+    use crate::blocks::test_util::{lin_l, max_diff, vec_of};
+    use crate::init::Init;
+
+    /// Fused forward/backward equal Burn autodiff; a few input-gradient entries equal finite
+    /// differences.
+    #[test]
+    fn fused_equals_autodiff_and_finite_differences() {
+        let dev = Device::flex().autodiff();
+        let (m, d) = (11, 8);
+        let t = TokenMlp::new(&mut Init::new(5, &dev), d);
+        let fc2 = Linear {
+            weight: Param::from_tensor(t.fc2.weight.val().mul_scalar(50.0).detach().require_grad()),
+            bias: t.fc2.bias.clone(),
+        };
+        let t = TokenMlp { fc2, ..t };
+        let mut data = Vec::new();
+        let lay = TokenMlpL { fc1: lin_l(&t.fc1, &mut data), fc2: lin_l(&t.fc2, &mut data) };
+        let x: Vec<f32> = (0..m * d).map(|k| ((k as f32) * 0.41).sin()).collect();
+        let dout: Vec<f32> = (0..m * d).map(|k| ((k as f32) * 0.29).cos()).collect();
+        let xt = Tensor::<3>::from_data(TensorData::new(x.clone(), [1, m, d]), &dev).require_grad();
+        let y = t.forward(xt.clone());
+        let loss = (y.clone() * Tensor::<3>::from_data(TensorData::new(dout.clone(), [1, m, d]), &dev)).sum();
+        let grads = loss.backward();
+        let gx = vec_of(xt.grad(&grads).unwrap());
+        let gp = GradientsParams::from_grads(grads, &t);
+        let (out, tape) = fused_fwd(&data, &lay, m, &x);
+        assert!(max_diff(&out, &vec_of(y)) < 1e-4, "forward");
+        let mut g = vec![0.0; data.len()];
+        let mut dx = vec![0.0; m * d];
+        fused_bwd(&data, &mut g, &lay, m, &x, &tape, &dout, &mut dx);
+        assert!(max_diff(&dx, &gx) < 1e-3, "dx");
+        for (name, p, l) in [("fc1", &t.fc1, &lay.fc1), ("fc2", &t.fc2, &lay.fc2)] {
+            let want = vec_of(gp.get::<2>(p.weight.id).unwrap());
+            assert!(max_diff(&g[l.w.clone()], &want) < 1e-3, "d{name}");
+        }
+        let loss_at = |x: &[f32]| -> f64 {
+            let (o, _) = fused_fwd(&data, &lay, m, x);
+            o.iter().zip(&dout).map(|(a, b)| f64::from(*a) * f64::from(*b)).sum()
+        };
+        for k in [0usize, 17, m * d - 1] {
+            let (mut p, mut q) = (x.clone(), x.clone());
+            p[k] += 1e-2;
+            q[k] -= 1e-2;
+            let fd = (loss_at(&p) - loss_at(&q)) / 2e-2;
+            assert!((fd - f64::from(dx[k])).abs() < 2e-2 * fd.abs().max(1.0), "entry {k}: fd {fd} vs {}", dx[k]);
+        }
+    }
+}
