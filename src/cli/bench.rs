@@ -76,6 +76,10 @@ pub struct TrainStepBenchArgs {
     /// srsv-prefix, srsv/taken, srsv/greedy (default: all).
     #[arg(long)]
     modes: Option<String>,
+    /// Learner device, as `train.device`: `cpu`, or `gpu` (a build with `--features wgpu` or
+    /// `cuda`; use `--engines autodiff`, the engine that runs on it).
+    #[arg(long, default_value = "cpu")]
+    device: String,
     /// Timed repetitions (median).
     #[arg(long, default_value_t = 5)]
     reps: usize,
@@ -285,7 +289,7 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                 .collect::<Result<Vec<_>, _>>()?;
             let modes: Option<Vec<String>> =
                 a.modes.as_ref().map(|m| m.split(',').map(|x| x.trim().to_string()).collect());
-            let rows = bench_train_step(&shapes, &engines, modes.as_deref(), a.threads, a.reps)?;
+            let rows = bench_train_step(&shapes, &engines, modes.as_deref(), a.threads, a.reps, &a.device)?;
             if a.json {
                 for r in &rows {
                     println!("{}", serde_json::to_string(r)?);

@@ -249,6 +249,7 @@ pub fn bench_train_step(
     modes_filter: Option<&[String]>,
     threads: usize,
     reps: usize,
+    device: &str,
 ) -> Result<Vec<TrainStepBenchRow>> {
     use srsv_model::infer::{DecodeRequest, Inference};
     use srsv_model::{SrsvNet, Successors, ValueMode};
@@ -270,7 +271,9 @@ pub fn bench_train_step(
                     continue;
                 }
                 let cfg = yardstick_config(value, successors);
-                let dev = crate::ppo::learner_device(engine);
+                // The learner's parameters on `train.device`'s device ("gpu": the GPU backend of
+                // this build); the decode that makes the data runs on the CPU as in training.
+                let dev = crate::ppo::named_device(device)?;
                 let net = SrsvNet::new(&cfg, 2, &dev).map_err(|e| Error::Internal(e.to_string()))?;
                 // Realistic data: actions, log-probs, values and branches from a real decode.
                 let obs = bench_obs(rows, n, cfg.obs_dim, 3);

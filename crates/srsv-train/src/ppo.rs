@@ -102,10 +102,38 @@ pub fn named_device(name: &str) -> Result<Device> {
                     "train.device = \"gpu\": this srsv was built without a GPU backend (build with --features cuda or --features wgpu)",
                 ))
             } else {
+                probe_gpu(&d)?;
                 Ok(d.autodiff())
             }
         }
         other => Err(Error::input(format!("train.device = {other:?}: expected \"cpu\" or \"gpu\""))),
+    }
+}
+
+/// Runs one small computation on `device`, so that a build with a GPU backend on a machine
+/// without a usable device (no driver, no adapter) fails here with one clear error instead of
+/// panicking later inside the backend. The backend's panic message is kept, its print hidden.
+fn probe_gpu(device: &Device) -> Result<()> {
+    let quiet = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {}));
+    let d = device.clone();
+    let r = std::panic::catch_unwind(move || {
+        let t = Tensor::<1>::from_data(TensorData::new(vec![1.0f32, 2.0], [2]), &d);
+        t.sum().into_scalar::<f32>()
+    });
+    std::panic::set_hook(quiet);
+    match r {
+        Ok(v) if v == 3.0 => Ok(()),
+        Ok(v) => Err(Error::input(format!("train.device = \"gpu\": the GPU backend computed 1 + 2 = {v}"))),
+        Err(p) => {
+            let why = p
+                .downcast_ref::<String>()
+                .map(String::as_str)
+                .or_else(|| p.downcast_ref::<&str>().copied())
+                .unwrap_or("the backend panicked");
+            let why = why.lines().next().unwrap_or_default().to_string();
+            Err(Error::input(format!("train.device = \"gpu\": no usable GPU device ({why})")))
+        }
     }
 }
 
@@ -404,23 +432,20 @@ mod tests {
         }
     }
 
-    /// Fused gradients equal Burn autodiff's for every value mode and both action kinds.
-    #[test]
-    fn fused_gradients_equal_autodiff() {
-        use burn::module::{Module, ModuleVisitor, Param};
-        use srsv_model::infer::{DecodeRequest, Inference};
-        use srsv_model::{ActionKind, SrsvConfig, Successors, ValueMode};
-        struct Noise;
-        impl burn::module::ModuleMapper for Noise {
-            fn map_float<const D: usize>(&mut self, p: Param<Tensor<D>>) -> Param<Tensor<D>> {
-                p.map(|t| {
-                    let n = Tensor::<D>::random(t.dims(), burn::tensor::Distribution::Normal(0.0, 0.3), &t.device());
-                    (t + n).detach().require_grad()
-                })
-            }
+    struct Noise;
+    impl burn::module::ModuleMapper for Noise {
+        fn map_float<const D: usize>(&mut self, p: burn::module::Param<Tensor<D>>) -> burn::module::Param<Tensor<D>> {
+            p.map(|t| {
+                let n = Tensor::<D>::random(t.dims(), burn::tensor::Distribution::Normal(0.0, 0.3), &t.device());
+                (t + n).detach().require_grad()
+            })
         }
-        // The small test network (2 blocks, 2 heads, d 16, n 4) and the shipped one (1 block,
-        // 1 head, d 64, n 8), for every architecture, value mode and action kind.
+    }
+
+    /// Every valid architecture x value mode x action kind at the small test size (2 blocks,
+    /// 2 heads, d 16, n 4) and the shipped one (1 block, 1 head, d 64, n 8).
+    fn every_network() -> Vec<(srsv_model::SrsvConfig, usize)> {
+        use srsv_model::{ActionKind, SrsvConfig, Successors, ValueMode};
         let shapes = [(2usize, 16usize, 2usize, 4usize), (1, 64, 1, 8)];
         let mut combos = Vec::new();
         for arch in srsv_model::Arch::ALL {
@@ -433,110 +458,131 @@ mod tests {
                         (ValueMode::Srsv, Successors::Greedy),
                     ] {
                         if arch.check_value(value).is_ok() {
-                            combos.push((arch, blocks, d, heads, n, action, value, succ));
+                            let cfg = SrsvConfig::new(7, action)
+                                .with_value(value)
+                                .with_successors(succ)
+                                .with_sizes(blocks, d, heads)
+                                .with_arch(arch);
+                            combos.push((cfg, n));
                         }
                     }
                 }
             }
         }
-        for (arch, blocks, d, heads, n, action, value, succ) in combos {
-            {
-                let cfg = SrsvConfig::new(7, action)
-                    .with_value(value)
-                    .with_successors(succ)
-                    .with_sizes(blocks, d, heads)
-                    .with_arch(arch);
-                let dev = Device::flex().autodiff();
-                dev.seed(3);
-                let net = SrsvNet::new(&cfg, 4, &dev).unwrap().map(&mut Noise);
-                let rows = 66; // two fused chunks
-                let obs: Vec<f32> = (0..rows * n * 7).map(|k| ((k as f32) * 0.37).sin()).collect();
-                let avail: Option<Vec<bool>> = match action {
-                    ActionKind::Discrete { n: na } => {
-                        Some((0..rows * n * na).map(|k| k % na == 0 || (k * 7) % 3 != 0).collect())
-                    }
-                    _ => None,
-                };
-                let inf = Inference::new(&net.valid());
-                let mut rngs: Vec<EnvRng> = (0..rows).map(|k| srsv_envs::stream_rng(1, "t", k as u64)).collect();
-                let dec = inf
-                    .decode(
-                        &DecodeRequest {
-                            rows,
-                            n,
-                            obs: &obs,
-                            available: avail.as_deref(),
-                            greedy: false,
-                            values: true,
-                            keep_logits: false,
-                        },
-                        &mut rngs,
-                    )
-                    .unwrap();
-                let dec_values = dec.values.clone();
-                let mb = crate::buffer::Minibatch {
+        combos
+    }
+
+    /// A noisy network on `dev` and a minibatch of `rows` rows decoded from it, with targets at
+    /// -0.8, 0 and +0.8 from the values and old values 0.3 either side (both sides of the value
+    /// clip, both parts of a Huber with delta 0.5); returns the PPO settings too.
+    fn test_case(
+        cfg: &srsv_model::SrsvConfig,
+        n: usize,
+        rows: usize,
+        dev: &Device,
+    ) -> (SrsvNet, crate::buffer::Minibatch, Vec<f32>, PpoSection) {
+        use burn::module::Module;
+        use srsv_model::ActionKind;
+        use srsv_model::infer::{DecodeRequest, Inference};
+        dev.seed(3);
+        let net = SrsvNet::new(cfg, 4, dev).unwrap().map(&mut Noise);
+        let obs: Vec<f32> = (0..rows * n * 7).map(|k| ((k as f32) * 0.37).sin()).collect();
+        let avail: Option<Vec<bool>> = match cfg.action {
+            ActionKind::Discrete { n: na } => {
+                Some((0..rows * n * na).map(|k| k % na == 0 || (k * 7) % 3 != 0).collect())
+            }
+            _ => None,
+        };
+        let inf = Inference::new(&net.valid());
+        let mut rngs: Vec<EnvRng> = (0..rows).map(|k| srsv_envs::stream_rng(1, "t", k as u64)).collect();
+        let dec = inf
+            .decode(
+                &DecodeRequest {
                     rows,
                     n,
-                    obs,
-                    actions: dec.actions,
-                    branch: dec.branch,
-                    available: avail,
-                    active: (0..rows * n).map(|k| k % 5 != 0).collect(),
-                    // Shifted old log-probs so that some ratios leave the clip range.
-                    old_log_prob: dec
-                        .log_prob
-                        .iter()
-                        .enumerate()
-                        .map(|(k, l)| l + ((k % 7) as f32 - 3.0) * 0.1)
-                        .collect(),
-                    // Value changes of -0.3..0.3 against the clip 0.2: both sides of the clip.
-                    old_values: dec.values.iter().enumerate().map(|(k, v)| v - ((k % 5) as f32 - 2.0) * 0.15).collect(),
-                    returns: dec.values.iter().enumerate().map(|(k, v)| v + (k % 3) as f32 - 1.0).collect(),
-                    advantages: (0..rows * n).map(|k| ((k * 13 % 11) as f32 - 5.0) / 5.0).collect(),
-                };
-                // Huber delta 0.5 against errors of about -1, 0, 1: its quadratic and linear parts.
-                let ppo = PpoSection {
-                    value_active_masks: true,
-                    entropy_coef: 0.05,
-                    huber_delta: 0.5,
-                    ..PpoSection::default()
-                };
-                // Autodiff reference.
-                let mut reference = Learner::new(net.clone(), &PpoSection { engine: Engine::Autodiff, ..ppo.clone() });
-                reference.value_norm.update(&mb.returns);
-                // Normalised targets at -0.8, 0 and +0.8 from the values.
-                let targets: Vec<f32> =
-                    dec_values.iter().enumerate().map(|(k, v)| v + ((k % 3) as f32 - 1.0) * 0.8).collect();
-                // Both parts of the Huber and both sides of the value clip occur in this batch.
-                let frac =
-                    |f: &dyn Fn(usize) -> bool| (0..rows * n).filter(|&k| f(k)).count() as f32 / (rows * n) as f32;
-                let linear = frac(&|k| (targets[k] - dec_values[k]).abs() > ppo.huber_delta);
-                let clipped = frac(&|k| (dec_values[k] - mb.old_values[k]).abs() > ppo.clip);
-                assert!((0.05..0.95).contains(&linear), "Huber linear part on {linear} of the tokens");
-                assert!((0.05..0.95).contains(&clipped), "value clip active on {clipped} of the tokens");
-                let out = net.forward_train(&mb.batch()).unwrap();
-                let (pm, vm) = reference.loss_masks(&mb);
-                let t2 = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [rows, n]), &dev);
-                let w = out.log_prob.dims()[2];
-                let losses = ppo_losses(
-                    LossInputs {
-                        log_prob: out.log_prob,
-                        old_log_prob: Tensor::<3>::from_data(
-                            TensorData::new(mb.old_log_prob.clone(), [rows, n, w]),
-                            &dev,
-                        ),
-                        advantages: t2(mb.advantages.clone()),
-                        entropy: out.entropy,
-                        values: out.values,
-                        old_values: t2(mb.old_values.clone()),
-                        targets: t2(targets.clone()),
-                        policy_mask: t2(pm.clone()),
-                        value_mask: t2(vm.clone()),
-                    },
-                    &ppo,
-                );
+                    obs: &obs,
+                    available: avail.as_deref(),
+                    greedy: false,
+                    values: true,
+                    keep_logits: false,
+                },
+                &mut rngs,
+            )
+            .unwrap();
+        let dec_values = dec.values.clone();
+        let mb = crate::buffer::Minibatch {
+            rows,
+            n,
+            obs,
+            actions: dec.actions,
+            branch: dec.branch,
+            available: avail,
+            active: (0..rows * n).map(|k| k % 5 != 0).collect(),
+            // Shifted old log-probs so that some ratios leave the clip range.
+            old_log_prob: dec.log_prob.iter().enumerate().map(|(k, l)| l + ((k % 7) as f32 - 3.0) * 0.1).collect(),
+            // Value changes of -0.3..0.3 against the clip 0.2: both sides of the clip.
+            old_values: dec.values.iter().enumerate().map(|(k, v)| v - ((k % 5) as f32 - 2.0) * 0.15).collect(),
+            returns: dec.values.iter().enumerate().map(|(k, v)| v + (k % 3) as f32 - 1.0).collect(),
+            advantages: (0..rows * n).map(|k| ((k * 13 % 11) as f32 - 5.0) / 5.0).collect(),
+        };
+        // Huber delta 0.5 against errors of about -0.8, 0, 0.8: its quadratic and linear parts.
+        let ppo =
+            PpoSection { value_active_masks: true, entropy_coef: 0.05, huber_delta: 0.5, ..PpoSection::default() };
+        // Normalised targets at -0.8, 0 and +0.8 from the values.
+        let targets: Vec<f32> = dec_values.iter().enumerate().map(|(k, v)| v + ((k % 3) as f32 - 1.0) * 0.8).collect();
+        // Both parts of the Huber and both sides of the value clip occur in this batch.
+        let frac = |f: &dyn Fn(usize) -> bool| (0..rows * n).filter(|&k| f(k)).count() as f32 / (rows * n) as f32;
+        let linear = frac(&|k| (targets[k] - dec_values[k]).abs() > ppo.huber_delta);
+        let clipped = frac(&|k| (dec_values[k] - mb.old_values[k]).abs() > ppo.clip);
+        assert!((0.05..0.95).contains(&linear), "Huber linear part on {linear} of the tokens");
+        assert!((0.05..0.95).contains(&clipped), "value clip active on {clipped} of the tokens");
+        (net, mb, targets, ppo)
+    }
+
+    /// Burn autodiff's losses and gradients of a test case, with the loss masks.
+    fn autodiff_losses(
+        net: &SrsvNet,
+        mb: &crate::buffer::Minibatch,
+        targets: &[f32],
+        ppo: &PpoSection,
+    ) -> (Losses, GradientsParams, Vec<f32>, Vec<f32>) {
+        let dev = net.device();
+        let (rows, n) = (mb.rows, mb.n);
+        let reference = Learner::new(net.clone(), &PpoSection { engine: Engine::Autodiff, ..ppo.clone() });
+        let out = net.forward_train(&mb.batch()).unwrap();
+        let (pm, vm) = reference.loss_masks(mb);
+        let t2 = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [rows, n]), &dev);
+        let w = out.log_prob.dims()[2];
+        let losses = ppo_losses(
+            LossInputs {
+                log_prob: out.log_prob,
+                old_log_prob: Tensor::<3>::from_data(TensorData::new(mb.old_log_prob.clone(), [rows, n, w]), &dev),
+                advantages: t2(mb.advantages.clone()),
+                entropy: out.entropy,
+                values: out.values,
+                old_values: t2(mb.old_values.clone()),
+                targets: t2(targets.to_vec()),
+                policy_mask: t2(pm.clone()),
+                value_mask: t2(vm.clone()),
+            },
+            ppo,
+        );
+        let grads = GradientsParams::from_grads(losses.total.backward(), net);
+        (losses, grads, pm, vm)
+    }
+
+    /// Fused gradients equal Burn autodiff's for every architecture, value mode and action kind.
+    #[test]
+    fn fused_gradients_equal_autodiff() {
+        use burn::module::{ModuleVisitor, Param};
+        for (cfg, n) in every_network() {
+            {
+                let (arch, action, value, succ, d) = (cfg.arch, cfg.action, cfg.value, cfg.successors, cfg.n_embd);
+                let dev = Device::flex().autodiff();
+                let rows = 66; // two fused chunks
+                let (net, mb, targets, ppo) = test_case(&cfg, n, rows, &dev);
+                let (losses, grads, pm, vm) = autodiff_losses(&net, &mb, &targets, &ppo);
                 let total_ref = scalar(losses.total.clone().detach());
-                let grads = GradientsParams::from_grads(losses.total.backward(), &net);
                 // Fused.
                 let flat = FlatParams::new(&net);
                 let fo = fused::loss_and_grad(
@@ -595,6 +641,53 @@ mod tests {
                 net.visit(&mut c);
                 assert!(c.worst.0 < 2e-3, "{tag}: worst relative gradient error {} at {}", c.worst.0, c.worst.1);
             }
+        }
+    }
+
+    /// Burn's autodiff on the GPU backend of this build (lavapipe's software Vulkan device in
+    /// CI: `scripts/gpu-test.sh`) gives the flex CPU engine's loss and gradients, for every
+    /// architecture x value mode x action kind on a small batch. Tolerances: loss 1e-4
+    /// relative, every gradient tensor 1e-3 of its largest entry (shaders sum in another order).
+    #[cfg(feature = "wgpu")]
+    #[test]
+    fn gpu_losses_and_gradients_equal_the_cpu_engine() {
+        use burn::module::{Module, ModuleVisitor, Param};
+        let gpu = named_device("gpu").expect("a GPU device (scripts/gpu-test.sh installs lavapipe)");
+        struct Cmp<'a> {
+            cpu: &'a GradientsParams,
+            gpu: &'a GradientsParams,
+            worst: (f32, String),
+        }
+        impl ModuleVisitor for Cmp<'_> {
+            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                let get = |g: &GradientsParams| {
+                    g.get::<D>(p.id).map(|t| t.into_data().convert::<f32>().to_vec::<f32>().unwrap())
+                };
+                let (a, b) = (get(self.cpu), get(self.gpu));
+                let (a, b) = match (a, b) {
+                    (Some(a), Some(b)) => (a, b),
+                    (None, None) => return,
+                    (a, b) => panic!("{:?}: gradient on one device only ({} / {})", p.id, a.is_some(), b.is_some()),
+                };
+                let scale = a.iter().map(|x| x.abs()).fold(1e-4f32, f32::max);
+                let err = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale;
+                if err > self.worst.0 {
+                    self.worst = (err, format!("{:?} {:?}", p.id, p.lazy_shape()));
+                }
+            }
+        }
+        for (cfg, n) in every_network().into_iter().filter(|(c, _)| c.n_embd == 16) {
+            let cpu = Device::flex().autodiff();
+            let (net, mb, targets, ppo) = test_case(&cfg, n, 6, &cpu);
+            let (l_cpu, g_cpu, _, _) = autodiff_losses(&net, &mb, &targets, &ppo);
+            let on_gpu = net.clone().fork(&gpu);
+            let (l_gpu, g_gpu, _, _) = autodiff_losses(&on_gpu, &mb, &targets, &ppo);
+            let tag = format!("{:?}/{:?}/{:?}/{:?}", cfg.arch, cfg.action, cfg.value, cfg.successors);
+            let (a, b) = (scalar(l_cpu.total), scalar(l_gpu.total));
+            assert!((a - b).abs() < 1e-4 * (1.0 + a.abs()), "{tag}: loss {a} (cpu) vs {b} (gpu)");
+            let mut c = Cmp { cpu: &g_cpu, gpu: &g_gpu, worst: (0.0, String::new()) };
+            net.visit(&mut c);
+            assert!(c.worst.0 < 1e-3, "{tag}: worst relative gradient difference {} at {}", c.worst.0, c.worst.1);
         }
     }
 
