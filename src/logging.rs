@@ -89,7 +89,9 @@ impl<'a> MakeWriter<'a> for MakeFile {
 /// Installs the global subscriber.
 pub fn init(verbose: u8) {
     let default = match verbose {
-        0 => "warn,srsv=info,srsv_train=info",
+        // cubecl_common: the GPU backend's device thread reports a missing adapter as a warning
+        // before srsv's own one-line error says the same (exit 2).
+        0 => "warn,srsv=info,srsv_train=info,cubecl_common=error",
         1 => "info",
         _ => "debug",
     };

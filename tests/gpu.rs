@@ -75,9 +75,10 @@ fn no_gpu_device_is_refused_in_one_line_and_writes_nothing() {
     let runs = d.join("runs");
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
         .args(["train", "--config", cfg.to_str().unwrap(), "--runs", runs.to_str().unwrap()])
+        // No Vulkan driver, and no EGL vendor for wgpu's OpenGL fallback.
         .env("VK_ICD_FILENAMES", "/nonexistent/icd.json")
         .env("VK_DRIVER_FILES", "/nonexistent/icd.json")
-        .env("WGPU_BACKEND", "vulkan")
+        .env("__EGL_VENDOR_LIBRARY_FILENAMES", "/nonexistent/egl.json")
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
