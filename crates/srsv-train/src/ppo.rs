@@ -123,8 +123,13 @@ fn probe_gpu(device: &Device) -> Result<()> {
     });
     std::panic::set_hook(quiet);
     match r {
-        Ok(v) if v == 3.0 => Ok(()),
-        Ok(v) => Err(Error::input(format!("train.device = \"gpu\": the GPU backend computed 1 + 2 = {v}"))),
+        Ok(v) => {
+            if (v - 3.0).abs() < 1e-6 {
+                Ok(())
+            } else {
+                Err(Error::input(format!("train.device = \"gpu\": the GPU backend computed 1 + 2 = {v}")))
+            }
+        }
         Err(p) => {
             let why = p
                 .downcast_ref::<String>()
