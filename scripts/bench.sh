@@ -30,7 +30,7 @@ run decode bench decode --agents 8,64,256,1024
 run train-step-1t bench train-step --threads 1
 run train-step-2t bench train-step --shapes 3200x8 --threads 2 --engines fused
 run train-dubins8 bench train --config configs/dubins8.toml
-run train-smac3m bench train --config configs/smac_3m.toml --epochs 2
+run train-smac3m bench train --config configs/smac_3m.toml --epochs 2 --archs all
 
 if [[ -x "$torch" && -f "$yardstick" ]]; then
     echo "== PyTorch yardstick (same machine, same run)"
