@@ -197,6 +197,11 @@ fn resume_continues_the_same_curve() {
     // Stop after 2 epochs, then resume to 4.
     let part = train(&cfg, &d.join("part"), &["--set", "train.epochs=2"]);
     assert_eq!(metrics_without_time(&part).len(), 2);
+    // Run folders written before `model.arch` existed hold no such key: they resume as the
+    // transformer.
+    let stored = std::fs::read_to_string(part.join("config.toml")).unwrap();
+    assert!(stored.contains("arch = \"transformer\""), "{stored}");
+    std::fs::write(part.join("config.toml"), stored.replace("arch = \"transformer\"\n", "")).unwrap();
     let o = srsv(&["train", "--resume", part.to_str().unwrap(), "--set", "train.epochs=4"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(metrics_without_time(&part), metrics_without_time(&full));
