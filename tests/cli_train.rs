@@ -89,7 +89,10 @@ fn train_writes_a_run_folder_then_eval_and_plot_read_it() {
     assert_eq!(rows[3][1], "64", "env steps = 4 epochs x 2 envs x 8 steps");
     let evals = std::fs::read_to_string(run.join("eval.jsonl")).unwrap();
     assert_eq!(evals.lines().count(), 2, "evaluations at epochs 2 and 4");
-    assert!(std::fs::read_to_string(run.join("train.log")).unwrap().contains("epoch"));
+    let log = std::fs::read_to_string(run.join("train.log")).unwrap();
+    assert!(log.contains("epoch"));
+    // Epoch lines show DubinsCar's selection metric, not the reach ratio.
+    assert!(log.lines().any(|l| l.contains("selection=\"success_ratio ")), "{log}");
 
     // Zero-shot evaluation at other populations from the checkpoint.
     let o = srsv(&["eval", "--checkpoint", run.to_str().unwrap(), "--agents", "3,12", "--episodes", "2", "--json"]);

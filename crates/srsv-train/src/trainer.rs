@@ -498,7 +498,9 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     let bar = opts.progress;
     bar.set_length(t.epochs as u64);
     bar.set_position(s.state.epoch as u64);
-    let primary = spec.primary_metric.clone();
+    // The progress line shows the metric that selects `best` (DubinsCar: success ratio, not the
+    // reach ratio that saturates early).
+    let selection = spec.selection_metric.clone();
     let mut last_eval = None;
     info!(run = %s.run.path().display(), env = %spec.name, agents = spec.n_agents, obs = spec.obs_dim, value = cfg.value.name(), "training");
 
@@ -558,7 +560,7 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
         // The row is durable before the checkpoint that counts it.
         writeln!(metrics_out, "{}", row.join(",")).map_err(|e| Error::io(&metrics_path, e))?;
         metrics_out.flush().and_then(|_| metrics_out.sync_data()).map_err(|e| Error::io(&metrics_path, e))?;
-        let train_primary = mean_of(&rollout.episodes, &primary);
+        let train_selection = mean_of(&rollout.episodes, &selection);
 
         // Checkpoint every epoch, then the evaluation if due (marked pending in the checkpoint).
         let last = epoch == t.epochs;
@@ -577,15 +579,15 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
             env_steps = s.state.env_steps,
             sps = format!("{:.0}", steps as f64 / epoch_s),
             ret = fmt_or_dash(mean_of(&rollout.episodes, "return")),
-            primary = fmt_or_dash(train_primary),
+            selection = format!("{selection} {}", fmt_or_dash(train_selection)),
             kl = format!("{:.4}", stats.approx_kl),
             "epoch"
         );
         bar.set_position(epoch as u64);
         bar.set_message(format!(
-            "{:.0} env-steps/s | {primary} {}",
+            "{:.0} env-steps/s | {selection} {}",
             steps as f64 / epoch_s,
-            fmt_or_dash(train_primary)
+            fmt_or_dash(train_selection)
         ));
     }
     bar.finish_and_clear();
