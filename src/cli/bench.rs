@@ -213,7 +213,7 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
             Ok(())
         }
         BenchCommand::Train(a) => {
-            use srsv_model::{Arch, Successors, ValueMode};
+            use srsv_model::Arch;
             let exp = srsv_train::config::Experiment::load(&a.config, &a.sets)?;
             let archs: Vec<Arch> = match a.archs.as_deref() {
                 None => vec![exp.model.arch],
@@ -231,12 +231,7 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
             };
             let mut modes = Vec::new();
             for arch in archs {
-                for (value, succ) in [
-                    (ValueMode::Mat, Successors::Greedy),
-                    (ValueMode::SrsvPrefix, Successors::Greedy),
-                    (ValueMode::Srsv, Successors::Taken),
-                    (ValueMode::Srsv, Successors::Greedy),
-                ] {
+                for (value, succ) in srsv_model::VALUE_MODES {
                     if arch.check_value(value).is_ok() {
                         modes.push((arch, value, succ));
                     }

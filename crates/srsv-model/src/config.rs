@@ -97,6 +97,15 @@ impl Arch {
     }
 }
 
+/// Every value estimate, as (mode, successors): MAT's head, SrSv w/o pi, SrSv with the taken
+/// and with the greedy successors (the order benchmarks and tests walk them in).
+pub const VALUE_MODES: [(ValueMode, Successors); 4] = [
+    (ValueMode::Mat, Successors::Greedy),
+    (ValueMode::SrsvPrefix, Successors::Greedy),
+    (ValueMode::Srsv, Successors::Taken),
+    (ValueMode::Srsv, Successors::Greedy),
+];
+
 /// Kind and size of the per-agent action.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

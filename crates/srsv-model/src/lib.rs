@@ -26,6 +26,6 @@ pub mod net;
 pub mod tree;
 pub mod value;
 
-pub use config::{ActionKind, Arch, SrsvConfig, Successors, ValueMode, branch_len, branch_offset};
+pub use config::{ActionKind, Arch, SrsvConfig, Successors, VALUE_MODES, ValueMode, branch_len, branch_offset};
 pub use error::ModelError;
 pub use net::{HostActions, SrsvNet, TrainBatch, TrainOutputs};

@@ -31,12 +31,7 @@ fn configs() -> Vec<SrsvConfig> {
     let mut v = vec![];
     for arch in Arch::ALL {
         for action in [ActionKind::Discrete { n: 4 }, ActionKind::Continuous { dim: 2 }] {
-            for (mode, succ) in [
-                (ValueMode::Srsv, Successors::Greedy),
-                (ValueMode::Srsv, Successors::Taken),
-                (ValueMode::SrsvPrefix, Successors::Greedy),
-                (ValueMode::Mat, Successors::Greedy),
-            ] {
+            for (mode, succ) in srsv_model::VALUE_MODES {
                 if arch.check_value(mode).is_err() {
                     continue;
                 }

@@ -452,18 +452,13 @@ mod tests {
     /// Every valid architecture x value mode x action kind at the small test size (2 blocks,
     /// 2 heads, d 16, n 4) and the shipped one (1 block, 1 head, d 64, n 8).
     fn every_network() -> Vec<(srsv_model::SrsvConfig, usize)> {
-        use srsv_model::{ActionKind, SrsvConfig, Successors, ValueMode};
+        use srsv_model::{ActionKind, SrsvConfig};
         let shapes = [(2usize, 16usize, 2usize, 4usize), (1, 64, 1, 8)];
         let mut combos = Vec::new();
         for arch in srsv_model::Arch::ALL {
             for &(blocks, d, heads, n) in &shapes {
                 for action in [ActionKind::Discrete { n: 5 }, ActionKind::Continuous { dim: 2 }] {
-                    for (value, succ) in [
-                        (ValueMode::Mat, Successors::Greedy),
-                        (ValueMode::SrsvPrefix, Successors::Greedy),
-                        (ValueMode::Srsv, Successors::Taken),
-                        (ValueMode::Srsv, Successors::Greedy),
-                    ] {
+                    for (value, succ) in srsv_model::VALUE_MODES {
                         if arch.check_value(value).is_ok() {
                             let cfg = SrsvConfig::new(7, action)
                                 .with_value(value)

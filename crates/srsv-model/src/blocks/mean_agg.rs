@@ -110,6 +110,13 @@ impl Neighbours<'_> {
         }
     }
 
+    /// Query `t`'s shared prefix length, own range and neighbour count (at least 1).
+    fn of(&self, t: usize, lk: usize) -> (usize, Range<usize>, f32) {
+        let (p, own) = (self.prefix(t, lk), self.own(t));
+        let cnt = (p + own.len()).max(1) as f32;
+        (p, own, cnt)
+    }
+
     fn max_prefix(&self, lq: usize, lk: usize) -> usize {
         (0..lq).map(|t| self.prefix(t, lk)).max().unwrap_or(0)
     }
@@ -130,10 +137,8 @@ fn neighbour_means(y: &[f32], r: usize, lq: usize, lk: usize, d: usize, nb: Neig
         }
         for t in 0..lq {
             let o = &mut out[(row * lq + t) * d..(row * lq + t + 1) * d];
-            let p = nb.prefix(t, lk);
+            let (p, own, cnt) = nb.of(t, lk);
             o.copy_from_slice(&cum[p * d..(p + 1) * d]);
-            let own = nb.own(t);
-            let cnt = (p + own.len()).max(1) as f32;
             for s in own {
                 add_into(o, &yr[s * d..(s + 1) * d]);
             }
@@ -153,9 +158,7 @@ fn neighbour_means_bwd(dm: &[f32], r: usize, lq: usize, lk: usize, d: usize, nb:
         at.fill(0.0);
         let dyr = &mut dy[row * lk * d..(row + 1) * lk * d];
         for t in 0..lq {
-            let p = nb.prefix(t, lk);
-            let own = nb.own(t);
-            let cnt = (p + own.len()).max(1) as f32;
+            let (p, own, cnt) = nb.of(t, lk);
             g.copy_from_slice(&dm[(row * lq + t) * d..(row * lq + t + 1) * d]);
             g.iter_mut().for_each(|v| *v /= cnt);
             add_into(&mut at[p * d..(p + 1) * d], &g);
