@@ -8,6 +8,7 @@ mod output;
 mod plot;
 mod render;
 pub mod signals;
+mod sweep;
 mod train;
 
 use clap::{Parser, Subcommand};
@@ -44,6 +45,11 @@ enum Command {
         #[command(subcommand)]
         what: env::EnvCommand,
     },
+    /// Run a grid of experiments from a sweep file, or show a sweep's state.
+    Sweep {
+        #[command(subcommand)]
+        what: sweep::SweepCommand,
+    },
     /// Inspect experiment configs.
     Config {
         #[command(subcommand)]
@@ -60,6 +66,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Render(a) => render::run(a),
         Command::Bench { what } => bench::run(what),
         Command::Config { what } => config::run(what),
+        Command::Sweep { what } => sweep::run(what),
         Command::Env { what } => env::run(what),
     }
 }

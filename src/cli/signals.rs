@@ -5,15 +5,20 @@
 //! written (`srsv_train::run_dir::WRITE_LOCK`), removes the temporary files registered with
 //! [`remove_on_signal`] (a recording in progress), and exits with 128 + the signal number
 //! (130 for SIGINT, 143 for SIGTERM). A second signal exits at once: every durable file is
-//! replaced by renames, so that corrupts nothing either.
+//! replaced by renames, so that corrupts nothing either. `srsv sweep run` defers the first
+//! signal to itself ([`defer_to_caller`]): it stops its child runs and then exits the same way.
 
 use std::path::PathBuf;
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 
 use signal_hook::consts::{SIGINT, SIGTERM};
 use signal_hook::iterator::Signals;
 
 static TMP_FILES: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+static DEFERRED: AtomicBool = AtomicBool::new(false);
+/// The first signal received in deferred mode (0: none).
+pub static RECEIVED: AtomicI32 = AtomicI32::new(0);
 static RESUME_HINT: Mutex<Option<PathBuf>> = Mutex::new(None);
 
 /// Installs the handler (once, at start-up).
@@ -27,6 +32,10 @@ pub fn install() -> std::io::Result<()> {
                 std::process::exit(code);
             }
             seen = true;
+            if DEFERRED.load(Ordering::SeqCst) {
+                RECEIVED.store(sig, Ordering::SeqCst);
+                continue;
+            }
             std::thread::spawn(move || {
                 let name = if sig == SIGINT { "SIGINT" } else { "SIGTERM" };
                 let _guard = srsv_train::run_dir::WRITE_LOCK.lock().unwrap_or_else(|p| p.into_inner());
@@ -55,4 +64,11 @@ pub fn remove_on_signal(path: PathBuf) {
 /// The run folder a signal's message tells the user to resume.
 pub fn set_resume_hint(run: PathBuf) {
     *RESUME_HINT.lock().unwrap_or_else(|p| p.into_inner()) = Some(run);
+}
+
+/// From now on the first signal only sets [`RECEIVED`]: the caller stops its children and
+/// exits itself (`srsv sweep run`). A second signal still exits at once.
+pub fn defer_to_caller() -> &'static AtomicI32 {
+    DEFERRED.store(true, Ordering::SeqCst);
+    &RECEIVED
 }

@@ -32,6 +32,10 @@ pub struct TrainArgs {
     /// Folder that holds the runs.
     #[arg(long, default_value = "runs")]
     runs: PathBuf,
+    /// The run folder itself, exactly this path (no time stamp; it must not exist). Used by
+    /// `srsv sweep` for its fixed run names.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["resume", "name"])]
+    out: Option<PathBuf>,
 }
 
 /// Keys that may change when resuming (they do not alter the trajectory of the run).
@@ -51,11 +55,15 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             exp.env.build()?;
             srsv_train::ppo::named_device(&exp.train.device)?;
             srsv_train::trainer::check_memory(&exp)?;
-            let name = a
-                .name
-                .clone()
-                .unwrap_or_else(|| cfg.file_stem().map_or("run".into(), |s| s.to_string_lossy().into_owned()));
-            let run = RunDir::create(&a.runs, &name)?;
+            let run = match &a.out {
+                Some(out) => RunDir::create_at(out)?,
+                None => {
+                    let name = a.name.clone().unwrap_or_else(|| {
+                        cfg.file_stem().map_or("run".into(), |s| s.to_string_lossy().into_owned())
+                    });
+                    RunDir::create(&a.runs, &name)?
+                }
+            };
             let lock = run.lock()?;
             (run, exp, false, lock)
         }

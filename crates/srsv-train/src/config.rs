@@ -212,7 +212,7 @@ fn line_col(text: &str, offset: usize) -> (usize, usize) {
     (line, column)
 }
 
-fn toml_error(source: &str, text: &str, e: &toml::de::Error) -> ConfigError {
+pub(crate) fn toml_error(source: &str, text: &str, e: &toml::de::Error) -> ConfigError {
     let (line, column) = e.span().map_or((1, 1), |s| line_col(text, s.start));
     ConfigError::Parse { path: source.to_string(), line, column, message: e.message().trim().replace('\n', " ") }
 }

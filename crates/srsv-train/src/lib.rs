@@ -15,6 +15,8 @@ pub mod render;
 pub mod rollout;
 pub mod run_dir;
 pub mod stats;
+pub mod sweep;
+pub mod sweep_runner;
 pub mod trainer;
 pub mod value_norm;
 

@@ -134,6 +134,28 @@ impl RunDir {
         Err(Error::input(format!("{}: too many runs named {base}", root.display())))
     }
 
+    /// Creates exactly `path` (its parent folders as needed) and its `checkpoints/` folder; an
+    /// existing `path` is an error, never reused (`srsv train --out`, the sweep's fixed names).
+    pub fn create_at(path: &Path) -> Result<Self> {
+        if let Some(name) = path.file_name() {
+            check_name(&name.to_string_lossy())?;
+        }
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+        }
+        match std::fs::create_dir(path) {
+            Ok(()) => {
+                std::fs::create_dir(path.join("checkpoints")).map_err(|e| Error::io(path, e))?;
+                Ok(RunDir { path: path.to_path_buf() })
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Err(Error::input(format!(
+                "--out {}: the folder exists (resume it with --resume, or pick another)",
+                path.display()
+            ))),
+            Err(e) => Err(Error::io(path, e)),
+        }
+    }
+
     /// An existing run folder (it must hold a config and a checkpoint).
     pub fn open(path: &Path) -> Result<Self> {
         let run = RunDir::existing(path)?;

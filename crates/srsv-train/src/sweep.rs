@@ -1,0 +1,745 @@
+//! Sweep files: a base experiment and the points of a grid over any config keys, resolved into
+//! one checked [`Experiment`] per point, and the sweep folder's index of every point's state.
+//!
+//! ```toml
+//! [sweep]
+//! name = "smac3m"                       # the folder name (default: the file's stem)
+//! config = "../configs/smac_3m.toml"    # base experiment, relative to this file (optional)
+//! replicate = ["train.seed"]            # keys whose values are repeats of one experiment
+//!
+//! [set]                                 # overrides for every point
+//! "train.epochs" = 100
+//!
+//! [[points]]                            # listed points (optional), each crossed with the axes
+//! label = "srsv"
+//! [[points]]
+//! label = "mat"
+//! "model.value" = "mat"
+//!
+//! [axes]                                # full grid: every combination, first axis outermost
+//! "train.seed" = [1, 2, 3]
+//!
+//! [eval]                                # final evaluation of every run's `best` checkpoint
+//! agents = [8, 64, 1024]                # default: the training population
+//! episodes = 100                        # per seed; default: 10x the config's eval.episodes
+//! seeds = 1
+//! seed = 5000                           # must differ from the selection seed (eval.seed)
+//! ```
+//!
+//! A point's run folder has a fixed name made of its label and axis values
+//! (`mat_seed-2`); its group (the column of a report) is the same without the replicate keys.
+//!
+//! The sweep folder:
+//! ```text
+//! sweeps/NAME/
+//!   sweep.toml          the sweep file as last run (its hash is in the index)
+//!   index.json          every point: name, group, values, config hash, state, error
+//!   sweep.lock          held by the `srsv sweep run` working in the folder
+//!   configs/POINT.toml  each point's resolved experiment
+//!   runs/POINT/         each point's run folder (`srsv train --out`)
+//!   logs/POINT.log      each point's training and evaluation output
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::config::{Experiment, toml_error};
+use crate::error::{ConfigError, Error, Result};
+use crate::run_dir::{RunDir, STATE_FILE, write_atomic};
+
+/// Index file of a sweep folder.
+pub const INDEX_FILE: &str = "index.json";
+/// The copy of the sweep file in its folder.
+pub const SWEEP_COPY: &str = "sweep.toml";
+/// Lock file of a sweep folder.
+pub const SWEEP_LOCK: &str = "sweep.lock";
+/// The final evaluation of a run's best checkpoint (`srsv eval --json` output), in the run.
+pub const FINAL_EVAL_FILE: &str = "final_eval.json";
+
+/// Seed of the final evaluation when the sweep file names none.
+pub const DEFAULT_FINAL_SEED: u64 = 5000;
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct Header {
+    name: Option<String>,
+    config: Option<PathBuf>,
+    replicate: Option<Vec<String>>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct EvalRaw {
+    agents: Option<Vec<usize>>,
+    episodes: Option<usize>,
+    seeds: Option<usize>,
+    seed: Option<u64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct Raw {
+    sweep: Header,
+    set: toml::Table,
+    axes: toml::Table,
+    points: Vec<toml::Table>,
+    eval: EvalRaw,
+}
+
+/// The final evaluation of every finished run's `best` checkpoint.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FinalEval {
+    /// Populations (empty: each run's training population).
+    pub agents: Vec<usize>,
+    /// Episodes per seed.
+    pub episodes: usize,
+    /// Consecutive seeds from `seed`.
+    pub seeds: usize,
+    /// First seed (never the runs' selection seed).
+    pub seed: u64,
+}
+
+/// One point of the grid.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Point {
+    /// Run folder name.
+    pub name: String,
+    /// The experiment this point repeats (its name without the replicate keys): the column
+    /// of a report, the algorithm of a marl-eval export.
+    pub group: String,
+    /// Every key the sweep sets for this point, with its TOML value, in order.
+    pub values: Vec<(String, String)>,
+    /// SHA-256 of the resolved experiment.
+    pub config_sha256: String,
+}
+
+/// A sweep file, resolved.
+#[derive(Clone, Debug)]
+pub struct Sweep {
+    /// The sweep's name (its folder).
+    pub name: String,
+    /// The points with their experiments, in grid order.
+    pub points: Vec<(Point, Experiment)>,
+    /// The final evaluation.
+    pub eval: FinalEval,
+    /// SHA-256 of the sweep file's bytes.
+    pub file_sha256: String,
+    /// The sweep file's text.
+    pub text: String,
+}
+
+/// Hex SHA-256 of `bytes`.
+pub fn sha256(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// `a.b.c = v` pairs of a table, nested tables flattened into dotted keys.
+fn flatten(prefix: &str, table: &toml::Table, out: &mut Vec<(String, toml::Value)>) {
+    for (k, v) in table {
+        let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+        match v {
+            toml::Value::Table(t) => flatten(&key, t, out),
+            other => out.push((key, other.clone())),
+        }
+    }
+}
+
+/// A value as a folder-name component: strings without quotes, anything outside
+/// `[A-Za-z0-9._]` replaced by `-`.
+fn name_part(v: &toml::Value) -> String {
+    let raw = match v {
+        toml::Value::String(s) => s.clone(),
+        toml::Value::Array(a) => a.iter().map(name_part).collect::<Vec<_>>().join("+"),
+        other => other.to_string(),
+    };
+    raw.chars().map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '+') { c } else { '-' }).collect()
+}
+
+/// The resolved config text of an experiment as the sweep stores and hashes it: the thread
+/// count is the runner's business (it never changes the numbers), so it is left at 0.
+fn stored_config(exp: &Experiment) -> String {
+    let mut e = exp.clone();
+    e.train.threads = 0;
+    e.to_toml()
+}
+
+impl Sweep {
+    /// Reads and resolves a sweep file: every point's experiment is checked like a config
+    /// file, and errors name the sweep file, the point and the key.
+    pub fn load(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        let text = String::from_utf8_lossy(&bytes).into_owned();
+        let file = path.display().to_string();
+        let raw: Raw = toml::from_str(&text).map_err(|e| toml_error(&file, &text, &e))?;
+        let bad = |what: String| Error::Config(ConfigError::Other(format!("{file}: {what}")));
+        let name = match &raw.sweep.name {
+            Some(n) => n.clone(),
+            None => path.file_stem().map_or("sweep".into(), |s| s.to_string_lossy().into_owned()),
+        };
+        if name.is_empty()
+            || name.starts_with('.')
+            || !name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+        {
+            return Err(bad(format!("`sweep.name` = {name:?}: use letters, digits, '-', '_' and '.' only")));
+        }
+        let (base_text, base_name) = match &raw.sweep.config {
+            Some(c) => {
+                let p = path.parent().unwrap_or(Path::new(".")).join(c);
+                let t = std::fs::read_to_string(&p)
+                    .map_err(|e| bad(format!("`sweep.config` = {:?}: {}: {e}", c.display(), p.display())))?;
+                (t, p.display().to_string())
+            }
+            None => (String::new(), file.clone()),
+        };
+        let replicate = raw.sweep.replicate.clone().unwrap_or_else(|| vec!["train.seed".into()]);
+
+        let mut common = Vec::new();
+        flatten("", &raw.set, &mut common);
+        let mut axes: Vec<(String, Vec<toml::Value>)> = Vec::new();
+        let mut flat_axes = Vec::new();
+        flatten("", &raw.axes, &mut flat_axes);
+        for (k, v) in flat_axes {
+            match v {
+                toml::Value::Array(a) if !a.is_empty() => axes.push((k, a)),
+                _ => return Err(bad(format!("`axes.{k}`: expected a non-empty list of values"))),
+            }
+        }
+        let mut listed: Vec<(Option<String>, Vec<(String, toml::Value)>)> = Vec::new();
+        for (i, p) in raw.points.iter().enumerate() {
+            let mut t = p.clone();
+            let label = match t.remove("label") {
+                None => None,
+                Some(toml::Value::String(s)) if !s.is_empty() => Some(name_part(&toml::Value::String(s))),
+                Some(other) => return Err(bad(format!("points[{i}].label = {other}: expected a non-empty string"))),
+            };
+            let mut kv = Vec::new();
+            flatten("", &t, &mut kv);
+            listed.push((label, kv));
+        }
+        if listed.is_empty() {
+            listed.push((None, Vec::new()));
+        }
+        // Short axis names (the key's last part) unless two axes share it.
+        let short: Vec<String> = axes
+            .iter()
+            .map(|(k, _)| {
+                let last = k.rsplit('.').next().unwrap_or(k).to_string();
+                let clash = axes.iter().filter(|(o, _)| o.rsplit('.').next() == Some(last.as_str())).count() > 1;
+                if clash { k.replace('.', "-") } else { last }
+            })
+            .collect();
+
+        let combos: usize = axes.iter().map(|(_, v)| v.len()).product();
+        let mut points: Vec<(Point, Experiment)> = Vec::new();
+        for (label, kv) in &listed {
+            for c in 0..combos {
+                // Odometer over the axes, the last axis fastest.
+                let mut rest = c;
+                let mut choice = vec![0; axes.len()];
+                for (j, (_, vals)) in axes.iter().enumerate().rev() {
+                    choice[j] = rest % vals.len();
+                    rest /= vals.len();
+                }
+                let mut parts: Vec<String> = label.iter().cloned().collect();
+                let mut group: Vec<String> = label.iter().cloned().collect();
+                let mut values: Vec<(String, toml::Value)> = common.clone();
+                values.extend(kv.iter().cloned());
+                for (j, (k, vals)) in axes.iter().enumerate() {
+                    let v = &vals[choice[j]];
+                    let part = format!("{}-{}", short[j], name_part(v));
+                    if !replicate.contains(k) {
+                        group.push(part.clone());
+                    }
+                    parts.push(part);
+                    values.push((k.clone(), v.clone()));
+                }
+                let name = if parts.is_empty() { "run".to_string() } else { parts.join("_") };
+                let group = if group.is_empty() { "run".to_string() } else { group.join("_") };
+                let sets: Vec<String> = values.iter().map(|(k, v)| format!("{k}={v}")).collect();
+                let exp = Experiment::from_toml(&base_text, &base_name, &sets).map_err(|e| {
+                    let why = match e {
+                        ConfigError::BadSet { assignment, reason } => format!("{assignment}: {reason}"),
+                        ConfigError::Invalid { key, value, reason, .. } => format!("`{key}` = {value}: {reason}"),
+                        other => other.to_string(),
+                    };
+                    bad(format!("point {name}: {why}"))
+                })?;
+                if points.iter().any(|(p, _)| p.name == name) {
+                    return Err(bad(format!("two points are both named {name} (give the points distinct labels)")));
+                }
+                let point = Point {
+                    name,
+                    group,
+                    values: values.iter().map(|(k, v)| (k.clone(), v.to_string())).collect(),
+                    config_sha256: sha256(stored_config(&exp).as_bytes()),
+                };
+                points.push((point, exp));
+            }
+        }
+        if points.len() > 100_000 {
+            return Err(bad(format!("{} points: at most 100000", points.len())));
+        }
+        let first = &points[0].1;
+        let eval = FinalEval {
+            agents: raw.eval.agents.clone().unwrap_or_default(),
+            episodes: raw.eval.episodes.unwrap_or(10 * first.eval.episodes).max(1),
+            seeds: raw.eval.seeds.unwrap_or(1),
+            seed: raw.eval.seed.unwrap_or(DEFAULT_FINAL_SEED),
+        };
+        if raw.eval.episodes == Some(0) {
+            return Err(bad("`eval.episodes` = 0: must be at least 1".into()));
+        }
+        if eval.seeds == 0 {
+            return Err(bad("`eval.seeds` = 0: must be at least 1".into()));
+        }
+        if let Some(&0) = eval.agents.iter().find(|&&n| n == 0) {
+            return Err(bad("`eval.agents`: every population needs at least one agent".into()));
+        }
+        for (p, e) in &points {
+            let (lo, hi) = (eval.seed, eval.seed + eval.seeds as u64);
+            let (slo, shi) = (e.eval.seed, e.eval.seed + e.eval.seeds as u64);
+            if lo < shi && slo < hi {
+                return Err(bad(format!(
+                    "`eval.seed` = {}: point {} selects its best checkpoint on eval seeds {slo}..{} (its eval.seed); the final evaluation needs other seeds",
+                    eval.seed,
+                    p.name,
+                    shi - 1
+                )));
+            }
+        }
+        Ok(Sweep { name, points, eval, file_sha256: sha256(&bytes), text })
+    }
+}
+
+/// Where a point stands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PointState {
+    /// Not started.
+    Pending,
+    /// Training or being evaluated.
+    Running,
+    /// Trained and evaluated.
+    Done,
+    /// Ended with an error (its one-line message is kept).
+    Failed,
+    /// Stopped by a signal, a kill or a diverged update: resumable.
+    Interrupted,
+}
+
+impl PointState {
+    /// The lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            PointState::Pending => "pending",
+            PointState::Running => "running",
+            PointState::Done => "done",
+            PointState::Failed => "failed",
+            PointState::Interrupted => "interrupted",
+        }
+    }
+}
+
+/// A point and its state in the index.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PointEntry {
+    /// The point.
+    #[serde(flatten)]
+    pub point: Point,
+    /// Its state.
+    pub state: PointState,
+    /// One-line reason of a failed or interrupted point.
+    pub error: Option<String>,
+    /// Exit code (or 128 + signal) of the process that ended it last.
+    pub exit_code: Option<i32>,
+    /// Processes started for it (trainings and evaluations).
+    pub attempts: u32,
+    /// Epochs it trains.
+    pub epochs: usize,
+    /// Env steps it trains in all.
+    pub env_steps: u64,
+}
+
+/// The index of a sweep folder: the single truth about its points, written only by the
+/// process holding the folder's lock, by atomic replacement.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Index {
+    /// Format version.
+    pub version: u32,
+    /// The sweep's name.
+    pub name: String,
+    /// SHA-256 of the sweep file the points come from.
+    pub file_sha256: String,
+    /// The final evaluation.
+    pub eval: FinalEval,
+    /// Every point, in grid order.
+    pub points: Vec<PointEntry>,
+}
+
+/// A sweep folder.
+#[derive(Clone, Debug)]
+pub struct SweepDir {
+    path: PathBuf,
+}
+
+fn entry(p: &Point, e: &Experiment) -> PointEntry {
+    PointEntry {
+        point: p.clone(),
+        state: PointState::Pending,
+        error: None,
+        exit_code: None,
+        attempts: 0,
+        epochs: e.train.epochs,
+        env_steps: (e.train.epochs * e.train.envs * e.train.steps) as u64,
+    }
+}
+
+impl SweepDir {
+    /// The folder at `path` (it need not exist yet).
+    pub fn at(path: &Path) -> Self {
+        SweepDir { path: path.to_path_buf() }
+    }
+
+    /// An existing sweep folder (it must hold an index).
+    pub fn existing(path: &Path) -> Result<Self> {
+        let d = SweepDir::at(path);
+        if !d.file(INDEX_FILE).is_file() {
+            return Err(Error::input(format!("{} is not a sweep folder (no {INDEX_FILE})", path.display())));
+        }
+        Ok(d)
+    }
+
+    /// The folder.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// A file of the folder.
+    pub fn file(&self, name: &str) -> PathBuf {
+        self.path.join(name)
+    }
+
+    /// Point `name`'s run folder.
+    pub fn run(&self, name: &str) -> PathBuf {
+        self.path.join("runs").join(name)
+    }
+
+    /// Point `name`'s resolved config.
+    pub fn config(&self, name: &str) -> PathBuf {
+        self.path.join("configs").join(format!("{name}.toml"))
+    }
+
+    /// Point `name`'s log.
+    pub fn log(&self, name: &str) -> PathBuf {
+        self.path.join("logs").join(format!("{name}.log"))
+    }
+
+    /// Reads the index.
+    pub fn read_index(&self) -> Result<Index> {
+        let p = self.file(INDEX_FILE);
+        let text = std::fs::read_to_string(&p).map_err(|e| Error::io(&p, e))?;
+        serde_json::from_str(&text).map_err(|e| Error::input(format!("{}: {e}", p.display())))
+    }
+
+    /// Replaces the index atomically.
+    pub fn write_index(&self, index: &Index) -> Result<()> {
+        let json = serde_json::to_vec_pretty(index).expect("the index serialises");
+        write_atomic(&self.file(INDEX_FILE), &json)
+    }
+
+    /// Takes the folder's lock: one sweep runner per folder.
+    pub fn lock(&self) -> Result<std::fs::File> {
+        std::fs::create_dir_all(&self.path).map_err(|e| Error::io(&self.path, e))?;
+        let path = self.file(SWEEP_LOCK);
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|e| Error::io(&path, e))?;
+        match file.try_lock() {
+            Ok(()) => Ok(file),
+            Err(std::fs::TryLockError::WouldBlock) => Err(Error::input(format!(
+                "{}: another srsv sweep is running in this folder",
+                self.path.display()
+            ))),
+            Err(std::fs::TryLockError::Error(e)) => Err(Error::io(&path, e)),
+        }
+    }
+
+    /// Is a sweep runner holding the folder's lock now?
+    pub fn is_locked(&self) -> bool {
+        let Ok(file) = std::fs::OpenOptions::new().write(true).open(self.file(SWEEP_LOCK)) else { return false };
+        matches!(file.try_lock(), Err(std::fs::TryLockError::WouldBlock))
+    }
+
+    /// Creates the folder for `sweep`, or checks that the existing one holds the same sweep:
+    /// an edited sweep file is refused unless `extend`, and even then only new points may be
+    /// added (an existing point whose resolved config changed is always refused). Returns the
+    /// index to run, with points left `running` by a runner that is gone marked interrupted.
+    pub fn prepare(&self, sweep: &Sweep, extend: bool) -> Result<Index> {
+        let fresh = || Index {
+            version: 1,
+            name: sweep.name.clone(),
+            file_sha256: sweep.file_sha256.clone(),
+            eval: sweep.eval.clone(),
+            points: sweep.points.iter().map(|(p, e)| entry(p, e)).collect(),
+        };
+        let mut index = if self.file(INDEX_FILE).is_file() {
+            let mut old = self.read_index()?;
+            let where_ = self.path.display();
+            for (p, _) in &sweep.points {
+                if let Some(o) = old.points.iter().find(|o| o.point.name == p.name)
+                    && o.point.config_sha256 != p.config_sha256
+                {
+                    return Err(Error::input(format!(
+                        "{where_}: point {} resolves to another config than the one it ran with ({}): the sweep file or its base config was edited; start a new sweep folder (--out) to change a point",
+                        p.name,
+                        self.config(&p.name).display()
+                    )));
+                }
+            }
+            if let Some(gone) = old.points.iter().find(|o| !sweep.points.iter().any(|(p, _)| p.name == o.point.name)) {
+                return Err(Error::input(format!(
+                    "{where_}: the sweep file no longer has point {} (points are never removed from a sweep folder)",
+                    gone.point.name
+                )));
+            }
+            if old.eval != sweep.eval {
+                return Err(Error::input(format!(
+                    "{where_}: the sweep file's [eval] differs from the one the sweep ran with ({:?})",
+                    old.eval
+                )));
+            }
+            if old.file_sha256 != sweep.file_sha256 {
+                let new: Vec<&str> = sweep
+                    .points
+                    .iter()
+                    .filter(|(p, _)| !old.points.iter().any(|o| o.point.name == p.name))
+                    .map(|(p, _)| p.name.as_str())
+                    .collect();
+                if !extend {
+                    return Err(Error::input(format!(
+                        "{where_}: the sweep file was edited since this sweep ran (sha256 {} -> {}); {} (add --extend to run the new points)",
+                        &old.file_sha256[..12],
+                        &sweep.file_sha256[..12],
+                        if new.is_empty() {
+                            "its points are unchanged".to_string()
+                        } else {
+                            format!("new points: {}", new.join(", "))
+                        }
+                    )));
+                }
+                for (p, e) in &sweep.points {
+                    if !old.points.iter().any(|o| o.point.name == p.name) {
+                        old.points.push(entry(p, e));
+                    }
+                }
+                // Grid order of the new file.
+                old.points.sort_by_key(|o| sweep.points.iter().position(|(p, _)| p.name == o.point.name));
+                old.file_sha256 = sweep.file_sha256.clone();
+            }
+            old
+        } else {
+            fresh()
+        };
+        for dir in ["configs", "runs", "logs"] {
+            let d = self.path.join(dir);
+            std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
+        }
+        for (p, e) in &sweep.points {
+            let path = self.config(&p.name);
+            if !path.is_file() {
+                write_atomic(&path, stored_config(e).as_bytes())?;
+            }
+        }
+        for o in &mut index.points {
+            if o.state == PointState::Running {
+                o.state = PointState::Interrupted;
+                o.error = Some("the sweep runner stopped while it ran".into());
+            }
+        }
+        write_atomic(&self.file(SWEEP_COPY), sweep.text.as_bytes())?;
+        self.write_index(&index)?;
+        Ok(index)
+    }
+}
+
+/// What a point's run folder says about its progress.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct RunProgress {
+    /// Completed epochs.
+    pub epoch: usize,
+    /// Env steps trained.
+    pub env_steps: u64,
+    /// Best selection evaluation: (epoch, value).
+    pub best: Option<(usize, f64)>,
+}
+
+/// Reads the latest checkpoint's state of a run folder (all zero when it has none).
+pub fn run_progress(run: &Path) -> RunProgress {
+    #[derive(Deserialize)]
+    struct State {
+        epoch: usize,
+        env_steps: u64,
+        best: Option<(usize, f64)>,
+    }
+    let Ok(dir) = RunDir::existing(run) else { return RunProgress::default() };
+    let Some(ck) = dir.checkpoint_path("latest") else { return RunProgress::default() };
+    let Ok(text) = std::fs::read_to_string(ck.join(STATE_FILE)) else { return RunProgress::default() };
+    match serde_json::from_str::<State>(&text) {
+        Ok(s) => RunProgress { epoch: s.epoch, env_steps: s.env_steps, best: s.best },
+        Err(_) => RunProgress::default(),
+    }
+}
+
+/// One row of `srsv sweep status`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct StatusRow {
+    /// Point (run folder) name.
+    pub name: String,
+    /// Its group.
+    pub group: String,
+    /// Its state; `running` only while a runner holds the folder.
+    pub state: PointState,
+    /// Completed epochs.
+    pub epoch: usize,
+    /// Epochs it trains.
+    pub epochs: usize,
+    /// Env steps trained.
+    pub env_steps: u64,
+    /// Best selection evaluation: (epoch, value).
+    pub best: Option<(usize, f64)>,
+    /// Why it failed or stopped.
+    pub error: Option<String>,
+}
+
+/// The index with each point's progress read from its run folder. A point the index calls
+/// running while no runner holds the folder is reported interrupted (its runner was killed).
+pub fn status(dir: &SweepDir) -> Result<(Index, Vec<StatusRow>)> {
+    let index = dir.read_index()?;
+    let alive = dir.is_locked();
+    let rows = index
+        .points
+        .iter()
+        .map(|p| {
+            let prog = run_progress(&dir.run(&p.point.name));
+            let gone = p.state == PointState::Running && !alive;
+            StatusRow {
+                name: p.point.name.clone(),
+                group: p.point.group.clone(),
+                state: if gone { PointState::Interrupted } else { p.state },
+                epoch: prog.epoch,
+                epochs: p.epochs,
+                env_steps: prog.env_steps,
+                best: prog.best,
+                error: if gone { Some("its sweep runner is gone (killed?)".into()) } else { p.error.clone() },
+            }
+        })
+        .collect();
+    Ok((index, rows))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    fn tmp(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("srsv-sweep-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    const BASE: &str = "[env]\nname = \"dubins\"\nagents = 2\n[train]\nepochs = 3\nenvs = 2\nsteps = 4\n";
+
+    #[test]
+    fn points_times_axes_give_named_checked_experiments() {
+        let d = tmp("grid");
+        write(&d, "base.toml", BASE);
+        let f = write(
+            &d,
+            "s.toml",
+            "[sweep]\nconfig = \"base.toml\"\n[set]\n\"train.epochs\" = 2\n[[points]]\nlabel = \"srsv\"\n[[points]]\nlabel = \"mat\"\n\"model.value\" = \"mat\"\n[axes]\n\"env.agents\" = [2, 4]\n\"train.seed\" = [1, 2, 3]\n",
+        );
+        let s = Sweep::load(&f).unwrap();
+        assert_eq!(s.name, "s");
+        assert_eq!(s.points.len(), 12);
+        let names: Vec<&str> = s.points.iter().map(|(p, _)| p.name.as_str()).collect();
+        assert_eq!(&names[..4], ["srsv_agents-2_seed-1", "srsv_agents-2_seed-2", "srsv_agents-2_seed-3", "srsv_agents-4_seed-1"]);
+        let (p, e) = &s.points[7];
+        assert_eq!(p.name, "mat_agents-2_seed-2");
+        assert_eq!(p.group, "mat_agents-2");
+        assert_eq!(e.model.value, crate::config::ValueMode::Mat);
+        assert_eq!(e.train.epochs, 2);
+        assert_eq!(e.train.seed, 2);
+        assert_eq!(e.env.agents().unwrap(), 2);
+        // Final evaluation defaults: 10x the config's episodes, seed 5000.
+        assert_eq!(s.eval, FinalEval { agents: vec![], episodes: 100, seeds: 1, seed: DEFAULT_FINAL_SEED });
+        // Same seed, different group -> different hashes; same resolved config -> same hash.
+        assert_ne!(s.points[0].0.config_sha256, s.points[1].0.config_sha256);
+    }
+
+    #[test]
+    fn bad_sweeps_name_the_file_point_and_key() {
+        let d = tmp("bad");
+        write(&d, "base.toml", BASE);
+        let cases = [
+            ("[axes]\n\"ppo.lr\" = [1e-3, -1.0]\n", "point lr--1.0: `ppo.lr` = -1"),
+            ("[axes]\n\"ppo.lrr\" = [1e-3]\n", "unknown field `lrr`"),
+            ("[axes]\n\"train.seed\" = 3\n", "`axes.train.seed`: expected a non-empty list"),
+            ("[eval]\nseed = 1000\n", "`eval.seed` = 1000"),
+            ("[sweep]\nconfig = \"nope.toml\"\n", "`sweep.config` = \"nope.toml\""),
+            ("[[points]]\nlabel = \"a\"\n[[points]]\nlabel = \"a\"\n", "both named a"),
+            ("[swep]\n", "unknown field `swep`"),
+        ];
+        for (k, (text, want)) in cases.iter().enumerate() {
+            let full =
+                if text.starts_with("[sweep]") { text.to_string() } else { format!("[sweep]\nconfig = \"base.toml\"\n{text}") };
+            let f = write(&d, &format!("s{k}.toml"), &full);
+            let err = Sweep::load(&f).unwrap_err().to_string();
+            assert!(err.contains(&format!("s{k}.toml")) && err.contains(want), "case {k}: {err}");
+        }
+    }
+
+    #[test]
+    fn an_edited_sweep_is_refused_and_extend_only_adds_points() {
+        let d = tmp("edit");
+        write(&d, "base.toml", BASE);
+        let f = write(&d, "s.toml", "[sweep]\nconfig = \"base.toml\"\n[axes]\n\"train.seed\" = [1, 2]\n");
+        let dir = SweepDir::at(&d.join("out"));
+        let idx = dir.prepare(&Sweep::load(&f).unwrap(), false).unwrap();
+        assert_eq!(idx.points.len(), 2);
+        assert!(dir.config("seed-1").is_file());
+        // Re-running the same file: same index.
+        assert_eq!(dir.prepare(&Sweep::load(&f).unwrap(), false).unwrap(), idx);
+        // A new seed needs --extend.
+        write(&d, "s.toml", "[sweep]\nconfig = \"base.toml\"\n[axes]\n\"train.seed\" = [1, 2, 3]\n");
+        let err = dir.prepare(&Sweep::load(&f).unwrap(), false).unwrap_err().to_string();
+        assert!(err.contains("edited") && err.contains("new points: seed-3") && err.contains("--extend"), "{err}");
+        let ext = dir.prepare(&Sweep::load(&f).unwrap(), true).unwrap();
+        assert_eq!(ext.points.iter().map(|p| p.point.name.as_str()).collect::<Vec<_>>(), ["seed-1", "seed-2", "seed-3"]);
+        // A changed point is refused even with --extend; so is a removed one.
+        write(&d, "s.toml", "[sweep]\nconfig = \"base.toml\"\n[set]\n\"ppo.lr\" = 1e-3\n[axes]\n\"train.seed\" = [1, 2, 3]\n");
+        let err = dir.prepare(&Sweep::load(&f).unwrap(), true).unwrap_err().to_string();
+        assert!(err.contains("point seed-1 resolves to another config"), "{err}");
+        write(&d, "s.toml", "[sweep]\nconfig = \"base.toml\"\n[axes]\n\"train.seed\" = [1, 2]\n");
+        let err = dir.prepare(&Sweep::load(&f).unwrap(), true).unwrap_err().to_string();
+        assert!(err.contains("no longer has point seed-3"), "{err}");
+        // A point left running by a runner that is gone is interrupted.
+        let mut i = dir.read_index().unwrap();
+        i.points[0].state = PointState::Running;
+        dir.write_index(&i).unwrap();
+        write(&d, "s.toml", "[sweep]\nconfig = \"base.toml\"\n[axes]\n\"train.seed\" = [1, 2, 3]\n");
+        let again = dir.prepare(&Sweep::load(&f).unwrap(), false).unwrap();
+        assert_eq!(again.points[0].state, PointState::Interrupted);
+    }
+}

@@ -1,0 +1,304 @@
+//! Runs a sweep's points on this machine, K at a time, each as a child `srsv train` (new or
+//! `--resume`) followed by a child `srsv eval` of its `best` checkpoint.
+//!
+//! Children run in their own process groups with `train.threads` = cores / K, their output in
+//! the point's log. Their exit codes set the point's state: 0 then done; 130/143 (SIGINT,
+//! SIGTERM), a kill or 3 (diverged) interrupted; anything else failed, with the error line of
+//! the log. On a signal the runner sends SIGTERM to every child (each checkpoints its epoch
+//! boundary and exits), waits for them, writes the index and returns the signal. Running the
+//! same sweep again skips done points and resumes the others from their `latest` checkpoints.
+
+use std::collections::VecDeque;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicI32, Ordering};
+use std::time::{Duration, Instant};
+
+use indicatif::ProgressBar;
+
+use crate::error::{Error, Result};
+use crate::run_dir::{RunDir, write_atomic};
+use crate::sweep::{FINAL_EVAL_FILE, Index, PointState, Sweep, SweepDir, run_progress};
+
+/// What `srsv sweep run` needs.
+pub struct RunOptions<'a> {
+    /// The sweep folder.
+    pub dir: &'a SweepDir,
+    /// The resolved sweep file.
+    pub sweep: &'a Sweep,
+    /// Runs at a time.
+    pub jobs: usize,
+    /// Accept an edited sweep file that only adds points.
+    pub extend: bool,
+    /// The `srsv` binary the children run.
+    pub exe: PathBuf,
+    /// Set to the number of a signal the runner received (0: none).
+    pub stop: &'a AtomicI32,
+    /// Progress over the whole sweep (env steps).
+    pub progress: ProgressBar,
+}
+
+/// How a sweep run ended.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Outcome {
+    /// Points done.
+    pub done: usize,
+    /// Points failed.
+    pub failed: usize,
+    /// Points interrupted.
+    pub interrupted: usize,
+    /// Points not started.
+    pub pending: usize,
+    /// The signal that stopped the runner.
+    pub signal: Option<i32>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Phase {
+    Train,
+    Eval,
+}
+
+struct Job {
+    point: usize,
+    phase: Phase,
+    child: Child,
+    /// Length of the point's log when this process started (its error line comes after).
+    log_from: u64,
+}
+
+/// The error line a child wrote to the log after byte `from` (the binary's `error: ...`).
+fn error_line(log: &Path, from: u64) -> Option<String> {
+    let bytes = std::fs::read(log).ok()?;
+    let tail = String::from_utf8_lossy(&bytes[(from as usize).min(bytes.len())..]).into_owned();
+    tail.lines().rev().find(|l| l.starts_with("error: ")).map(|l| l.trim_start_matches("error: ").to_string())
+}
+
+/// A child's exit as (code, state, reason).
+fn classify(status: ExitStatus, log: &Path, from: u64) -> (i32, PointState, Option<String>) {
+    if let Some(sig) = status.signal() {
+        return (128 + sig, PointState::Interrupted, Some(format!("killed by signal {sig}")));
+    }
+    let code = status.code().unwrap_or(1);
+    match code {
+        0 => (0, PointState::Done, None),
+        130 | 143 => (code, PointState::Interrupted, Some(if code == 130 { "SIGINT" } else { "SIGTERM" }.into())),
+        3 => (code, PointState::Interrupted, Some(error_line(log, from).unwrap_or_else(|| "diverged".into()))),
+        _ => (code, PointState::Failed, Some(error_line(log, from).unwrap_or_else(|| format!("exit code {code}")))),
+    }
+}
+
+struct Runner<'a> {
+    o: &'a RunOptions<'a>,
+    index: Index,
+    threads: usize,
+}
+
+impl Runner<'_> {
+    fn name(&self, i: usize) -> &str {
+        &self.index.points[i].point.name
+    }
+
+    fn say(&self, msg: String) {
+        self.o.progress.suspend(|| eprintln!("{msg}"));
+    }
+
+    fn spawn(&self, i: usize, phase: Phase) -> Result<Job> {
+        let dir = self.o.dir;
+        let name = self.name(i).to_string();
+        let run = dir.run(&name);
+        let mut cmd = Command::new(&self.o.exe);
+        let threads = format!("train.threads={}", self.threads);
+        let log_path = dir.log(&name);
+        let mut log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log_path)
+            .map_err(|e| Error::io(&log_path, e))?;
+        let log_from = log.metadata().map(|m| m.len()).unwrap_or(0);
+        let stdout = match phase {
+            Phase::Train => {
+                if RunDir::existing(&run).ok().and_then(|r| r.checkpoint_path("latest")).is_some() {
+                    cmd.arg("train").arg("--resume").arg(&run).args(["--set", &threads]);
+                } else {
+                    // Started before but killed before its first checkpoint: nothing trained.
+                    if run.exists() {
+                        std::fs::remove_dir_all(&run).map_err(|e| Error::io(&run, e))?;
+                    }
+                    cmd.arg("train").arg("--config").arg(dir.config(&name)).arg("--out").arg(&run);
+                    cmd.args(["--set", &threads]);
+                }
+                Stdio::from(log.try_clone().map_err(|e| Error::io(&log_path, e))?)
+            }
+            Phase::Eval => {
+                let e = &self.index.eval;
+                cmd.arg("eval").arg("--checkpoint").arg(&run);
+                cmd.args(["--episodes", &e.episodes.to_string(), "--seeds", &e.seeds.to_string()]);
+                cmd.args(["--seed", &e.seed.to_string(), "--json"]);
+                if !e.agents.is_empty() {
+                    let list: Vec<String> = e.agents.iter().map(|n| n.to_string()).collect();
+                    cmd.args(["--agents", &list.join(",")]);
+                }
+                cmd.env("RAYON_NUM_THREADS", self.threads.to_string());
+                let tmp = run.join(format!("{FINAL_EVAL_FILE}.tmp"));
+                Stdio::from(std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?)
+            }
+        };
+        {
+            use std::io::Write;
+            let args: Vec<String> = cmd.get_args().map(|a| a.to_string_lossy().into_owned()).collect();
+            let _ = writeln!(log, "== srsv {} ==", args.join(" "));
+        }
+        cmd.stdin(Stdio::null()).stdout(stdout).stderr(Stdio::from(log));
+        // Its own process group: a terminal's Ctrl-C reaches the runner, which stops the
+        // children with one SIGTERM each.
+        cmd.process_group(0);
+        let child = cmd.spawn().map_err(|e| Error::io(&self.o.exe, e))?;
+        Ok(Job { point: i, phase, child, log_from })
+    }
+
+    fn set(&mut self, i: usize, state: PointState, code: Option<i32>, error: Option<String>) -> Result<()> {
+        let p = &mut self.index.points[i];
+        p.state = state;
+        if code.is_some() {
+            p.exit_code = code;
+        }
+        p.error = error;
+        self.o.dir.write_index(&self.index)
+    }
+
+    fn start(&mut self, i: usize, phase: Phase) -> Result<Job> {
+        let job = self.spawn(i, phase)?;
+        self.index.points[i].attempts += 1;
+        self.set(i, PointState::Running, None, None)?;
+        Ok(job)
+    }
+
+    /// Moves the evaluation's output into place (atomically, after checking it is JSON).
+    fn keep_final_eval(&self, i: usize) -> Result<()> {
+        let run = self.o.dir.run(self.name(i));
+        let tmp = run.join(format!("{FINAL_EVAL_FILE}.tmp"));
+        let bytes = std::fs::read(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        serde_json::from_slice::<serde_json::Value>(&bytes)
+            .map_err(|e| Error::Internal(format!("{}: the evaluation printed no JSON: {e}", tmp.display())))?;
+        write_atomic(&run.join(FINAL_EVAL_FILE), &bytes)?;
+        std::fs::remove_file(&tmp).map_err(|e| Error::io(&tmp, e))
+    }
+
+    /// Handles a finished child; returns the job that continues the point (its evaluation).
+    fn finished(&mut self, job: Job, status: ExitStatus, stopping: bool) -> Result<Option<Job>> {
+        let i = job.point;
+        let name = self.name(i).to_string();
+        let (code, state, why) = classify(status, &self.o.dir.log(&name), job.log_from);
+        match (job.phase, state) {
+            (Phase::Train, PointState::Done) if stopping => {
+                self.set(i, PointState::Interrupted, Some(code), Some("stopped before its final evaluation".into()))?;
+            }
+            (Phase::Train, PointState::Done) => return self.start(i, Phase::Eval).map(Some),
+            (Phase::Eval, PointState::Done) => match self.keep_final_eval(i) {
+                Ok(()) => {
+                    self.set(i, PointState::Done, Some(0), None)?;
+                    self.say(format!("done {name}"));
+                }
+                Err(e) => {
+                    self.set(i, PointState::Failed, Some(0), Some(e.to_string()))?;
+                    self.say(format!("failed {name}: {e}"));
+                }
+            },
+            (phase, state) => {
+                if phase == Phase::Eval {
+                    let _ = std::fs::remove_file(self.o.dir.run(&name).join(format!("{FINAL_EVAL_FILE}.tmp")));
+                }
+                let what = if phase == Phase::Train { "training" } else { "evaluation" };
+                let why = why.unwrap_or_default();
+                self.say(format!("{} {name} ({what}, exit {code}): {why}", state.name()));
+                self.set(i, state, Some(code), Some(why))?;
+            }
+        }
+        Ok(None)
+    }
+
+    fn show_progress(&self, running: &[Job]) {
+        let mut steps = 0u64;
+        let mut done = 0;
+        for p in &self.index.points {
+            if p.state == PointState::Done {
+                steps += p.env_steps;
+                done += 1;
+            } else {
+                steps += run_progress(&self.o.dir.run(&p.point.name)).env_steps.min(p.env_steps);
+            }
+        }
+        self.o.progress.set_position(steps);
+        let names: Vec<&str> = running.iter().map(|j| self.name(j.point)).collect();
+        self.o.progress.set_message(format!(
+            "{done}/{} runs done | running {}",
+            self.index.points.len(),
+            if names.is_empty() { "-".to_string() } else { names.join(", ") }
+        ));
+    }
+}
+
+/// Runs every point that is not done; see the module doc.
+pub fn run(o: &RunOptions<'_>) -> Result<Outcome> {
+    if o.jobs == 0 {
+        return Err(Error::input("--jobs must be at least 1"));
+    }
+    let _lock = o.dir.lock()?;
+    let index = o.dir.prepare(o.sweep, o.extend)?;
+    let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+    let mut r = Runner { o, index, threads: (cores / o.jobs).max(1) };
+    let total: u64 = r.index.points.iter().map(|p| p.env_steps).sum();
+    o.progress.set_length(total);
+    let mut queue: VecDeque<usize> =
+        (0..r.index.points.len()).filter(|&i| r.index.points[i].state != PointState::Done).collect();
+    let mut running: Vec<Job> = Vec::new();
+    let mut stopping = false;
+    let mut shown = Instant::now() - Duration::from_secs(10);
+    loop {
+        if !stopping && o.stop.load(Ordering::SeqCst) != 0 {
+            stopping = true;
+            r.say(format!("stopping: SIGTERM to {} run(s), waiting for their checkpoints", running.len()));
+            for j in &running {
+                let pid = nix::unistd::Pid::from_raw(j.child.id() as i32);
+                let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+            }
+        }
+        while !stopping && running.len() < o.jobs {
+            let Some(i) = queue.pop_front() else { break };
+            r.say(format!("start {}", r.name(i)));
+            running.push(r.start(i, Phase::Train)?);
+        }
+        let mut k = 0;
+        while k < running.len() {
+            match running[k].child.try_wait().map_err(|e| Error::Internal(format!("waiting for a run: {e}")))? {
+                Some(status) => {
+                    let job = running.swap_remove(k);
+                    if let Some(next) = r.finished(job, status, stopping)? {
+                        running.push(next);
+                    }
+                }
+                None => k += 1,
+            }
+        }
+        if shown.elapsed() > Duration::from_secs(2) {
+            r.show_progress(&running);
+            shown = Instant::now();
+        }
+        if running.is_empty() && (stopping || queue.is_empty()) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    r.show_progress(&running);
+    let count = |s: PointState| r.index.points.iter().filter(|p| p.state == s).count();
+    let sig = o.stop.load(Ordering::SeqCst);
+    Ok(Outcome {
+        done: count(PointState::Done),
+        failed: count(PointState::Failed),
+        interrupted: count(PointState::Interrupted),
+        pending: count(PointState::Pending),
+        signal: (sig != 0).then_some(sig),
+    })
+}
