@@ -7,6 +7,7 @@ mod eval;
 mod output;
 mod plot;
 mod render;
+mod report;
 pub mod signals;
 mod sweep;
 mod train;
@@ -45,6 +46,8 @@ enum Command {
         #[command(subcommand)]
         what: env::EnvCommand,
     },
+    /// The paper's tables (population, SRT/ATT), curves and a marl-eval export of a sweep.
+    Report(report::ReportArgs),
     /// Run a grid of experiments from a sweep file, or show a sweep's state.
     Sweep {
         #[command(subcommand)]
@@ -67,6 +70,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench { what } => bench::run(what),
         Command::Config { what } => config::run(what),
         Command::Sweep { what } => sweep::run(what),
+        Command::Report(a) => report::run(a),
         Command::Env { what } => env::run(what),
     }
 }

@@ -58,9 +58,10 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             let run = match &a.out {
                 Some(out) => RunDir::create_at(out)?,
                 None => {
-                    let name = a.name.clone().unwrap_or_else(|| {
-                        cfg.file_stem().map_or("run".into(), |s| s.to_string_lossy().into_owned())
-                    });
+                    let name = a
+                        .name
+                        .clone()
+                        .unwrap_or_else(|| cfg.file_stem().map_or("run".into(), |s| s.to_string_lossy().into_owned()));
                     RunDir::create(&a.runs, &name)?
                 }
             };

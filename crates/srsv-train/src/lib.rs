@@ -12,6 +12,7 @@ pub mod gae;
 pub mod plot;
 pub mod ppo;
 pub mod render;
+pub mod report;
 pub mod rollout;
 pub mod run_dir;
 pub mod stats;

@@ -102,9 +102,29 @@ fn config_key(run: &Path) -> Option<String> {
     Some(exp.to_toml())
 }
 
-fn groups(runs: &[PathBuf], curves: &[Curve]) -> Vec<Group> {
+/// The band drawn around a group's mean.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Band {
+    /// ± the population standard deviation over seeds.
+    Std,
+    /// The 95% confidence interval of the mean over seeds (Student's t).
+    Ci95,
+}
+
+/// Two-sided 97.5% quantile of Student's t with `df` degrees of freedom.
+pub fn t975(df: usize) -> f64 {
+    const T: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+        2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042,
+    ];
+    if df == 0 { f64::NAN } else { T.get(df - 1).copied().unwrap_or(1.96) }
+}
+
+/// Runs grouped by config (all but the seed and the thread count), labelled by their first
+/// run's folder name.
+fn config_groups(runs: &[PathBuf]) -> Vec<(String, Vec<PathBuf>)> {
     let keys: Vec<Option<String>> = runs.iter().map(|r| config_key(r)).collect();
-    let mut out: Vec<Group> = Vec::new();
+    let mut out: Vec<(String, Vec<PathBuf>)> = Vec::new();
     let mut taken = vec![false; runs.len()];
     for i in 0..runs.len() {
         if taken[i] {
@@ -116,25 +136,44 @@ fn groups(runs: &[PathBuf], curves: &[Curve]) -> Vec<Group> {
         for &j in &members {
             taken[j] = true;
         }
-        let first = &curves[members[0]];
-        let mut pts = Vec::new();
-        for (k, &(x, _)) in first.points.iter().enumerate() {
-            let ys: Vec<f64> =
-                members.iter().filter_map(|&j| curves[j].points.get(k).filter(|p| p.0 == x).map(|p| p.1)).collect();
-            if ys.len() == members.len() {
-                let s = crate::stats::Summary::of(&ys);
-                pts.push((x, s.mean, s.std));
-            }
-        }
-        let label = if members.len() == 1 {
-            first.name.clone()
-        } else {
-            let more = members.len() - 1;
-            format!("{} (+{more} seed{}, mean ± std)", first.name, if more == 1 { "" } else { "s" })
-        };
-        out.push(Group { label, points: pts, runs: members.len() });
+        let name = runs[i]
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| runs[i].display().to_string());
+        out.push((name, members.iter().map(|&j| runs[j].clone()).collect()));
     }
     out
+}
+
+/// A group's mean and band at the steps every run of it has.
+fn group_curve(label: &str, curves: &[Curve], band: Band) -> Group {
+    let first = &curves[0];
+    let mut pts = Vec::new();
+    for (k, &(x, _)) in first.points.iter().enumerate() {
+        let ys: Vec<f64> = curves.iter().filter_map(|c| c.points.get(k).filter(|p| p.0 == x).map(|p| p.1)).collect();
+        if ys.len() == curves.len() {
+            let s = crate::stats::Summary::of(&ys);
+            let half = match band {
+                Band::Std => s.std,
+                // Sample std (n - 1) for the interval of the mean.
+                Band::Ci95 if s.n > 1 => {
+                    t975(s.n - 1) * s.std * (s.n as f64 / (s.n - 1) as f64).sqrt() / (s.n as f64).sqrt()
+                }
+                Band::Ci95 => 0.0,
+            };
+            pts.push((x, s.mean, half));
+        }
+    }
+    let label = if curves.len() > 1 {
+        let what = match band {
+            Band::Std => "mean ± std",
+            Band::Ci95 => "mean, 95% CI",
+        };
+        format!("{label} ({what}, {} seeds)", curves.len())
+    } else {
+        label.to_string()
+    };
+    Group { label, points: pts, runs: curves.len() }
 }
 
 struct Plot {
@@ -154,7 +193,7 @@ const PALETTE: [RGBColor; 8] = [
 ];
 
 /// Axis label for an env-step count: `0`, `250k`, `1.5M`.
-fn steps_label(x: f64) -> String {
+pub fn steps_label(x: f64) -> String {
     let trim = |v: f64| format!("{v:.2}").trim_end_matches('0').trim_end_matches('.').to_string();
     if x.abs() >= 1e6 {
         format!("{}M", trim(x / 1e6))
@@ -218,23 +257,39 @@ impl Drawing for Plot {
     }
 }
 
-/// Draws `metric` (default: the first run's primary metric) of `runs` into `out`.
+/// Draws `metric` (default: the first run's primary metric) of `runs` into `out`, runs whose
+/// configs differ only in the seed drawn as one mean with a ± std band.
 pub fn plot(runs: &[PathBuf], metric: Option<&str>, source: CurveSource, out: &Path) -> Result<()> {
-    crate::render::ImageFormat::of(out)?;
-    if runs.is_empty() {
-        return Err(Error::input("give at least one run folder"));
-    }
     for r in runs {
         if !r.join(CONFIG_FILE).is_file() {
             return Err(Error::input(format!("{} is not a run folder (no {CONFIG_FILE})", r.display())));
         }
     }
+    plot_groups(&config_groups(runs), metric, source, Band::Std, out)
+}
+
+/// Draws `metric` of labelled groups of runs (mean and `band` over each group's runs).
+pub fn plot_groups(
+    groups: &[(String, Vec<PathBuf>)],
+    metric: Option<&str>,
+    source: CurveSource,
+    band: Band,
+    out: &Path,
+) -> Result<()> {
+    crate::render::ImageFormat::of(out)?;
+    let Some(first) = groups.iter().find_map(|(_, r)| r.first()) else {
+        return Err(Error::input("give at least one run folder"));
+    };
     let metric = match metric {
         Some(m) => m.to_string(),
-        None => primary_metric(&runs[0])?,
+        None => primary_metric(first)?,
     };
-    let curves = runs.iter().map(|r| read_curve(r, &metric, source)).collect::<Result<Vec<_>>>()?;
-    let plot = Plot { metric, groups: groups(runs, &curves) };
+    let mut drawn = Vec::new();
+    for (label, runs) in groups.iter().filter(|(_, r)| !r.is_empty()) {
+        let curves = runs.iter().map(|r| read_curve(r, &metric, source)).collect::<Result<Vec<_>>>()?;
+        drawn.push(group_curve(label, &curves, band));
+    }
+    let plot = Plot { metric, groups: drawn };
     draw_to_file(out, (1000, 640), &plot)
 }
 

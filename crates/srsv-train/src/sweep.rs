@@ -461,10 +461,9 @@ impl SweepDir {
             .map_err(|e| Error::io(&path, e))?;
         match file.try_lock() {
             Ok(()) => Ok(file),
-            Err(std::fs::TryLockError::WouldBlock) => Err(Error::input(format!(
-                "{}: another srsv sweep is running in this folder",
-                self.path.display()
-            ))),
+            Err(std::fs::TryLockError::WouldBlock) => {
+                Err(Error::input(format!("{}: another srsv sweep is running in this folder", self.path.display())))
+            }
             Err(std::fs::TryLockError::Error(e)) => Err(Error::io(&path, e)),
         }
     }
@@ -674,7 +673,10 @@ mod tests {
         assert_eq!(s.name, "s");
         assert_eq!(s.points.len(), 12);
         let names: Vec<&str> = s.points.iter().map(|(p, _)| p.name.as_str()).collect();
-        assert_eq!(&names[..4], ["srsv_agents-2_seed-1", "srsv_agents-2_seed-2", "srsv_agents-2_seed-3", "srsv_agents-4_seed-1"]);
+        assert_eq!(
+            &names[..4],
+            ["srsv_agents-2_seed-1", "srsv_agents-2_seed-2", "srsv_agents-2_seed-3", "srsv_agents-4_seed-1"]
+        );
         let (p, e) = &s.points[7];
         assert_eq!(p.name, "mat_agents-2_seed-2");
         assert_eq!(p.group, "mat_agents-2");
@@ -702,8 +704,11 @@ mod tests {
             ("[swep]\n", "unknown field `swep`"),
         ];
         for (k, (text, want)) in cases.iter().enumerate() {
-            let full =
-                if text.starts_with("[sweep]") { text.to_string() } else { format!("[sweep]\nconfig = \"base.toml\"\n{text}") };
+            let full = if text.starts_with("[sweep]") {
+                text.to_string()
+            } else {
+                format!("[sweep]\nconfig = \"base.toml\"\n{text}")
+            };
             let f = write(&d, &format!("s{k}.toml"), &full);
             let err = Sweep::load(&f).unwrap_err().to_string();
             assert!(err.contains(&format!("s{k}.toml")) && err.contains(want), "case {k}: {err}");
@@ -726,9 +731,16 @@ mod tests {
         let err = dir.prepare(&Sweep::load(&f).unwrap(), false).unwrap_err().to_string();
         assert!(err.contains("edited") && err.contains("new points: seed-3") && err.contains("--extend"), "{err}");
         let ext = dir.prepare(&Sweep::load(&f).unwrap(), true).unwrap();
-        assert_eq!(ext.points.iter().map(|p| p.point.name.as_str()).collect::<Vec<_>>(), ["seed-1", "seed-2", "seed-3"]);
+        assert_eq!(
+            ext.points.iter().map(|p| p.point.name.as_str()).collect::<Vec<_>>(),
+            ["seed-1", "seed-2", "seed-3"]
+        );
         // A changed point is refused even with --extend; so is a removed one.
-        write(&d, "s.toml", "[sweep]\nconfig = \"base.toml\"\n[set]\n\"ppo.lr\" = 1e-3\n[axes]\n\"train.seed\" = [1, 2, 3]\n");
+        write(
+            &d,
+            "s.toml",
+            "[sweep]\nconfig = \"base.toml\"\n[set]\n\"ppo.lr\" = 1e-3\n[axes]\n\"train.seed\" = [1, 2, 3]\n",
+        );
         let err = dir.prepare(&Sweep::load(&f).unwrap(), true).unwrap_err().to_string();
         assert!(err.contains("point seed-1 resolves to another config"), "{err}");
         write(&d, "s.toml", "[sweep]\nconfig = \"base.toml\"\n[axes]\n\"train.seed\" = [1, 2]\n");

@@ -101,7 +101,12 @@ impl Runner<'_> {
     }
 
     fn say(&self, msg: String) {
-        self.o.progress.suspend(|| eprintln!("{msg}"));
+        // Never panics on a closed stderr: the runner must outlive its terminal to stop its
+        // children and write the index.
+        self.o.progress.suspend(|| {
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "{msg}");
+        });
     }
 
     fn spawn(&self, i: usize, phase: Phase) -> Result<Job> {

@@ -1,0 +1,134 @@
+//! `srsv report`.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use srsv_train::plot::{Band, CurveSource, plot_groups, primary_metric};
+use srsv_train::report::{Format, load_groups, marl_eval_export, population_table, srt_table};
+use srsv_train::run_dir::write_atomic;
+
+use super::UsageError;
+
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// A sweep folder, or run folders (runs that differ only in the seed form one group).
+    #[arg(required = true)]
+    inputs: Vec<PathBuf>,
+    /// `md`, `latex` or `csv`.
+    #[arg(long, default_value = "md")]
+    format: String,
+    /// Metric of the tables (default: the env's primary metric: reach_ratio, win_rate, ...).
+    #[arg(long)]
+    metric: Option<String>,
+    /// The smallest mean is the best of a population row (e.g. for a collision rate).
+    #[arg(long)]
+    lower_is_better: bool,
+    /// Thresholds of the SRT/ATT table, comma separated.
+    #[arg(long, default_value = "0.25,0.5,0.75,1")]
+    thresholds: String,
+    /// Which tables: `all`, `population` or `srt`.
+    #[arg(long, default_value = "all")]
+    table: String,
+    /// Write learning curves (periodic evaluations vs env steps) into this folder, one
+    /// `<metric>.png` per metric.
+    #[arg(long, value_name = "DIR")]
+    curves: Option<PathBuf>,
+    /// Metrics of the curves, comma separated (default: the table metric, and dead_ratio when
+    /// the runs have it: the paper's SMAC figure).
+    #[arg(long)]
+    curve_metrics: Option<String>,
+    /// Band of the curves: `std` (over seeds) or `ci95` (95% CI of the mean, Student's t).
+    #[arg(long, default_value = "std")]
+    band: String,
+    /// Write the grid in marl-eval's raw JSON layout to this file (scripts/marl_eval.py).
+    #[arg(long, value_name = "FILE")]
+    marl_eval: Option<PathBuf>,
+    /// Write the tables to this file instead of stdout.
+    #[arg(short, long, value_name = "FILE")]
+    output: Option<PathBuf>,
+}
+
+pub fn run(a: ReportArgs) -> anyhow::Result<()> {
+    let format: Format = a.format.parse()?;
+    let band = match a.band.as_str() {
+        "std" => Band::Std,
+        "ci95" => Band::Ci95,
+        other => return Err(UsageError(format!("--band {other}: expected std or ci95")).into()),
+    };
+    let (population, srt) = match a.table.as_str() {
+        "all" => (true, true),
+        "population" => (true, false),
+        "srt" => (false, true),
+        other => return Err(UsageError(format!("--table {other}: expected all, population or srt")).into()),
+    };
+    let thresholds: Vec<f64> = a
+        .thresholds
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().ok().filter(|v| v.is_finite()))
+        .collect::<Option<Vec<_>>>()
+        .filter(|v| !v.is_empty())
+        .ok_or_else(|| UsageError(format!("--thresholds {}: expected numbers, e.g. 0.25,0.5,0.75,1", a.thresholds)))?;
+    let groups = load_groups(&a.inputs)?;
+    let first = &groups[0].runs[0];
+    let metric = match &a.metric {
+        Some(m) => m.clone(),
+        None => primary_metric(&first.path)?,
+    };
+    let known = groups.iter().flat_map(|g| &g.runs).any(|r| {
+        r.evals.iter().any(|e| e.metrics.contains_key(&metric))
+            || r.final_eval.as_ref().is_some_and(|f| f.values().any(|m| m.contains_key(&metric)))
+    });
+    if !known {
+        return Err(UsageError(format!("--metric {metric}: no run has evaluated it")).into());
+    }
+    let mut out = String::new();
+    let sep = if format == Format::Csv { "\n" } else { "\n\n" };
+    if population {
+        match population_table(&groups, &metric, a.lower_is_better) {
+            Some(t) => out.push_str(&t.render(format)),
+            None if !srt => {
+                return Err(UsageError("no run has a final evaluation (srsv sweep run writes it)".into()).into());
+            }
+            None => {}
+        }
+    }
+    if srt {
+        if !out.is_empty() {
+            out.push_str(sep);
+        }
+        out.push_str(&srt_table(&groups, &metric, &thresholds).render(format));
+    }
+    match &a.output {
+        Some(p) => {
+            write_atomic(p, out.as_bytes())?;
+            println!("wrote {}", p.display());
+        }
+        None => print!("{out}"),
+    }
+    if let Some(dir) = &a.curves {
+        std::fs::create_dir_all(dir).map_err(|e| srsv_train::Error::io(dir, e))?;
+        let metrics: Vec<String> = match &a.curve_metrics {
+            Some(list) => list.split(',').map(|m| m.trim().to_string()).filter(|m| !m.is_empty()).collect(),
+            None => {
+                let mut m = vec![metric.clone()];
+                if first.evals.iter().any(|e| e.metrics.contains_key("dead_ratio")) && metric != "dead_ratio" {
+                    m.push("dead_ratio".into());
+                }
+                m
+            }
+        };
+        let runs: Vec<(String, Vec<PathBuf>)> =
+            groups.iter().map(|g| (g.label.clone(), g.runs.iter().map(|r| r.path.clone()).collect())).collect();
+        for m in &metrics {
+            let file = dir.join(format!("{m}.png"));
+            plot_groups(&runs, Some(m), CurveSource::Eval, band, &file)?;
+            println!("wrote {}", file.display());
+        }
+    }
+    if let Some(p) = &a.marl_eval {
+        let json = serde_json::to_vec_pretty(&marl_eval_export(&groups)?)?;
+        write_atomic(p, &json)?;
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}
