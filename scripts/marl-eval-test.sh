@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# marl-eval on our exports: installs marl-eval (PyPI id-marl-eval, pinned with the versions of
+# scripts/requirements-marl-eval.txt) into .venv-marl-eval when absent, then runs the test that
+# feeds an `srsv report --marl-eval` export of a real sweep to marl-eval's own data check and
+# aggregation (tests/sweep.rs, marl_eval_accepts_the_export).
+#
+#   scripts/marl-eval-test.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+venv=.venv-marl-eval
+if ! "$venv/bin/python" -c "import marl_eval.utils.diagnose_data_errors, marl_eval.plotting_tools.plotting" 2>/dev/null; then
+    echo "== installing marl-eval into $venv"
+    if ! python3 -m venv "$venv" 2>/dev/null; then
+        # Debian's python3 keeps venv in its own package.
+        if [[ $(id -u) -eq 0 ]]; then sudo=""; else sudo="sudo"; fi
+        $sudo apt-get update -qq
+        DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq python3-venv >/dev/null
+        rm -rf "$venv"
+        python3 -m venv "$venv"
+    fi
+    "$venv/bin/pip" install -q -r scripts/requirements-marl-eval.txt
+    # Its own pins (pandas==1.4.4, jax, neptune) do not build on Python 3.11 and are not
+    # needed here: see scripts/requirements-marl-eval.txt.
+    "$venv/bin/pip" install -q --no-deps id-marl-eval==0.0.4
+fi
+SRSV_MARL_EVAL_PYTHON="$PWD/$venv/bin/python" cargo test --release --test sweep -- --ignored marl_eval_accepts_the_export

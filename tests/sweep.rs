@@ -1,0 +1,263 @@
+//! `srsv sweep run/status` and `srsv report` through the binary: a grid runs into fixed run
+//! folders, a re-run skips done points, a signal stops every child and the next run resumes
+//! them to the numbers of an uninterrupted sweep, failures keep their error line, edited sweep
+//! files are refused, and the report's tables, curves and marl-eval export come out.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{assert_one_error_line, metrics_without_time, scratch, srsv, stderr, stdout};
+
+const BASE: &str = "[env]\nname = \"dubins\"\nagents = 2\n[train]\nepochs = 3\nenvs = 2\nsteps = 16\neval_every = 1\n[eval]\nepisodes = 2\n";
+
+fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn sweep_file(d: &Path, epochs: usize, extra: &str) -> PathBuf {
+    write(d, "base.toml", BASE);
+    write(
+        d,
+        "grid.toml",
+        &format!(
+            "[sweep]\nconfig = \"base.toml\"\n[set]\n\"train.epochs\" = {epochs}\n[[points]]\nlabel = \"srsv\"\n[[points]]\nlabel = \"mat\"\n\"model.value\" = \"mat\"\n{extra}[axes]\n\"train.seed\" = [1, 2]\n[eval]\nagents = [2, 4]\nepisodes = 2\n"
+        ),
+    )
+}
+
+fn status(dir: &Path) -> serde_json::Value {
+    let o = srsv(&["sweep", "status", dir.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    serde_json::from_str(&stdout(&o)).unwrap()
+}
+
+fn states(dir: &Path) -> Vec<String> {
+    status(dir)["points"].as_array().unwrap().iter().map(|p| p["state"].as_str().unwrap().to_string()).collect()
+}
+
+const POINTS: [&str; 4] = ["srsv_seed-1", "srsv_seed-2", "mat_seed-1", "mat_seed-2"];
+
+#[test]
+fn a_sweep_runs_every_point_once_and_reports_it() {
+    let d = scratch("sweep_grid");
+    let file = sweep_file(&d, 3, "");
+    let out = d.join("out");
+    let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--jobs", "2", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("4 done, 0 failed, 0 interrupted, 0 pending"), "{}", stdout(&o));
+    assert_eq!(states(&out), ["done"; 4]);
+    for p in POINTS {
+        let run = out.join("runs").join(p);
+        let fe: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("final_eval.json")).unwrap()).unwrap();
+        let pops: Vec<u64> =
+            fe["populations"].as_array().unwrap().iter().map(|p| p["agents"].as_u64().unwrap()).collect();
+        assert_eq!(pops, [2, 4], "{p}");
+        assert_eq!(fe["seeds"], serde_json::json!([5000]), "the final evaluation's seed, not the selection one");
+    }
+    // The point is the experiment it names: same rows as training its config directly.
+    let direct = d.join("direct");
+    let cfg = out.join("configs").join("mat_seed-2.toml");
+    let o = srsv(&["train", "--config", cfg.to_str().unwrap(), "--out", direct.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(metrics_without_time(&direct), metrics_without_time(&out.join("runs/mat_seed-2")));
+    let run: Vec<String> =
+        std::fs::read_to_string(out.join("runs/mat_seed-2/config.toml")).unwrap().lines().map(String::from).collect();
+    assert!(run.iter().any(|l| l == "value = \"mat\""), "the mat point trains MAT");
+
+    // Running it again starts nothing.
+    let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("start "), "{}", stderr(&o));
+
+    // The report: both tables in every format, curves, the marl-eval export.
+    let dir = out.to_str().unwrap();
+    let o = srsv(&["report", dir, "--metric", "reach_ratio"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let md = stdout(&o);
+    assert!(md.contains("| agents | srsv | mat |") && md.contains("\n| 2 | ") && md.contains("\n| 4 | "), "{md}");
+    assert!(md.contains("| group | reach_ratio >= 0.25 |") && md.contains("2/2"), "{md}");
+    let o = srsv(&["report", dir, "--format", "latex", "--table", "population"]);
+    assert!(o.status.success() && stdout(&o).contains("\\toprule"), "{}", stderr(&o));
+    let o = srsv(&["report", dir, "--format", "csv", "--table", "srt"]);
+    assert!(o.status.success() && stdout(&o).starts_with("group,"), "{}", stdout(&o));
+    let curves = d.join("curves");
+    let export = d.join("marl_eval.json");
+    let o = srsv(&[
+        "report",
+        dir,
+        "--curves",
+        curves.to_str().unwrap(),
+        "--band",
+        "ci95",
+        "--marl-eval",
+        export.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(curves.join("reach_ratio.png").is_file());
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&export).unwrap()).unwrap();
+    let task = &v["dubins"]["2_cars"];
+    assert_eq!(task["srsv"].as_object().unwrap().len(), 2, "two seeds per algorithm");
+    assert_eq!(task["mat"]["seed_2"]["step_2"]["step_count"], 96);
+    assert!(task["mat"]["seed_2"]["absolute_metrics"]["reach_ratio"].is_array());
+    // Bad report input: one line, exit 2.
+    assert_one_error_line(&srsv(&["report", dir, "--metric", "nope"]), &["--metric nope"]);
+    assert_one_error_line(&srsv(&["report", d.to_str().unwrap()]), &["neither a sweep folder"]);
+}
+
+fn run_sweep_in_background(file: &Path, out: &Path) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_srsv"))
+        .args(["sweep", "run", file.to_str().unwrap(), "--jobs", "2", "--out", out.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+#[test]
+fn a_signal_stops_every_run_and_the_next_run_resumes_them_to_the_same_numbers() {
+    let d = scratch("sweep_signal");
+    let file = sweep_file(&d, 40, "");
+    // The uninterrupted sweep, one run at a time (all cores each).
+    let reference = d.join("reference");
+    let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--jobs", "1", "--out", reference.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let interrupted = d.join("interrupted");
+    let mut signals = 0;
+    for sig in ["TERM", "INT"] {
+        let mut child = run_sweep_in_background(&file, &interrupted);
+        // Wait until two points are training and have checkpoints.
+        let t0 = Instant::now();
+        loop {
+            std::thread::sleep(Duration::from_millis(50));
+            if let Some(s) = child.try_wait().unwrap() {
+                panic!("the sweep ended before the signal: {s}");
+            }
+            let st = std::fs::read_to_string(interrupted.join("index.json")).ok();
+            let running = st.as_deref().map_or(0, |s| s.matches("\"state\": \"running\"").count());
+            let progressed = POINTS.iter().any(|p| {
+                interrupted.join("runs").join(p).join("checkpoints/latest/state.json").is_file()
+                    && !interrupted.join("runs").join(p).join("final_eval.json").is_file()
+            });
+            if running == 2 && progressed {
+                break;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(60), "no point started");
+        }
+        assert!(Command::new("kill").args([&format!("-{sig}"), &child.id().to_string()]).status().unwrap().success());
+        let status = child.wait().unwrap();
+        assert_eq!(status.code(), Some(if sig == "TERM" { 143 } else { 130 }), "SIG{sig}");
+        signals += 1;
+        let st = states(&interrupted);
+        assert!(!st.iter().any(|s| s == "running"), "{st:?}");
+        assert!(st.iter().any(|s| s == "interrupted"), "{st:?}");
+        // Every child has exited: its run lock is free.
+        for p in POINTS {
+            let run = interrupted.join("runs").join(p);
+            if run.exists() {
+                let f = std::fs::OpenOptions::new().write(true).open(run.join("run.lock")).unwrap();
+                assert!(f.try_lock().is_ok(), "{p} is still being trained");
+            }
+        }
+    }
+    assert_eq!(signals, 2);
+    let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--jobs", "2", "--out", interrupted.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(states(&interrupted), ["done"; 4]);
+    for p in POINTS {
+        let a = metrics_without_time(&reference.join("runs").join(p));
+        let b = metrics_without_time(&interrupted.join("runs").join(p));
+        assert_eq!(a.len(), 40, "{p}: 40 epochs");
+        assert_eq!(a, b, "{p}: the resumed point differs from the uninterrupted one");
+        let fe = |r: &Path| std::fs::read_to_string(r.join("runs").join(p).join("final_eval.json")).unwrap();
+        let strip = |s: String| {
+            let mut v: serde_json::Value = serde_json::from_str(&s).unwrap();
+            for pop in v["populations"].as_array_mut().unwrap() {
+                pop["wall_s"] = serde_json::Value::Null;
+            }
+            v["policy"] = serde_json::Value::Null;
+            v
+        };
+        assert_eq!(strip(fe(&reference)), strip(fe(&interrupted)), "{p}: final evaluation");
+    }
+}
+
+#[test]
+fn failed_points_keep_their_error_and_an_edited_sweep_is_refused() {
+    let d = scratch("sweep_fail");
+    // The gpu point fails at start on a CPU build (exit 2); the cpu one trains.
+    write(&d, "base.toml", BASE);
+    let grid = |seeds: &str| {
+        format!(
+            "[sweep]\nconfig = \"base.toml\"\n[[points]]\nlabel = \"cpu\"\n[[points]]\nlabel = \"gpu\"\n\"train.device\" = \"gpu\"\n[axes]\n\"train.seed\" = [{seeds}]\n[eval]\nepisodes = 2\n"
+        )
+    };
+    let file = write(&d, "grid.toml", &grid("1"));
+    let out = d.join("out");
+    let run = || srsv(&["sweep", "run", file.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    if cfg!(any(feature = "wgpu", feature = "cuda")) {
+        return;
+    }
+    let o = run();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("1 of 2 points did not finish"), "{}", stderr(&o));
+    let st = status(&out);
+    let pts = st["points"].as_array().unwrap();
+    assert_eq!(pts[0]["name"], "cpu_seed-1");
+    assert_eq!(pts[0]["state"], "done");
+    assert_eq!(pts[1]["state"], "failed");
+    assert!(pts[1]["error"].as_str().unwrap().contains("built without a GPU backend"), "{}", pts[1]);
+    let table = stdout(&srsv(&["sweep", "status", out.to_str().unwrap()]));
+    assert!(
+        table.contains("gpu_seed-1") && table.contains("failed") && table.contains("built without a GPU"),
+        "{table}"
+    );
+
+    // An edited sweep file: refused (exit 2), nothing changes; --extend runs only the new points.
+    let before = std::fs::read_to_string(out.join("index.json")).unwrap();
+    write(&d, "grid.toml", &grid("1, 2"));
+    assert_one_error_line(&run(), &["edited", "new points: cpu_seed-2, gpu_seed-2", "--extend"]);
+    assert_eq!(std::fs::read_to_string(out.join("index.json")).unwrap(), before);
+    let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--extend"]);
+    assert!(stderr(&o).contains("2 of 4 points did not finish"), "{}", stderr(&o));
+    assert_eq!(states(&out), ["done", "done", "failed", "failed"]);
+    // A bad sweep file: one line naming the file and the key.
+    write(&d, "bad.toml", "[sweep]\nconfig = \"base.toml\"\n[axes]\n\"ppo.clip\" = [0.1, 2.0]\n");
+    let o = srsv(&["sweep", "run", d.join("bad.toml").to_str().unwrap(), "--out", d.join("bad").to_str().unwrap()]);
+    assert_one_error_line(&o, &["bad.toml", "point clip-2.0", "`ppo.clip` = 2"]);
+    assert!(!d.join("bad").exists(), "a bad sweep file writes nothing");
+}
+
+/// marl-eval's own data check and aggregation accept the export (scripts/marl-eval-test.sh
+/// installs marl-eval and runs this with SRSV_MARL_EVAL_PYTHON set).
+#[test]
+#[ignore = "needs marl-eval: scripts/marl-eval-test.sh"]
+fn marl_eval_accepts_the_export() {
+    let python = std::env::var("SRSV_MARL_EVAL_PYTHON").expect("SRSV_MARL_EVAL_PYTHON: a python with marl-eval");
+    let d = scratch("sweep_marl_eval");
+    let file = sweep_file(&d, 3, "");
+    let out = d.join("out");
+    let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--jobs", "2", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let export = d.join("export.json");
+    assert!(srsv(&["report", out.to_str().unwrap(), "--marl-eval", export.to_str().unwrap()]).status.success());
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/marl_eval.py");
+    let run = |extra: &[&str]| {
+        let o = Command::new(&python).arg(&script).arg(&export).args(extra).output().unwrap();
+        let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+        assert!(o.status.success(), "{text}");
+        text
+    };
+    assert!(run(&["--check"]).contains("data check passed"));
+    let figs = d.join("figs");
+    let text = run(&["--out", figs.to_str().unwrap()]);
+    assert!(text.contains("IQM"), "{text}");
+    assert!(
+        figs.join("dubins_reach_ratio_aggregate.png").is_file() && figs.join("dubins_reach_ratio_curves.png").is_file()
+    );
+}
