@@ -334,6 +334,13 @@ pub fn srt_table(groups: &[Group], metric: &str, thresholds: &[f64]) -> Table {
     let mut uniq = cadences.clone();
     uniq.dedup();
     notes.push(format!("evaluation cadence: {}", uniq.join("; ")));
+    // Wall times compare only between runs on the same machine with the same threads.
+    let mut threads: Vec<usize> = groups.iter().flat_map(|g| &g.runs).map(|r| r.exp.train.threads).collect();
+    threads.sort_unstable();
+    threads.dedup();
+    let threads: Vec<String> =
+        threads.iter().map(|&t| if t == 0 { "all cores".to_string() } else { t.to_string() }).collect();
+    notes.push(format!("training threads per run: {} (ATT compares only runs of one machine and thread count)", threads.join(", ")));
     Table { caption: format!("steps (SRT) and wall time (ATT) to reach {metric} thresholds"), header, rows, notes }
 }
 
