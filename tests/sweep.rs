@@ -100,6 +100,18 @@ fn a_sweep_runs_every_point_once_and_reports_it() {
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(curves.join("reach_ratio.png").is_file());
+    let o = srsv(&[
+        "report",
+        dir,
+        "--curves",
+        curves.to_str().unwrap(),
+        "--curve-format",
+        "svg",
+        "--curve-metrics",
+        "success_ratio",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(std::fs::read_to_string(curves.join("success_ratio.svg")).unwrap().contains("<svg"));
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&export).unwrap()).unwrap();
     let task = &v["dubins"]["2_cars"];
     assert_eq!(task["srsv"].as_object().unwrap().len(), 2, "two seeds per algorithm");

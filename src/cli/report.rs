@@ -30,13 +30,16 @@ pub struct ReportArgs {
     #[arg(long, default_value = "all")]
     table: String,
     /// Write learning curves (periodic evaluations vs env steps) into this folder, one
-    /// `<metric>.png` per metric.
+    /// `<metric>.png` (or `.svg`) per metric.
     #[arg(long, value_name = "DIR")]
     curves: Option<PathBuf>,
     /// Metrics of the curves, comma separated (default: the table metric, and dead_ratio when
     /// the runs have it: the paper's SMAC figure).
     #[arg(long)]
     curve_metrics: Option<String>,
+    /// Image format of the curves: `png` or `svg`.
+    #[arg(long, default_value = "png")]
+    curve_format: String,
     /// Band of the curves: `std` (over seeds) or `ci95` (95% CI of the mean, Student's t).
     #[arg(long, default_value = "std")]
     band: String,
@@ -61,6 +64,9 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
         "srt" => (false, true),
         other => return Err(UsageError(format!("--table {other}: expected all, population or srt")).into()),
     };
+    if !matches!(a.curve_format.as_str(), "png" | "svg") {
+        return Err(UsageError(format!("--curve-format {}: expected png or svg", a.curve_format)).into());
+    }
     let thresholds: Vec<f64> = a
         .thresholds
         .split(',')
@@ -120,7 +126,7 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
         let runs: Vec<(String, Vec<PathBuf>)> =
             groups.iter().map(|g| (g.label.clone(), g.runs.iter().map(|r| r.path.clone()).collect())).collect();
         for m in &metrics {
-            let file = dir.join(format!("{m}.png"));
+            let file = dir.join(format!("{m}.{}", a.curve_format));
             plot_groups(&runs, Some(m), CurveSource::Eval, band, &file)?;
             println!("wrote {}", file.display());
         }

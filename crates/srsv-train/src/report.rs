@@ -340,7 +340,10 @@ pub fn srt_table(groups: &[Group], metric: &str, thresholds: &[f64]) -> Table {
     threads.dedup();
     let threads: Vec<String> =
         threads.iter().map(|&t| if t == 0 { "all cores".to_string() } else { t.to_string() }).collect();
-    notes.push(format!("training threads per run: {} (ATT compares only runs of one machine and thread count)", threads.join(", ")));
+    notes.push(format!(
+        "training threads per run: {} (ATT compares only runs of one machine and thread count)",
+        threads.join(", ")
+    ));
     Table { caption: format!("steps (SRT) and wall time (ATT) to reach {metric} thresholds"), header, rows, notes }
 }
 

@@ -165,6 +165,94 @@ fn stored_config(exp: &Experiment) -> String {
     e.to_toml()
 }
 
+/// `key = value` assignments, in order.
+type Assignments = Vec<(String, toml::Value)>;
+
+/// A `[[points]]` entry: its label and its assignments.
+struct Listed {
+    label: Option<String>,
+    sets: Assignments,
+}
+
+/// An `[axes]` key, its short name in run names, its values.
+struct Axis {
+    key: String,
+    short: String,
+    values: Vec<toml::Value>,
+}
+
+fn parse_axes(table: &toml::Table) -> std::result::Result<Vec<Axis>, String> {
+    let mut flat = Vec::new();
+    flatten("", table, &mut flat);
+    let mut axes = Vec::new();
+    for (key, v) in &flat {
+        let toml::Value::Array(values) = v else {
+            return Err(format!("`axes.{key}`: expected a non-empty list of values"));
+        };
+        if values.is_empty() {
+            return Err(format!("`axes.{key}`: expected a non-empty list of values"));
+        }
+        // The key's last part, unless two axes share it.
+        let last = key.rsplit('.').next().unwrap_or(key).to_string();
+        let clash = flat.iter().filter(|(o, _)| o.rsplit('.').next() == Some(last.as_str())).count() > 1;
+        let short = if clash { key.replace('.', "-") } else { last };
+        axes.push(Axis { key: key.clone(), short, values: values.clone() });
+    }
+    Ok(axes)
+}
+
+fn parse_points(points: &[toml::Table]) -> std::result::Result<Vec<Listed>, String> {
+    let mut listed = Vec::new();
+    for (i, p) in points.iter().enumerate() {
+        let mut t = p.clone();
+        let label = match t.remove("label") {
+            None => None,
+            Some(toml::Value::String(s)) if !s.is_empty() => Some(name_part(&toml::Value::String(s))),
+            Some(other) => return Err(format!("points[{i}].label = {other}: expected a non-empty string")),
+        };
+        let mut sets = Vec::new();
+        flatten("", &t, &mut sets);
+        listed.push(Listed { label, sets });
+    }
+    if listed.is_empty() {
+        listed.push(Listed { label: None, sets: Vec::new() });
+    }
+    Ok(listed)
+}
+
+/// The `[eval]` table with its defaults, checked against every point's selection seeds.
+fn final_eval(raw: &EvalRaw, points: &[(Point, Experiment)]) -> std::result::Result<FinalEval, String> {
+    let first = &points[0].1;
+    if raw.episodes == Some(0) {
+        return Err("`eval.episodes` = 0: must be at least 1".into());
+    }
+    let eval = FinalEval {
+        agents: raw.agents.clone().unwrap_or_default(),
+        episodes: raw.episodes.unwrap_or(10 * first.eval.episodes),
+        seeds: raw.seeds.unwrap_or(1),
+        seed: raw.seed.unwrap_or(DEFAULT_FINAL_SEED),
+    };
+    if eval.seeds == 0 {
+        return Err("`eval.seeds` = 0: must be at least 1".into());
+    }
+    if eval.agents.contains(&0) {
+        return Err("`eval.agents`: every population needs at least one agent".into());
+    }
+    for (p, e) in points {
+        let (lo, hi) = (eval.seed, eval.seed + eval.seeds as u64);
+        let (slo, shi) = (e.eval.seed, e.eval.seed + e.eval.seeds as u64);
+        if lo < shi && slo < hi {
+            return Err(format!(
+                "`eval.seed` = {}: point {} selects its best checkpoint on eval seeds {slo}..{} (its eval.seed); the final evaluation needs other seeds",
+                eval.seed,
+                p.name,
+                shi - 1
+            ));
+        }
+    }
+    Ok(eval)
+}
+
 impl Sweep {
     /// Reads and resolves a sweep file: every point's experiment is checked like a config
     /// file, and errors name the sweep file, the point and the key.
@@ -197,63 +285,32 @@ impl Sweep {
 
         let mut common = Vec::new();
         flatten("", &raw.set, &mut common);
-        let mut axes: Vec<(String, Vec<toml::Value>)> = Vec::new();
-        let mut flat_axes = Vec::new();
-        flatten("", &raw.axes, &mut flat_axes);
-        for (k, v) in flat_axes {
-            match v {
-                toml::Value::Array(a) if !a.is_empty() => axes.push((k, a)),
-                _ => return Err(bad(format!("`axes.{k}`: expected a non-empty list of values"))),
-            }
-        }
-        let mut listed: Vec<(Option<String>, Vec<(String, toml::Value)>)> = Vec::new();
-        for (i, p) in raw.points.iter().enumerate() {
-            let mut t = p.clone();
-            let label = match t.remove("label") {
-                None => None,
-                Some(toml::Value::String(s)) if !s.is_empty() => Some(name_part(&toml::Value::String(s))),
-                Some(other) => return Err(bad(format!("points[{i}].label = {other}: expected a non-empty string"))),
-            };
-            let mut kv = Vec::new();
-            flatten("", &t, &mut kv);
-            listed.push((label, kv));
-        }
-        if listed.is_empty() {
-            listed.push((None, Vec::new()));
-        }
-        // Short axis names (the key's last part) unless two axes share it.
-        let short: Vec<String> = axes
-            .iter()
-            .map(|(k, _)| {
-                let last = k.rsplit('.').next().unwrap_or(k).to_string();
-                let clash = axes.iter().filter(|(o, _)| o.rsplit('.').next() == Some(last.as_str())).count() > 1;
-                if clash { k.replace('.', "-") } else { last }
-            })
-            .collect();
+        let axes = parse_axes(&raw.axes).map_err(&bad)?;
+        let listed = parse_points(&raw.points).map_err(&bad)?;
 
-        let combos: usize = axes.iter().map(|(_, v)| v.len()).product();
+        let combos: usize = axes.iter().map(|a| a.values.len()).product();
         let mut points: Vec<(Point, Experiment)> = Vec::new();
-        for (label, kv) in &listed {
+        for listed in &listed {
             for c in 0..combos {
                 // Odometer over the axes, the last axis fastest.
                 let mut rest = c;
                 let mut choice = vec![0; axes.len()];
-                for (j, (_, vals)) in axes.iter().enumerate().rev() {
-                    choice[j] = rest % vals.len();
-                    rest /= vals.len();
+                for (j, a) in axes.iter().enumerate().rev() {
+                    choice[j] = rest % a.values.len();
+                    rest /= a.values.len();
                 }
-                let mut parts: Vec<String> = label.iter().cloned().collect();
-                let mut group: Vec<String> = label.iter().cloned().collect();
-                let mut values: Vec<(String, toml::Value)> = common.clone();
-                values.extend(kv.iter().cloned());
-                for (j, (k, vals)) in axes.iter().enumerate() {
-                    let v = &vals[choice[j]];
-                    let part = format!("{}-{}", short[j], name_part(v));
-                    if !replicate.contains(k) {
+                let mut parts: Vec<String> = listed.label.iter().cloned().collect();
+                let mut group = parts.clone();
+                let mut values: Assignments = common.clone();
+                values.extend(listed.sets.iter().cloned());
+                for (j, a) in axes.iter().enumerate() {
+                    let v = &a.values[choice[j]];
+                    let part = format!("{}-{}", a.short, name_part(v));
+                    if !replicate.contains(&a.key) {
                         group.push(part.clone());
                     }
                     parts.push(part);
-                    values.push((k.clone(), v.clone()));
+                    values.push((a.key.clone(), v.clone()));
                 }
                 let name = if parts.is_empty() { "run".to_string() } else { parts.join("_") };
                 let group = if group.is_empty() { "run".to_string() } else { group.join("_") };
@@ -281,34 +338,7 @@ impl Sweep {
         if points.len() > 100_000 {
             return Err(bad(format!("{} points: at most 100000", points.len())));
         }
-        let first = &points[0].1;
-        let eval = FinalEval {
-            agents: raw.eval.agents.clone().unwrap_or_default(),
-            episodes: raw.eval.episodes.unwrap_or(10 * first.eval.episodes).max(1),
-            seeds: raw.eval.seeds.unwrap_or(1),
-            seed: raw.eval.seed.unwrap_or(DEFAULT_FINAL_SEED),
-        };
-        if raw.eval.episodes == Some(0) {
-            return Err(bad("`eval.episodes` = 0: must be at least 1".into()));
-        }
-        if eval.seeds == 0 {
-            return Err(bad("`eval.seeds` = 0: must be at least 1".into()));
-        }
-        if let Some(&0) = eval.agents.iter().find(|&&n| n == 0) {
-            return Err(bad("`eval.agents`: every population needs at least one agent".into()));
-        }
-        for (p, e) in &points {
-            let (lo, hi) = (eval.seed, eval.seed + eval.seeds as u64);
-            let (slo, shi) = (e.eval.seed, e.eval.seed + e.eval.seeds as u64);
-            if lo < shi && slo < hi {
-                return Err(bad(format!(
-                    "`eval.seed` = {}: point {} selects its best checkpoint on eval seeds {slo}..{} (its eval.seed); the final evaluation needs other seeds",
-                    eval.seed,
-                    p.name,
-                    shi - 1
-                )));
-            }
-        }
+        let eval = final_eval(&raw.eval, &points).map_err(&bad)?;
         Ok(Sweep { name, points, eval, file_sha256: sha256(&bytes), text })
     }
 }
