@@ -141,7 +141,7 @@ fn a_signal_stops_every_run_and_the_next_run_resumes_them_to_the_same_numbers() 
     assert!(o.status.success(), "{}", stderr(&o));
     let interrupted = d.join("interrupted");
     let mut signals = 0;
-    for sig in ["TERM", "INT"] {
+    for sig in ["TERM", "INT", "KILL"] {
         let mut child = run_sweep_in_background(&file, &interrupted);
         // Wait until two points are training and have checkpoints.
         let t0 = Instant::now();
@@ -161,23 +161,44 @@ fn a_signal_stops_every_run_and_the_next_run_resumes_them_to_the_same_numbers() 
             }
             assert!(t0.elapsed() < Duration::from_secs(60), "no point started");
         }
+        let sigterms = || -> usize {
+            POINTS
+                .iter()
+                .filter_map(|p| std::fs::read_to_string(interrupted.join("logs").join(format!("{p}.log"))).ok())
+                .map(|l| l.matches("interrupted by SIGTERM").count())
+                .sum()
+        };
+        let before = sigterms();
         assert!(Command::new("kill").args([&format!("-{sig}"), &child.id().to_string()]).status().unwrap().success());
         let status = child.wait().unwrap();
-        assert_eq!(status.code(), Some(if sig == "TERM" { 143 } else { 130 }), "SIG{sig}");
+        match sig {
+            "TERM" => assert_eq!(status.code(), Some(143)),
+            "INT" => assert_eq!(status.code(), Some(130)),
+            _ => assert_eq!(std::os::unix::process::ExitStatusExt::signal(&status), Some(9)),
+        }
         signals += 1;
+        // `status` reads a killed runner's running points as interrupted.
         let st = states(&interrupted);
         assert!(!st.iter().any(|s| s == "running"), "{st:?}");
         assert!(st.iter().any(|s| s == "interrupted"), "{st:?}");
-        // Every child has exited: its run lock is free.
+        // Every child exits (a killed runner's children get SIGTERM from the kernel): their
+        // run locks come free.
+        let t0 = Instant::now();
         for p in POINTS {
             let run = interrupted.join("runs").join(p);
             if run.exists() {
                 let f = std::fs::OpenOptions::new().write(true).open(run.join("run.lock")).unwrap();
-                assert!(f.try_lock().is_ok(), "{p} is still being trained");
+                while f.try_lock().is_err() {
+                    assert!(t0.elapsed() < Duration::from_secs(20), "{p} is still being trained after SIG{sig}");
+                    std::thread::sleep(Duration::from_millis(50));
+                }
             }
         }
+        if sig != "INT" {
+            assert!(sigterms() > before, "SIG{sig}: no run was stopped by a SIGTERM");
+        }
     }
-    assert_eq!(signals, 2);
+    assert_eq!(signals, 3);
     let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--jobs", "2", "--out", interrupted.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(states(&interrupted), ["done"; 4]);

@@ -7,6 +7,7 @@
 //! the log. On a signal the runner sends SIGTERM to every child (each checkpoints its epoch
 //! boundary and exits), waits for them, writes the index and returns the signal. Running the
 //! same sweep again skips done points and resumes the others from their `latest` checkpoints.
+//! A runner killed outright takes its children with it ([`stop_with_the_runner`]).
 
 use std::collections::VecDeque;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
@@ -20,6 +21,23 @@ use indicatif::ProgressBar;
 use crate::error::{Error, Result};
 use crate::run_dir::{RunDir, write_atomic};
 use crate::sweep::{FINAL_EVAL_FILE, Index, PointState, Sweep, SweepDir, run_progress};
+
+/// Set in the environment of the runner's children.
+pub const CHILD_ENV: &str = "SRSV_SWEEP_CHILD";
+
+/// In a child of a sweep runner: asks the kernel for a SIGTERM when the runner dies, so that a
+/// runner killed with SIGKILL (or a lost terminal) does not leave runs training on their own:
+/// they checkpoint and exit 143 as on any SIGTERM, and the next `sweep run` resumes them.
+/// Call it once the SIGTERM handler is installed.
+pub fn stop_with_the_runner() {
+    if std::env::var_os(CHILD_ENV).is_some() {
+        let _ = nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM);
+        // The runner may have died before the request: then nobody would send it.
+        if nix::unistd::getppid() == nix::unistd::Pid::from_raw(1) {
+            let _ = nix::sys::signal::raise(nix::sys::signal::Signal::SIGTERM);
+        }
+    }
+}
 
 /// What `srsv sweep run` needs.
 pub struct RunOptions<'a> {
@@ -155,7 +173,7 @@ impl Runner<'_> {
             let args: Vec<String> = cmd.get_args().map(|a| a.to_string_lossy().into_owned()).collect();
             let _ = writeln!(log, "== srsv {} ==", args.join(" "));
         }
-        cmd.stdin(Stdio::null()).stdout(stdout).stderr(Stdio::from(log));
+        cmd.stdin(Stdio::null()).stdout(stdout).stderr(Stdio::from(log)).env(CHILD_ENV, "1");
         // Its own process group: a terminal's Ctrl-C reaches the runner, which stops the
         // children with one SIGTERM each.
         cmd.process_group(0);
