@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 use srsv_train::plot::{Band, CurveSource, plot_groups, primary_metric};
-use srsv_train::report::{Format, load_groups, marl_eval_export, population_table, srt_table};
+use srsv_train::report::{Format, load_groups, marl_eval_export, population_table, srt_table, unfinished_points};
 use srsv_train::run_dir::write_atomic;
 
 use super::UsageError;
@@ -103,6 +103,14 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
             out.push_str(sep);
         }
         out.push_str(&srt_table(&groups, &metric, &thresholds).render(format));
+    }
+    let unfinished = unfinished_points(&a.inputs)?;
+    if !unfinished.is_empty() && format != Format::Csv {
+        let mark = if format == Format::Latex { "% " } else { "- " };
+        out.push_str(&format!("{sep}{mark}points not done (left out of the tables):\n"));
+        for u in &unfinished {
+            out.push_str(&format!("{mark}{u}\n"));
+        }
     }
     match &a.output {
         Some(p) => {

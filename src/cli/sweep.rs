@@ -4,8 +4,9 @@ use std::path::PathBuf;
 
 use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
-use srsv_train::sweep::{Sweep, SweepDir, status};
-use srsv_train::sweep_runner::{RunOptions, run as run_sweep};
+use srsv_train::slurm::{SlurmOptions, submit};
+use srsv_train::sweep::{PointState, Sweep, SweepDir, status};
+use srsv_train::sweep_runner::{RunOptions, run as run_sweep, run_task};
 
 use super::UsageError;
 use super::output::print_table;
@@ -27,6 +28,49 @@ pub enum SweepCommand {
         /// Accept an edited sweep file that only adds points, and run them.
         #[arg(long)]
         extend: bool,
+    },
+    /// Send the points that are neither done nor queued to Slurm as one job array (one task
+    /// per point), and the report as a job that runs after it (afterany).
+    Slurm {
+        /// Sweep TOML.
+        file: PathBuf,
+        /// The sweep folder (default: `sweeps/<sweep.name>`; on a cluster: a shared file system).
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Accept an edited sweep file that only adds points.
+        #[arg(long)]
+        extend: bool,
+        /// Slurm partition.
+        #[arg(long)]
+        partition: Option<String>,
+        /// Time limit per task (Slurm's format, e.g. 4:00:00).
+        #[arg(long)]
+        time: Option<String>,
+        /// CPUs per task, also each task's `train.threads`.
+        #[arg(long, default_value_t = 1)]
+        cpus_per_task: usize,
+        /// Memory per task (e.g. 8G).
+        #[arg(long)]
+        mem: Option<String>,
+        /// At most this many tasks at once.
+        #[arg(long)]
+        array_limit: Option<usize>,
+        /// Seconds before the time limit at which Slurm sends SIGTERM (the task checkpoints).
+        #[arg(long, default_value_t = 120)]
+        signal_lead: u32,
+        /// Write the scripts into DIR/slurm/ without submitting them.
+        #[arg(long)]
+        dry_run: bool,
+    },
+    /// Run one point of a sweep folder (what each Slurm array task runs).
+    Task {
+        /// Sweep folder.
+        dir: PathBuf,
+        /// Point name.
+        point: String,
+        /// Training threads (default: SLURM_CPUS_PER_TASK, else all cores).
+        #[arg(long)]
+        threads: Option<usize>,
     },
     /// Every point's state, progress, best evaluation and error.
     Status {
@@ -81,6 +125,79 @@ pub fn run(what: SweepCommand) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        SweepCommand::Slurm {
+            file,
+            out,
+            extend,
+            partition,
+            time,
+            cpus_per_task,
+            mem,
+            array_limit,
+            signal_lead,
+            dry_run,
+        } => {
+            let sweep = Sweep::load(&file)?;
+            let dir = SweepDir::at(&out.unwrap_or_else(|| PathBuf::from("sweeps").join(&sweep.name)));
+            let o = SlurmOptions {
+                partition,
+                time,
+                cpus_per_task,
+                mem,
+                array_limit,
+                signal_lead_s: signal_lead,
+                dry_run,
+                exe: std::env::current_exe()?,
+            };
+            let sub = submit(&dir, &sweep, extend, &o)?;
+            if sub.points.is_empty() {
+                println!("{}: nothing to submit (every point is done or queued)", dir.path().display());
+                return Ok(());
+            }
+            let script = sub.script.as_ref().expect("a script for the points");
+            match (&sub.array_job, &sub.report_job) {
+                (Some(a), Some(r)) => println!(
+                    "submitted {} point(s) as job array {a} ({}), report job {r} after it; srsv sweep status {}",
+                    sub.points.len(),
+                    script.display(),
+                    dir.path().display()
+                ),
+                _ => println!(
+                    "dry run: wrote {} and {} for {} point(s); submit with: sbatch {}",
+                    script.display(),
+                    sub.report_script.as_ref().expect("a report script").display(),
+                    sub.points.len(),
+                    script.display()
+                ),
+            }
+            Ok(())
+        }
+        SweepCommand::Task { dir, point, threads } => {
+            let dir = SweepDir::existing(&dir)?;
+            let threads = threads
+                .or_else(|| std::env::var("SLURM_CPUS_PER_TASK").ok().and_then(|v| v.parse().ok()))
+                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |c| c.get()));
+            let stop = super::signals::defer_to_caller();
+            let exe = std::env::current_exe()?;
+            let outcome = run_task(&dir, &point, threads, &exe, stop)?;
+            if let Some(sig) = outcome.signal {
+                eprintln!("{point}: interrupted by signal {sig}; submit the sweep again to continue it");
+                std::process::exit(128 + sig);
+            }
+            let (_, rows) = status(&dir)?;
+            let row = rows.iter().find(|r| r.name == point).expect("the point exists");
+            match row.state {
+                PointState::Done => {
+                    println!("{point}: done");
+                    Ok(())
+                }
+                PointState::Interrupted => {
+                    eprintln!("{point}: interrupted ({})", row.error.clone().unwrap_or_default());
+                    std::process::exit(143);
+                }
+                other => anyhow::bail!("{point}: {} ({})", other.name(), row.error.clone().unwrap_or_default()),
+            }
+        }
         SweepCommand::Status { dir, json } => {
             let dir = SweepDir::existing(&dir)?;
             let (index, rows) = status(&dir)?;
@@ -103,7 +220,7 @@ pub fn run(what: SweepCommand) -> anyhow::Result<()> {
                         format!("{}/{}", r.epoch, r.epochs),
                         r.env_steps.to_string(),
                         r.best.map_or("-".into(), |(e, v)| format!("{v:.3} ({e})")),
-                        r.error.clone().unwrap_or_default(),
+                        [r.slurm.clone(), r.error.clone()].into_iter().flatten().collect::<Vec<_>>().join("; "),
                     ]
                 })
                 .collect();

@@ -15,6 +15,7 @@ pub mod render;
 pub mod report;
 pub mod rollout;
 pub mod run_dir;
+pub mod slurm;
 pub mod stats;
 pub mod sweep;
 pub mod sweep_runner;

@@ -166,6 +166,22 @@ pub fn load_groups(inputs: &[PathBuf]) -> Result<Vec<Group>> {
     Ok(groups)
 }
 
+/// One line per point of the sweep folders among `inputs` that is not done (state and
+/// error): what a report leaves out.
+pub fn unfinished_points(inputs: &[PathBuf]) -> Result<Vec<String>> {
+    let mut out = Vec::new();
+    for input in inputs {
+        if let Ok(dir) = SweepDir::existing(input) {
+            let (_, rows) = crate::sweep::status(&dir)?;
+            for r in rows.iter().filter(|r| r.state != crate::sweep::PointState::Done) {
+                let why = r.error.as_deref().map_or(String::new(), |e| format!(": {e}"));
+                out.push(format!("{} {} at epoch {}/{}{why}", r.name, r.state.name(), r.epoch, r.epochs));
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// Pools summaries of disjoint samples into the summary of their union (population std).
 pub fn pool(parts: &[Summary]) -> Summary {
     let n: usize = parts.iter().map(|s| s.n).sum();

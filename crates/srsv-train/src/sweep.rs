@@ -55,6 +55,8 @@ pub const INDEX_FILE: &str = "index.json";
 pub const SWEEP_COPY: &str = "sweep.toml";
 /// Lock file of a sweep folder.
 pub const SWEEP_LOCK: &str = "sweep.lock";
+/// Lock file held around every read-modify-write of the index.
+pub const INDEX_LOCK: &str = "index.lock";
 /// The final evaluation of a run's best checkpoint (`srsv eval --json` output), in the run.
 pub const FINAL_EVAL_FILE: &str = "final_eval.json";
 
@@ -390,6 +392,9 @@ pub struct PointEntry {
     pub epochs: usize,
     /// Env steps it trains in all.
     pub env_steps: u64,
+    /// The Slurm array task (`JOBID_TASK`) last submitted for it.
+    #[serde(default)]
+    pub slurm_job: Option<String>,
 }
 
 /// The index of a sweep folder: the single truth about its points, written only by the
@@ -423,6 +428,7 @@ fn entry(p: &Point, e: &Experiment) -> PointEntry {
         attempts: 0,
         epochs: e.train.epochs,
         env_steps: (e.train.epochs * e.train.envs * e.train.steps) as u64,
+        slurm_job: None,
     }
 }
 
@@ -479,6 +485,40 @@ impl SweepDir {
         write_atomic(&self.file(INDEX_FILE), &json)
     }
 
+    /// Runs `f` holding the index lock (blocking): every read-modify-write of the index goes
+    /// through it, so a local runner, Slurm array tasks and a submission never lose each
+    /// other's updates.
+    pub fn with_index_lock<T>(&self, f: impl FnOnce() -> Result<T>) -> Result<T> {
+        std::fs::create_dir_all(&self.path).map_err(|e| Error::io(&self.path, e))?;
+        let path = self.file(INDEX_LOCK);
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|e| Error::io(&path, e))?;
+        file.lock().map_err(|e| Error::io(&path, e))?;
+        let out = f();
+        let _ = file.unlock();
+        out
+    }
+
+    /// Applies `f` to point `name`'s entry of the index on disk, under the index lock; returns
+    /// the updated index.
+    pub fn update_point(&self, name: &str, f: impl FnOnce(&mut PointEntry)) -> Result<Index> {
+        self.with_index_lock(|| {
+            let mut index = self.read_index()?;
+            let entry = index
+                .points
+                .iter_mut()
+                .find(|p| p.point.name == name)
+                .ok_or_else(|| Error::input(format!("{}: the sweep has no point {name}", self.path.display())))?;
+            f(entry);
+            self.write_index(&index)?;
+            Ok(index)
+        })
+    }
+
     /// Takes the folder's lock: one sweep runner per folder.
     pub fn lock(&self) -> Result<std::fs::File> {
         std::fs::create_dir_all(&self.path).map_err(|e| Error::io(&self.path, e))?;
@@ -509,6 +549,10 @@ impl SweepDir {
     /// added (an existing point whose resolved config changed is always refused). Returns the
     /// index to run, with points left `running` by a runner that is gone marked interrupted.
     pub fn prepare(&self, sweep: &Sweep, extend: bool) -> Result<Index> {
+        self.with_index_lock(|| self.prepare_locked(sweep, extend))
+    }
+
+    fn prepare_locked(&self, sweep: &Sweep, extend: bool) -> Result<Index> {
         let fresh = || Index {
             version: 1,
             name: sweep.name.clone(),
@@ -584,8 +628,10 @@ impl SweepDir {
                 write_atomic(&path, stored_config(e).as_bytes())?;
             }
         }
+        // Points a Slurm task still runs keep their state.
+        let live = crate::slurm::live_jobs();
         for o in &mut index.points {
-            if o.state == PointState::Running {
+            if o.state == PointState::Running && !o.slurm_job.as_ref().is_some_and(|j| live.contains(j)) {
                 o.state = PointState::Interrupted;
                 o.error = Some("the sweep runner stopped while it ran".into());
             }
@@ -643,6 +689,8 @@ pub struct StatusRow {
     pub best: Option<(usize, f64)>,
     /// Why it failed or stopped.
     pub error: Option<String>,
+    /// Its Slurm array task and `squeue`'s state of it, while Slurm lists it.
+    pub slurm: Option<String>,
 }
 
 /// The index with each point's progress read from its run folder. A point the index calls
@@ -650,12 +698,14 @@ pub struct StatusRow {
 pub fn status(dir: &SweepDir) -> Result<(Index, Vec<StatusRow>)> {
     let index = dir.read_index()?;
     let alive = dir.is_locked();
+    let queued = crate::slurm::job_states();
     let rows = index
         .points
         .iter()
         .map(|p| {
             let prog = run_progress(&dir.run(&p.point.name));
-            let gone = p.state == PointState::Running && !alive;
+            let slurm = p.slurm_job.as_ref().and_then(|j| queued.get(j).map(|s| format!("{j} {s}")));
+            let gone = p.state == PointState::Running && !alive && slurm.is_none();
             StatusRow {
                 name: p.point.name.clone(),
                 group: p.point.group.clone(),
@@ -665,6 +715,7 @@ pub fn status(dir: &SweepDir) -> Result<(Index, Vec<StatusRow>)> {
                 env_steps: prog.env_steps,
                 best: prog.best,
                 error: if gone { Some("its sweep runner is gone (killed?)".into()) } else { p.error.clone() },
+                slurm,
             }
         })
         .collect();

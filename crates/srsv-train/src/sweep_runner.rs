@@ -108,7 +108,9 @@ fn classify(status: ExitStatus, log: &Path, from: u64) -> (i32, PointState, Opti
 }
 
 struct Runner<'a> {
-    o: &'a RunOptions<'a>,
+    dir: &'a SweepDir,
+    exe: &'a Path,
+    progress: ProgressBar,
     index: Index,
     threads: usize,
 }
@@ -121,17 +123,17 @@ impl Runner<'_> {
     fn say(&self, msg: String) {
         // Never panics on a closed stderr: the runner must outlive its terminal to stop its
         // children and write the index.
-        self.o.progress.suspend(|| {
+        self.progress.suspend(|| {
             use std::io::Write;
             let _ = writeln!(std::io::stderr(), "{msg}");
         });
     }
 
     fn spawn(&self, i: usize, phase: Phase) -> Result<Job> {
-        let dir = self.o.dir;
+        let dir = self.dir;
         let name = self.name(i).to_string();
         let run = dir.run(&name);
-        let mut cmd = Command::new(&self.o.exe);
+        let mut cmd = Command::new(&self.exe);
         let threads = format!("train.threads={}", self.threads);
         let log_path = dir.log(&name);
         let mut log = std::fs::OpenOptions::new()
@@ -177,30 +179,37 @@ impl Runner<'_> {
         // Its own process group: a terminal's Ctrl-C reaches the runner, which stops the
         // children with one SIGTERM each.
         cmd.process_group(0);
-        let child = cmd.spawn().map_err(|e| Error::io(&self.o.exe, e))?;
+        let child = cmd.spawn().map_err(|e| Error::io(&self.exe, e))?;
         Ok(Job { point: i, phase, child, log_from })
     }
 
+    /// Records point i's new state in the index on disk (under its lock: Slurm tasks of the
+    /// same sweep write it too) and keeps the copy here in step.
     fn set(&mut self, i: usize, state: PointState, code: Option<i32>, error: Option<String>) -> Result<()> {
-        let p = &mut self.index.points[i];
-        p.state = state;
-        if code.is_some() {
-            p.exit_code = code;
-        }
-        p.error = error;
-        self.o.dir.write_index(&self.index)
+        let started = state == PointState::Running;
+        let name = self.name(i).to_string();
+        self.index = self.dir.update_point(&name, |p| {
+            p.state = state;
+            if code.is_some() {
+                p.exit_code = code;
+            }
+            p.error = error;
+            if started {
+                p.attempts += 1;
+            }
+        })?;
+        Ok(())
     }
 
     fn start(&mut self, i: usize, phase: Phase) -> Result<Job> {
         let job = self.spawn(i, phase)?;
-        self.index.points[i].attempts += 1;
         self.set(i, PointState::Running, None, None)?;
         Ok(job)
     }
 
     /// Moves the evaluation's output into place (atomically, after checking it is JSON).
     fn keep_final_eval(&self, i: usize) -> Result<()> {
-        let run = self.o.dir.run(self.name(i));
+        let run = self.dir.run(self.name(i));
         let tmp = run.join(format!("{FINAL_EVAL_FILE}.tmp"));
         let bytes = std::fs::read(&tmp).map_err(|e| Error::io(&tmp, e))?;
         serde_json::from_slice::<serde_json::Value>(&bytes)
@@ -213,7 +222,7 @@ impl Runner<'_> {
     fn finished(&mut self, job: Job, status: ExitStatus, stopping: bool) -> Result<Option<Job>> {
         let i = job.point;
         let name = self.name(i).to_string();
-        let (code, state, why) = classify(status, &self.o.dir.log(&name), job.log_from);
+        let (code, state, why) = classify(status, &self.dir.log(&name), job.log_from);
         match (job.phase, state) {
             (Phase::Train, PointState::Done) if stopping => {
                 self.set(i, PointState::Interrupted, Some(code), Some("stopped before its final evaluation".into()))?;
@@ -231,7 +240,7 @@ impl Runner<'_> {
             },
             (phase, state) => {
                 if phase == Phase::Eval {
-                    let _ = std::fs::remove_file(self.o.dir.run(&name).join(format!("{FINAL_EVAL_FILE}.tmp")));
+                    let _ = std::fs::remove_file(self.dir.run(&name).join(format!("{FINAL_EVAL_FILE}.tmp")));
                 }
                 let what = if phase == Phase::Train { "training" } else { "evaluation" };
                 let why = why.unwrap_or_default();
@@ -250,16 +259,70 @@ impl Runner<'_> {
                 steps += p.env_steps;
                 done += 1;
             } else {
-                steps += run_progress(&self.o.dir.run(&p.point.name)).env_steps.min(p.env_steps);
+                steps += run_progress(&self.dir.run(&p.point.name)).env_steps.min(p.env_steps);
             }
         }
-        self.o.progress.set_position(steps);
+        self.progress.set_position(steps);
         let names: Vec<&str> = running.iter().map(|j| self.name(j.point)).collect();
-        self.o.progress.set_message(format!(
+        self.progress.set_message(format!(
             "{done}/{} runs done | running {}",
             self.index.points.len(),
             if names.is_empty() { "-".to_string() } else { names.join(", ") }
         ));
+    }
+
+    /// Runs the points of `queue`, `jobs` at a time, until they end or `stop` is set.
+    fn drive(&mut self, mut queue: VecDeque<usize>, jobs: usize, stop: &AtomicI32) -> Result<Outcome> {
+        let total: u64 = self.index.points.iter().map(|p| p.env_steps).sum();
+        self.progress.set_length(total);
+        let mut running: Vec<Job> = Vec::new();
+        let mut stopping = false;
+        let mut shown = Instant::now() - Duration::from_secs(10);
+        loop {
+            if !stopping && stop.load(Ordering::SeqCst) != 0 {
+                stopping = true;
+                self.say(format!("stopping: SIGTERM to {} run(s), waiting for their checkpoints", running.len()));
+                for j in &running {
+                    let pid = nix::unistd::Pid::from_raw(j.child.id() as i32);
+                    let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+                }
+            }
+            while !stopping && running.len() < jobs {
+                let Some(i) = queue.pop_front() else { break };
+                self.say(format!("start {}", self.name(i)));
+                running.push(self.start(i, Phase::Train)?);
+            }
+            let mut k = 0;
+            while k < running.len() {
+                match running[k].child.try_wait().map_err(|e| Error::Internal(format!("waiting for a run: {e}")))? {
+                    Some(status) => {
+                        let job = running.swap_remove(k);
+                        if let Some(next) = self.finished(job, status, stopping)? {
+                            running.push(next);
+                        }
+                    }
+                    None => k += 1,
+                }
+            }
+            if shown.elapsed() > Duration::from_secs(2) {
+                self.show_progress(&running);
+                shown = Instant::now();
+            }
+            if running.is_empty() && (stopping || queue.is_empty()) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        self.show_progress(&running);
+        let count = |s: PointState| self.index.points.iter().filter(|p| p.state == s).count();
+        let sig = stop.load(Ordering::SeqCst);
+        Ok(Outcome {
+            done: count(PointState::Done),
+            failed: count(PointState::Failed),
+            interrupted: count(PointState::Interrupted),
+            pending: count(PointState::Pending),
+            signal: (sig != 0).then_some(sig),
+        })
     }
 }
 
@@ -271,57 +334,35 @@ pub fn run(o: &RunOptions<'_>) -> Result<Outcome> {
     let _lock = o.dir.lock()?;
     let index = o.dir.prepare(o.sweep, o.extend)?;
     let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
-    let mut r = Runner { o, index, threads: (cores / o.jobs).max(1) };
-    let total: u64 = r.index.points.iter().map(|p| p.env_steps).sum();
-    o.progress.set_length(total);
-    let mut queue: VecDeque<usize> =
-        (0..r.index.points.len()).filter(|&i| r.index.points[i].state != PointState::Done).collect();
-    let mut running: Vec<Job> = Vec::new();
-    let mut stopping = false;
-    let mut shown = Instant::now() - Duration::from_secs(10);
-    loop {
-        if !stopping && o.stop.load(Ordering::SeqCst) != 0 {
-            stopping = true;
-            r.say(format!("stopping: SIGTERM to {} run(s), waiting for their checkpoints", running.len()));
-            for j in &running {
-                let pid = nix::unistd::Pid::from_raw(j.child.id() as i32);
-                let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+    let threads = (cores / o.jobs).max(1);
+    let mut r = Runner { dir: o.dir, exe: &o.exe, progress: o.progress.clone(), index, threads };
+    // Points that a Slurm task of this sweep still runs are left to it.
+    let live = crate::slurm::live_jobs();
+    let queue = (0..r.index.points.len())
+        .filter(|&i| r.index.points[i].state != PointState::Done)
+        .filter(|&i| {
+            let queued = r.index.points[i].slurm_job.as_ref().is_some_and(|j| live.contains(j));
+            if queued {
+                r.say(format!(
+                    "skip {}: Slurm job {} runs it",
+                    r.name(i),
+                    r.index.points[i].slurm_job.as_deref().unwrap_or("")
+                ));
             }
-        }
-        while !stopping && running.len() < o.jobs {
-            let Some(i) = queue.pop_front() else { break };
-            r.say(format!("start {}", r.name(i)));
-            running.push(r.start(i, Phase::Train)?);
-        }
-        let mut k = 0;
-        while k < running.len() {
-            match running[k].child.try_wait().map_err(|e| Error::Internal(format!("waiting for a run: {e}")))? {
-                Some(status) => {
-                    let job = running.swap_remove(k);
-                    if let Some(next) = r.finished(job, status, stopping)? {
-                        running.push(next);
-                    }
-                }
-                None => k += 1,
-            }
-        }
-        if shown.elapsed() > Duration::from_secs(2) {
-            r.show_progress(&running);
-            shown = Instant::now();
-        }
-        if running.is_empty() && (stopping || queue.is_empty()) {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    r.show_progress(&running);
-    let count = |s: PointState| r.index.points.iter().filter(|p| p.state == s).count();
-    let sig = o.stop.load(Ordering::SeqCst);
-    Ok(Outcome {
-        done: count(PointState::Done),
-        failed: count(PointState::Failed),
-        interrupted: count(PointState::Interrupted),
-        pending: count(PointState::Pending),
-        signal: (sig != 0).then_some(sig),
-    })
+            !queued
+        })
+        .collect();
+    r.drive(queue, o.jobs, o.stop)
+}
+
+/// Runs one point of a prepared sweep folder, as a Slurm array task does (`srsv sweep task`):
+/// training then the final evaluation, with `threads` threads; a done point is left as it is.
+pub fn run_task(dir: &SweepDir, point: &str, threads: usize, exe: &Path, stop: &AtomicI32) -> Result<Outcome> {
+    let index = dir.read_index()?;
+    let Some(i) = index.points.iter().position(|p| p.point.name == point) else {
+        return Err(Error::input(format!("{}: the sweep has no point {point}", dir.path().display())));
+    };
+    let queue = if index.points[i].state == PointState::Done { VecDeque::new() } else { VecDeque::from([i]) };
+    let mut r = Runner { dir, exe, progress: ProgressBar::hidden(), index, threads: threads.max(1) };
+    r.drive(queue, 1, stop)
 }
