@@ -472,3 +472,30 @@ fn an_interrupted_recording_leaves_no_temporary_file() {
     assert_eq!(status.code(), Some(130));
     assert!(!tmp.exists() && !rec.exists(), "a half-written recording was left behind");
 }
+
+/// Known bug, found by the sweep tests (2026-12-17): a DubinsCar run resumed from its epoch-3
+/// checkpoint drifts from the uninterrupted run in the 6th digit from epoch 4 on (episode return
+/// 6.641416 vs 6.641414), while resuming at epochs 1 or 2 is exact and `serde_json`'s
+/// `float_roundtrip` did not change it: some state is restored a few ULPs off. Ignored until fixed.
+#[test]
+#[ignore = "known bug: resuming at epoch 3 of this config drifts by a few ULPs"]
+fn resuming_at_epoch_3_is_bit_exact() {
+    let d = scratch("rel_epoch3");
+    let cfg = config(
+        &d,
+        "[env]\nname = \"dubins\"\nagents = 2\n[train]\nepochs = 6\nenvs = 2\nsteps = 16\nseed = 2\neval_every = 1\nthreads = 1\n[eval]\nepisodes = 2\n",
+    );
+    let whole = d.join("whole");
+    let o =
+        bin().args(["train", "--config", cfg.to_str().unwrap(), "--out", whole.to_str().unwrap()]).output().unwrap();
+    assert!(o.status.success());
+    let part = d.join("part");
+    let o = bin()
+        .args(["train", "--config", cfg.to_str().unwrap(), "--out", part.to_str().unwrap(), "--set", "train.epochs=3"])
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let o = bin().args(["train", "--resume", part.to_str().unwrap(), "--set", "train.epochs=6"]).output().unwrap();
+    assert!(o.status.success());
+    assert_eq!(metrics_without_time(&whole), metrics_without_time(&part));
+}

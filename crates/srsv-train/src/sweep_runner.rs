@@ -133,7 +133,7 @@ impl Runner<'_> {
         let dir = self.dir;
         let name = self.name(i).to_string();
         let run = dir.run(&name);
-        let mut cmd = Command::new(&self.exe);
+        let mut cmd = Command::new(self.exe);
         let threads = format!("train.threads={}", self.threads);
         let log_path = dir.log(&name);
         let mut log = std::fs::OpenOptions::new()
@@ -179,7 +179,7 @@ impl Runner<'_> {
         // Its own process group: a terminal's Ctrl-C reaches the runner, which stops the
         // children with one SIGTERM each.
         cmd.process_group(0);
-        let child = cmd.spawn().map_err(|e| Error::io(&self.exe, e))?;
+        let child = cmd.spawn().map_err(|e| Error::io(self.exe, e))?;
         Ok(Job { point: i, phase, child, log_from })
     }
 
