@@ -473,12 +473,11 @@ fn an_interrupted_recording_leaves_no_temporary_file() {
     assert!(!tmp.exists() && !rec.exists(), "a half-written recording was left behind");
 }
 
-/// Known bug, found by the sweep tests (2026-12-17): a DubinsCar run resumed from its epoch-3
-/// checkpoint drifts from the uninterrupted run in the 6th digit from epoch 4 on (episode return
-/// 6.641416 vs 6.641414), while resuming at epochs 1 or 2 is exact and `serde_json`'s
-/// `float_roundtrip` did not change it: some state is restored a few ULPs off. Ignored until fixed.
+/// Found by the sweep tests: a DubinsCar car frozen at its goal by the last step of an epoch had
+/// its speed zeroed after its observation was sensed, and a resume re-sensed it with speed 0, so
+/// the run drifted from the next epoch on (episode return 6.641416 vs 6.641414 here). The
+/// snapshot now keeps the sensed speeds.
 #[test]
-#[ignore = "known bug: resuming at epoch 3 of this config drifts by a few ULPs"]
 fn resuming_at_epoch_3_is_bit_exact() {
     let d = scratch("rel_epoch3");
     let cfg = config(

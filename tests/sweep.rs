@@ -122,20 +122,6 @@ fn a_sweep_runs_every_point_once_and_reports_it() {
     assert_one_error_line(&srsv(&["report", d.to_str().unwrap()]), &["neither a sweep folder"]);
 }
 
-/// Equal rows: integers and flags exactly, floats to a relative 1e-3.
-fn assert_close_rows(a: &[Vec<String>], b: &[Vec<String>], what: &str) {
-    assert_eq!(a.len(), b.len(), "{what}: row count");
-    for (i, (ra, rb)) in a.iter().zip(b).enumerate() {
-        for (x, y) in ra.iter().zip(rb) {
-            let close = match (x.parse::<f64>(), y.parse::<f64>()) {
-                (Ok(u), Ok(v)) => (u - v).abs() <= 1e-3 * u.abs().max(v.abs()).max(1e-3),
-                _ => x == y,
-            };
-            assert!(close, "{what}: row {} differs: {ra:?} vs {rb:?}", i + 1);
-        }
-    }
-}
-
 fn run_sweep_in_background(file: &Path, out: &Path) -> std::process::Child {
     Command::new(env!("CARGO_BIN_EXE_srsv"))
         .args(["sweep", "run", file.to_str().unwrap(), "--jobs", "2", "--out", out.to_str().unwrap()])
@@ -220,10 +206,7 @@ fn a_signal_stops_every_run_and_the_next_run_resumes_them_to_the_same_numbers() 
         let a = metrics_without_time(&reference.join("runs").join(p));
         let b = metrics_without_time(&interrupted.join("runs").join(p));
         assert_eq!(a.len(), 40, "{p}: 40 epochs");
-        // The same trajectory: the points were resumed, not restarted. To float precision, not
-        // bit for bit: the trainer's resume is a few ULPs off at some epochs (reproduced by the
-        // ignored test `resuming_at_epoch_3_is_bit_exact` in tests/reliability.rs).
-        assert_close_rows(&a, &b, p);
+        assert_eq!(a, b, "{p}: the resumed point differs from the uninterrupted one");
         let fe = |r: &Path| std::fs::read_to_string(r.join("runs").join(p).join("final_eval.json")).unwrap();
         let strip = |s: String| {
             let mut v: serde_json::Value = serde_json::from_str(&s).unwrap();
@@ -233,14 +216,7 @@ fn a_signal_stops_every_run_and_the_next_run_resumes_them_to_the_same_numbers() 
             v["policy"] = serde_json::Value::Null;
             v
         };
-        let (fa, fb) = (strip(fe(&reference)), strip(fe(&interrupted)));
-        assert_eq!(fa["populations"].as_array().unwrap().len(), fb["populations"].as_array().unwrap().len(), "{p}");
-        for (pa, pb) in fa["populations"].as_array().unwrap().iter().zip(fb["populations"].as_array().unwrap()) {
-            for (k, m) in pa["metrics"].as_object().unwrap() {
-                let (u, v) = (m["mean"].as_f64().unwrap(), pb["metrics"][k]["mean"].as_f64().unwrap());
-                assert!((u - v).abs() <= 1e-3 * u.abs().max(1.0), "{p}: final evaluation {k}: {u} vs {v}");
-            }
-        }
+        assert_eq!(strip(fe(&reference)), strip(fe(&interrupted)), "{p}: final evaluation");
     }
 }
 

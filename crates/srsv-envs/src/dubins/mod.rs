@@ -44,6 +44,11 @@ struct EpisodeState {
     u_applied: Vec<[f32; 2]>,
     metrics: NavMetrics,
     t: usize,
+    /// The speeds the current observation was sensed with: a car frozen by the last step had
+    /// its speed zeroed after sensing, so a restore senses with these to rebuild the exact
+    /// observation (empty in snapshots written before it existed).
+    #[serde(default)]
+    sensed_v: Vec<f32>,
 }
 
 /// The DubinsCar env.
@@ -140,6 +145,8 @@ impl DubinsCar {
 
     /// Recomputes u_ref, the car grid, observations and collision flags for the current cars.
     fn refresh_after_move(&mut self) {
+        self.st.sensed_v.clear();
+        self.st.sensed_v.extend(self.st.cars.iter().map(|c| c.v));
         let r = self.cfg.sense_radius;
         for ((u, c), g) in self.u_ref.iter_mut().zip(&self.st.cars).zip(&self.st.goals) {
             *u = clip_control(nominal::u_ref(c, *g, r));
@@ -200,6 +207,7 @@ impl MultiAgentEnv for DubinsCar {
             u_applied: vec![[0.0; 2]; n],
             metrics: NavMetrics::new(n),
             t: 0,
+            sensed_v: Vec::new(),
         });
         self.refresh_after_move();
         let mut first = vec![false; n];
@@ -379,8 +387,18 @@ impl MultiAgentEnv for DubinsCar {
         }
         st.obstacles.iter_mut().for_each(Obstacle::refresh);
         let collided_ever = st.metrics.collided.clone();
+        let speeds: Vec<f32> = st.cars.iter().map(|c| c.v).collect();
+        let sensed = std::mem::take(&mut st.sensed_v);
+        if sensed.len() == n {
+            for (c, &v) in st.cars.iter_mut().zip(&sensed) {
+                c.v = v;
+            }
+        }
         self.install(st);
         self.refresh_after_move();
+        for (c, v) in self.st.cars.iter_mut().zip(speeds) {
+            c.v = v;
+        }
         self.st.metrics.collided = collided_ever;
         for (a, f) in self.active.iter_mut().zip(&self.st.frozen) {
             *a = !f;
