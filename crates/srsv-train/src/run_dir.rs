@@ -104,6 +104,11 @@ fn timestamp() -> String {
     s.trim_end_matches('Z').replace(['-', ':'], "").replace('T', "-")
 }
 
+/// Opens (creating it if needed, never truncating) a file used only for its lock.
+pub fn open_lock_file(path: &Path) -> Result<std::fs::File> {
+    std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(path).map_err(|e| Error::io(path, e))
+}
+
 /// Is `name` usable as a folder name component?
 fn check_name(name: &str) -> Result<()> {
     let ok = !name.is_empty()
@@ -186,12 +191,7 @@ impl RunDir {
     /// Takes the run folder's lock: a second process training in the same folder is refused.
     pub fn lock(&self) -> Result<RunLock> {
         let path = self.file(LOCK_FILE);
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .write(true)
-            .open(&path)
-            .map_err(|e| Error::io(&path, e))?;
+        let file = open_lock_file(&path)?;
         match file.try_lock() {
             Ok(()) => Ok(RunLock { _file: file }),
             Err(std::fs::TryLockError::WouldBlock) => Err(Error::input(format!(

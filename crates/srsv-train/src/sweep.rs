@@ -47,7 +47,7 @@ use sha2::{Digest, Sha256};
 
 use crate::config::{Experiment, toml_error};
 use crate::error::{ConfigError, Error, Result};
-use crate::run_dir::{RunDir, STATE_FILE, write_atomic};
+use crate::run_dir::{RunDir, STATE_FILE, open_lock_file, write_atomic};
 
 /// Index file of a sweep folder.
 pub const INDEX_FILE: &str = "index.json";
@@ -491,12 +491,7 @@ impl SweepDir {
     pub fn with_index_lock<T>(&self, f: impl FnOnce() -> Result<T>) -> Result<T> {
         std::fs::create_dir_all(&self.path).map_err(|e| Error::io(&self.path, e))?;
         let path = self.file(INDEX_LOCK);
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .write(true)
-            .open(&path)
-            .map_err(|e| Error::io(&path, e))?;
+        let file = open_lock_file(&path)?;
         file.lock().map_err(|e| Error::io(&path, e))?;
         let out = f();
         let _ = file.unlock();
@@ -523,12 +518,7 @@ impl SweepDir {
     pub fn lock(&self) -> Result<std::fs::File> {
         std::fs::create_dir_all(&self.path).map_err(|e| Error::io(&self.path, e))?;
         let path = self.file(SWEEP_LOCK);
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .write(true)
-            .open(&path)
-            .map_err(|e| Error::io(&path, e))?;
+        let file = open_lock_file(&path)?;
         match file.try_lock() {
             Ok(()) => Ok(file),
             Err(std::fs::TryLockError::WouldBlock) => {
