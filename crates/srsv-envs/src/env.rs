@@ -45,6 +45,10 @@ pub struct EnvSpec {
     pub obs_dim: usize,
     /// Width of the global state.
     pub state_dim: usize,
+    /// Width of one agent's centralised-critic input ([`MultiAgentEnv::agent_states`]): SMAC's
+    /// agent-specific state (MAPPO's `state_agent`), elsewhere the global state.
+    #[serde(default)]
+    pub agent_state_dim: usize,
     /// Per-agent action space.
     pub action: ActionSpace,
     /// Time limit in steps (the episode is truncated there).
@@ -145,6 +149,18 @@ pub trait MultiAgentEnv: Send + Sync {
 
     /// Current global state, `[state_dim]`.
     fn state(&self) -> Vec<f32>;
+
+    /// Each agent's centralised-critic input, `[n_agents * agent_state_dim]`, agent-major.
+    ///
+    /// The default gives every agent the global state (DubinsCar: every car's state and goal
+    /// plus the obstacles; HalfCheetah: the full joint state), as MAPPO does on MPE; SMAC
+    /// overrides it with MAPPO's agent-specific state with death masking.
+    fn agent_states(&self, out: &mut [f32]) {
+        let s = self.state();
+        for chunk in out.chunks_mut(s.len().max(1)) {
+            chunk.copy_from_slice(&s);
+        }
+    }
 
     /// Current availability of each action, `[n_agents * n_actions]`, for discrete envs.
     fn action_mask(&self) -> Option<&[bool]> {

@@ -89,6 +89,9 @@ pub struct VecEnv {
     active: Vec<bool>,
     out: Vec<SlotStep>,
     auto_reset: bool,
+    /// Centralised-critic inputs `[copies, n_agents, agent_state_dim]` (and at the end of the
+    /// episodes that finished in the last step), gathered only for algorithms that use them.
+    states: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 impl VecEnv {
@@ -136,7 +139,34 @@ impl VecEnv {
             slots,
             spec,
             auto_reset,
+            states: None,
         })
+    }
+
+    /// Also gathers every agent's centralised-critic input after each reset and step
+    /// ([`agent_states`](Self::agent_states)); filled at once from the copies' current state.
+    ///
+    /// # Panics
+    /// If the env has no critic input (`agent_state_dim = 0`): every srsv env has one.
+    pub fn track_agent_states(&mut self) {
+        assert!(self.spec.agent_state_dim > 0, "{} has no centralised-critic input", self.spec.name);
+        let per = self.spec.n_agents * self.spec.agent_state_dim;
+        let mut cur = vec![0.0; self.slots.len() * per];
+        for (slot, c) in self.slots.iter().zip(cur.chunks_mut(per.max(1))) {
+            slot.env.agent_states(c);
+        }
+        self.states = Some((cur, vec![0.0; self.slots.len() * per]));
+    }
+
+    /// Current centralised-critic inputs `[copies, n_agents, agent_state_dim]`, when tracked.
+    pub fn agent_states(&self) -> Option<&[f32]> {
+        self.states.as_ref().map(|(c, _)| c.as_slice())
+    }
+
+    /// Centralised-critic inputs at the end of the episodes that finished in the last step
+    /// (see [`final_obs`](Self::final_obs)), when tracked.
+    pub fn final_agent_states(&self) -> Option<&[f32]> {
+        self.states.as_ref().map(|(_, f)| f.as_slice())
     }
 
     /// Spec shared by every copy.
@@ -156,14 +186,19 @@ impl VecEnv {
         let n = self.spec.n_agents.max(1);
         let mut masks = self.masks.take();
         let mask_chunks: Vec<Option<&mut [bool]>> = split_opt(masks.as_deref_mut(), width, self.slots.len());
+        let mut states = self.states.take();
+        let state_chunks = split_states(states.as_mut(), (n * self.spec.agent_state_dim).max(1), self.slots.len()).0;
         let res: Vec<Result<(), EnvError>> = self
             .slots
             .par_iter_mut()
             .zip(self.obs.par_chunks_mut(per))
             .zip(self.active.par_chunks_mut(n))
-            .zip(mask_chunks.into_par_iter())
-            .map(|(((slot, obs), act), mask)| {
+            .zip(mask_chunks.into_par_iter().zip(state_chunks.into_par_iter()))
+            .map(|(((slot, obs), act), (mask, st))| {
                 slot.env.reset(&mut slot.rng)?;
+                if let Some(st) = st {
+                    slot.env.agent_states(st);
+                }
                 slot.ret = 0.0;
                 slot.len = 0;
                 slot.active = true;
@@ -176,6 +211,7 @@ impl VecEnv {
             })
             .collect();
         self.masks = masks;
+        self.states = states;
         res.into_iter().collect()
     }
 
@@ -213,6 +249,8 @@ impl VecEnv {
         let mask_chunks = split_opt(masks.as_deref_mut(), mw, e);
         let mut final_masks = self.final_masks.take();
         let final_chunks = split_opt(final_masks.as_deref_mut(), mw, e);
+        let mut states = self.states.take();
+        let (st_chunks, st_final) = split_states(states.as_mut(), (n * self.spec.agent_state_dim).max(1), e);
         let res: Vec<Result<(), EnvError>> = self
             .slots
             .par_iter_mut()
@@ -221,8 +259,8 @@ impl VecEnv {
             .zip(self.final_obs.par_chunks_mut(per))
             .zip(self.active.par_chunks_mut(n.max(1)))
             .zip(mask_chunks.into_par_iter().zip(final_chunks.into_par_iter()))
-            .zip(self.out.par_iter_mut())
-            .map(|((((((slot, act), obs), fin), alive), (mask, fin_mask)), out)| {
+            .zip(self.out.par_iter_mut().zip(st_chunks.into_par_iter().zip(st_final.into_par_iter())))
+            .map(|((((((slot, act), obs), fin), alive), (mask, fin_mask)), (out, (st, st_fin)))| {
                 *out = SlotStep::default();
                 if !slot.active {
                     return Ok(());
@@ -239,6 +277,9 @@ impl VecEnv {
                     if let (Some(m), Some(src)) = (fin_mask, slot.env.action_mask()) {
                         m.copy_from_slice(src);
                     }
+                    if let Some(f) = st_fin {
+                        slot.env.agent_states(f);
+                    }
                     if auto_reset {
                         slot.env.reset(&mut slot.rng)?;
                         slot.ret = 0.0;
@@ -252,11 +293,15 @@ impl VecEnv {
                 if let (Some(m), Some(src)) = (mask, slot.env.action_mask()) {
                     m.copy_from_slice(src);
                 }
+                if let Some(st) = st {
+                    slot.env.agent_states(st);
+                }
                 Ok(())
             })
             .collect();
         self.masks = masks;
         self.final_masks = final_masks;
+        self.states = states;
         res.into_iter().collect::<Result<(), EnvError>>()?;
         Ok(&self.out)
     }
@@ -359,8 +404,22 @@ impl VecEnv {
             if let (Some(m), Some(src)) = (self.masks.as_mut(), slot.env.action_mask()) {
                 m[k * mw..(k + 1) * mw].copy_from_slice(src);
             }
+            if let Some((c, _)) = self.states.as_mut() {
+                let per = n * self.spec.agent_state_dim;
+                slot.env.agent_states(&mut c[k * per..(k + 1) * per]);
+            }
         }
         Ok(())
+    }
+}
+
+type StateChunks<'a> = (Vec<Option<&'a mut [f32]>>, Vec<Option<&'a mut [f32]>>);
+
+/// Splits the tracked critic inputs (current, final) into `k` chunks of `width` each.
+fn split_states(states: Option<&mut (Vec<f32>, Vec<f32>)>, width: usize, k: usize) -> StateChunks<'_> {
+    match states {
+        Some((c, f)) => (c.chunks_mut(width).map(Some).collect(), f.chunks_mut(width).map(Some).collect()),
+        None => ((0..k).map(|_| None).collect(), (0..k).map(|_| None).collect()),
     }
 }
 

@@ -85,6 +85,7 @@ impl DubinsCar {
             n_agents: n,
             obs_dim: cfg.obs_dim(),
             state_dim: 6 * n + 5 * n_obs,
+            agent_state_dim: 6 * n + 5 * n_obs,
             action: ActionSpace::Continuous { dim: 2 },
             max_steps: cfg.max_steps,
             primary_metric: "reach_ratio".into(),

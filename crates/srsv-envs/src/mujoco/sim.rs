@@ -81,6 +81,7 @@ impl HalfCheetah {
             n_agents: n,
             obs_dim: part.obs_dim(),
             state_dim: 17,
+            agent_state_dim: 17,
             action: ActionSpace::Continuous { dim: 6 / n },
             max_steps: cfg.max_steps,
             primary_metric: "avg_step_reward".into(),

@@ -144,6 +144,7 @@ impl Smac {
             n_agents: n,
             obs_dim: layout.obs_dim,
             state_dim: layout.state_dim,
+            agent_state_dim: layout.agent_state_dim,
             action: ActionSpace::Discrete { n: layout.n_actions },
             max_steps: cfg.limit.unwrap_or(map.limit),
             primary_metric: "win_rate".into(),
@@ -376,6 +377,10 @@ impl MultiAgentEnv for Smac {
 
     fn state(&self) -> Vec<f32> {
         self.layout.state(&self.battle, &self.progress.last_actions)
+    }
+
+    fn agent_states(&self, out: &mut [f32]) {
+        self.layout.agent_states(&self.battle, &self.masks, &self.progress.last_actions, out);
     }
 
     fn action_mask(&self) -> Option<&[bool]> {
@@ -799,5 +804,75 @@ count = 5
             let ob = b.step(Actions::Discrete(&act), &mut rng).unwrap();
             assert_eq!(oa, ob);
         }
+    }
+}
+
+#[cfg(test)]
+mod agent_state_tests {
+    use super::*;
+    use crate::rng::stream_rng;
+
+    fn env(map: &str) -> Smac {
+        let mut e = Smac::new(SmacConfig { map: map.into(), ..SmacConfig::default() }).unwrap();
+        e.reset(&mut stream_rng(1, "env", 0)).unwrap();
+        e
+    }
+
+    fn states(e: &Smac) -> Vec<f32> {
+        let mut s = vec![f32::NAN; e.spec().n_agents * e.spec().agent_state_dim];
+        e.agent_states(&mut s);
+        s
+    }
+
+    #[test]
+    fn agent_states_have_mappos_sizes() {
+        // MAPPO's get_state_size with its SMAC defaults (helper worked out by hand:
+        // 3m 2*17 + 3*8 + 4 + 16 + 3; 3s5z 7*25 + 8*11 + 4 + 24 + 8; MMM 9*27 + 10*11 + 4 + 26 + 10).
+        for (map, size) in [("3m", 81), ("3s5z", 299), ("MMM", 393)] {
+            let e = env(map);
+            assert_eq!(e.spec().agent_state_dim, size, "{map}");
+            assert!(states(&e).iter().all(|x| x.is_finite()), "{map}");
+        }
+    }
+
+    #[test]
+    fn agent_states_are_relative_to_the_agent_and_mask_the_dead() {
+        let mut e = env("3m");
+        let sd = e.spec().agent_state_dim;
+        let s = states(&e);
+        let row = |s: &[f32], i: usize| s[i * sd..(i + 1) * sd].to_vec();
+        let (u0, u1) = (e.battle.units[0].pos, e.battle.units[1].pos);
+        let r0 = row(&s, 0);
+        // Agent 0's first ally row is agent 1: visible, distance and offset over the sight range.
+        assert_eq!(r0[0], 1.0);
+        assert!((r0[2] - (u1[0] - u0[0]) / 9.0).abs() < 1e-6);
+        assert!((r0[3] - (u1[1] - u0[1]) / 9.0).abs() < 1e-6);
+        // hp/max of a fresh ally; last action one-hot (no-op after reset) at the row's end.
+        assert_eq!(r0[5], 1.0);
+        assert_eq!(r0[8], 1.0);
+        // Own block starts after 2 ally rows (17), 3 enemy rows (8) and 4 move bits.
+        let own = 2 * 17 + 3 * 8 + 4;
+        assert_eq!(&r0[own..own + 5], &[1.0, 0.0, 0.0, 0.0, 1.0]);
+        assert_eq!(&r0[sd - 3..], &[1.0, 0.0, 0.0]);
+        // Agent 1 dies: its own row is zeros but its id; agent 0's row for it is zeros.
+        e.battle.units[1].health.hp = 0.0;
+        e.refresh();
+        let s = states(&e);
+        let r1 = row(&s, 1);
+        assert!(r1[..sd - 3].iter().all(|&x| x == 0.0));
+        assert_eq!(&r1[sd - 3..], &[0.0, 1.0, 0.0]);
+        assert!(row(&s, 0)[..17].iter().all(|&x| x == 0.0));
+    }
+
+    #[test]
+    fn a_snapshot_of_another_map_is_refused() {
+        let a = env("3m");
+        let mut b = env("MMM");
+        let err = b.restore(&a.snapshot()).unwrap_err().to_string();
+        assert!(err.contains("agents"), "{err}");
+        let mut c = env("8m_vs_9m");
+        let d = env("8m");
+        let err = c.restore(&d.snapshot()).unwrap_err().to_string();
+        assert!(err.contains("another map"), "{err}");
     }
 }

@@ -39,6 +39,8 @@ pub struct Layout {
     pub obs_dim: usize,
     /// State width.
     pub state_dim: usize,
+    /// Width of one agent's agent-specific state (MAPPO's `state_agent`).
+    pub agent_state_dim: usize,
     ally_types: Vec<UnitType>,
     enemy_types: Vec<UnitType>,
     ally_shield: bool,
@@ -69,12 +71,15 @@ impl Layout {
         let state_dim = n * (4 + usize::from(ally_shield) + ab)
             + n_enemies * (3 + usize::from(enemy_shield) + eb)
             + if cfg.state_last_action { n * n_actions } else { 0 };
+        let (sa, se) = (usize::from(ally_shield), usize::from(enemy_shield));
+        let agent_state_dim = (n - 1) * (8 + ab + sa + n_actions) + n_enemies * (8 + eb + se) + 4 + (7 + ab + sa + n_actions) + n;
         Layout {
             n,
             n_enemies,
             n_actions,
             obs_dim,
             state_dim,
+            agent_state_dim,
             ally_types: map.ally_types.clone(),
             enemy_types: map.enemy_types.clone(),
             ally_shield,
@@ -207,6 +212,114 @@ impl Layout {
             if let Some(t) = Self::type_slot(&self.ally_types, u.ty) {
                 f[c + t] = 1.0;
             }
+        }
+    }
+
+    /// Every agent's agent-specific state `[n * agent_state_dim]`: MAPPO's `get_state_agent`
+    /// under its SMAC defaults (`use_state_agent`, `use_mustalive`, `add_center_xy`, last actions
+    /// and agent id on; marlbenchmark/on-policy `StarCraft2_Env.py`), the centralised critic's
+    /// input. Agent i's row is `[allies | enemies | move 4 | own | id n]`:
+    /// - ally j != i in id order (zeros if dead): visible (d < 9), d/9, dx/9, dy/9 (all three
+    ///   relative to i and given at any range), cooldown (energy for a medivac, as in the
+    ///   state), hp/max, (shield/max), centre x, centre y, (type one-hot), last action one-hot;
+    /// - enemy e (zeros if dead): i's action slot 6 + e, d/9, dx/9, dy/9, visible, hp/max,
+    ///   (shield/max), (type one-hot), centre x, centre y;
+    /// - move: i's four move bits; own: 1, 0, 0, 0, hp/max, (shield/max), centre x, centre y,
+    ///   (type one-hot), own last action one-hot;
+    ///
+    /// with centre x = (x - W/2)/W, centre y = (y - H/2)/H. A dead agent's row is zeros except its
+    /// id (MAPPO's death masking).
+    pub fn agent_states(&self, b: &Battle, masks: &[bool], last_actions: &[u32], out: &mut [f32]) {
+        out.fill(0.0);
+        let (na, sd) = (self.n_actions, self.agent_state_dim);
+        let [w, h] = self.size;
+        let centre = |p: [f32; 2]| [(p[0] - 0.5 * w) / w, (p[1] - 0.5 * h) / h];
+        let shield_of = |u: &super::combat::Unit| if u.stats.shield > 0.0 { u.health.shield / u.stats.shield } else { 0.0 };
+        for i in 0..self.n {
+            let o = &mut out[i * sd..(i + 1) * sd];
+            o[sd - self.n + i] = 1.0;
+            let u = &b.units[i];
+            if !u.alive() {
+                continue;
+            }
+            let m = &masks[i * na..(i + 1) * na];
+            let mut at = 0;
+            for (j, a) in b.units[..self.n].iter().enumerate() {
+                if j == i {
+                    continue;
+                }
+                let width = 8 + self.ally_types.len() + usize::from(self.ally_shield) + na;
+                if a.alive() {
+                    let f = &mut o[at..at + width];
+                    let d = dist(u.pos, a.pos);
+                    f[0] = if d < SIGHT_RANGE { 1.0 } else { 0.0 };
+                    f[1] = d / SIGHT_RANGE;
+                    f[2] = (a.pos[0] - u.pos[0]) / SIGHT_RANGE;
+                    f[3] = (a.pos[1] - u.pos[1]) / SIGHT_RANGE;
+                    f[4] = if a.stats.energy.1 > 0.0 {
+                        a.energy / a.stats.energy.1
+                    } else {
+                        a.cooldown * LOOPS_PER_SECOND / a.stats.state_cooldown
+                    };
+                    f[5] = a.health.hp / a.stats.hp;
+                    let mut c = 6;
+                    if self.ally_shield {
+                        f[c] = shield_of(a);
+                        c += 1;
+                    }
+                    f[c..c + 2].copy_from_slice(&centre(a.pos));
+                    c += 2;
+                    if let Some(t) = Self::type_slot(&self.ally_types, a.ty) {
+                        f[c + t] = 1.0;
+                    }
+                    c += self.ally_types.len();
+                    f[c + last_actions[j] as usize] = 1.0;
+                }
+                at += width;
+            }
+            for (k, e) in b.units[self.n..].iter().enumerate() {
+                let width = 8 + self.enemy_types.len() + usize::from(self.enemy_shield);
+                if e.alive() {
+                    let f = &mut o[at..at + width];
+                    let d = dist(u.pos, e.pos);
+                    f[0] = if m[N_FIXED_ACTIONS + k] { 1.0 } else { 0.0 };
+                    f[1] = d / SIGHT_RANGE;
+                    f[2] = (e.pos[0] - u.pos[0]) / SIGHT_RANGE;
+                    f[3] = (e.pos[1] - u.pos[1]) / SIGHT_RANGE;
+                    f[4] = if d < SIGHT_RANGE { 1.0 } else { 0.0 };
+                    f[5] = e.health.hp / e.stats.hp;
+                    let mut c = 6;
+                    if self.enemy_shield {
+                        f[c] = shield_of(e);
+                        c += 1;
+                    }
+                    if let Some(t) = Self::type_slot(&self.enemy_types, e.ty) {
+                        f[c + t] = 1.0;
+                    }
+                    c += self.enemy_types.len();
+                    f[c..c + 2].copy_from_slice(&centre(e.pos));
+                }
+                at += width;
+            }
+            for k in 0..4 {
+                o[at + k] = if m[2 + k] { 1.0 } else { 0.0 };
+            }
+            at += 4;
+            let f = &mut o[at..sd - self.n];
+            f[0] = 1.0;
+            f[4] = u.health.hp / u.stats.hp;
+            let mut c = 5;
+            if self.ally_shield {
+                f[c] = shield_of(u);
+                c += 1;
+            }
+            f[c..c + 2].copy_from_slice(&centre(u.pos));
+            c += 2;
+            if let Some(t) = Self::type_slot(&self.ally_types, u.ty) {
+                f[c + t] = 1.0;
+            }
+            c += self.ally_types.len();
+            f[c + last_actions[i] as usize] = 1.0;
         }
     }
 
