@@ -1001,7 +1001,7 @@ impl ChunkOut {
     }
 }
 
-fn mask(logits: &mut [f32], available: &[bool]) {
+pub(crate) fn mask(logits: &mut [f32], available: &[bool]) {
     for (l, &a) in logits.iter_mut().zip(available) {
         if !a {
             *l = UNAVAILABLE_LOGIT;
@@ -1010,7 +1010,7 @@ fn mask(logits: &mut [f32], available: &[bool]) {
 }
 
 /// First index of the maximum.
-fn argmax(x: &[f32]) -> u32 {
+pub(crate) fn argmax(x: &[f32]) -> u32 {
     let mut best = 0;
     for (i, &v) in x.iter().enumerate() {
         if v > x[best] {
@@ -1021,7 +1021,7 @@ fn argmax(x: &[f32]) -> u32 {
 }
 
 /// Samples (inverse CDF) or takes the argmax; returns the action and its log-prob.
-fn pick_discrete<R: Rng>(logits: &[f32], greedy: bool, rng: &mut R) -> (u32, f32) {
+pub(crate) fn pick_discrete<R: Rng>(logits: &[f32], greedy: bool, rng: &mut R) -> (u32, f32) {
     let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let z: f32 = logits.iter().map(|l| (l - m).exp()).sum();
     let log_z = m + z.ln();
@@ -1045,7 +1045,7 @@ fn pick_discrete<R: Rng>(logits: &[f32], greedy: bool, rng: &mut R) -> (u32, f32
     (a, logits[a as usize] - log_z)
 }
 
-fn gauss_logp(x: f32, mean: f32, sigma: f32) -> f32 {
+pub(crate) fn gauss_logp(x: f32, mean: f32, sigma: f32) -> f32 {
     let z = (x - mean) / sigma;
     -0.5 * z * z - sigma.ln() - 0.918_938_5
 }

@@ -22,6 +22,7 @@ pub mod infer;
 pub mod init;
 pub mod kernels;
 pub mod layers;
+pub mod mappo;
 pub mod net;
 pub mod tree;
 pub mod value;

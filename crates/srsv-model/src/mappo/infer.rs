@@ -1,0 +1,297 @@
+//! MAPPO's rollout path: the actor and the critic on plain `f32` buffers (no autodiff, no
+//! tensors), tested equal to the Burn forward.
+//!
+//! Every agent is a row: rows are independent, so a batch of `copies * n` agents is one matrix
+//! product per layer, whatever `n` is.
+
+use burn::module::Module;
+use burn::nn::{LayerNorm, Linear};
+use rand::Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use super::net::{MappoNet, Trunk};
+use super::{Activation, MappoConfig};
+use crate::config::ActionKind;
+use crate::infer::{ActionsOut, gauss_logp, mask, pick_discrete};
+use crate::kernels::{View, layer_norm_rows, matmul};
+
+fn to_vec<const D: usize>(t: burn::prelude::Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 weights")
+}
+
+/// A dense layer `y = x W + b`, `W` `[d_in, d_out]` row-major (Burn's layout).
+#[derive(Clone, Debug)]
+pub(crate) struct Lin {
+    pub(crate) w: Vec<f32>,
+    pub(crate) b: Vec<f32>,
+    pub(crate) d_in: usize,
+    pub(crate) d_out: usize,
+}
+
+impl Lin {
+    fn of(l: &Linear) -> Self {
+        let [d_in, d_out] = l.weight.val().dims();
+        let b = l.bias.as_ref().map_or_else(|| vec![0.0; d_out], |b| to_vec(b.val()));
+        Lin { w: to_vec(l.weight.val()), b, d_in, d_out }
+    }
+
+    /// `[rows, d_in]` -> `[rows, d_out]`.
+    pub(crate) fn forward(&self, x: &[f32], rows: usize) -> Vec<f32> {
+        let mut y: Vec<f32> = (0..rows).flat_map(|_| self.b.iter().copied()).collect();
+        matmul(rows, self.d_in, self.d_out, View::rows(x, self.d_in), View::rows(&self.w, self.d_out), &mut y, self.d_out, true);
+        y
+    }
+}
+
+/// LayerNorm weights.
+#[derive(Clone, Debug)]
+pub(crate) struct Ln {
+    pub(crate) g: Vec<f32>,
+    pub(crate) b: Vec<f32>,
+}
+
+/// LayerNorm epsilon of every MAPPO norm (PyTorch's default).
+pub(crate) const LN_EPS: f32 = 1e-5;
+
+impl Ln {
+    fn of(l: &LayerNorm) -> Self {
+        Ln { g: to_vec(l.gamma.val()), b: l.beta.as_ref().map_or_else(|| vec![0.0; l.gamma.val().dims()[0]], |b| to_vec(b.val())) }
+    }
+
+    pub(crate) fn apply(&self, x: &mut [f32]) {
+        layer_norm_rows(x, self.g.len(), &self.g, &self.b, LN_EPS);
+    }
+}
+
+/// A trunk's weights.
+#[derive(Clone, Debug)]
+pub(crate) struct TrunkW {
+    pub(crate) input_norm: Ln,
+    pub(crate) layers: Vec<(Lin, Ln)>,
+    pub(crate) gru: Option<(Lin, Lin, Ln)>,
+}
+
+impl TrunkW {
+    fn of(t: &Trunk) -> Self {
+        TrunkW {
+            input_norm: Ln::of(&t.input_norm),
+            layers: t.linears.iter().zip(&t.norms).map(|(l, n)| (Lin::of(l), Ln::of(n))).collect(),
+            gru: match (&t.gru, &t.gru_norm) {
+                (Some(g), Some(n)) => Some((Lin::of(&g.input), Lin::of(&g.hidden), Ln::of(n))),
+                _ => None,
+            },
+        }
+    }
+
+    /// Features `[rows, hidden]` of inputs `x` `[rows, d_in]`; with a GRU, `hidden`
+    /// `[rows, hidden]` is the state before the step (already reset where an episode starts)
+    /// and becomes the state after it.
+    fn forward(&self, x: &[f32], rows: usize, act: Activation, hidden: Option<&mut [f32]>) -> Vec<f32> {
+        let mut h = x.to_vec();
+        self.input_norm.apply(&mut h);
+        for (l, n) in &self.layers {
+            h = l.forward(&h, rows);
+            h.iter_mut().for_each(|v| *v = act.apply(*v));
+            n.apply(&mut h);
+        }
+        let Some((wi, wh, norm)) = &self.gru else { return h };
+        let state = hidden.expect("a recurrent trunk needs its hidden state");
+        let d = wh.d_in;
+        let gx = wi.forward(&h, rows);
+        let gh = wh.forward(state, rows);
+        let sig = |x: f32| 1.0 / (1.0 + (-x).exp());
+        for r in 0..rows {
+            let (gx, gh) = (&gx[r * 3 * d..(r + 1) * 3 * d], &gh[r * 3 * d..(r + 1) * 3 * d]);
+            for j in 0..d {
+                let rg = sig(gx[j] + gh[j]);
+                let z = sig(gx[d + j] + gh[d + j]);
+                let n = (gx[2 * d + j] + rg * gh[2 * d + j]).tanh();
+                let hj = &mut state[r * d + j];
+                *hj = (1.0 - z) * n + z * *hj;
+            }
+        }
+        let mut out = state.to_vec();
+        norm.apply(&mut out);
+        out
+    }
+}
+
+/// Plain-`f32` copy of a [`MappoNet`] for rollouts and evaluation.
+#[derive(Clone, Debug)]
+pub struct MappoInference {
+    cfg: MappoConfig,
+    actor: TrunkW,
+    policy: Lin,
+    log_std: Option<Vec<f32>>,
+    critic: TrunkW,
+    value: Lin,
+}
+
+/// Actions of a batch of agents.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MappoActions {
+    /// `[rows]` indices or `[rows * D]` raw actions.
+    pub actions: ActionsOut,
+    /// Log-prob of each action `[rows * W]` (per dimension for continuous actions; their sum
+    /// is the agent's log-prob).
+    pub log_prob: Vec<f32>,
+}
+
+impl MappoInference {
+    /// Copies the weights of `net` (any device).
+    pub fn new(net: &MappoNet) -> Self {
+        let net = net.clone().valid();
+        MappoInference {
+            cfg: net.config.clone(),
+            actor: TrunkW::of(&net.actor),
+            policy: Lin::of(&net.policy),
+            log_std: net.log_std.as_ref().map(|p| to_vec(p.val())),
+            critic: TrunkW::of(&net.critic),
+            value: Lin::of(&net.value),
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &MappoConfig {
+        &self.cfg
+    }
+
+    /// Samples (or, `greedy`, takes the argmax / mean of) the action of each of `rows` agents
+    /// from `obs` `[rows * obs_dim]`; agent row `r` draws from `rngs[r / per_rng]`. `hidden`:
+    /// the actor's recurrent state `[rows * hidden]` (rmappo), updated in place.
+    pub fn act<R: Rng>(
+        &self,
+        obs: &[f32],
+        available: Option<&[bool]>,
+        greedy: bool,
+        hidden: Option<&mut [f32]>,
+        rngs: &mut [R],
+        per_rng: usize,
+    ) -> MappoActions {
+        let rows = obs.len() / self.cfg.obs_dim;
+        let feats = self.actor.forward(obs, rows, self.cfg.activation, hidden);
+        let mut out = self.policy.forward(&feats, rows);
+        match self.cfg.action {
+            ActionKind::Discrete { n } => {
+                let mut actions = Vec::with_capacity(rows);
+                let mut log_prob = Vec::with_capacity(rows);
+                for r in 0..rows {
+                    let logits = &mut out[r * n..(r + 1) * n];
+                    if let Some(av) = available {
+                        mask(logits, &av[r * n..(r + 1) * n]);
+                    }
+                    let (a, lp) = pick_discrete(logits, greedy, &mut rngs[r / per_rng]);
+                    actions.push(a);
+                    log_prob.push(lp);
+                }
+                MappoActions { actions: ActionsOut::Discrete(actions), log_prob }
+            }
+            ActionKind::Continuous { dim } => {
+                let log_std = self.log_std.as_ref().expect("continuous actions have a log-std");
+                let mut log_prob = vec![0.0; rows * dim];
+                for r in 0..rows {
+                    for j in 0..dim {
+                        let sigma = log_std[j].exp();
+                        let mean = out[r * dim + j];
+                        let eps: f32 = if greedy { 0.0 } else { StandardNormal.sample(&mut rngs[r / per_rng]) };
+                        let a = mean + sigma * eps;
+                        out[r * dim + j] = a;
+                        log_prob[r * dim + j] = gauss_logp(a, mean, sigma);
+                    }
+                }
+                MappoActions { actions: ActionsOut::Continuous(out), log_prob }
+            }
+        }
+    }
+
+    /// The critic's value (normalised scale) of each agent row of `states`
+    /// `[rows * state_dim]`; `hidden`: the critic's recurrent state, updated in place.
+    pub fn values(&self, states: &[f32], hidden: Option<&mut [f32]>) -> Vec<f32> {
+        let rows = states.len() / self.cfg.state_dim;
+        let feats = self.critic.forward(states, rows, self.cfg.activation, hidden);
+        self.value.forward(&feats, rows)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mappo::net::MappoBatch;
+    use crate::net::HostActions;
+    use burn::prelude::*;
+    use rand::SeedableRng;
+    use rand_xoshiro::Xoshiro256PlusPlus;
+
+    fn data(len: usize, salt: f32) -> Vec<f32> {
+        (0..len).map(|i| ((i as f32 + salt) * 0.37).sin() * 2.0).collect()
+    }
+
+    /// The plain path's log-probs and values equal the Burn forward's, over a recurrent
+    /// sequence with a reset in the middle, for both action kinds.
+    #[test]
+    fn plain_path_equals_the_burn_forward() {
+        for (action, recurrent) in [
+            (ActionKind::Discrete { n: 5 }, false),
+            (ActionKind::Discrete { n: 5 }, true),
+            (ActionKind::Continuous { dim: 2 }, true),
+        ] {
+            let mut cfg = MappoConfig::new(7, 9, action);
+            cfg.recurrent = recurrent;
+            cfg.hidden = 8;
+            cfg.policy_gain = 1.0;
+            let net = MappoNet::new(&cfg, 3, &Device::flex()).unwrap();
+            let inf = MappoInference::new(&net);
+            let (seqs, steps) = (3, if recurrent { 4 } else { 1 });
+            let rows = seqs * steps;
+            let obs = data(rows * 7, 0.0);
+            let states = data(rows * 9, 1.0);
+            let available: Vec<bool> = (0..rows * 5).map(|i| i % 5 != 3 || i % 2 == 0).collect();
+            let keep: Vec<f32> = (0..rows).map(|r| if r == 2 * seqs + 1 { 0.0 } else { 1.0 }).collect();
+            let h0a = data(seqs * 8, 2.0).iter().map(|v| v * 0.3).collect::<Vec<_>>();
+            let h0c = data(seqs * 8, 3.0).iter().map(|v| v * 0.3).collect::<Vec<_>>();
+            let (mut ha, mut hc) = (h0a.clone(), h0c.clone());
+            let mut rngs = vec![Xoshiro256PlusPlus::seed_from_u64(9); seqs];
+            let (mut acts, mut logp, mut values) = (Vec::new(), Vec::new(), Vec::new());
+            let mut cont = Vec::new();
+            for l in 0..steps {
+                let rs = l * seqs..(l + 1) * seqs;
+                for (k, r) in rs.clone().enumerate() {
+                    if keep[r] == 0.0 {
+                        ha[k * 8..(k + 1) * 8].fill(0.0);
+                        hc[k * 8..(k + 1) * 8].fill(0.0);
+                    }
+                }
+                let av = matches!(action, ActionKind::Discrete { .. }).then(|| &available[rs.start * 5..rs.end * 5]);
+                let o = &obs[rs.start * 7..rs.end * 7];
+                let a = inf.act(o, av, false, recurrent.then_some(&mut ha[..]), &mut rngs, 1);
+                let w = action.width();
+                for k in 0..seqs {
+                    logp.push(a.log_prob[k * w..(k + 1) * w].iter().sum::<f32>());
+                }
+                match a.actions {
+                    ActionsOut::Discrete(x) => acts.extend(x),
+                    ActionsOut::Continuous(x) => cont.extend(x),
+                }
+                values.extend(inf.values(&states[rs.start * 9..rs.end * 9], recurrent.then_some(&mut hc[..])));
+            }
+            let batch = MappoBatch {
+                steps,
+                seqs,
+                obs: &obs,
+                states: &states,
+                actions: if cont.is_empty() { HostActions::Discrete(&acts) } else { HostActions::Continuous(&cont) },
+                available: matches!(action, ActionKind::Discrete { .. }).then_some(&available[..]),
+                keep: recurrent.then_some(&keep[..]),
+                h0_actor: recurrent.then_some(&h0a[..]),
+                h0_critic: recurrent.then_some(&h0c[..]),
+            };
+            let out = net.forward_train(&batch).unwrap();
+            let lp = out.log_prob.into_data().try_to_vec::<f32>().unwrap();
+            let v = out.values.into_data().try_to_vec::<f32>().unwrap();
+            for r in 0..rows {
+                assert!((lp[r] - logp[r]).abs() < 1e-4, "{action:?} {recurrent} logp row {r}: {} vs {}", lp[r], logp[r]);
+                assert!((v[r] - values[r]).abs() < 1e-4, "{action:?} {recurrent} value row {r}: {} vs {}", v[r], values[r]);
+            }
+        }
+    }
+}
