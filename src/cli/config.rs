@@ -22,7 +22,7 @@ pub fn run(what: ConfigCommand) -> anyhow::Result<()> {
     match what {
         ConfigCommand::Show { config, sets } => {
             let exp = Experiment::load(&config, &sets)?;
-            print!("{}", exp.to_toml());
+            print!("{}", exp.to_toml_with_provenance());
             Ok(())
         }
     }

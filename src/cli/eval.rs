@@ -4,10 +4,9 @@ use std::path::PathBuf;
 
 use clap::Args;
 use serde_json::json;
-use srsv_model::infer::Inference;
 use srsv_train::config::{Experiment, env_with_overrides};
 use srsv_train::evaluate::{
-    Actor, EvalRequest, ModelActor, PopulationResult, ReferenceActor, ReferencePolicy, evaluate,
+    Actor, EvalRequest, PolicyActor, PopulationResult, ReferenceActor, ReferencePolicy, evaluate,
 };
 use srsv_train::trainer::load_for_eval;
 
@@ -81,7 +80,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                 )
                 .into());
             }
-            let (exp, net, state) = load_for_eval(dir)?;
+            let (exp, model, state) = load_for_eval(dir)?;
             let env = if sets.is_empty() { exp.env.clone() } else { env_overrides(&exp, &sets)? };
             if let (srsv_envs::EnvConfig::Smac(c), Some(trained)) = (&env, state.env.timing())
                 && trained != c.timing.name()
@@ -103,7 +102,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             };
             let name =
                 format!("{} epoch {} ({})", dir.display(), state.epoch, if greedy { "greedy" } else { "sampled" });
-            (env, name, ActorKind::Model(Box::new(Inference::new(&net)), greedy))
+            (env, name, ActorKind::Model(model.policy(), greedy))
         }
         None => {
             if a.greedy || a.sample {
@@ -138,8 +137,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         ActorKind::Reference(p) => {
             evaluate(&req, |_, seed| Ok(Box::new(ReferenceActor::new(p, seed)) as Box<dyn Actor>))?
         }
-        ActorKind::Model(inf, greedy) => evaluate(&req, |spec, seed| {
-            Ok(Box::new(ModelActor::new((*inf).clone(), spec, seed, greedy)?) as Box<dyn Actor>)
+        ActorKind::Model(policy, greedy) => evaluate(&req, |spec, seed| {
+            Ok(Box::new(PolicyActor::new(policy.clone(), spec, seed, greedy)?) as Box<dyn Actor>)
         })?,
     };
     report(&req, &policy_name, &results, a.json);
@@ -148,7 +147,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
 
 enum ActorKind {
     Reference(ReferencePolicy),
-    Model(Box<Inference>, bool),
+    Model(std::sync::Arc<dyn srsv_train::policy::RolloutPolicy>, bool),
 }
 
 /// The run's env with `--set env.k=v` applied (checked like a config).

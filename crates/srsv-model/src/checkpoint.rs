@@ -13,6 +13,8 @@ use burn::prelude::*;
 
 use crate::config::SrsvConfig;
 use crate::error::ModelError;
+use crate::mappo::MappoConfig;
+use crate::mappo::net::MappoNet;
 use crate::net::SrsvNet;
 
 /// Weights file name inside a model folder.
@@ -32,29 +34,92 @@ fn tmp_of(path: &Path) -> PathBuf {
 
 /// Writes `net` into folder `dir` (created if missing).
 pub fn save_model(net: &SrsvNet, dir: &Path) -> Result<(), ModelError> {
+    let text = serde_json::to_string_pretty(net.config()).expect("config serialises");
+    save_module(net.clone(), &text, dir)
+}
+
+/// Writes a MAPPO network into folder `dir` (created if missing).
+pub fn save_mappo(net: &MappoNet, dir: &Path) -> Result<(), ModelError> {
+    let text = serde_json::to_string_pretty(net.config()).expect("config serialises");
+    save_module(net.clone(), &text, dir)
+}
+
+fn save_module<M: Module>(net: M, text: &str, dir: &Path) -> Result<(), ModelError> {
     std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
     let weights = dir.join(WEIGHTS_FILE);
     let tmp = tmp_of(&weights);
-    net.clone()
-        .into_record()
+    net.into_record()
         .save(&tmp)
         .map_err(|e| ModelError::Checkpoint { path: tmp.display().to_string(), reason: e.to_string() })?;
     let config = dir.join(CONFIG_FILE);
     let ctmp = tmp_of(&config);
-    let text = serde_json::to_string_pretty(net.config()).expect("config serialises");
     std::fs::write(&ctmp, text).map_err(|e| io(&ctmp, e))?;
     std::fs::rename(&tmp, &weights).map_err(|e| io(&weights, e))?;
     std::fs::rename(&ctmp, &config).map_err(|e| io(&config, e))?;
     Ok(())
 }
 
-/// Reads the config stored in folder `dir`.
-pub fn read_config(dir: &Path) -> Result<SrsvConfig, ModelError> {
+/// The network a model folder holds.
+#[derive(Clone, Debug, PartialEq)]
+pub enum StoredNetwork {
+    /// SrSv, its ablations and MAT.
+    Srsv(SrsvConfig),
+    /// MAPPO / rMAPPO.
+    Mappo(MappoConfig),
+}
+
+/// Reads which network folder `dir` holds, and its config.
+pub fn read_network(dir: &Path) -> Result<StoredNetwork, ModelError> {
     let path = dir.join(CONFIG_FILE);
     let text = std::fs::read_to_string(&path).map_err(|e| io(&path, e))?;
-    serde_json::from_str(&text).map_err(|e| ModelError::Checkpoint {
+    let bad = |e: serde_json::Error| ModelError::Checkpoint {
         path: path.display().to_string(),
         reason: format!("bad model config: {e}"),
+    };
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(bad)?;
+    if crate::mappo::is_mappo_config(&v) {
+        serde_json::from_value(v).map(StoredNetwork::Mappo).map_err(bad)
+    } else {
+        serde_json::from_value(v).map(StoredNetwork::Srsv).map_err(bad)
+    }
+}
+
+/// Reads the SrSv config stored in folder `dir` (an error for a MAPPO file).
+pub fn read_config(dir: &Path) -> Result<SrsvConfig, ModelError> {
+    match read_network(dir)? {
+        StoredNetwork::Srsv(c) => Ok(c),
+        StoredNetwork::Mappo(_) => Err(ModelError::Checkpoint {
+            path: dir.join(CONFIG_FILE).display().to_string(),
+            reason: "the file holds a MAPPO network, not an SrSv/MAT one".into(),
+        }),
+    }
+}
+
+/// Loads the MAPPO network in folder `dir` onto `device` (with `expected`, its stored config
+/// must equal it).
+pub fn load_mappo(dir: &Path, device: &Device, expected: Option<&MappoConfig>) -> Result<MappoNet, ModelError> {
+    let cfg = match read_network(dir)? {
+        StoredNetwork::Mappo(c) => c,
+        StoredNetwork::Srsv(_) => {
+            return Err(ModelError::Checkpoint {
+                path: dir.join(CONFIG_FILE).display().to_string(),
+                reason: "the file holds an SrSv/MAT network, not a MAPPO one".into(),
+            });
+        }
+    };
+    if let Some(want) = expected
+        && want != &cfg
+    {
+        return Err(ModelError::Checkpoint {
+            path: dir.display().to_string(),
+            reason: format!("the file holds a model for {cfg:?}, but {want:?} was expected"),
+        });
+    }
+    let net = MappoNet::new(&cfg, 0, device)?;
+    let weights = dir.join(WEIGHTS_FILE);
+    net.try_load_file(&weights).map_err(|e| ModelError::Checkpoint {
+        path: weights.display().to_string(),
+        reason: format!("{e} (model config {cfg:?})"),
     })
 }
 
@@ -83,6 +148,21 @@ pub fn load_model(dir: &Path, device: &Device, expected: Option<&SrsvConfig>) ->
 /// Every weight of the model in folder `dir`, in the flat arena's order (for comparing two
 /// checkpoints by value: the files also hold Burn's random parameter ids, which differ).
 pub fn load_weights(dir: &Path) -> Result<Vec<f32>, ModelError> {
-    let net = load_model(dir, &Device::flex(), None)?;
-    Ok(crate::flat::FlatParams::new(&net).data)
+    match read_network(dir)? {
+        StoredNetwork::Srsv(_) => Ok(crate::flat::FlatParams::new(&load_model(dir, &Device::flex(), None)?).data),
+        StoredNetwork::Mappo(_) => Ok(module_weights(&load_mappo(dir, &Device::flex(), None)?)),
+    }
+}
+
+/// Every float parameter of `module`, in the module's visiting order.
+pub fn module_weights<M: Module>(module: &M) -> Vec<f32> {
+    struct Collect(Vec<f32>);
+    impl burn::module::ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
+            self.0.extend(p.val().into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 parameters"));
+        }
+    }
+    let mut c = Collect(Vec::new());
+    module.visit(&mut c);
+    c.0
 }

@@ -42,6 +42,8 @@ pub struct LossCoefs {
     pub huber_delta: f32,
     /// Clip the value change.
     pub value_clip: bool,
+    /// MAT's Huber: no loss below `-huber_delta` (its linear branch only covers `e > delta`).
+    pub huber_mat: bool,
 }
 
 /// A minibatch with everything the losses read.
@@ -793,12 +795,12 @@ impl Plan<'_> {
             // Value: clipped Huber.
             let vv = values[k];
             let e = tgt[k] - vv;
-            let (he, de) = huber(e, c.huber_delta);
+            let (he, de) = huber(e, c.huber_delta, c.huber_mat);
             let (hv, dv) = if c.value_clip {
                 let dlt = vv - v_old[k];
                 let inside = dlt > -c.clip && dlt < c.clip;
                 let vc = v_old[k] + dlt.clamp(-c.clip, c.clip);
-                let (hc, dc) = huber(tgt[k] - vc, c.huber_delta);
+                let (hc, dc) = huber(tgt[k] - vc, c.huber_delta, c.huber_mat);
                 if he >= hc { (he, -de) } else { (hc, if inside { -dc } else { 0.0 }) }
             } else {
                 (he, -de)
@@ -1105,10 +1107,16 @@ impl Plan<'_> {
     }
 }
 
-/// Huber loss and its derivative.
-fn huber(e: f32, delta: f32) -> (f32, f32) {
+/// Huber loss and its derivative (`mat`: MAT's version, zero below `-delta`).
+pub fn huber(e: f32, delta: f32, mat: bool) -> (f32, f32) {
     let a = e.abs();
-    if a <= delta { (0.5 * e * e, e) } else { (delta * (a - 0.5 * delta), delta * e.signum()) }
+    if a <= delta {
+        (0.5 * e * e, e)
+    } else if mat && e < 0.0 {
+        (0.0, 0.0)
+    } else {
+        (delta * (a - 0.5 * delta), delta * e.signum())
+    }
 }
 
 /// Clipped surrogate of one log-prob: its gradient and (loss, kl, clipped) contributions.

@@ -21,6 +21,10 @@ pub struct BufferShape {
     pub action: ActionKind,
     /// Store the greedy branch actions (`srsv` + `greedy`).
     pub branches: bool,
+    /// Width of each agent's stored critic input (centralised critics), if stored.
+    pub state_dim: Option<usize>,
+    /// Hidden width of each agent's stored recurrent state (actor and critic), if stored.
+    pub hidden: Option<usize>,
 }
 
 impl BufferShape {
@@ -69,6 +73,12 @@ pub struct Buffer {
     pub advantages: Vec<f32>,
     /// Returns, real scale `[rows * n]`.
     pub returns: Vec<f32>,
+    /// Critic inputs `[rows * n * state_dim]` (centralised critics).
+    pub states: Option<Vec<f32>>,
+    /// Recurrent state before each step, actor and critic `[rows * n * hidden]` each.
+    pub hidden: Option<(Vec<f32>, Vec<f32>)>,
+    /// Whether step t of copy k starts an episode (the recurrent state is reset there) `[rows]`.
+    pub episode_start: Vec<bool>,
 }
 
 impl Buffer {
@@ -95,7 +105,30 @@ impl Buffer {
             last_values: vec![0.0; shape.copies * n],
             advantages: vec![0.0; rows * n],
             returns: vec![0.0; rows * n],
+            states: shape.state_dim.map(|d| vec![0.0; rows * n * d]),
+            hidden: shape.hidden.map(|h| (vec![0.0; rows * n * h], vec![0.0; rows * n * h])),
+            episode_start: vec![false; rows],
             shape,
+        }
+    }
+
+    /// Stores the critic inputs `[E * n * state_dim]` of step t.
+    pub fn push_states(&mut self, t: usize, states: &[f32]) {
+        let s = self.shape;
+        if let (Some(dst), Some(d)) = (self.states.as_mut(), s.state_dim) {
+            let per = s.copies * s.n * d;
+            dst[t * per..(t + 1) * per].copy_from_slice(states);
+        }
+    }
+
+    /// Stores the recurrent state before step t and which copies start an episode there.
+    pub fn push_memory(&mut self, t: usize, memory: Option<&crate::policy::Memory>, starts: &[bool]) {
+        let s = self.shape;
+        self.episode_start[t * s.copies..(t + 1) * s.copies].copy_from_slice(starts);
+        if let (Some((a, c)), Some(m), Some(h)) = (self.hidden.as_mut(), memory, s.hidden) {
+            let per = s.copies * s.n * h;
+            a[t * per..(t + 1) * per].copy_from_slice(&m.actor);
+            c[t * per..(t + 1) * per].copy_from_slice(&m.critic);
         }
     }
 

@@ -1,4 +1,4 @@
-//! The TOML experiment schema: `[env]`, `[model]`, `[ppo]`, `[train]`, `[eval]`.
+//! The TOML experiment schema: `[env]`, `[algo]`, `[model]`, `[ppo]`, `[train]`, `[eval]`.
 //!
 //! Every key has a default (serde `default`), unknown keys are errors (`deny_unknown_fields`),
 //! and [`Experiment::validate`] checks every value's domain. `--set a.b=value` overrides any key
@@ -12,7 +12,57 @@ use srsv_envs::EnvConfig;
 
 use crate::error::ConfigError;
 
+pub use srsv_model::mappo::Activation;
 pub use srsv_model::{Arch, Successors, ValueMode};
+
+pub use crate::profile::{AlgoName, Profile, Provenance};
+
+/// `[algo]`: which algorithm trains, whose hyperparameters, and the algorithm's own settings.
+///
+/// The settings are options so that one an algorithm does not read can be refused; a resolved
+/// config holds every setting its algorithm reads ([`crate::profile::resolve`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct AlgoSection {
+    /// `"srsv"`, `"mat"`, `"mappo"` or `"rmappo"` (configs without it: `"mat"` when
+    /// `model.value = "mat"`, else `"srsv"`).
+    pub name: AlgoName,
+    /// `"srsv"` (one shared recipe, the default) or `"original"` (the algorithm's own).
+    pub profile: Profile,
+    /// MAPPO: the critic's Adam learning rate.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub critic_lr: Option<f64>,
+    /// MAPPO: hidden width of actor and critic.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hidden: Option<usize>,
+    /// MAPPO: hidden Linear layers per trunk.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub layers: Option<usize>,
+    /// MAPPO: `"relu"` or `"tanh"`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub activation: Option<Activation>,
+    /// MAPPO: orthogonal gain of the policy head.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub policy_gain: Option<f64>,
+    /// MAPPO: initial log-std of continuous actions.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub log_std_init: Option<f32>,
+    /// rMAPPO: steps per training chunk of the GRU.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub chunk_len: Option<usize>,
+}
+
+/// The value loss's Huber function.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Huber {
+    /// `e^2/2` for `|e| <= delta`, else `delta (|e| - delta/2)` (MAPPO's `huber_loss`).
+    #[default]
+    Symmetric,
+    /// MAT's `huber_loss`, whose linear branch only covers `e > delta`: zero loss (and
+    /// gradient) for `e < -delta`.
+    Mat,
+}
 
 /// `[model]`: the network.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -99,6 +149,14 @@ pub struct PpoSection {
     pub value_active_masks: bool,
     /// Gradient engine.
     pub engine: Engine,
+    /// Huber function of the value loss.
+    pub huber: Huber,
+    /// Bootstrap the value of a time-limited episode's last state (`false`: time limits are
+    /// terminal, as MAT's and MAPPO's SMAC runs treat them).
+    pub bootstrap_truncation: bool,
+    /// Average the entropy over action dimensions instead of summing it (MAT's unmasked
+    /// MuJoCo runs; the same gradient as the sum with `entropy_coef / D`).
+    pub entropy_mean_over_dims: bool,
 }
 
 impl Default for PpoSection {
@@ -121,6 +179,9 @@ impl Default for PpoSection {
             policy_active_masks: true,
             value_active_masks: false,
             engine: Engine::Fused,
+            huber: Huber::Symmetric,
+            bootstrap_truncation: true,
+            entropy_mean_over_dims: false,
         }
     }
 }
@@ -194,7 +255,9 @@ impl Default for EvalSection {
 pub struct Experiment {
     /// The env and its options (`name` selects it).
     pub env: EnvConfig,
-    /// The network.
+    /// The algorithm.
+    pub algo: AlgoSection,
+    /// The network (SrSv, its ablations and MAT; MAPPO's is under `[algo]`).
     pub model: ModelSection,
     /// The PPO update.
     pub ppo: PpoSection,
@@ -202,6 +265,9 @@ pub struct Experiment {
     pub train: TrainSection,
     /// Evaluation.
     pub eval: EvalSection,
+    /// Where each value came from (not part of the config).
+    #[serde(skip)]
+    pub provenance: Provenance,
 }
 
 /// 1-based line and column of a byte offset.
@@ -285,24 +351,60 @@ impl Experiment {
     pub fn from_toml(text: &str, source: &str, sets: &[String]) -> Result<Self, ConfigError> {
         let mut table: toml::Table = toml::from_str(text).map_err(|e| toml_error(source, text, &e))?;
         // Schema errors of the file itself, with positions.
-        let from_file: Experiment = toml::from_str(text).map_err(|e| toml_error(source, text, &e))?;
-        let mut exp = from_file;
+        let _: Experiment = toml::from_str(text).map_err(|e| toml_error(source, text, &e))?;
         // Apply the overrides one by one, so an error names the assignment that caused it.
         for s in sets {
             apply_set(&mut table, s)?;
-            exp = table.clone().try_into().map_err(|e: toml::de::Error| ConfigError::BadSet {
+            let _: Experiment = table.clone().try_into().map_err(|e: toml::de::Error| ConfigError::BadSet {
                 assignment: s.clone(),
                 reason: e.message().trim().replace('\n', " "),
             })?;
         }
         let origin = if sets.is_empty() { source.to_string() } else { format!("{source} + --set") };
+        let set_keys: Vec<String> =
+            sets.iter().filter_map(|s| s.split_once('=').map(|(k, _)| k.trim().to_string())).collect();
+        let provenance = crate::profile::resolve(&mut table, &origin, &set_keys)?;
+        let mut exp: Experiment = table
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Other(format!("{origin}: {}", e.message().trim())))?;
+        exp.provenance = provenance;
         exp.validate(&origin)?;
         Ok(exp)
     }
 
-    /// The resolved config as TOML (what `config show` prints and runs store).
+    /// The resolved config as TOML with each value's origin as a trailing comment (`srsv config
+    /// show`): the file, `--set`, the profile (with its source), an algorithm default, or
+    /// nothing for a global default.
+    pub fn to_toml_with_provenance(&self) -> String {
+        let mut out = String::new();
+        let mut section = String::new();
+        for line in self.to_toml().lines() {
+            let t = line.trim();
+            if t.starts_with('[') && t.ends_with(']') {
+                section = t.trim_matches(|c| c == '[' || c == ']').to_string();
+            }
+            match t.split_once(" = ").map(|(k, _)| format!("{section}.{}", k.trim())) {
+                Some(key) if !section.is_empty() => match self.provenance.0.get(&key) {
+                    Some(origin) => out.push_str(&format!("{line}  # {origin}\n")),
+                    None => out.push_str(&format!("{line}  # default\n")),
+                },
+                _ => {
+                    out.push_str(line);
+                    out.push('\n');
+                }
+            }
+        }
+        out
+    }
+
+    /// The resolved config as TOML (what runs store): MAPPO's configs leave out the `[model]`
+    /// section it does not read.
     pub fn to_toml(&self) -> String {
-        toml::to_string_pretty(self).expect("experiment serialises")
+        let mut table = toml::Table::try_from(self).expect("experiment serialises");
+        if self.algo.name.is_mappo() {
+            table.remove("model");
+        }
+        toml::to_string_pretty(&table).expect("experiment serialises")
     }
 
     /// Checks every value's domain.
@@ -407,6 +509,43 @@ impl Experiment {
                 &p.minibatches,
                 &format!("must divide the batch of train.envs * train.steps = {rows} rows"),
             ));
+        }
+        let a = &self.algo;
+        if a.name.is_mappo() {
+            if let Some(v) = a.critic_lr
+                && !(v.is_finite() && v > 0.0)
+            {
+                return Err(bad("algo.critic_lr", &v, "must be > 0"));
+            }
+            if let Some(v) = a.hidden
+                && !(1..=4096).contains(&v)
+            {
+                return Err(bad("algo.hidden", &v, "must be in 1..=4096"));
+            }
+            if let Some(v) = a.layers
+                && !(1..=16).contains(&v)
+            {
+                return Err(bad("algo.layers", &v, "must be in 1..=16"));
+            }
+            if let Some(v) = a.policy_gain
+                && !(v.is_finite() && v > 0.0)
+            {
+                return Err(bad("algo.policy_gain", &v, "must be > 0"));
+            }
+            if let Some(v) = a.log_std_init
+                && !(v.is_finite() && v.abs() <= 20.0)
+            {
+                return Err(bad("algo.log_std_init", &v, "must be in [-20, 20]"));
+            }
+        }
+        if let Some(c) = a.chunk_len {
+            if c == 0 || c > t.steps || !t.steps.is_multiple_of(c) {
+                return Err(bad(
+                    "algo.chunk_len",
+                    &c,
+                    &format!("must be at least 1 and divide train.steps = {}", t.steps),
+                ));
+            }
         }
         let e = &self.eval;
         if e.episodes == 0 {

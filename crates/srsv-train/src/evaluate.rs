@@ -82,51 +82,52 @@ impl Actor for ReferenceActor {
     }
 }
 
-/// An [`Actor`] for a trained model: the KV-cached decode, sampled or greedy.
-pub struct ModelActor {
-    inf: srsv_model::infer::Inference,
+/// A trained policy acting in the eval envs (sampling from its own eval streams, or greedy).
+pub struct PolicyActor {
+    policy: std::sync::Arc<dyn crate::policy::RolloutPolicy>,
     rngs: Vec<EnvRng>,
+    memory: Option<crate::policy::Memory>,
     seed: u64,
     greedy: bool,
 }
 
-impl ModelActor {
+impl PolicyActor {
     /// An actor for envs of `spec`; refuses a model built for another observation or action.
-    pub fn new(inf: srsv_model::infer::Inference, spec: &EnvSpec, seed: u64, greedy: bool) -> Result<Self> {
-        let cfg = inf.config();
-        let kind_ok = match (cfg.action, &spec.action) {
-            (srsv_model::ActionKind::Discrete { n }, ActionSpace::Discrete { n: m }) => n == *m,
-            (srsv_model::ActionKind::Continuous { dim }, ActionSpace::Continuous { dim: m }) => dim == *m,
-            _ => false,
-        };
-        if cfg.obs_dim != spec.obs_dim || !kind_ok {
-            return Err(Error::input(format!(
-                "the model takes obs width {} and actions {:?}, but env {} gives obs width {} and actions {:?}",
-                cfg.obs_dim, cfg.action, spec.name, spec.obs_dim, spec.action
-            )));
-        }
-        Ok(ModelActor { inf, rngs: Vec::new(), seed, greedy })
+    pub fn new(
+        policy: std::sync::Arc<dyn crate::policy::RolloutPolicy>,
+        spec: &EnvSpec,
+        seed: u64,
+        greedy: bool,
+    ) -> Result<Self> {
+        policy.check_env(spec)?;
+        Ok(PolicyActor { policy, rngs: Vec::new(), memory: None, seed, greedy })
     }
 }
 
-impl Actor for ModelActor {
+impl Actor for PolicyActor {
     fn act(&mut self, envs: &VecEnv, out: &mut ActionBuf) -> Result<()> {
-        use srsv_model::infer::{ActionsOut, DecodeRequest};
+        use srsv_model::infer::ActionsOut;
         let copies = envs.copies();
+        let n = envs.spec().n_agents;
         if self.rngs.len() != copies {
             self.rngs = (0..copies).map(|k| stream_rng(self.seed, "eval-policy", k as u64)).collect();
         }
-        let n = envs.spec().n_agents;
-        let req = DecodeRequest {
+        // Each copy plays one episode from a zero recurrent state (no auto-reset here).
+        if let Some(w) = self.policy.memory_width()
+            && self.memory.as_ref().is_none_or(|m| m.actor.len() != copies * n * w)
+        {
+            self.memory = Some(crate::policy::Memory::zeros(copies * n, w));
+        }
+        let x = crate::policy::PolicyInput {
             rows: copies,
             n,
             obs: envs.obs(),
             available: envs.masks(),
+            states: None,
             greedy: self.greedy,
             values: false,
-            keep_logits: false,
         };
-        let dec = self.inf.decode(&req, &mut self.rngs).map_err(|e| Error::Internal(format!("decode: {e}")))?;
+        let dec = self.policy.decode(&x, &mut self.rngs, self.memory.as_mut())?;
         match (dec.actions, out) {
             (ActionsOut::Discrete(a), ActionBuf::Discrete(o)) => o.copy_from_slice(&a),
             (ActionsOut::Continuous(a), ActionBuf::Continuous(o)) => o.copy_from_slice(&a),

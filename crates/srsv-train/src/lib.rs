@@ -1,6 +1,7 @@
 //! srsv's trainer: experiment configs, rollouts, PPO, run folders, evaluation and plots.
 #![warn(missing_docs)]
 
+pub mod algo;
 pub mod bench;
 pub mod buffer;
 pub mod clip;
@@ -10,7 +11,9 @@ pub mod evaluate;
 pub mod fault;
 pub mod gae;
 pub mod plot;
+pub mod policy;
 pub mod ppo;
+pub mod profile;
 pub mod render;
 pub mod report;
 pub mod rollout;

@@ -47,7 +47,7 @@ pub struct UpdateStats {
 }
 
 impl UpdateStats {
-    fn add(&mut self, s: &UpdateStats) {
+    pub(crate) fn add(&mut self, s: &UpdateStats) {
         self.policy_loss += s.policy_loss;
         self.value_loss += s.value_loss;
         self.entropy += s.entropy;
@@ -57,7 +57,7 @@ impl UpdateStats {
         self.steps += s.steps;
     }
 
-    fn averaged(mut self) -> Self {
+    pub(crate) fn averaged(mut self) -> Self {
         let k = self.steps.max(1) as f64;
         for v in [
             &mut self.policy_loss,
@@ -144,11 +144,20 @@ fn probe_gpu(device: &Device) -> Result<()> {
     }
 }
 
-fn huber(e: Tensor<2>, delta: f32) -> Tensor<2> {
+/// The Huber loss of each error (`mat`: MAT's, zero below `-delta`).
+pub fn huber(e: Tensor<2>, delta: f32, mat: bool) -> Tensor<2> {
     // quad = min(|e|, delta): huber = quad^2 / 2 + delta * (|e| - quad).
-    let a = e.abs();
+    let a = e.clone().abs();
     let quad = a.clone().clamp_max(delta);
-    quad.clone().square().mul_scalar(0.5) + (a - quad).mul_scalar(delta)
+    let h = quad.clone().square().mul_scalar(0.5) + (a - quad).mul_scalar(delta);
+    if mat { h * e.greater_equal_elem(-delta).float() } else { h }
+}
+
+/// The entropy coefficient applied to the per-agent entropy summed over `width` action
+/// dimensions: `ppo.entropy_mean_over_dims` averages instead (MAT's MuJoCo runs), the same
+/// gradient as the sum with the coefficient divided by the dimensions.
+pub fn entropy_coef(c: &PpoSection, width: usize) -> f32 {
+    if c.entropy_mean_over_dims { c.entropy_coef / width.max(1) as f32 } else { c.entropy_coef }
 }
 
 /// Everything the losses read, `[B, n]` or `[B, n, W]`.
@@ -207,14 +216,16 @@ pub fn ppo_losses(x: LossInputs, c: &PpoSection) -> Losses {
 
     // Value: clipped Huber on the normalised scale.
     let err = x.targets.clone() - x.values.clone();
+    let mat = c.huber == crate::config::Huber::Mat;
     let vl = if c.value_clip {
         let v_clip = x.old_values.clone() + (x.values - x.old_values).clamp(-c.clip, c.clip);
-        huber(err, c.huber_delta).max_pair(huber(x.targets - v_clip, c.huber_delta))
+        huber(err, c.huber_delta, mat).max_pair(huber(x.targets - v_clip, c.huber_delta, mat))
     } else {
-        huber(err, c.huber_delta)
+        huber(err, c.huber_delta, mat)
     };
     let value = (vl * x.value_mask).sum() / v_count;
-    let total = policy.clone() - entropy.clone().mul_scalar(c.entropy_coef) + value.clone().mul_scalar(c.value_coef);
+    let total =
+        policy.clone() - entropy.clone().mul_scalar(entropy_coef(c, w)) + value.clone().mul_scalar(c.value_coef);
 
     // Diagnostics.
     let mask3 = x.policy_mask.unsqueeze_dim::<3>(2).expand([rows, n, w]);
@@ -311,10 +322,11 @@ impl Learner {
             },
             LossCoefs {
                 clip: c.clip,
-                entropy_coef: c.entropy_coef,
+                entropy_coef: entropy_coef(&c, mb.old_log_prob.len() / mb.active.len().max(1)),
                 value_coef: c.value_coef,
                 huber_delta: c.huber_delta,
                 value_clip: c.value_clip,
+                huber_mat: c.huber == crate::config::Huber::Mat,
             },
         )
         .map_err(|e| Error::Internal(e.to_string()))?;
@@ -424,8 +436,15 @@ mod tests {
     fn huber_is_quadratic_then_linear() {
         let dev = Device::flex();
         let e = Tensor::<2>::from_data(TensorData::new(vec![0.5f32, -2.0, 12.0, -30.0], [1, 4]), &dev);
-        let h: Vec<f32> = huber(e, 10.0).into_data().try_to_vec::<f32>().unwrap();
+        let h: Vec<f32> = huber(e.clone(), 10.0, false).into_data().try_to_vec::<f32>().unwrap();
         assert_eq!(h, vec![0.125, 2.0, 10.0 * (12.0 - 5.0), 10.0 * (30.0 - 5.0)]);
+        // MAT's: nothing below -delta; the fused engine's agrees, derivative included.
+        let h: Vec<f32> = huber(e, 10.0, true).into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(h, vec![0.125, 2.0, 10.0 * (12.0 - 5.0), 0.0]);
+        for (x, want) in [(0.5f32, (0.125, 0.5)), (-2.0, (2.0, -2.0)), (12.0, (70.0, 10.0)), (-30.0, (0.0, 0.0))] {
+            assert_eq!(fused::huber(x, 10.0, true), want);
+        }
+        assert_eq!(fused::huber(-30.0, 10.0, false), (250.0, -10.0));
     }
 
     #[test]
@@ -577,12 +596,16 @@ mod tests {
     #[test]
     fn fused_gradients_equal_autodiff() {
         use burn::module::{ModuleVisitor, Param};
-        for (cfg, n) in every_network() {
+        for (idx, (cfg, n)) in every_network().into_iter().enumerate() {
             {
                 let (arch, action, value, succ, d) = (cfg.arch, cfg.action, cfg.value, cfg.successors, cfg.n_embd);
                 let dev = Device::flex().autodiff();
                 let rows = 66; // two fused chunks
-                let (net, mb, targets, ppo) = test_case(&cfg, n, rows, &dev);
+                let (net, mb, targets, mut ppo) = test_case(&cfg, n, rows, &dev);
+                // Every other network with MAT's Huber (targets 0.8 below the value hit its zero part).
+                if idx % 2 == 1 {
+                    ppo.huber = crate::config::Huber::Mat;
+                }
                 let (losses, grads, pm, vm) = autodiff_losses(&net, &mb, &targets, &ppo);
                 let total_ref = scalar(losses.total.clone().detach());
                 // Fused.
@@ -604,6 +627,7 @@ mod tests {
                         value_coef: ppo.value_coef,
                         huber_delta: ppo.huber_delta,
                         value_clip: true,
+                        huber_mat: ppo.huber == crate::config::Huber::Mat,
                     },
                 )
                 .unwrap();

@@ -1,19 +1,22 @@
-//! Rollout collection: E env copies stepped in parallel for T steps, actions from the KV-cached
-//! decode of the current policy.
+//! Rollout collection: E env copies stepped in parallel for T steps, actions from the current
+//! policy ([`RolloutPolicy`]: SrSv/MAT's KV-cached decode, MAPPO's actor and critic).
 //!
 //! Each copy owns a policy generator (stream `("policy", k)`), so sampling does not depend on
 //! the thread count. With `shuffle_agents`, each copy draws a new agent order at every episode
 //! start: the model sees the agents in that order, the env gets the actions back in its own.
+//! A recurrent policy's memory lives here, one state per agent, reset when its copy starts an
+//! episode, and is saved with the collector so a resume continues it exactly.
 
 use std::time::Instant;
 
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 use srsv_envs::{ActionBuf, EnvRng, EpisodeMetrics, VecEnv, stream_rng};
-use srsv_model::infer::{ActionsOut, DecodeRequest, Decoded, Inference};
+use srsv_model::infer::{ActionsOut, Decoded};
 
 use crate::buffer::Buffer;
 use crate::error::{Error, Result};
+use crate::policy::{Memory, PolicyInput, RolloutPolicy};
 
 /// What one rollout measured.
 #[derive(Clone, Debug, Default)]
@@ -35,6 +38,12 @@ pub struct CollectorState {
     pub rngs: Vec<EnvRng>,
     /// Agent order per copy (model position -> env agent), when shuffling.
     pub orders: Option<Vec<Vec<usize>>>,
+    /// A recurrent policy's state per agent (model order).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub memory: Option<Memory>,
+    /// Which copies start an episode at their next step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub starts: Option<Vec<bool>>,
 }
 
 /// Steps the env copies with the policy.
@@ -43,6 +52,10 @@ pub struct Collector {
     pub envs: VecEnv,
     rngs: Vec<EnvRng>,
     orders: Option<Vec<Vec<usize>>>,
+    memory: Option<Memory>,
+    starts: Vec<bool>,
+    /// Bootstrap time-limited episodes from their last state (else: terminal).
+    bootstrap_truncation: bool,
 }
 
 /// A diverged policy decodes NaN values, log-probs or actions: a training failure, caught here
@@ -63,13 +76,20 @@ fn check_finite(dec: &Decoded, t: usize) -> Result<()> {
     Ok(())
 }
 
-fn model_err(e: srsv_model::ModelError) -> Error {
-    Error::Internal(format!("decode: {e}"))
-}
-
 impl Collector {
-    /// A collector over `envs` (already reset), policy streams from `seed`.
-    pub fn new(envs: VecEnv, seed: u64, shuffle_agents: bool) -> Self {
+    /// A collector over `envs` (already reset), policy streams from `seed`; `memory_width`:
+    /// the hidden width of a recurrent policy; `bootstrap_truncation`: bootstrap time limits.
+    pub fn new(
+        mut envs: VecEnv,
+        seed: u64,
+        shuffle_agents: bool,
+        memory_width: Option<usize>,
+        needs_states: bool,
+        bootstrap_truncation: bool,
+    ) -> Self {
+        if needs_states {
+            envs.track_agent_states();
+        }
         let copies = envs.copies();
         let mut rngs: Vec<EnvRng> = (0..copies).map(|k| stream_rng(seed, "policy", k as u64)).collect();
         let n = envs.spec().n_agents;
@@ -82,12 +102,19 @@ impl Collector {
                 })
                 .collect()
         });
-        Collector { envs, rngs, orders }
+        let memory = memory_width.map(|w| Memory::zeros(copies * n, w));
+        Collector { envs, rngs, orders, memory, starts: vec![true; copies], bootstrap_truncation }
     }
 
     /// Everything needed to continue exactly.
     pub fn state(&self) -> CollectorState {
-        CollectorState { envs: self.envs.snapshot(), rngs: self.rngs.clone(), orders: self.orders.clone() }
+        CollectorState {
+            envs: self.envs.snapshot(),
+            rngs: self.rngs.clone(),
+            orders: self.orders.clone(),
+            memory: self.memory.clone(),
+            starts: self.memory.is_some().then(|| self.starts.clone()),
+        }
     }
 
     /// Restores [`Collector::state`].
@@ -102,6 +129,18 @@ impl Collector {
         }
         self.rngs = s.rngs.clone();
         self.orders = s.orders.clone();
+        if self.memory.is_some() {
+            match (&s.memory, &s.starts) {
+                (Some(m), Some(st))
+                    if Some(m.actor.len()) == self.memory.as_ref().map(|x| x.actor.len())
+                        && st.len() == self.starts.len() =>
+                {
+                    self.memory = Some(m.clone());
+                    self.starts = st.clone();
+                }
+                _ => return Err(Error::input("the checkpoint has no recurrent state for this policy".to_string())),
+            }
+        }
         Ok(())
     }
 
@@ -119,13 +158,39 @@ impl Collector {
         out
     }
 
-    /// Decodes the current observations (in model order).
-    fn decode(&mut self, inf: &Inference, obs: &[f32], greedy: bool, values: bool) -> Result<Decoded> {
+    /// Decodes the current observations (in model order), advancing `memory`.
+    fn decode(
+        &mut self,
+        policy: &dyn RolloutPolicy,
+        obs: &[f32],
+        states: Option<&[f32]>,
+        values: bool,
+        memory: Option<&mut Memory>,
+    ) -> Result<Decoded> {
         let spec = self.envs.spec();
         let (copies, n) = (self.envs.copies(), spec.n_agents);
         let av = self.envs.masks().map(|m| self.to_model(m, m.len() / (copies * n)));
-        let req = DecodeRequest { rows: copies, n, obs, available: av.as_deref(), greedy, values, keep_logits: false };
-        inf.decode(&req, &mut self.rngs).map_err(model_err)
+        let x = PolicyInput { rows: copies, n, obs, available: av.as_deref(), states, greedy: false, values };
+        policy.decode(&x, &mut self.rngs, memory)
+    }
+
+    /// The critic inputs of every agent (model order), when the policy has a centralised critic.
+    fn states(&self, policy: &dyn RolloutPolicy, final_step: bool) -> Option<Vec<f32>> {
+        if !policy.needs_states() {
+            return None;
+        }
+        let d = self.envs.spec().agent_state_dim;
+        let src = if final_step { self.envs.final_agent_states() } else { self.envs.agent_states() };
+        src.map(|s| self.to_model(s, d))
+    }
+
+    /// Zeroes the memory of the copies that start an episode at their next step.
+    fn reset_memory(memory: &mut Option<Memory>, starts: &[bool], n: usize) {
+        if let Some(m) = memory.as_mut() {
+            for (k, _) in starts.iter().enumerate().filter(|(_, s)| **s) {
+                m.reset(k * n..(k + 1) * n);
+            }
+        }
     }
 
     /// Writes decoded actions (model order) into the env action buffer (env order).
@@ -160,7 +225,7 @@ impl Collector {
 
     /// Fills `buf` with `buf.shape.steps` steps of every copy; bootstraps truncated episodes
     /// and the last observation with fresh decodes.
-    pub fn collect(&mut self, inf: &Inference, buf: &mut Buffer) -> Result<RolloutStats> {
+    pub fn collect(&mut self, policy: &dyn RolloutPolicy, buf: &mut Buffer) -> Result<RolloutStats> {
         let spec = self.envs.spec().clone();
         let (copies, n, d) = (self.envs.copies(), spec.n_agents, spec.obs_dim);
         let mut stats = RolloutStats::default();
@@ -169,10 +234,19 @@ impl Collector {
             let t0 = Instant::now();
             let obs = self.to_model(self.envs.obs(), d);
             let active = self.to_model(self.envs.active(), 1);
-            let dec = self.decode(inf, &obs, false, true)?;
+            let states = self.states(policy, false);
+            Self::reset_memory(&mut self.memory, &self.starts, n);
+            buf.push_memory(t, self.memory.as_ref(), &self.starts);
+            let mut memory = self.memory.take();
+            let dec = self.decode(policy, &obs, states.as_deref(), true, memory.as_mut());
+            self.memory = memory;
+            let dec = dec?;
             check_finite(&dec, t)?;
             let av = self.envs.masks().map(|m| self.to_model(m, m.len() / (copies * n)));
             buf.push_decode(t, &obs, av.as_deref(), &active, &dec);
+            if let Some(st) = &states {
+                buf.push_states(t, st);
+            }
             self.to_env_actions(&dec.actions, &mut act);
             stats.decode_s += t0.elapsed().as_secs_f64();
 
@@ -183,16 +257,22 @@ impl Collector {
             let t2 = Instant::now();
             let mut truncated = Vec::new();
             for (k, s) in steps.iter().enumerate() {
-                buf.push_outcome(t, k, s.reward, s.terminated, s.truncated);
-                if s.truncated {
-                    truncated.push(k);
+                if self.bootstrap_truncation {
+                    buf.push_outcome(t, k, s.reward, s.terminated, s.truncated);
+                    if s.truncated {
+                        truncated.push(k);
+                    }
+                } else {
+                    // Time limits are terminal: nothing to bootstrap.
+                    buf.push_outcome(t, k, s.reward, s.terminated || s.truncated, false);
                 }
                 if let Some(m) = &s.episode {
                     stats.episodes.push(m.clone());
                 }
+                self.starts[k] = s.episode.is_some();
             }
             if !truncated.is_empty() {
-                self.bootstrap_truncated(inf, buf, t, &truncated)?;
+                self.bootstrap_truncated(policy, buf, t, &truncated)?;
             }
             // New episodes get a new agent order.
             if let Some(orders) = self.orders.as_mut() {
@@ -206,7 +286,28 @@ impl Collector {
         }
         let t3 = Instant::now();
         let obs = self.to_model(self.envs.obs(), d);
-        let last = self.decode(inf, &obs, false, true)?;
+        let states = self.states(policy, false);
+        // The values of the next step's observations, from the state the next step will start
+        // with (a copy: the next epoch's first step advances the real memory).
+        let mut memory = self.memory.clone();
+        Self::reset_memory(&mut memory, &self.starts, n);
+        let mut rngs = self.rngs.clone();
+        let av = self.envs.masks().map(|m| self.to_model(m, m.len() / (copies * n)));
+        let x = PolicyInput {
+            rows: copies,
+            n,
+            obs: &obs,
+            available: av.as_deref(),
+            states: states.as_deref(),
+            greedy: false,
+            values: true,
+        };
+        let last = if policy.needs_states() || memory.is_some() {
+            policy.decode(&x, &mut rngs, memory.as_mut())?
+        } else {
+            // SrSv/MAT: the values' decode draws from the policy streams like any step.
+            self.decode(policy, &obs, None, true, None)?
+        };
         buf.last_values.copy_from_slice(&last.values);
         stats.decode_s += t3.elapsed().as_secs_f64();
         Ok(stats)
@@ -214,31 +315,50 @@ impl Collector {
 
     /// Values of the final observations of the copies truncated at step t (before their new
     /// episode's agent order is drawn).
-    fn bootstrap_truncated(&mut self, inf: &Inference, buf: &mut Buffer, t: usize, copies: &[usize]) -> Result<()> {
+    fn bootstrap_truncated(
+        &mut self,
+        policy: &dyn RolloutPolicy,
+        buf: &mut Buffer,
+        t: usize,
+        copies: &[usize],
+    ) -> Result<()> {
         let spec = self.envs.spec();
-        let (n, d) = (spec.n_agents, spec.obs_dim);
+        let (n, d, sd) = (spec.n_agents, spec.obs_dim, spec.agent_state_dim);
         let fin = self.to_model(self.envs.final_obs(), d);
         let rows = copies.len();
         let mut obs = Vec::with_capacity(rows * n * d);
         for &k in copies {
             obs.extend_from_slice(&fin[k * n * d..(k + 1) * n * d]);
         }
+        let states = self.states(policy, true).map(|all| {
+            copies.iter().flat_map(|&k| all[k * n * sd..(k + 1) * n * sd].iter().copied()).collect::<Vec<f32>>()
+        });
         let av = self.envs.final_masks().map(|m| {
             let per = m.len() / (self.envs.copies() * n);
             let fm = self.to_model(m, per);
             copies.iter().flat_map(|&k| fm[k * n * per..(k + 1) * n * per].iter().copied()).collect::<Vec<bool>>()
         });
-        let req = DecodeRequest {
+        // The state after the final step is the one the final observation's value reads.
+        let mut memory = self.memory.as_ref().map(|m| {
+            let mut sub = Memory::zeros(rows * n, m.width);
+            for (j, &k) in copies.iter().enumerate() {
+                let part = m.slice(k * n..(k + 1) * n);
+                sub.actor[j * n * m.width..(j + 1) * n * m.width].copy_from_slice(&part.actor);
+                sub.critic[j * n * m.width..(j + 1) * n * m.width].copy_from_slice(&part.critic);
+            }
+            sub
+        });
+        let x = PolicyInput {
             rows,
             n,
             obs: &obs,
             available: av.as_deref(),
+            states: states.as_deref(),
             greedy: false,
             values: true,
-            keep_logits: false,
         };
         let mut rngs: Vec<EnvRng> = copies.iter().map(|&k| self.rngs[k].clone()).collect();
-        let dec = inf.decode(&req, &mut rngs).map_err(model_err)?;
+        let dec = policy.decode(&x, &mut rngs, memory.as_mut())?;
         for (j, &k) in copies.iter().enumerate() {
             self.rngs[k] = rngs[j].clone();
             buf.push_final_values(t, k, &dec.values[j * n..(j + 1) * n]);

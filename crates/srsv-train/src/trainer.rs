@@ -1,53 +1,32 @@
-//! The epoch loop: rollout, GAE, PPO update, metrics, evaluation, checkpoints.
+//! The epoch loop: collect, advantages, update, metrics, evaluation, checkpoints — the same for
+//! every algorithm ([`crate::algo::Algorithm`]).
 //!
-//! One epoch = one rollout of `train.steps` steps in each of `train.envs` env copies + one PPO
+//! One epoch = one rollout of `train.steps` steps in each of `train.envs` env copies + one
 //! update (the paper's tables count these). Everything a run needs to continue exactly is saved
-//! at epoch boundaries: model, optimiser, ValueNorm, env states, every random stream, counters.
+//! at epoch boundaries: model, optimisers, ValueNorm, env states, every random stream, counters.
 
 use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
-use burn::module::Module;
-use burn::optim::AdamConfig;
-use burn::prelude::*;
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
-use srsv_envs::{ActionSpace, EnvRng, EnvSpec, EpisodeMetrics, VecEnv, derive_seed, stream_rng};
-use srsv_model::infer::Inference;
-use srsv_model::{ActionKind, SrsvConfig, SrsvNet, checkpoint};
+use srsv_envs::{ActionSpace, EnvRng, EpisodeMetrics, VecEnv, derive_seed, stream_rng};
+use srsv_model::checkpoint;
 use tracing::info;
 
-use crate::buffer::{Buffer, BufferShape};
-use crate::config::Experiment;
+use crate::algo::{self, Algorithm};
+use crate::buffer::Buffer;
+use crate::config::{AlgoName, Experiment};
 use crate::error::{Error, Result};
-use crate::evaluate::{EvalRequest, ModelActor, PopulationResult, evaluate};
-use crate::ppo::{Learner, UpdateStats};
+use crate::evaluate::{EvalRequest, PolicyActor, PopulationResult, evaluate};
+use crate::policy::{LoadedModel, RolloutPolicy};
+use crate::ppo::UpdateStats;
 use crate::rollout::{Collector, CollectorState};
-use crate::run_dir::{
-    CONFIG_FILE, EVAL_FILE, EnvIdentity, METRICS_FILE, OPTIM_FILE, RunDir, STATE_FILE, WRITE_LOCK, write_atomic,
-};
+use crate::run_dir::{CONFIG_FILE, EVAL_FILE, EnvIdentity, METRICS_FILE, RunDir, STATE_FILE, WRITE_LOCK, write_atomic};
 use crate::value_norm::ValueNorm;
 
-/// The model configuration an experiment needs for an env.
-pub fn model_config(exp: &Experiment, spec: &EnvSpec) -> SrsvConfig {
-    let action = match spec.action {
-        ActionSpace::Discrete { n } => ActionKind::Discrete { n },
-        ActionSpace::Continuous { dim } => ActionKind::Continuous { dim },
-    };
-    let m = &exp.model;
-    SrsvConfig {
-        obs_dim: spec.obs_dim,
-        action,
-        n_block: m.n_block,
-        n_embd: m.n_embd,
-        n_head: m.n_head,
-        value: m.value,
-        successors: m.successors,
-        std_init: m.std_init,
-        arch: m.arch,
-    }
-}
+pub use crate::algo::sequence::model_config;
 
 /// Trainer state at an epoch boundary (`state.json` of a checkpoint).
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -170,20 +149,13 @@ fn pool(threads: usize) -> Result<rayon::ThreadPool> {
     b.build().map_err(|e| Error::Internal(format!("thread pool: {e}")))
 }
 
-fn model_err(e: srsv_model::ModelError) -> Error {
-    match e {
-        srsv_model::ModelError::Checkpoint { .. } | srsv_model::ModelError::Config(_) => Error::input(e.to_string()),
-        other => Error::Internal(other.to_string()),
-    }
-}
-
 /// Everything the loop holds.
 struct Session<'a> {
     exp: &'a Experiment,
     run: &'a RunDir,
-    spec: EnvSpec,
+    spec: srsv_envs::EnvSpec,
     metric_names: Vec<String>,
-    learner: Learner,
+    algo: Box<dyn Algorithm>,
     collector: Collector,
     trainer_rng: EnvRng,
     state: TrainState,
@@ -193,21 +165,14 @@ impl Session<'_> {
     fn save_checkpoint(&self, which: &str, state: &TrainState) -> Result<()> {
         let _guard = WRITE_LOCK.lock().unwrap_or_else(|p| p.into_inner());
         let staged = self.run.staging_checkpoint(which)?;
-        checkpoint::save_model(self.learner.net(), &staged).map_err(model_err)?;
-        crate::fault::point();
-        let optim = staged.join(OPTIM_FILE);
-        self.learner
-            .optimizer()
-            .save(&optim)
-            .map_err(|e| Error::Internal(format!("saving the optimiser to {}: {e}", optim.display())))?;
-        crate::fault::point();
+        self.algo.save(&staged)?;
         // The state file last: a folder without it is never taken for a checkpoint.
         let json = serde_json::to_vec(state).expect("state serialises");
         write_atomic(&staged.join(STATE_FILE), &json)?;
         self.run.commit_checkpoint(which, &staged)
     }
 
-    fn evaluate(&self, inf: &Inference) -> Result<PopulationResult> {
+    fn evaluate(&self, policy: &std::sync::Arc<dyn RolloutPolicy>) -> Result<PopulationResult> {
         let e = &self.exp.eval;
         let req = EvalRequest {
             env: self.exp.env.clone(),
@@ -220,7 +185,7 @@ impl Session<'_> {
         };
         let greedy = e.greedy;
         let mut res =
-            evaluate(&req, |spec, seed| Ok(Box::new(ModelActor::new(inf.clone(), spec, seed, greedy)?) as _))?;
+            evaluate(&req, |spec, seed| Ok(Box::new(PolicyActor::new(policy.clone(), spec, seed, greedy)?) as _))?;
         Ok(res.remove(0))
     }
 
@@ -233,8 +198,8 @@ impl Session<'_> {
         path: &Path,
     ) -> Result<PopulationResult> {
         let epoch = self.state.epoch;
-        let inf = Inference::new(&self.learner.net().valid());
-        let res = pool.install(|| self.evaluate(&inf))?;
+        let policy = self.algo.policy();
+        let res = pool.install(|| self.evaluate(&policy))?;
         let m: serde_json::Map<String, serde_json::Value> =
             res.metrics.iter().map(|(k, v)| (k.clone(), serde_json::json!({"mean": v.mean, "std": v.std}))).collect();
         let line = serde_json::json!({
@@ -301,10 +266,18 @@ pub fn check_memory(exp: &Experiment) -> Result<()> {
         ActionSpace::Discrete { n } => n,
         ActionSpace::Continuous { dim } => 2 * dim,
     };
-    let branches = if cfg.needs_branches() { n + 1.0 } else { 0.0 };
+    let needs_branches = !exp.algo.name.is_mappo() && cfg.needs_branches();
+    // MAPPO stores each agent's critic input (and rMAPPO two hidden states) per step.
+    let branches = if needs_branches {
+        n + 1.0
+    } else if exp.algo.name.is_mappo() {
+        spec.agent_state_dim as f64 + 2.0 * exp.algo.hidden.unwrap_or(64) as f64
+    } else {
+        0.0
+    };
     let rows = (t.steps * t.envs) as f64 * n;
     let buffer = rows * (spec.obs_dim as f64 + width as f64 + 16.0 + branches) * 4.0;
-    let tokens = rows / exp.ppo.minibatches.max(1) as f64 * if cfg.needs_branches() { 1.0 + n / 2.0 } else { 1.0 };
+    let tokens = rows / exp.ppo.minibatches.max(1) as f64 * if needs_branches { 1.0 + n / 2.0 } else { 1.0 };
     let update = tokens * 24.0 * (exp.model.n_embd * exp.model.n_block.max(1)) as f64 * 4.0;
     let total = envs_bytes + buffer + update;
     if total > avail as f64 {
@@ -315,35 +288,33 @@ pub fn check_memory(exp: &Experiment) -> Result<()> {
 
 /// A checkpoint loaded for resuming.
 struct Resumed {
-    net: SrsvNet,
-    optim: burn::optim::ModuleOptimizer,
+    algo: Box<dyn Algorithm>,
     state: TrainState,
 }
 
 /// Loads every file of checkpoint folder `dir` (any failure means the checkpoint is damaged).
-fn load_checkpoint(dir: &Path, cfg: &SrsvConfig, device: &Device, adam_eps: f64) -> Result<Resumed> {
-    let net = checkpoint::load_model(dir, device, Some(cfg)).map_err(model_err)?;
+fn load_checkpoint(
+    dir: &Path,
+    exp: &Experiment,
+    spec: &srsv_envs::EnvSpec,
+    device: &burn::prelude::Device,
+) -> Result<Resumed> {
+    let algo = algo::load(exp, spec, dir, device)?;
     let path = dir.join(STATE_FILE);
     let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
     let state: TrainState =
         serde_json::from_str(&text).map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
-    let path = dir.join(OPTIM_FILE);
-    let optim = AdamConfig::new()
-        .with_epsilon(adam_eps as f32)
-        .init()
-        .load(&path)
-        .map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
-    Ok(Resumed { net, optim, state })
+    Ok(Resumed { algo, state })
 }
 
 /// The run's latest checkpoint, or the previous one when the latest is damaged (with a warning
 /// naming what is wrong). A checkpoint of another env is an error, not damage.
 fn load_latest(
     run: &RunDir,
-    cfg: &SrsvConfig,
-    device: &Device,
+    exp: &Experiment,
+    spec: &srsv_envs::EnvSpec,
+    device: &burn::prelude::Device,
     identity: &EnvIdentity,
-    adam_eps: f64,
 ) -> Result<Resumed> {
     let candidates = run.checkpoint_candidates("latest");
     if candidates.is_empty() {
@@ -351,7 +322,7 @@ fn load_latest(
     }
     let mut damage = Vec::new();
     for dir in &candidates {
-        match load_checkpoint(dir, cfg, device, adam_eps) {
+        match load_checkpoint(dir, exp, spec, device) {
             Ok(r) if !r.state.env.matches(identity) => {
                 return Err(Error::input(format!(
                     "{}: the checkpoint was trained on {:?}, the config gives {:?}",
@@ -423,14 +394,20 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     env_pool.install(|| envs.reset())?;
     let spec = envs.spec().clone();
     let metric_names: Vec<String> = envs.env(0).metrics().names().map(String::from).collect();
-    let cfg = model_config(exp, &spec);
     let device = crate::ppo::named_device(&t.device)?;
+    if exp.algo.name.is_mappo() && t.device != "cpu" {
+        return Err(Error::input(format!(
+            "train.device = {:?}: {} trains on the CPU only",
+            t.device,
+            exp.algo.name.name()
+        )));
+    }
     let identity = EnvIdentity::of(&exp.env, spec.obs_dim, spec.n_agents);
-    let (net, optim, state) = if opts.resume {
-        let r = load_latest(opts.run, &cfg, &device, &identity, exp.ppo.adam_eps)?;
-        (r.net, Some(r.optim), r.state)
+    let (mut algo, state) = if opts.resume {
+        let r = load_latest(opts.run, exp, &spec, &device, &identity)?;
+        (r.algo, r.state)
     } else {
-        let net = SrsvNet::new(&cfg, derive_seed(t.seed, "model", 0), &device).map_err(model_err)?;
+        let algo = algo::create(exp, &spec, derive_seed(t.seed, "model", 0), &device)?;
         let state = TrainState {
             version: env!("CARGO_PKG_VERSION").to_string(),
             epoch: 0,
@@ -440,19 +417,29 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
             env: identity,
             value_norm: ValueNorm::new(exp.ppo.value_norm),
             trainer_rng: stream_rng(t.seed, "trainer", 0),
-            collector: CollectorState { envs: serde_json::Value::Null, rngs: vec![], orders: None },
+            collector: CollectorState {
+                envs: serde_json::Value::Null,
+                rngs: vec![],
+                orders: None,
+                memory: None,
+                starts: None,
+            },
             best: None,
             pending_eval: false,
             lr_epochs: Some(t.epochs),
         };
-        (net, None, state)
+        (algo, state)
     };
-    let mut learner = Learner::new(net, &exp.ppo);
-    if let Some(o) = optim {
-        learner.set_optimizer(o);
-    }
-    learner.value_norm = state.value_norm.clone();
-    let mut collector = Collector::new(envs, derive_seed(t.seed, "policy", 0), t.shuffle_agents);
+    algo.set_value_norm(state.value_norm.clone());
+    let policy = algo.policy();
+    let mut collector = Collector::new(
+        envs,
+        derive_seed(t.seed, "policy", 0),
+        t.shuffle_agents,
+        policy.memory_width(),
+        policy.needs_states(),
+        exp.ppo.bootstrap_truncation,
+    );
     if opts.resume {
         collector.restore(&state.collector)?;
     }
@@ -465,7 +452,7 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
         trainer_rng: state.trainer_rng.clone(),
         spec: spec.clone(),
         metric_names,
-        learner,
+        algo,
         collector,
         state,
     };
@@ -486,15 +473,7 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     let mut eval_out =
         std::fs::OpenOptions::new().append(true).open(&eval_path).map_err(|e| Error::io(&eval_path, e))?;
 
-    let shape = BufferShape {
-        steps: t.steps,
-        copies: t.envs,
-        n: spec.n_agents,
-        obs_dim: spec.obs_dim,
-        action: cfg.action,
-        branches: cfg.needs_branches(),
-    };
-    let mut buf = Buffer::new(shape);
+    let mut buf = Buffer::new(s.algo.buffer_shape(t.steps, t.envs, &spec));
     let bar = opts.progress;
     bar.set_length(t.epochs as u64);
     bar.set_position(s.state.epoch as u64);
@@ -502,7 +481,11 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     // reach ratio that saturates early).
     let selection = spec.selection_metric.clone();
     let mut last_eval = None;
-    info!(run = %s.run.path().display(), env = %spec.name, agents = spec.n_agents, obs = spec.obs_dim, value = cfg.value.name(), "training");
+    let what = match exp.algo.name {
+        AlgoName::Srsv | AlgoName::Mat => format!("{} (value {})", exp.algo.name.name(), exp.model.value.name()),
+        other => other.name().to_string(),
+    };
+    info!(run = %s.run.path().display(), env = %spec.name, agents = spec.n_agents, obs = spec.obs_dim, algo = %what, "training");
 
     if s.state.pending_eval {
         // Killed during the last epoch's evaluation: run it now, as the uninterrupted run did.
@@ -511,19 +494,19 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     while s.state.epoch < t.epochs {
         let epoch = s.state.epoch + 1;
         let t_epoch = Instant::now();
-        let inf = Inference::new(&s.learner.net().valid());
+        let policy = s.algo.policy();
         // Rollout.
-        let rollout = env_pool.install(|| s.collector.collect(&inf, &mut buf))?;
-        // Update.
+        let rollout = env_pool.install(|| s.collector.collect(policy.as_ref(), &mut buf))?;
+        // Advantages and update.
         let t_update = Instant::now();
-        buf.compute_returns(&s.learner.value_norm, exp.ppo.gamma, exp.ppo.gae_lambda);
-        let ev = buf.explained_variance(&s.learner.value_norm);
+        buf.compute_returns(s.algo.value_norm(), exp.ppo.gamma, exp.ppo.gae_lambda);
+        let ev = buf.explained_variance(s.algo.value_norm());
         buf.normalize_advantages();
         let lr = scheduled_lr(exp.ppo.lr, exp.ppo.lr_decay, epoch, lr_epochs);
-        let (learner, rng) = (&mut s.learner, &mut s.trainer_rng);
-        let stats: UpdateStats = learner_pool.install(|| learner.update(&buf, lr, rng))?;
+        let (algo, rng) = (&mut s.algo, &mut s.trainer_rng);
+        let stats: UpdateStats = learner_pool.install(|| algo.update(&buf, lr, rng))?;
         let update_s = t_update.elapsed().as_secs_f64();
-        check_update(&stats, s.learner.net(), epoch)?;
+        check_update(&stats, s.algo.as_ref(), epoch)?;
 
         // Bookkeeping.
         let steps = (t.steps * t.envs) as u64;
@@ -532,7 +515,7 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
         s.state.episodes += rollout.episodes.len() as u64;
         let epoch_s = t_epoch.elapsed().as_secs_f64();
         s.state.wall_s += epoch_s;
-        s.state.value_norm = s.learner.value_norm.clone();
+        s.state.value_norm = s.algo.value_norm().clone();
         s.state.trainer_rng = s.trainer_rng.clone();
         let mut row = vec![
             epoch.to_string(),
@@ -595,8 +578,8 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
 }
 
 /// A diverged update is a training failure (exit 3): nothing of it reaches a checkpoint.
-fn check_update(stats: &UpdateStats, net: &SrsvNet, epoch: usize) -> Result<()> {
-    if srsv_model::flat::FlatParams::new(net).data.iter().any(|w| !w.is_finite()) {
+fn check_update(stats: &UpdateStats, algo: &dyn Algorithm, epoch: usize) -> Result<()> {
+    if !algo.weights_finite() {
         return Err(Error::Diverged(format!(
             "a weight is not finite after the update of epoch {epoch}; the checkpoints hold epoch {} (lower ppo.lr)",
             epoch - 1
@@ -621,7 +604,7 @@ fn check_update(stats: &UpdateStats, net: &SrsvNet, epoch: usize) -> Result<()> 
 /// Loads the model a run folder (or a checkpoint folder) holds, for evaluation.
 ///
 /// A run folder gives its `best` checkpoint, or `latest` when there is no best.
-pub fn load_for_eval(path: &std::path::Path) -> Result<(Experiment, SrsvNet, TrainState)> {
+pub fn load_for_eval(path: &std::path::Path) -> Result<(Experiment, LoadedModel, TrainState)> {
     let (run_root, ckpt) = if path.join(checkpoint::WEIGHTS_FILE).is_file() {
         let root = path.parent().and_then(|p| p.parent()).map(|p| p.to_path_buf());
         (root, path.to_path_buf())
@@ -636,9 +619,9 @@ pub fn load_for_eval(path: &std::path::Path) -> Result<(Experiment, SrsvNet, Tra
     let root =
         run_root.ok_or_else(|| Error::input(format!("{}: cannot find the run's {CONFIG_FILE}", path.display())))?;
     let exp = Experiment::load_run(&root.join(CONFIG_FILE), &[])?;
-    let net = checkpoint::load_model(&ckpt, &Device::flex(), None).map_err(model_err)?;
+    let model = LoadedModel::load(&ckpt)?;
     let text = std::fs::read_to_string(ckpt.join(STATE_FILE)).map_err(|e| Error::io(ckpt.join(STATE_FILE), e))?;
     let state: TrainState =
         serde_json::from_str(&text).map_err(|e| Error::input(format!("{}: {e}", ckpt.display())))?;
-    Ok((exp, net, state))
+    Ok((exp, model, state))
 }

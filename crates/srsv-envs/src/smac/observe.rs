@@ -72,7 +72,8 @@ impl Layout {
             + n_enemies * (3 + usize::from(enemy_shield) + eb)
             + if cfg.state_last_action { n * n_actions } else { 0 };
         let (sa, se) = (usize::from(ally_shield), usize::from(enemy_shield));
-        let agent_state_dim = (n - 1) * (8 + ab + sa + n_actions) + n_enemies * (8 + eb + se) + 4 + (7 + ab + sa + n_actions) + n;
+        let agent_state_dim =
+            (n - 1) * (8 + ab + sa + n_actions) + n_enemies * (8 + eb + se) + 4 + (7 + ab + sa + n_actions) + n;
         Layout {
             n,
             n_enemies,
@@ -234,7 +235,8 @@ impl Layout {
         let (na, sd) = (self.n_actions, self.agent_state_dim);
         let [w, h] = self.size;
         let centre = |p: [f32; 2]| [(p[0] - 0.5 * w) / w, (p[1] - 0.5 * h) / h];
-        let shield_of = |u: &super::combat::Unit| if u.stats.shield > 0.0 { u.health.shield / u.stats.shield } else { 0.0 };
+        let shield_of =
+            |u: &super::combat::Unit| if u.stats.shield > 0.0 { u.health.shield / u.stats.shield } else { 0.0 };
         for i in 0..self.n {
             let o = &mut out[i * sd..(i + 1) * sd];
             o[sd - self.n + i] = 1.0;

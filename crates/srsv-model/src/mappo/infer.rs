@@ -38,7 +38,16 @@ impl Lin {
     /// `[rows, d_in]` -> `[rows, d_out]`.
     pub(crate) fn forward(&self, x: &[f32], rows: usize) -> Vec<f32> {
         let mut y: Vec<f32> = (0..rows).flat_map(|_| self.b.iter().copied()).collect();
-        matmul(rows, self.d_in, self.d_out, View::rows(x, self.d_in), View::rows(&self.w, self.d_out), &mut y, self.d_out, true);
+        matmul(
+            rows,
+            self.d_in,
+            self.d_out,
+            View::rows(x, self.d_in),
+            View::rows(&self.w, self.d_out),
+            &mut y,
+            self.d_out,
+            true,
+        );
         y
     }
 }
@@ -55,7 +64,10 @@ pub(crate) const LN_EPS: f32 = 1e-5;
 
 impl Ln {
     fn of(l: &LayerNorm) -> Self {
-        Ln { g: to_vec(l.gamma.val()), b: l.beta.as_ref().map_or_else(|| vec![0.0; l.gamma.val().dims()[0]], |b| to_vec(b.val())) }
+        Ln {
+            g: to_vec(l.gamma.val()),
+            b: l.beta.as_ref().map_or_else(|| vec![0.0; l.gamma.val().dims()[0]], |b| to_vec(b.val())),
+        }
     }
 
     pub(crate) fn apply(&self, x: &mut [f32]) {
@@ -143,11 +155,11 @@ impl MappoInference {
         let net = net.clone().valid();
         MappoInference {
             cfg: net.config.clone(),
-            actor: TrunkW::of(&net.actor),
-            policy: Lin::of(&net.policy),
-            log_std: net.log_std.as_ref().map(|p| to_vec(p.val())),
-            critic: TrunkW::of(&net.critic),
-            value: Lin::of(&net.value),
+            actor: TrunkW::of(&net.actor.trunk),
+            policy: Lin::of(&net.actor.head),
+            log_std: net.actor.log_std.as_ref().map(|p| to_vec(p.val())),
+            critic: TrunkW::of(&net.critic.trunk),
+            value: Lin::of(&net.critic.head),
         }
     }
 
@@ -289,8 +301,18 @@ mod tests {
             let lp = out.log_prob.into_data().try_to_vec::<f32>().unwrap();
             let v = out.values.into_data().try_to_vec::<f32>().unwrap();
             for r in 0..rows {
-                assert!((lp[r] - logp[r]).abs() < 1e-4, "{action:?} {recurrent} logp row {r}: {} vs {}", lp[r], logp[r]);
-                assert!((v[r] - values[r]).abs() < 1e-4, "{action:?} {recurrent} value row {r}: {} vs {}", v[r], values[r]);
+                assert!(
+                    (lp[r] - logp[r]).abs() < 1e-4,
+                    "{action:?} {recurrent} logp row {r}: {} vs {}",
+                    lp[r],
+                    logp[r]
+                );
+                assert!(
+                    (v[r] - values[r]).abs() < 1e-4,
+                    "{action:?} {recurrent} value row {r}: {} vs {}",
+                    v[r],
+                    values[r]
+                );
             }
         }
     }

@@ -116,19 +116,33 @@ impl Trunk {
     }
 }
 
-/// MAPPO's shared actor and centralised critic.
+/// The policy: trunk on each agent's observation, then the action head.
 #[derive(Module, Debug)]
-pub struct MappoNet {
-    /// The actor's trunk on each agent's observation.
-    pub actor: Trunk,
+pub struct Actor {
+    /// Trunk on the observation.
+    pub trunk: Trunk,
     /// Logits or Gaussian means.
-    pub policy: Linear,
+    pub head: Linear,
     /// State-independent log-std (continuous actions).
     pub log_std: Option<Param<Tensor<1>>>,
-    /// The critic's trunk on each agent's critic input.
-    pub critic: Trunk,
+}
+
+/// The centralised critic: trunk on each agent's critic input, then `V_i`.
+#[derive(Module, Debug)]
+pub struct Critic {
+    /// Trunk on the critic input.
+    pub trunk: Trunk,
     /// `V_i`.
-    pub value: Linear,
+    pub head: Linear,
+}
+
+/// MAPPO's shared actor and centralised critic: two parameter groups with their own optimisers.
+#[derive(Module, Debug)]
+pub struct MappoNet {
+    /// The actor.
+    pub actor: Actor,
+    /// The critic.
+    pub critic: Critic,
     /// The configuration the weights belong to.
     #[module(skip)]
     pub config: MappoConfig,
@@ -180,15 +194,16 @@ impl MappoNet {
     pub fn new(cfg: &MappoConfig, seed: u64, device: &Device) -> Result<Self, ModelError> {
         cfg.validate()?;
         let mut init = Init::new(seed, device);
-        let actor = Trunk::new(&mut init, cfg.obs_dim, cfg);
-        let policy = init.linear(cfg.hidden, cfg.policy_out(), cfg.policy_gain, true);
+        let trunk = Trunk::new(&mut init, cfg.obs_dim, cfg);
+        let head = init.linear(cfg.hidden, cfg.policy_out(), cfg.policy_gain, true);
         let log_std = match cfg.action {
             ActionKind::Continuous { dim } => Some(init.constant(dim, cfg.log_std_init)),
             ActionKind::Discrete { .. } => None,
         };
-        let critic = Trunk::new(&mut init, cfg.state_dim, cfg);
-        let value = init.linear(cfg.hidden, 1, 1.0, true);
-        Ok(MappoNet { actor, policy, log_std, critic, value, config: cfg.clone() })
+        let actor = Actor { trunk, head, log_std };
+        let critic =
+            Critic { trunk: Trunk::new(&mut init, cfg.state_dim, cfg), head: init.linear(cfg.hidden, 1, 1.0, true) };
+        Ok(MappoNet { actor, critic, config: cfg.clone() })
     }
 
     /// The configuration.
@@ -198,7 +213,7 @@ impl MappoNet {
 
     /// The device the parameters live on.
     pub fn device(&self) -> Device {
-        self.policy.weight.val().device()
+        self.actor.head.weight.val().device()
     }
 
     fn input(&self, data: &[f32], rows: usize, width: usize, what: &str) -> Result<Tensor<2>, ModelError> {
@@ -227,8 +242,9 @@ impl MappoNet {
             (false, _) => None,
         };
         let obs = self.input(b.obs, rows, c.obs_dim, "observations")?;
-        let feats = self.actor.forward(obs, c.activation, b.steps, self.hidden0(b.h0_actor, b.seqs)?, keep.clone());
-        let out = self.policy.forward(feats);
+        let feats =
+            self.actor.trunk.forward(obs, c.activation, b.steps, self.hidden0(b.h0_actor, b.seqs)?, keep.clone());
+        let out = self.actor.head.forward(feats);
         let (log_prob, entropy) = match (c.action, b.actions) {
             (ActionKind::Discrete { n }, HostActions::Discrete(a)) => {
                 let logits = match b.available {
@@ -253,18 +269,19 @@ impl MappoNet {
             }
             (ActionKind::Continuous { dim }, HostActions::Continuous(a)) => {
                 let acts = self.input(a, rows, dim, "actions")?;
-                let log_std = self.log_std.as_ref().expect("continuous actions have a log-std").val();
+                let log_std = self.actor.log_std.as_ref().expect("continuous actions have a log-std").val();
                 let ls = log_std.reshape([1, dim]).expand([rows, dim]);
                 let z = (acts - out).div(ls.clone().exp());
-                let logp = (z.square().mul_scalar(-0.5) - ls.clone()).sum_dim(1).reshape([rows]) - HALF_LN_2PI * dim as f32;
+                let logp =
+                    (z.square().mul_scalar(-0.5) - ls.clone()).sum_dim(1).reshape([rows]) - HALF_LN_2PI * dim as f32;
                 let ent = ls.add_scalar(0.5 + HALF_LN_2PI).sum_dim(1).reshape([rows]);
                 (logp, ent)
             }
             _ => return Err(ModelError::Input("the actions do not match the action space".into())),
         };
         let states = self.input(b.states, rows, c.state_dim, "critic inputs")?;
-        let vf = self.critic.forward(states, c.activation, b.steps, self.hidden0(b.h0_critic, b.seqs)?, keep);
-        let values = self.value.forward(vf).reshape([rows]);
+        let vf = self.critic.trunk.forward(states, c.activation, b.steps, self.hidden0(b.h0_critic, b.seqs)?, keep);
+        let values = self.critic.head.forward(vf).reshape([rows]);
         Ok(MappoOutputs { log_prob, entropy, values })
     }
 }

@@ -1,0 +1,363 @@
+//! MAPPO and rMAPPO (marlbenchmark/on-policy `r_mappo.py`): each agent's action is sampled
+//! independently from the shared actor; one value per agent from the centralised critic.
+//!
+//! For a minibatch of agent-steps (MAPPO) or of chunks of `chunk_len` consecutive steps of one
+//! agent (rMAPPO, the GRU started from the state stored at the chunk's first step), with
+//! `rho = exp(log pi(a_i) - log pi_old(a_i))` per agent (log-probs summed over dimensions) and
+//! normalised advantages `A`:
+//!
+//! ```text
+//! L_pi = -mean_active min(rho A, clip(rho, 1 - eps, 1 + eps) A)       (active: alive agents)
+//! H    = mean_active entropy
+//! L_v  = mean max(huber(R~ - v), huber(R~ - v_clip)),  v_clip = v_old + clip(v - v_old, -eps, eps)
+//! actor step  on L_pi - c_ent H  (Adam, lr,        its own grad-norm clip)
+//! critic step on c_v L_v         (Adam, critic_lr, its own grad-norm clip)
+//! ```
+//!
+//! The two losses touch disjoint parameters, so one backward pass of their sum gives both
+//! steps' gradients exactly as MAPPO's two backward passes do.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use burn::tensor::TensorData;
+use rand::seq::SliceRandom;
+use srsv_envs::{EnvRng, EnvSpec};
+use srsv_model::checkpoint;
+use srsv_model::infer::ActionsOut;
+use srsv_model::mappo::MappoConfig;
+use srsv_model::mappo::infer::MappoInference;
+use srsv_model::mappo::net::{MappoBatch, MappoNet};
+use srsv_model::net::HostActions;
+
+use super::{Algorithm, action_kind, model_err};
+use crate::buffer::{Buffer, BufferShape};
+use crate::clip::clip_global_norm;
+use crate::config::{AlgoName, Experiment, Huber, PpoSection};
+use crate::error::{Error, Result};
+use crate::policy::RolloutPolicy;
+use crate::ppo::{UpdateStats, huber};
+use crate::run_dir::OPTIM_FILE;
+use crate::value_norm::ValueNorm;
+
+/// The critic's optimiser state in a checkpoint folder (the actor's is [`OPTIM_FILE`]).
+pub const CRITIC_OPTIM_FILE: &str = "critic_optim.bpk";
+
+/// MAPPO's network configuration for an experiment on envs of `spec`.
+pub fn mappo_config(exp: &Experiment, spec: &EnvSpec) -> MappoConfig {
+    let a = &exp.algo;
+    let mut c = MappoConfig::new(spec.obs_dim, spec.agent_state_dim, action_kind(spec));
+    c.recurrent = a.name == AlgoName::Rmappo;
+    c.hidden = a.hidden.unwrap_or(c.hidden);
+    c.layers = a.layers.unwrap_or(c.layers);
+    c.activation = a.activation.unwrap_or(c.activation);
+    c.policy_gain = a.policy_gain.unwrap_or(c.policy_gain);
+    c.log_std_init = a.log_std_init.unwrap_or(c.log_std_init);
+    c
+}
+
+/// MAPPO / rMAPPO.
+pub struct Mappo {
+    net: Option<MappoNet>,
+    actor_optim: ModuleOptimizer,
+    critic_optim: ModuleOptimizer,
+    value_norm: ValueNorm,
+    ppo: PpoSection,
+    critic_lr: f64,
+    /// Steps per training sequence (1: feed-forward).
+    chunk_len: usize,
+}
+
+fn adam(ppo: &PpoSection) -> ModuleOptimizer {
+    AdamConfig::new().with_epsilon(ppo.adam_eps as f32).init()
+}
+
+/// The host arrays of one minibatch, time-major (`row = l * seqs + c`).
+struct Chunk {
+    steps: usize,
+    seqs: usize,
+    obs: Vec<f32>,
+    states: Vec<f32>,
+    actions: ActionsOut,
+    available: Option<Vec<bool>>,
+    keep: Vec<f32>,
+    h0_actor: Vec<f32>,
+    h0_critic: Vec<f32>,
+    old_log_prob: Vec<f32>,
+    old_values: Vec<f32>,
+    returns: Vec<f32>,
+    advantages: Vec<f32>,
+    active: Vec<f32>,
+}
+
+impl Mappo {
+    fn build(exp: &Experiment, net: MappoNet) -> Self {
+        let recurrent = net.config().recurrent;
+        Mappo {
+            net: Some(net),
+            actor_optim: adam(&exp.ppo),
+            critic_optim: adam(&exp.ppo),
+            value_norm: ValueNorm::new(exp.ppo.value_norm),
+            ppo: exp.ppo.clone(),
+            critic_lr: exp.algo.critic_lr.unwrap_or(exp.ppo.lr),
+            chunk_len: if recurrent { exp.algo.chunk_len.unwrap_or(10) } else { 1 },
+        }
+    }
+
+    /// A fresh network drawn from `seed`.
+    pub fn create(exp: &Experiment, spec: &EnvSpec, seed: u64, device: &Device) -> Result<Self> {
+        let net = MappoNet::new(&mappo_config(exp, spec), seed, device).map_err(model_err)?;
+        Ok(Self::build(exp, net))
+    }
+
+    /// The network and both optimisers of checkpoint folder `dir`.
+    pub fn load(exp: &Experiment, spec: &EnvSpec, dir: &Path, device: &Device) -> Result<Self> {
+        let net = checkpoint::load_mappo(dir, device, Some(&mappo_config(exp, spec))).map_err(model_err)?;
+        let mut m = Self::build(exp, net);
+        let load = |file: &str| {
+            let path = dir.join(file);
+            adam(&exp.ppo).load(&path).map_err(|e| Error::input(format!("{}: {e}", path.display())))
+        };
+        m.actor_optim = load(OPTIM_FILE)?;
+        m.critic_optim = load(CRITIC_OPTIM_FILE)?;
+        Ok(m)
+    }
+
+    fn net(&self) -> &MappoNet {
+        self.net.as_ref().expect("the learner holds its model between steps")
+    }
+
+    /// Gathers the training units `units` (agent-steps, or chunks of one agent's steps) of `buf`.
+    fn gather(&self, buf: &Buffer, units: &[usize]) -> Chunk {
+        let s = buf.shape;
+        let (n, e, l_len) = (s.n, s.copies, self.chunk_len);
+        let w = s.action.width();
+        let (od, sd) = (s.obs_dim, s.state_dim.expect("MAPPO stores critic inputs"));
+        let seqs = units.len();
+        let rows = seqs * l_len;
+        // Unit u: chunk c of copy k, agent i, u = (c * E + k) * n + i (feed-forward: c = t).
+        let agent_row = |u: usize, l: usize| {
+            let (c, rest) = (u / (e * n), u % (e * n));
+            let (k, i) = (rest / n, rest % n);
+            let t = c * l_len + l;
+            ((t * e + k) * n + i, t * e + k)
+        };
+        let mut ch = Chunk {
+            steps: l_len,
+            seqs,
+            obs: Vec::with_capacity(rows * od),
+            states: Vec::with_capacity(rows * sd),
+            actions: match s.action {
+                srsv_model::ActionKind::Discrete { .. } => ActionsOut::Discrete(Vec::with_capacity(rows)),
+                srsv_model::ActionKind::Continuous { .. } => ActionsOut::Continuous(Vec::with_capacity(rows * w)),
+            },
+            available: buf.available.as_ref().map(|_| Vec::new()),
+            keep: Vec::with_capacity(rows),
+            h0_actor: Vec::new(),
+            h0_critic: Vec::new(),
+            old_log_prob: Vec::with_capacity(rows),
+            old_values: Vec::with_capacity(rows),
+            returns: Vec::with_capacity(rows),
+            advantages: Vec::with_capacity(rows),
+            active: Vec::with_capacity(rows),
+        };
+        let states = buf.states.as_ref().expect("MAPPO stores critic inputs");
+        for l in 0..l_len {
+            for &u in units {
+                let (ar, row) = agent_row(u, l);
+                ch.obs.extend_from_slice(&buf.obs[ar * od..(ar + 1) * od]);
+                ch.states.extend_from_slice(&states[ar * sd..(ar + 1) * sd]);
+                match (&mut ch.actions, &buf.actions) {
+                    (ActionsOut::Discrete(dst), ActionsOut::Discrete(src)) => dst.push(src[ar]),
+                    (ActionsOut::Continuous(dst), ActionsOut::Continuous(src)) => {
+                        dst.extend_from_slice(&src[ar * w..(ar + 1) * w])
+                    }
+                    _ => unreachable!("one action kind per run"),
+                }
+                if let (Some(dst), Some(src)) = (ch.available.as_mut(), buf.available.as_ref()) {
+                    let na = src.len() / (s.rows() * n);
+                    dst.extend_from_slice(&src[ar * na..(ar + 1) * na]);
+                }
+                ch.keep.push(if buf.episode_start[row] { 0.0 } else { 1.0 });
+                ch.old_log_prob.push(buf.log_prob[ar * w..(ar + 1) * w].iter().sum());
+                ch.old_values.push(buf.values[ar]);
+                ch.returns.push(buf.returns[ar]);
+                ch.advantages.push(buf.advantages[ar]);
+                ch.active.push(if buf.active[ar] { 1.0 } else { 0.0 });
+            }
+        }
+        if let (Some((ha, hc)), Some(h)) = (buf.hidden.as_ref(), s.hidden) {
+            for &u in units {
+                let (ar, _) = agent_row(u, 0);
+                ch.h0_actor.extend_from_slice(&ha[ar * h..(ar + 1) * h]);
+                ch.h0_critic.extend_from_slice(&hc[ar * h..(ar + 1) * h]);
+            }
+        }
+        ch
+    }
+
+    /// One actor step and one critic step on a minibatch.
+    fn step(&mut self, ch: &Chunk, lr: f64, critic_lr: f64) -> Result<UpdateStats> {
+        let c = self.ppo.clone();
+        let net = self.net.take().expect("model present");
+        let device = net.device();
+        let recurrent = net.config().recurrent;
+        let batch = MappoBatch {
+            steps: ch.steps,
+            seqs: ch.seqs,
+            obs: &ch.obs,
+            states: &ch.states,
+            actions: match &ch.actions {
+                ActionsOut::Discrete(a) => HostActions::Discrete(a),
+                ActionsOut::Continuous(a) => HostActions::Continuous(a),
+            },
+            available: ch.available.as_deref(),
+            keep: recurrent.then_some(&ch.keep[..]),
+            h0_actor: recurrent.then_some(&ch.h0_actor[..]),
+            h0_critic: recurrent.then_some(&ch.h0_critic[..]),
+        };
+        let out = match net.forward_train(&batch) {
+            Ok(o) => o,
+            Err(e) => {
+                self.net = Some(net);
+                return Err(Error::Internal(e.to_string()));
+            }
+        };
+        let rows = ch.old_log_prob.len();
+        let t1 = |v: &[f32]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [rows]), &device);
+        let ones = Tensor::<1>::ones([rows], &device);
+        let pm = if c.policy_active_masks { t1(&ch.active) } else { ones.clone() };
+        let vm = if c.value_active_masks { t1(&ch.active) } else { ones };
+        let p_count = pm.clone().sum().clamp_min(1.0);
+        let v_count = vm.clone().sum().clamp_min(1.0);
+
+        // Policy: clipped surrogate per agent, entropy bonus.
+        let log_ratio = out.log_prob - t1(&ch.old_log_prob);
+        let ratio = log_ratio.clone().exp();
+        let adv = t1(&ch.advantages);
+        let surr = (ratio.clone() * adv.clone()).min_pair(ratio.clone().clamp(1.0 - c.clip, 1.0 + c.clip) * adv);
+        let policy = (surr.neg() * pm.clone()).sum() / p_count.clone();
+        let entropy = (out.entropy * pm.clone()).sum() / p_count.clone();
+
+        // Value: clipped Huber on the ValueNorm scale (statistics updated first, as MAPPO).
+        self.value_norm.update(&ch.returns);
+        let targets: Vec<f32> = ch.returns.iter().map(|&r| self.value_norm.normalize(r)).collect();
+        let targets = t1(&targets).reshape([1, rows]);
+        let values = out.values.reshape([1, rows]);
+        let old = t1(&ch.old_values).reshape([1, rows]);
+        let mat = c.huber == Huber::Mat;
+        let vl = if c.value_clip {
+            let v_clip = old.clone() + (values.clone() - old).clamp(-c.clip, c.clip);
+            huber(targets.clone() - values, c.huber_delta, mat).max_pair(huber(targets - v_clip, c.huber_delta, mat))
+        } else {
+            huber(targets - values, c.huber_delta, mat)
+        };
+        let value = (vl.reshape([rows]) * vm).sum() / v_count;
+
+        let width = match net.config().action {
+            srsv_model::ActionKind::Continuous { dim } => dim,
+            srsv_model::ActionKind::Discrete { .. } => 1,
+        };
+        let actor_loss = policy.clone() - entropy.clone().mul_scalar(crate::ppo::entropy_coef(&c, width));
+        let critic_loss = value.clone().mul_scalar(c.value_coef);
+        let scalar = |t: Tensor<1>| f64::from(t.into_scalar::<f32>());
+        let (lr_d, r_d) = (log_ratio.detach(), ratio.detach());
+        let stats = UpdateStats {
+            policy_loss: scalar(policy.detach()),
+            value_loss: scalar(value.detach()),
+            entropy: scalar(entropy.detach()),
+            approx_kl: scalar(((r_d.clone() - 1.0 - lr_d) * pm.clone()).sum() / p_count.clone()),
+            clip_fraction: scalar(((r_d - 1.0).abs().greater_elem(c.clip).float() * pm).sum() / p_count),
+            grad_norm: 0.0,
+            steps: 1,
+        };
+        let total = actor_loss + critic_loss;
+        let total_v = scalar(total.clone().detach());
+        if !total_v.is_finite() {
+            self.net = Some(net);
+            return Err(Error::Diverged(format!(
+                "non-finite loss {total_v} (policy {}, value {}, entropy {}); the checkpoints hold the last good epoch (lower ppo.lr or ppo.max_grad_norm)",
+                stats.policy_loss, stats.value_loss, stats.entropy
+            )));
+        }
+        let mut grads = total.backward();
+        let mut actor_g = GradientsParams::from_module(&mut grads, &net.actor);
+        let mut critic_g = GradientsParams::from_module(&mut grads, &net.critic);
+        let norm = clip_global_norm(&net.actor, &mut actor_g, c.max_grad_norm);
+        let critic_norm = clip_global_norm(&net.critic, &mut critic_g, c.max_grad_norm);
+        if !(norm.is_finite() && critic_norm.is_finite()) {
+            self.net = Some(net);
+            return Err(Error::Diverged(format!(
+                "non-finite gradient norm (actor {norm}, critic {critic_norm}); the checkpoints hold the last good epoch"
+            )));
+        }
+        let net = self.actor_optim.step(lr, net, actor_g);
+        self.net = Some(self.critic_optim.step(critic_lr, net, critic_g));
+        Ok(UpdateStats { grad_norm: f64::from(norm), ..stats })
+    }
+}
+
+impl Algorithm for Mappo {
+    fn policy(&self) -> Arc<dyn RolloutPolicy> {
+        Arc::new(MappoInference::new(self.net()))
+    }
+
+    fn update(&mut self, buf: &Buffer, lr: f64, rng: &mut EnvRng) -> Result<UpdateStats> {
+        let s = buf.shape;
+        // The critic's rate follows the actor's schedule.
+        let critic_lr = self.critic_lr * lr / self.ppo.lr;
+        let units = (s.steps / self.chunk_len) * s.copies * s.n;
+        let per = units.div_ceil(self.ppo.minibatches);
+        let mut order: Vec<usize> = (0..units).collect();
+        let mut total = UpdateStats::default();
+        for _ in 0..self.ppo.epochs {
+            order.shuffle(rng);
+            for chunk in order.chunks(per) {
+                let ch = self.gather(buf, chunk);
+                total.add(&self.step(&ch, lr, critic_lr)?);
+            }
+        }
+        Ok(total.averaged())
+    }
+
+    fn value_norm(&self) -> &ValueNorm {
+        &self.value_norm
+    }
+
+    fn set_value_norm(&mut self, vn: ValueNorm) {
+        self.value_norm = vn;
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        checkpoint::save_mappo(self.net(), dir).map_err(model_err)?;
+        crate::fault::point();
+        for (optim, file) in [(&self.actor_optim, OPTIM_FILE), (&self.critic_optim, CRITIC_OPTIM_FILE)] {
+            let path = dir.join(file);
+            optim
+                .save(&path)
+                .map_err(|e| Error::Internal(format!("saving the optimiser to {}: {e}", path.display())))?;
+            crate::fault::point();
+        }
+        Ok(())
+    }
+
+    fn weights_finite(&self) -> bool {
+        checkpoint::module_weights(self.net()).iter().all(|w| w.is_finite())
+    }
+
+    fn buffer_shape(&self, steps: usize, copies: usize, spec: &EnvSpec) -> BufferShape {
+        let cfg = self.net().config();
+        BufferShape {
+            steps,
+            copies,
+            n: spec.n_agents,
+            obs_dim: spec.obs_dim,
+            action: cfg.action,
+            branches: false,
+            state_dim: Some(cfg.state_dim),
+            hidden: cfg.recurrent.then_some(cfg.hidden),
+        }
+    }
+}

@@ -1,0 +1,82 @@
+//! Algorithms behind one small interface: the training loop ([`crate::trainer`]) collects,
+//! computes advantages, calls [`Algorithm::update`], evaluates and checkpoints, whatever the
+//! algorithm is. A new algorithm is a new module here.
+//!
+//! - [`sequence`]: PPO over the joint sequence (SrSv, its ablations, MAT);
+//! - [`mappo`]: MAPPO and rMAPPO (independent actor per agent, centralised critic, two Adams).
+
+pub mod mappo;
+pub mod sequence;
+
+use std::path::Path;
+use std::sync::Arc;
+
+use burn::prelude::*;
+use srsv_envs::{ActionSpace, EnvRng, EnvSpec};
+use srsv_model::ActionKind;
+
+use crate::buffer::{Buffer, BufferShape};
+use crate::config::{AlgoName, Experiment};
+use crate::error::Result;
+use crate::policy::RolloutPolicy;
+use crate::ppo::UpdateStats;
+use crate::value_norm::ValueNorm;
+
+/// A trainable algorithm: its networks, optimisers and value normaliser.
+pub trait Algorithm: Send + Sync {
+    /// A rollout policy of the current weights (a copy: the update does not change it).
+    fn policy(&self) -> Arc<dyn RolloutPolicy>;
+
+    /// One update on a filled buffer (advantages computed and normalised) at learning rate
+    /// `lr` (the schedule's value of `ppo.lr`); `rng` shuffles the minibatches.
+    fn update(&mut self, buf: &Buffer, lr: f64, rng: &mut EnvRng) -> Result<UpdateStats>;
+
+    /// The running statistics of the value targets.
+    fn value_norm(&self) -> &ValueNorm;
+
+    /// Replaces them (new runs, resume).
+    fn set_value_norm(&mut self, vn: ValueNorm);
+
+    /// Writes the model and optimiser files into checkpoint folder `dir` (each file a fault
+    /// point for the reliability tests).
+    fn save(&self, dir: &Path) -> Result<()>;
+
+    /// Whether every weight is finite (a diverged update is refused before a checkpoint).
+    fn weights_finite(&self) -> bool;
+
+    /// What the buffer must store for this algorithm.
+    fn buffer_shape(&self, steps: usize, copies: usize, spec: &EnvSpec) -> BufferShape;
+}
+
+/// The model's action kind for an env's action space.
+pub fn action_kind(spec: &EnvSpec) -> ActionKind {
+    match spec.action {
+        ActionSpace::Discrete { n } => ActionKind::Discrete { n },
+        ActionSpace::Continuous { dim } => ActionKind::Continuous { dim },
+    }
+}
+
+/// A fresh algorithm for `exp` on envs of `spec`, weights drawn from `seed`.
+pub fn create(exp: &Experiment, spec: &EnvSpec, seed: u64, device: &Device) -> Result<Box<dyn Algorithm>> {
+    Ok(match exp.algo.name {
+        AlgoName::Srsv | AlgoName::Mat => Box::new(sequence::SequencePpo::create(exp, spec, seed, device)?),
+        AlgoName::Mappo | AlgoName::Rmappo => Box::new(mappo::Mappo::create(exp, spec, seed, device)?),
+    })
+}
+
+/// The algorithm saved in checkpoint folder `dir` (every file loaded: any failure is damage).
+pub fn load(exp: &Experiment, spec: &EnvSpec, dir: &Path, device: &Device) -> Result<Box<dyn Algorithm>> {
+    Ok(match exp.algo.name {
+        AlgoName::Srsv | AlgoName::Mat => Box::new(sequence::SequencePpo::load(exp, spec, dir, device)?),
+        AlgoName::Mappo | AlgoName::Rmappo => Box::new(mappo::Mappo::load(exp, spec, dir, device)?),
+    })
+}
+
+/// Maps a model error: a bad file or config is the user's input, anything else a bug.
+pub(crate) fn model_err(e: srsv_model::ModelError) -> crate::error::Error {
+    use crate::error::Error;
+    match e {
+        srsv_model::ModelError::Checkpoint { .. } | srsv_model::ModelError::Config(_) => Error::input(e.to_string()),
+        other => Error::Internal(other.to_string()),
+    }
+}

@@ -1,0 +1,397 @@
+//! Which algorithm a config trains, which keys it uses, and where every value comes from.
+//!
+//! `[algo] name` picks the algorithm; `[algo] profile` picks its hyperparameters:
+//!
+//! - `"srsv"` (the default): one shared recipe for a like-for-like comparison — every algorithm
+//!   trains with the config's `[ppo]`/`[train]` values (the global defaults where the config is
+//!   silent), time-limit bootstrapping and the symmetric Huber loss; MAPPO's critic lr is the
+//!   actor's.
+//! - `"original"`: the hyperparameters and loss details of the algorithm's own code and scripts
+//!   for the env family (the table in [`profile_values`], each entry with its source).
+//!
+//! Precedence: a key in the file or in `--set` > the profile's value for this algorithm and env
+//! family > the algorithm's network default > the global default. [`resolve`] fills the table
+//! with the profile's values before it is deserialised, so a stored run config holds every value
+//! explicitly and reloads the same whatever the defaults become. A key the chosen algorithm does
+//! not read is an error naming the key and the algorithm.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::ConfigError;
+
+/// The algorithm a run trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, Hash)]
+#[serde(rename_all = "lowercase")]
+pub enum AlgoName {
+    /// SrSv (and its architecture ablations, `model.arch`): PPO over the joint sequence with the
+    /// sequential value.
+    #[default]
+    Srsv,
+    /// MAT: the same sequence PPO with MAT's value head (`model.value = "mat"`).
+    Mat,
+    /// MAPPO: shared MLP actor, centralised MLP critic, two Adams.
+    Mappo,
+    /// rMAPPO: MAPPO with a GRU in actor and critic, trained on chunks of `algo.chunk_len` steps.
+    Rmappo,
+}
+
+impl AlgoName {
+    /// Every algorithm, in the order tables list them.
+    pub const ALL: [AlgoName; 4] = [AlgoName::Srsv, AlgoName::Mat, AlgoName::Mappo, AlgoName::Rmappo];
+
+    /// The name used in configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            AlgoName::Srsv => "srsv",
+            AlgoName::Mat => "mat",
+            AlgoName::Mappo => "mappo",
+            AlgoName::Rmappo => "rmappo",
+        }
+    }
+
+    /// Whether this is one of MAPPO's variants (MLP actor + centralised critic).
+    pub fn is_mappo(self) -> bool {
+        matches!(self, AlgoName::Mappo | AlgoName::Rmappo)
+    }
+
+    fn parse(s: &str) -> Option<Self> {
+        AlgoName::ALL.into_iter().find(|a| a.name() == s)
+    }
+}
+
+/// Whose hyperparameters a run uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Profile {
+    /// One shared recipe for every algorithm (the config's values).
+    #[default]
+    Srsv,
+    /// Each algorithm as its own code and scripts train it.
+    Original,
+}
+
+impl Profile {
+    fn name(self) -> &'static str {
+        match self {
+            Profile::Srsv => "srsv",
+            Profile::Original => "original",
+        }
+    }
+}
+
+/// Where each resolved value came from (dotted key -> origin), for `srsv config show`.
+/// Keys not listed take their global default. Always equal, so it never changes a config's
+/// identity.
+#[derive(Clone, Debug, Default)]
+pub struct Provenance(pub BTreeMap<String, String>);
+
+impl PartialEq for Provenance {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+/// `[algo]` keys only MAPPO's variants read.
+pub const MAPPO_KEYS: &[&str] = &["critic_lr", "hidden", "layers", "activation", "policy_gain", "log_std_init"];
+/// `[algo]` keys only rMAPPO reads.
+pub const RMAPPO_KEYS: &[&str] = &["chunk_len"];
+
+/// The `[algo]` keys `algo` reads (besides `name` and `profile`).
+fn algo_keys(algo: AlgoName) -> Vec<&'static str> {
+    match algo {
+        AlgoName::Srsv | AlgoName::Mat => vec![],
+        AlgoName::Mappo => MAPPO_KEYS.to_vec(),
+        AlgoName::Rmappo => MAPPO_KEYS.iter().chain(RMAPPO_KEYS).copied().collect(),
+    }
+}
+
+/// The env family of a config table (`dubins`, `smac`, `mujoco-halfcheetah`) and its SMAC map.
+fn env_family(table: &toml::Table) -> (String, Option<String>) {
+    let env = table.get("env").and_then(|e| e.as_table());
+    let name = env.and_then(|e| e.get("name")).and_then(|v| v.as_str()).unwrap_or("dubins").to_string();
+    let map = env.and_then(|e| e.get("map")).and_then(|v| v.as_str()).map(String::from);
+    let map = if name == "smac" { Some(map.unwrap_or_else(|| "3m".into())) } else { None };
+    (name, map)
+}
+
+/// One profile entry: dotted key, value, where it comes from.
+pub type ProfileEntry = (&'static str, toml::Value, String);
+
+fn f(x: f64) -> toml::Value {
+    toml::Value::Float(x)
+}
+fn i(x: i64) -> toml::Value {
+    toml::Value::Integer(x)
+}
+fn b(x: bool) -> toml::Value {
+    toml::Value::Boolean(x)
+}
+fn s(x: &str) -> toml::Value {
+    toml::Value::String(x.into())
+}
+
+/// MAPPO's SMAC script for `map` (marlbenchmark/on-policy `train_smac_<map>.sh`, 8 threads x 400
+/// steps, `--use_value_active_masks` = value loss unmasked): (ppo_epoch, clip, num_mini_batch,
+/// gain, which script).
+fn mappo_smac_script(map: &str) -> (i64, f64, i64, f64, String) {
+    let (epochs, clip, mb, gain, script) = match map {
+        "3s5z" | "27m_vs_30m" => (5, 0.2, 1, 0.01, map),
+        "MMM2" => (5, 0.2, 2, 1.0, map),
+        "8m_vs_9m" | "3s_vs_5z" => (15, 0.05, 1, 0.01, map),
+        "5m_vs_6m" => (10, 0.05, 1, 0.01, map),
+        "10m_vs_11m" => (10, 0.2, 1, 0.01, map),
+        "3m" | "8m" | "MMM" => (15, 0.2, 1, 0.01, map),
+        // No script for 2s3z: the nearest map's (3s5z, the other zealot/stalker map).
+        "2s3z" => (5, 0.2, 1, 0.01, "3s5z (no 2s3z script; nearest map)"),
+        _ => (15, 0.2, 1, 0.01, "3m (no script for this map; defaults of config.py)"),
+    };
+    (epochs, clip, mb, gain, format!("on-policy train_smac_{script}.sh"))
+}
+
+/// The `"original"` profile's values for `algo` on the env family of `table`.
+///
+/// Sources: `../shared/research/mappo.md` and `mat.md` (marlbenchmark/on-policy and
+/// PKU-MARL/Multi-Agent-Transformer), `a2po.md` §5 for MAPPO on MuJoCo.
+pub fn profile_values(algo: AlgoName, table: &toml::Table) -> Vec<ProfileEntry> {
+    let (env, map) = env_family(table);
+    let mut v: Vec<ProfileEntry> = Vec::new();
+    match algo {
+        AlgoName::Srsv => {
+            // SrSv's own recipe is the shared one: nothing differs.
+        }
+        AlgoName::Mat => {
+            let why = "MAT (mat/algorithms/utils/util.py huber_loss, mat_trainer.py)".to_string();
+            v.push(("ppo.huber", s("mat"), format!("{why}: zero loss below -delta")));
+            v.push(("ppo.bootstrap_truncation", b(false), format!("{why}: time limits are terminal")));
+            if env == "mujoco-halfcheetah" {
+                // MAT averages the entropy over action dimensions when neither mask is on (its
+                // MuJoCo script): the same gradient as our sum with the coefficient over D.
+                v.push(("ppo.entropy_mean_over_dims", b(true), format!("{why}: entropy averaged over dims")));
+            }
+        }
+        AlgoName::Mappo | AlgoName::Rmappo => {
+            let common = |v: &mut Vec<ProfileEntry>, src: &str| {
+                let why = src.to_string();
+                v.push(("ppo.lr", f(5e-4), why.clone()));
+                v.push(("algo.critic_lr", f(5e-4), why.clone()));
+                v.push(("ppo.adam_eps", f(1e-5), why.clone()));
+                v.push(("ppo.lr_decay", b(false), why.clone()));
+                v.push(("ppo.gamma", f(0.99), why.clone()));
+                v.push(("ppo.gae_lambda", f(0.95), why.clone()));
+                v.push(("ppo.entropy_coef", f(0.01), why.clone()));
+                v.push(("ppo.value_coef", f(1.0), why.clone()));
+                v.push(("ppo.max_grad_norm", f(10.0), why.clone()));
+                v.push(("ppo.huber_delta", f(10.0), why.clone()));
+                v.push(("ppo.value_clip", b(true), why.clone()));
+                v.push(("ppo.value_norm", b(true), why.clone()));
+                v.push(("ppo.policy_active_masks", b(true), why.clone()));
+                v.push(("ppo.value_active_masks", b(false), format!("{why} (--use_value_active_masks turns it off)")));
+                v.push(("ppo.bootstrap_truncation", b(false), format!("{why} (use_proper_time_limits off)")));
+                v.push(("train.envs", i(8), why.clone()));
+                v.push(("train.steps", i(400), why.clone()));
+                v.push(("train.eval_every", i(25), format!("{why} (eval_interval)")));
+            };
+            match env.as_str() {
+                "smac" => {
+                    let (epochs, clip, mb, gain, src) = mappo_smac_script(map.as_deref().unwrap_or("3m"));
+                    common(&mut v, &src);
+                    v.push(("ppo.epochs", i(epochs), src.clone()));
+                    v.push(("ppo.clip", f(clip), src.clone()));
+                    v.push(("ppo.minibatches", i(mb), src.clone()));
+                    v.push(("algo.policy_gain", f(gain), src.clone()));
+                    v.push(("eval.episodes", i(32), src));
+                }
+                "mujoco-halfcheetah" => {
+                    let src = "A2PO repo's MAPPO recipe (run_scripts/MUJOCO/halfcheetah.sh, config/mujoco.yaml)";
+                    let why = src.to_string();
+                    v.push(("ppo.lr", f(3e-4), why.clone()));
+                    v.push(("algo.critic_lr", f(3e-4), why.clone()));
+                    v.push(("ppo.clip", f(0.2), why.clone()));
+                    v.push(("ppo.entropy_coef", f(0.0), why.clone()));
+                    v.push(("ppo.epochs", i(5), why.clone()));
+                    v.push(("ppo.minibatches", i(1), why.clone()));
+                    v.push(("algo.layers", i(3), format!("{why} (layer_N 2)")));
+                    v.push(("algo.log_std_init", f(-0.5), why.clone()));
+                    v.push(("ppo.bootstrap_truncation", b(true), format!("{why} (use_proper_time_limits)")));
+                    v.push(("ppo.policy_active_masks", b(false), why.clone()));
+                    v.push(("ppo.value_active_masks", b(false), why.clone()));
+                    v.push(("train.envs", i(16), why.clone()));
+                    v.push(("train.steps", i(250), why.clone()));
+                    v.push(("eval.episodes", i(10), why));
+                }
+                _ => {
+                    // DubinsCar: no MAPPO recipe in the anchor; the nearest is its SMAC default
+                    // script (train_smac_3m.sh, config.py's defaults).
+                    let src = "on-policy train_smac_3m.sh (no DubinsCar recipe; nearest: the defaults script)";
+                    common(&mut v, src);
+                    v.push(("ppo.epochs", i(15), src.into()));
+                    v.push(("ppo.clip", f(0.2), src.into()));
+                    v.push(("ppo.minibatches", i(1), src.into()));
+                    v.push(("algo.policy_gain", f(0.01), src.into()));
+                }
+            }
+            if algo == AlgoName::Rmappo {
+                v.push(("algo.chunk_len", i(10), "on-policy config.py data_chunk_length".into()));
+            }
+        }
+    }
+    v
+}
+
+/// The network defaults of an algorithm's `[algo]` keys (the same under both profiles).
+fn algo_defaults(algo: AlgoName, table: &toml::Table) -> Vec<ProfileEntry> {
+    let mut v: Vec<ProfileEntry> = Vec::new();
+    if algo.is_mappo() {
+        let why = || format!("{} network default (on-policy config.py)", algo.name());
+        // The shared recipe: the critic learns at the actor's rate.
+        let lr =
+            table.get("ppo").and_then(|p| p.get("lr")).cloned().unwrap_or(f(crate::config::PpoSection::default().lr));
+        v.push(("algo.critic_lr", lr, "the shared recipe: ppo.lr".into()));
+        v.push(("algo.hidden", i(64), why()));
+        v.push(("algo.layers", i(2), why()));
+        v.push(("algo.activation", s("relu"), why()));
+        v.push(("algo.policy_gain", f(0.01), why()));
+        v.push(("algo.log_std_init", f(0.0), why()));
+        // No fused backward for the GRU (or, yet, for MAPPO's MLPs): Burn's autodiff.
+        v.push(("ppo.engine", s("autodiff"), format!("{}: trained with Burn's autodiff", algo.name())));
+        if algo == AlgoName::Rmappo {
+            v.push(("algo.chunk_len", i(10), why()));
+        }
+    }
+    v
+}
+
+fn get<'a>(table: &'a toml::Table, key: &str) -> Option<&'a toml::Value> {
+    let (sec, k) = key.split_once('.')?;
+    table.get(sec)?.as_table()?.get(k)
+}
+
+fn insert(table: &mut toml::Table, key: &str, value: toml::Value) {
+    let (sec, k) = key.split_once('.').expect("dotted key");
+    let t = table.entry(sec.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    if let Some(t) = t.as_table_mut() {
+        t.insert(k.to_string(), value);
+    }
+}
+
+fn bad(source: &str, key: &str, value: &dyn std::fmt::Display, reason: String) -> ConfigError {
+    ConfigError::Invalid { source_name: source.into(), key: key.into(), value: value.to_string(), reason }
+}
+
+/// Resolves the algorithm of `table` (a config file with its `--set`s applied), refuses keys
+/// it does not use, and fills in its profile's values where the table is silent. `set_keys`
+/// are the dotted keys given by `--set` (for the provenance).
+pub fn resolve(table: &mut toml::Table, source: &str, set_keys: &[String]) -> Result<Provenance, ConfigError> {
+    let mut prov = Provenance::default();
+    for (sec, t) in table.iter() {
+        if let Some(t) = t.as_table() {
+            for k in t.keys() {
+                let key = format!("{sec}.{k}");
+                let origin = if set_keys.contains(&key) { "--set" } else { "the config file" };
+                prov.0.insert(key, origin.into());
+            }
+        }
+    }
+    let value_mode = get(table, "model.value").and_then(|v| v.as_str()).map(String::from);
+    let algo = match get(table, "algo.name") {
+        Some(v) => {
+            let name = v.as_str().unwrap_or_default();
+            AlgoName::parse(name).ok_or_else(|| {
+                bad(source, "algo.name", v, "expected \"srsv\", \"mat\", \"mappo\" or \"rmappo\"".into())
+            })?
+        }
+        // Configs written before `[algo]` existed: the value mode says SrSv or MAT.
+        None if value_mode.as_deref() == Some("mat") => AlgoName::Mat,
+        None => AlgoName::Srsv,
+    };
+    let profile = match get(table, "algo.profile") {
+        Some(v) => match v.as_str() {
+            Some("srsv") => Profile::Srsv,
+            Some("original") => Profile::Original,
+            _ => return Err(bad(source, "algo.profile", v, "expected \"srsv\" or \"original\"".into())),
+        },
+        None => Profile::Srsv,
+    };
+    // The value head follows the algorithm: `algo.name = "mat"` is `model.value = "mat"`.
+    match (algo, value_mode.as_deref()) {
+        (AlgoName::Mat, None) => {
+            insert(table, "model.value", s("mat"));
+            prov.0.insert("model.value".into(), "algo.name = \"mat\"".into());
+        }
+        (AlgoName::Mat, Some(m)) if m != "mat" => {
+            return Err(bad(
+                source,
+                "model.value",
+                &format!("\"{m}\""),
+                "algo.name = \"mat\" trains MAT's value head: set model.value = \"mat\" or leave it out".into(),
+            ));
+        }
+        (AlgoName::Srsv, Some("mat")) if get(table, "algo.name").is_some() => {
+            return Err(bad(
+                source,
+                "model.value",
+                &"\"mat\"",
+                "model.value = \"mat\" is MAT: set algo.name = \"mat\"".into(),
+            ));
+        }
+        _ => {}
+    }
+    // Keys the algorithm does not read.
+    let used = algo_keys(algo);
+    if let Some(t) = table.get("algo").and_then(|a| a.as_table()) {
+        for k in t.keys() {
+            if !matches!(k.as_str(), "name" | "profile") && !used.contains(&k.as_str()) {
+                let known = MAPPO_KEYS.contains(&k.as_str()) || RMAPPO_KEYS.contains(&k.as_str());
+                let why = if known {
+                    format!("not used by algorithm \"{}\"", algo.name())
+                } else {
+                    "unknown key".to_string()
+                };
+                return Err(bad(source, &format!("algo.{k}"), &t[k], why));
+            }
+        }
+    }
+    if algo.is_mappo()
+        && let Some(t) = table.get("model").and_then(|m| m.as_table())
+        && let Some(k) = t.keys().next()
+    {
+        return Err(bad(
+            source,
+            &format!("model.{k}"),
+            &t[k],
+            format!("not used by algorithm \"{}\" (its network is set under [algo])", algo.name()),
+        ));
+    }
+    if algo == AlgoName::Rmappo && get(table, "ppo.engine").and_then(|v| v.as_str()) == Some("fused") {
+        return Err(bad(
+            source,
+            "ppo.engine",
+            &"\"fused\"",
+            "rmappo trains with Burn's autodiff (no fused GRU backward)".into(),
+        ));
+    }
+    if algo == AlgoName::Mappo && get(table, "ppo.engine").and_then(|v| v.as_str()) == Some("fused") {
+        return Err(bad(source, "ppo.engine", &"\"fused\"", "mappo trains with Burn's autodiff".into()));
+    }
+    insert(table, "algo.name", s(algo.name()));
+    insert(table, "algo.profile", s(profile.name()));
+    prov.0.entry("algo.name".into()).or_insert_with(|| "derived from model.value".into());
+    prov.0.entry("algo.profile".into()).or_insert_with(|| "default".into());
+    if profile == Profile::Original {
+        for (key, value, why) in profile_values(algo, table) {
+            if get(table, key).is_none() {
+                insert(table, key, value);
+                prov.0.insert(key.into(), format!("profile original: {why}"));
+            }
+        }
+    }
+    for (key, value, why) in algo_defaults(algo, table) {
+        if get(table, key).is_none() {
+            insert(table, key, value);
+            prov.0.insert(key.into(), why);
+        }
+    }
+    Ok(prov)
+}
