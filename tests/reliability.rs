@@ -200,36 +200,55 @@ fn every_architecture_resumes_to_the_same_numbers_after_aborts_and_kills() {
     let smac = RUN.replace("name = \"dubins\"\nagents = 3\nmax_steps = 12", "name = \"smac\"\nmap = \"3m\"");
     for (env, base) in [("dubins", RUN.to_string()), ("smac", smac)] {
         for (arch, value) in [("enc", "mat"), ("dec", "srsv"), ("mlp", "srsv"), ("gnn", "srsv-prefix")] {
-            let d = scratch(&format!("rel_arch_{env}_{arch}"));
             let text = base
                 .replace("[model]\n", &format!("[model]\narch = \"{arch}\"\nvalue = \"{value}\"\n"))
                 .replace("epochs = 60", "epochs = 9");
-            let cfg = config(&d, &text);
-            let a = reference(&d, &cfg);
-            let runs = d.join("interrupted");
-            for k in [1usize, 4, 9] {
-                let run = resumable(&runs);
-                let out = start(&cfg, &runs, run.as_deref(), Some(k)).wait_with_output().unwrap();
-                assert!(!out.status.success(), "{env}/{arch} k = {k}: the process should have aborted");
-            }
-            // A SIGKILL once the run has a few epochs, then the rest.
-            let run = resumable(&runs);
-            let mut child = start(&cfg, &runs, run.as_deref(), None);
-            let t0 = Instant::now();
-            while metrics_rows(&runs) < 5
-                && t0.elapsed() < Duration::from_secs(60)
-                && child.try_wait().unwrap().is_none()
-            {
-                std::thread::sleep(Duration::from_millis(5));
-            }
-            let _ = child.kill();
-            let _ = child.wait();
-            let run = resumable(&runs);
-            let out = start(&cfg, &runs, run.as_deref(), None).wait_with_output().unwrap();
-            assert!(out.status.success(), "{env}/{arch}: {}", String::from_utf8_lossy(&out.stderr));
-            assert_same_run(&a, &run_in(&runs).unwrap());
+            resumes_to_the_same_run(&format!("rel_arch_{env}_{arch}"), &text);
         }
     }
+}
+
+#[test]
+fn mappo_and_rmappo_resume_to_the_same_numbers_after_aborts_and_kills() {
+    let smac = RUN.replace("name = \"dubins\"\nagents = 3\nmax_steps = 12", "name = \"smac\"\nmap = \"3m\"");
+    for (env, base) in [("dubins", RUN.to_string()), ("smac", smac)] {
+        for algo in ["mappo", "rmappo"] {
+            // rMAPPO: chunks of 4 steps of the 8-step rollout, so that hidden states stored
+            // mid-rollout and episode starts inside chunks are both exercised.
+            let extra = if algo == "rmappo" { "chunk_len = 4\n" } else { "" };
+            let text = base
+                .replace("[model]\nn_embd = 16\n", &format!("[algo]\nname = \"{algo}\"\nhidden = 16\n{extra}"))
+                .replace("epochs = 60", "epochs = 9");
+            resumes_to_the_same_run(&format!("rel_algo_{env}_{algo}"), &text);
+        }
+    }
+}
+
+/// Aborts at three write steps and a SIGKILL mid-run, each followed by a resume, end in the
+/// same run as an uninterrupted one.
+fn resumes_to_the_same_run(tag: &str, text: &str) {
+    let d = scratch(tag);
+    let cfg = config(&d, text);
+    let a = reference(&d, &cfg);
+    let runs = d.join("interrupted");
+    for k in [1usize, 4, 9] {
+        let run = resumable(&runs);
+        let out = start(&cfg, &runs, run.as_deref(), Some(k)).wait_with_output().unwrap();
+        assert!(!out.status.success(), "{tag} k = {k}: the process should have aborted");
+    }
+    // A SIGKILL once the run has a few epochs, then the rest.
+    let run = resumable(&runs);
+    let mut child = start(&cfg, &runs, run.as_deref(), None);
+    let t0 = Instant::now();
+    while metrics_rows(&runs) < 5 && t0.elapsed() < Duration::from_secs(60) && child.try_wait().unwrap().is_none() {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    let run = resumable(&runs);
+    let out = start(&cfg, &runs, run.as_deref(), None).wait_with_output().unwrap();
+    assert!(out.status.success(), "{tag}: {}", String::from_utf8_lossy(&out.stderr));
+    assert_same_run(&a, &run_in(&runs).unwrap());
 }
 
 /// Data rows of the run's `metrics.csv` under `runs` (0 before it exists).

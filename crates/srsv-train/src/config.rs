@@ -540,10 +540,11 @@ impl Experiment {
         }
         if let Some(c) = a.chunk_len {
             if c == 0 || c > t.steps || !t.steps.is_multiple_of(c) {
+                let hint = (1..=c.min(t.steps)).rev().find(|d| t.steps.is_multiple_of(*d)).unwrap_or(1);
                 return Err(bad(
                     "algo.chunk_len",
                     &c,
-                    &format!("must be at least 1 and divide train.steps = {}", t.steps),
+                    &format!("must be at least 1 and divide train.steps = {} (e.g. {hint})", t.steps),
                 ));
             }
         }

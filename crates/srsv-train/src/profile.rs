@@ -395,3 +395,83 @@ pub fn resolve(table: &mut toml::Table, source: &str, set_keys: &[String]) -> Re
     }
     Ok(prov)
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::config::{AlgoName, Engine, Experiment, Huber, Profile};
+
+    fn load(text: &str, sets: &[&str]) -> Result<Experiment, String> {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        Experiment::from_toml(text, "x.toml", &sets).map_err(|e| e.to_string())
+    }
+
+    const SMAC: &str = "[env]\nname = \"smac\"\nmap = \"8m_vs_9m\"\n";
+
+    #[test]
+    fn old_configs_keep_their_algorithm() {
+        assert_eq!(load("", &[]).unwrap().algo.name, AlgoName::Srsv);
+        let mat = load("[model]\nvalue = \"mat\"\n", &[]).unwrap();
+        assert_eq!((mat.algo.name, mat.model.value), (AlgoName::Mat, crate::config::ValueMode::Mat));
+        // algo.name = "mat" is the same run as model.value = "mat".
+        let by_name = load("[algo]\nname = \"mat\"\n", &[]).unwrap();
+        assert_eq!(by_name, mat);
+        assert_eq!(by_name.algo.profile, Profile::Srsv);
+    }
+
+    #[test]
+    fn profile_precedence_is_key_then_profile_then_default() {
+        // The original profile: MAPPO's 8m_vs_9m script (15 epochs, clip 0.05, 8 x 400).
+        let e = load(SMAC, &["algo.name=\"mappo\"", "algo.profile=\"original\""]).unwrap();
+        assert_eq!((e.ppo.epochs, e.ppo.clip, e.train.envs, e.train.steps), (15, 0.05, 8, 400));
+        assert!(!e.ppo.bootstrap_truncation && !e.ppo.value_active_masks && e.ppo.policy_active_masks);
+        assert_eq!(e.algo.critic_lr, Some(5e-4));
+        assert!(e.provenance.0["ppo.clip"].contains("train_smac_8m_vs_9m.sh"), "{:?}", e.provenance.0);
+        // A key in the file wins over the profile, a --set over the file.
+        let file = format!("{SMAC}[ppo]\nclip = 0.1\n");
+        let e = load(&file, &["algo.name=\"mappo\"", "algo.profile=\"original\""]).unwrap();
+        assert_eq!(e.ppo.clip, 0.1);
+        assert_eq!(e.provenance.0["ppo.clip"], "the config file");
+        let e = load(&file, &["algo.name=\"mappo\"", "algo.profile=\"original\"", "ppo.clip=0.3"]).unwrap();
+        assert_eq!(e.ppo.clip, 0.3);
+        assert_eq!(e.provenance.0["ppo.clip"], "--set");
+        // The shared profile leaves the global defaults; MAPPO's network defaults fill [algo].
+        let e = load(SMAC, &["algo.name=\"rmappo\"", "train.steps=200"]).unwrap();
+        assert_eq!((e.ppo.epochs, e.train.envs), (10, 16));
+        assert_eq!((e.algo.hidden, e.algo.layers, e.algo.chunk_len), (Some(64), Some(2), Some(10)));
+        assert_eq!(e.ppo.engine, Engine::Autodiff);
+        assert!(e.ppo.bootstrap_truncation);
+        // MAT's original loss details.
+        let e = load(SMAC, &["algo.name=\"mat\"", "algo.profile=\"original\""]).unwrap();
+        assert_eq!((e.ppo.huber, e.ppo.bootstrap_truncation), (Huber::Mat, false));
+        let show = e.to_toml_with_provenance();
+        assert!(show.contains("huber = \"mat\"  # profile original: MAT"), "{show}");
+    }
+
+    #[test]
+    fn keys_the_algorithm_does_not_use_are_refused() {
+        let err = load("[algo]\nname = \"mappo\"\nchunk_len = 5\n", &[]).unwrap_err();
+        assert!(err.contains("`algo.chunk_len`") && err.contains("not used by algorithm \"mappo\""), "{err}");
+        let err = load("[algo]\ncritic_lr = 1e-3\n", &[]).unwrap_err();
+        assert!(err.contains("`algo.critic_lr`") && err.contains("\"srsv\""), "{err}");
+        let err = load("[model]\nn_embd = 32\n", &["algo.name=\"rmappo\""]).unwrap_err();
+        assert!(err.starts_with("x.toml + --set: `model.n_embd`") && err.contains("\"rmappo\""), "{err}");
+        let err = load("[algo]\nname = \"mat\"\n[model]\nvalue = \"srsv\"\n", &[]).unwrap_err();
+        assert!(err.contains("`model.value`"), "{err}");
+        let err = load("[algo]\nname = \"rmappo\"\n[ppo]\nengine = \"fused\"\n", &[]).unwrap_err();
+        assert!(err.contains("`ppo.engine`"), "{err}");
+        let err = load("[algo]\nname = \"ppo\"\n", &[]).unwrap_err();
+        assert!(err.starts_with("x.toml:2:") && err.contains("unknown variant `ppo`"), "{err}");
+        let err = load("[algo]\nname = \"rmappo\"\nchunk_len = 7\n[train]\nsteps = 20\n", &[]).unwrap_err();
+        assert!(err.contains("`algo.chunk_len` = 7"), "{err}");
+    }
+
+    #[test]
+    fn a_resolved_config_reloads_to_itself() {
+        for sets in [vec!["algo.name=\"mappo\"", "algo.profile=\"original\""], vec!["algo.name=\"rmappo\"", "train.steps=100"], vec![]] {
+            let e = load(SMAC, &sets).unwrap();
+            let text = e.to_toml();
+            assert_eq!(e.algo.name.is_mappo(), !text.contains("[model]"), "{text}");
+            assert_eq!(load(&text, &[]).unwrap(), e, "{sets:?}");
+        }
+    }
+}

@@ -228,51 +228,36 @@ impl Mappo {
         let rows = ch.old_log_prob.len();
         let t1 = |v: &[f32]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [rows]), &device);
         let ones = Tensor::<1>::ones([rows], &device);
-        let pm = if c.policy_active_masks { t1(&ch.active) } else { ones.clone() };
-        let vm = if c.value_active_masks { t1(&ch.active) } else { ones };
-        let p_count = pm.clone().sum().clamp_min(1.0);
-        let v_count = vm.clone().sum().clamp_min(1.0);
-
-        // Policy: clipped surrogate per agent, entropy bonus.
-        let log_ratio = out.log_prob - t1(&ch.old_log_prob);
-        let ratio = log_ratio.clone().exp();
-        let adv = t1(&ch.advantages);
-        let surr = (ratio.clone() * adv.clone()).min_pair(ratio.clone().clamp(1.0 - c.clip, 1.0 + c.clip) * adv);
-        let policy = (surr.neg() * pm.clone()).sum() / p_count.clone();
-        let entropy = (out.entropy * pm.clone()).sum() / p_count.clone();
-
-        // Value: clipped Huber on the ValueNorm scale (statistics updated first, as MAPPO).
+        // ValueNorm folds this minibatch's returns in first, then normalises them (MAPPO's order).
         self.value_norm.update(&ch.returns);
         let targets: Vec<f32> = ch.returns.iter().map(|&r| self.value_norm.normalize(r)).collect();
-        let targets = t1(&targets).reshape([1, rows]);
-        let values = out.values.reshape([1, rows]);
-        let old = t1(&ch.old_values).reshape([1, rows]);
-        let mat = c.huber == Huber::Mat;
-        let vl = if c.value_clip {
-            let v_clip = old.clone() + (values.clone() - old).clamp(-c.clip, c.clip);
-            huber(targets.clone() - values, c.huber_delta, mat).max_pair(huber(targets - v_clip, c.huber_delta, mat))
-        } else {
-            huber(targets - values, c.huber_delta, mat)
-        };
-        let value = (vl.reshape([rows]) * vm).sum() / v_count;
-
-        let width = match net.config().action {
-            srsv_model::ActionKind::Continuous { dim } => dim,
-            srsv_model::ActionKind::Discrete { .. } => 1,
-        };
-        let actor_loss = policy.clone() - entropy.clone().mul_scalar(crate::ppo::entropy_coef(&c, width));
-        let critic_loss = value.clone().mul_scalar(c.value_coef);
+        let width = net.config().action.width();
+        let losses = mappo_losses(
+            MappoLossInputs {
+                log_prob: out.log_prob,
+                old_log_prob: t1(&ch.old_log_prob),
+                advantages: t1(&ch.advantages),
+                entropy: out.entropy,
+                values: out.values,
+                old_values: t1(&ch.old_values),
+                targets: t1(&targets),
+                policy_mask: if c.policy_active_masks { t1(&ch.active) } else { ones.clone() },
+                value_mask: if c.value_active_masks { t1(&ch.active) } else { ones },
+            },
+            &c,
+            width,
+        );
         let scalar = |t: Tensor<1>| f64::from(t.into_scalar::<f32>());
-        let (lr_d, r_d) = (log_ratio.detach(), ratio.detach());
         let stats = UpdateStats {
-            policy_loss: scalar(policy.detach()),
-            value_loss: scalar(value.detach()),
-            entropy: scalar(entropy.detach()),
-            approx_kl: scalar(((r_d.clone() - 1.0 - lr_d) * pm.clone()).sum() / p_count.clone()),
-            clip_fraction: scalar(((r_d - 1.0).abs().greater_elem(c.clip).float() * pm).sum() / p_count),
+            policy_loss: scalar(losses.policy),
+            value_loss: scalar(losses.value),
+            entropy: scalar(losses.entropy),
+            approx_kl: scalar(losses.approx_kl),
+            clip_fraction: scalar(losses.clip_fraction),
             grad_norm: 0.0,
             steps: 1,
         };
+        let (actor_loss, critic_loss) = (losses.actor, losses.critic);
         let total = actor_loss + critic_loss;
         let total_v = scalar(total.clone().detach());
         if !total_v.is_finite() {
@@ -296,6 +281,89 @@ impl Mappo {
         let net = self.actor_optim.step(lr, net, actor_g);
         self.net = Some(self.critic_optim.step(critic_lr, net, critic_g));
         Ok(UpdateStats { grad_norm: f64::from(norm), ..stats })
+    }
+}
+
+/// Everything MAPPO's losses read, one entry per agent-step `[rows]`.
+pub struct MappoLossInputs {
+    /// Current log-probs (summed over action dimensions), with gradients.
+    pub log_prob: Tensor<1>,
+    /// Rollout log-probs.
+    pub old_log_prob: Tensor<1>,
+    /// Normalised advantages.
+    pub advantages: Tensor<1>,
+    /// Entropies (summed over dimensions), with gradients.
+    pub entropy: Tensor<1>,
+    /// Current values, normalised scale, with gradients.
+    pub values: Tensor<1>,
+    /// Rollout values.
+    pub old_values: Tensor<1>,
+    /// Normalised returns.
+    pub targets: Tensor<1>,
+    /// 1 where the policy loss counts.
+    pub policy_mask: Tensor<1>,
+    /// 1 where the value loss counts.
+    pub value_mask: Tensor<1>,
+}
+
+/// MAPPO's losses; `actor` and `critic` carry the gradients of the two steps.
+pub struct MappoLosses {
+    /// `L_pi - c_ent H`.
+    pub actor: Tensor<1>,
+    /// `c_v L_v`.
+    pub critic: Tensor<1>,
+    /// Clipped surrogate loss (detached).
+    pub policy: Tensor<1>,
+    /// Value loss (detached).
+    pub value: Tensor<1>,
+    /// Mean entropy (detached).
+    pub entropy: Tensor<1>,
+    /// `E[(rho - 1) - log rho]` (detached).
+    pub approx_kl: Tensor<1>,
+    /// Fraction of clipped ratios (detached).
+    pub clip_fraction: Tensor<1>,
+}
+
+/// MAPPO's losses, reading top to bottom like the math in the module doc; `width`: action
+/// dimensions (for `ppo.entropy_mean_over_dims`).
+pub fn mappo_losses(x: MappoLossInputs, c: &PpoSection, width: usize) -> MappoLosses {
+    let [rows] = x.log_prob.dims();
+    let p_count = x.policy_mask.clone().sum().clamp_min(1.0);
+    let v_count = x.value_mask.clone().sum().clamp_min(1.0);
+
+    // Policy: clipped surrogate per agent, entropy bonus.
+    let log_ratio = x.log_prob - x.old_log_prob;
+    let ratio = log_ratio.clone().exp();
+    let surr = (ratio.clone() * x.advantages.clone())
+        .min_pair(ratio.clone().clamp(1.0 - c.clip, 1.0 + c.clip) * x.advantages);
+    let policy = (surr.neg() * x.policy_mask.clone()).sum() / p_count.clone();
+    let entropy = (x.entropy * x.policy_mask.clone()).sum() / p_count.clone();
+
+    // Value: clipped Huber on the ValueNorm scale.
+    let as2 = |t: Tensor<1>| t.reshape([1, rows]);
+    let (targets, values, old) = (as2(x.targets), as2(x.values), as2(x.old_values));
+    let mat = c.huber == Huber::Mat;
+    let vl = if c.value_clip {
+        let v_clip = old.clone() + (values.clone() - old).clamp(-c.clip, c.clip);
+        huber(targets.clone() - values, c.huber_delta, mat).max_pair(huber(targets - v_clip, c.huber_delta, mat))
+    } else {
+        huber(targets - values, c.huber_delta, mat)
+    };
+    let value = (vl.reshape([rows]) * x.value_mask).sum() / v_count;
+
+    let actor = policy.clone() - entropy.clone().mul_scalar(crate::ppo::entropy_coef(c, width));
+    let critic = value.clone().mul_scalar(c.value_coef);
+    let (lr_d, r_d) = (log_ratio.detach(), ratio.detach());
+    let approx_kl = ((r_d.clone() - 1.0 - lr_d) * x.policy_mask.clone()).sum() / p_count.clone();
+    let clip_fraction = ((r_d - 1.0).abs().greater_elem(c.clip).float() * x.policy_mask).sum() / p_count;
+    MappoLosses {
+        actor,
+        critic,
+        policy: policy.detach(),
+        value: value.detach(),
+        entropy: entropy.detach(),
+        approx_kl,
+        clip_fraction,
     }
 }
 
@@ -359,5 +427,49 @@ impl Algorithm for Mappo {
             state_dim: Some(cfg.state_dim),
             hidden: cfg.recurrent.then_some(cfg.hidden),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(v: &[f32]) -> Tensor<1> {
+        Tensor::<1>::from_data(TensorData::new(v.to_vec(), [v.len()]), &Device::flex())
+    }
+
+    fn s(x: Tensor<1>) -> f32 {
+        x.into_scalar::<f32>()
+    }
+
+    #[test]
+    fn losses_match_a_hand_computed_batch() {
+        // Ratios 1.5, 1, 0.5 against advantages 1, -1, 2 (clip 0.2); the third agent is dead.
+        let inputs = || MappoLossInputs {
+            log_prob: t(&[1.5f32.ln(), 0.0, 0.5f32.ln()]),
+            old_log_prob: t(&[0.0, 0.0, 0.0]),
+            advantages: t(&[1.0, -1.0, 2.0]),
+            entropy: t(&[1.0, 2.0, 3.0]),
+            values: t(&[0.5, 0.0, 3.0]),
+            old_values: t(&[0.0, 0.0, 0.0]),
+            targets: t(&[1.0, -2.0, 0.0]),
+            policy_mask: t(&[1.0, 1.0, 0.0]),
+            value_mask: t(&[1.0, 1.0, 1.0]),
+        };
+        let c = PpoSection { huber_delta: 1.0, entropy_coef: 0.01, ..PpoSection::default() };
+        let l = mappo_losses(inputs(), &c, 1);
+        // min(1.5, 1.2) * 1 = 1.2 and -1: L_pi = -(1.2 - 1) / 2; H = (1 + 2) / 2.
+        assert!((s(l.policy) + 0.1).abs() < 1e-6);
+        assert!((s(l.entropy) - 1.5).abs() < 1e-6);
+        assert!((s(l.actor) + 0.115).abs() < 1e-6);
+        // Value rows: max(h(0.5), h(0.8)) = 0.32; h(-2) = 1.5; max(h(-3), h(-0.2)) = 2.5.
+        assert!((s(l.value) - (0.32 + 1.5 + 2.5) / 3.0).abs() < 1e-5);
+        assert!((s(l.critic) - 1.44).abs() < 1e-5);
+        assert!((s(l.approx_kl) - (0.5 - 1.5f32.ln()) / 2.0).abs() < 1e-6);
+        assert!((s(l.clip_fraction) - 0.5).abs() < 1e-6);
+        // MAT's Huber drops the errors below -delta: rows 2 and 3 give 0 and h(-0.2) = 0.02.
+        let mat = PpoSection { huber: Huber::Mat, ..c };
+        let l = mappo_losses(inputs(), &mat, 1);
+        assert!((s(l.value) - (0.32 + 0.0 + 0.02) / 3.0).abs() < 1e-5);
     }
 }
