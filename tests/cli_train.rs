@@ -283,3 +283,52 @@ fn config_show_prints_the_resolved_config() {
     let out = stdout(&o);
     assert!(out.contains("lr = 0.0003") && out.contains("[env]") && out.contains("huber_delta"), "{out}");
 }
+
+/// MAPPO and rMAPPO train, resume and evaluate from 8 to 1024 cars (the shared actor reads
+/// only each car's observation); their config keeps no `[model]` section.
+#[test]
+fn mappo_and_rmappo_train_with_8_cars_and_act_with_1024() {
+    for algo in ["mappo", "rmappo"] {
+        let d = scratch(&format!("cli_{algo}_1024"));
+        let run = d.join("run");
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
+            .args(["train", "--config", "configs/quickstart.toml", "--out", run.to_str().unwrap()])
+            .args(["--set", &format!("algo.name=\"{algo}\""), "--set", "algo.chunk_len=8"])
+            .args(["--set", "train.epochs=2", "--set", "train.envs=2", "--set", "train.steps=16"])
+            .args(["--set", "eval.episodes=1", "--set", "train.threads=1"])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        if algo == "mappo" {
+            // chunk_len is rMAPPO's: refused for MAPPO, nothing written.
+            assert_eq!(out.status.code(), Some(2), "{stderr}");
+            assert!(stderr.contains("`algo.chunk_len`") && stderr.contains("\"mappo\""), "{stderr}");
+            assert!(!run.exists());
+            let out = std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
+                .args(["train", "--config", "configs/quickstart.toml", "--out", run.to_str().unwrap()])
+                .args(["--set", "algo.name=\"mappo\"", "--set", "train.epochs=2", "--set", "train.envs=2"])
+                .args(["--set", "train.steps=16", "--set", "eval.episodes=1", "--set", "train.threads=1"])
+                .output()
+                .unwrap();
+            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        } else {
+            assert!(out.status.success(), "{stderr}");
+        }
+        let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+        assert!(config.contains(&format!("name = \"{algo}\"")) && !config.contains("[model]"), "{config}");
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
+            .args(["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=3"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
+            .args(["eval", "--checkpoint", run.to_str().unwrap(), "--agents", "8,1024", "--episodes", "1", "--json"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let agents: Vec<u64> =
+            v["populations"].as_array().unwrap().iter().map(|r| r["agents"].as_u64().unwrap()).collect();
+        assert_eq!(agents, [8, 1024], "{v}");
+    }
+}

@@ -467,7 +467,11 @@ mod tests {
 
     #[test]
     fn a_resolved_config_reloads_to_itself() {
-        for sets in [vec!["algo.name=\"mappo\"", "algo.profile=\"original\""], vec!["algo.name=\"rmappo\"", "train.steps=100"], vec![]] {
+        for sets in [
+            vec!["algo.name=\"mappo\"", "algo.profile=\"original\""],
+            vec!["algo.name=\"rmappo\"", "train.steps=100"],
+            vec![],
+        ] {
             let e = load(SMAC, &sets).unwrap();
             let text = e.to_toml();
             assert_eq!(e.algo.name.is_mappo(), !text.contains("[model]"), "{text}");

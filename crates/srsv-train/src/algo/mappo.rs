@@ -334,8 +334,8 @@ pub fn mappo_losses(x: MappoLossInputs, c: &PpoSection, width: usize) -> MappoLo
     // Policy: clipped surrogate per agent, entropy bonus.
     let log_ratio = x.log_prob - x.old_log_prob;
     let ratio = log_ratio.clone().exp();
-    let surr = (ratio.clone() * x.advantages.clone())
-        .min_pair(ratio.clone().clamp(1.0 - c.clip, 1.0 + c.clip) * x.advantages);
+    let surr =
+        (ratio.clone() * x.advantages.clone()).min_pair(ratio.clone().clamp(1.0 - c.clip, 1.0 + c.clip) * x.advantages);
     let policy = (surr.neg() * x.policy_mask.clone()).sum() / p_count.clone();
     let entropy = (x.entropy * x.policy_mask.clone()).sum() / p_count.clone();
 
@@ -440,6 +440,40 @@ mod tests {
 
     fn s(x: Tensor<1>) -> f32 {
         x.into_scalar::<f32>()
+    }
+
+    /// rMAPPO's rollout: the stored hidden state is zero exactly where an episode starts, the
+    /// training chunks start from the stored state and reset where the rollout did.
+    #[test]
+    fn the_recurrent_state_resets_at_episode_starts() {
+        use srsv_envs::VecEnv;
+        let text = "[env]\nname = \"dubins\"\nagents = 3\nmax_steps = 7\n[algo]\nname = \"rmappo\"\nhidden = 8\nchunk_len = 4\n[train]\nenvs = 3\nsteps = 16\n";
+        let exp = Experiment::from_toml(text, "x.toml", &[]).unwrap();
+        let mut envs = VecEnv::new(3, 1, "env", true, |_| exp.env.build()).unwrap();
+        envs.reset().unwrap();
+        let spec = envs.spec().clone();
+        let algo = super::super::create(&exp, &spec, 5, &Device::flex().autodiff()).unwrap();
+        let policy = algo.policy();
+        let mut col =
+            crate::rollout::Collector::new(envs, 9, false, policy.memory_width(), policy.needs_states(), true);
+        let mut buf = Buffer::new(algo.buffer_shape(16, 3, &spec));
+        col.collect(policy.as_ref(), &mut buf).unwrap();
+        let (ha, hc) = buf.hidden.as_ref().unwrap();
+        let (n, h) = (3, 8);
+        let starts = buf.episode_start.iter().filter(|&&s| s).count();
+        // Episodes of 7 steps in a 16-step rollout: starts at t = 0, 7 and 14 in every copy.
+        assert_eq!(starts, 9, "{:?}", buf.episode_start);
+        for row in 0..buf.shape.rows() {
+            let block = |v: &[f32]| v[row * n * h..(row + 1) * n * h].iter().all(|&x| x == 0.0);
+            assert_eq!(block(ha), buf.episode_start[row], "actor state of row {row}");
+            assert_eq!(block(hc), buf.episode_start[row], "critic state of row {row}");
+        }
+        // Chunk 1 of copy 0 covers t = 4..8: it resets at t = 7 (its step l = 3) only.
+        let m = Mappo::create(&exp, &spec, 5, &Device::flex().autodiff()).unwrap();
+        let ch = m.gather(&buf, &[9]);
+        assert_eq!(ch.keep, vec![1.0, 1.0, 1.0, 0.0]);
+        let stored = &ha[(4 * 3 * n) * h..(4 * 3 * n + 1) * h];
+        assert_eq!(&ch.h0_actor[..], stored);
     }
 
     #[test]
