@@ -31,6 +31,11 @@ pub struct TrainBenchArgs {
     /// each is timed with every value mode it accepts. Default: the config's.
     #[arg(long)]
     archs: Option<String>,
+    /// Algorithms, comma separated (`srsv`, `mat`, `mappo`, `rmappo`, or `all`): `srsv` times
+    /// every SrSv value mode of each architecture, `mat` MAT's. Default: every value mode of
+    /// each architecture (SrSv's and MAT's).
+    #[arg(long)]
+    algos: Option<String>,
     /// Override a key (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
@@ -229,15 +234,41 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                     })
                     .collect::<Result<_, _>>()?,
             };
+            use srsv_train::config::AlgoName;
+            let algos: Vec<AlgoName> = match a.algos.as_deref() {
+                None => vec![AlgoName::Srsv, AlgoName::Mat],
+                Some("all") => AlgoName::ALL.to_vec(),
+                Some(list) => list
+                    .split(',')
+                    .map(|x| {
+                        AlgoName::ALL.into_iter().find(|n| n.name() == x.trim()).ok_or_else(|| {
+                            super::UsageError(format!("--algos: `{x}` is not one of srsv, mat, mappo, rmappo, all"))
+                        })
+                    })
+                    .collect::<Result<_, _>>()?,
+            };
             let mut modes = Vec::new();
             for arch in archs {
                 for (value, succ) in srsv_model::VALUE_MODES {
-                    if arch.check_value(value).is_ok() {
+                    let algo = if value == srsv_model::ValueMode::Mat { AlgoName::Mat } else { AlgoName::Srsv };
+                    if arch.check_value(value).is_ok() && algos.contains(&algo) {
                         modes.push((arch, value, succ));
                     }
                 }
             }
-            let rows = srsv_train::bench::bench_train(&exp, &modes, a.epochs.max(1))?;
+            let mut variants = srsv_train::bench::sequence_variants(&exp, &modes);
+            for algo in algos.into_iter().filter(|a| a.is_mappo()) {
+                // MAPPO's networks read [algo], not [model]: the config resolved again for it.
+                let mut sets = a.sets.clone();
+                sets.push(format!("algo.name=\"{}\"", algo.name()));
+                let e = srsv_train::config::Experiment::load(&a.config, &sets)?;
+                variants.push(srsv_train::bench::TrainBenchVariant {
+                    arch: "-".into(),
+                    mode: algo.name().into(),
+                    exp: e,
+                });
+            }
+            let rows = srsv_train::bench::bench_train(&variants, a.epochs.max(1))?;
             if a.json {
                 for r in &rows {
                     println!("{}", serde_json::to_string(r)?);

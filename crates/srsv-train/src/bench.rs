@@ -354,21 +354,53 @@ pub struct TrainBenchRow {
     pub update_share: f64,
 }
 
-/// Trains `exp` for `epochs` + 1 epochs per architecture x value mode in a scratch folder and reports the
-/// throughput of the last `epochs` (evaluation off; the per-epoch checkpoint is written outside
-/// the timed epoch).
-pub fn bench_train(
+/// One configuration `srsv bench train` times, with its row labels.
+#[derive(Clone, Debug)]
+pub struct TrainBenchVariant {
+    /// The `arch` column (`-` for MAPPO's own networks).
+    pub arch: String,
+    /// The `mode` column (value mode, or the algorithm).
+    pub mode: String,
+    /// The resolved experiment.
+    pub exp: crate::config::Experiment,
+}
+
+/// The SrSv/MAT variants of `exp`: one per architecture x value mode.
+pub fn sequence_variants(
     exp: &crate::config::Experiment,
     modes: &[(srsv_model::Arch, srsv_model::ValueMode, srsv_model::Successors)],
-    epochs: usize,
-) -> Result<Vec<TrainBenchRow>> {
+) -> Vec<TrainBenchVariant> {
+    modes
+        .iter()
+        .map(|&(arch, value, successors)| {
+            let mut e = exp.clone();
+            e.model.arch = arch;
+            e.model.value = value;
+            e.model.successors = successors;
+            e.algo.name = if value == srsv_model::ValueMode::Mat {
+                crate::config::AlgoName::Mat
+            } else {
+                crate::config::AlgoName::Srsv
+            };
+            let mode = match (value, successors) {
+                (srsv_model::ValueMode::Srsv, s) => {
+                    format!("srsv/{}", if s == srsv_model::Successors::Greedy { "greedy" } else { "taken" })
+                }
+                (v, _) => v.name().to_string(),
+            };
+            TrainBenchVariant { arch: arch.name().to_string(), mode, exp: e }
+        })
+        .collect()
+}
+
+/// Trains each variant for `epochs` + 1 epochs in a scratch folder and reports the throughput
+/// of the last `epochs` (evaluation off; the per-epoch checkpoint is written outside the timed
+/// epoch).
+pub fn bench_train(variants: &[TrainBenchVariant], epochs: usize) -> Result<Vec<TrainBenchRow>> {
     let scratch = std::env::temp_dir().join(format!("srsv-bench-train-{}", std::process::id()));
     let mut rows = Vec::new();
-    for &(arch, value, successors) in modes {
-        let mut e = exp.clone();
-        e.model.arch = arch;
-        e.model.value = value;
-        e.model.successors = successors;
+    for v in variants {
+        let mut e = v.exp.clone();
         e.train.epochs = epochs + 1;
         e.train.eval_every = 0;
         e.train.checkpoint_every = 0;
@@ -396,15 +428,9 @@ pub fn bench_train(
             .fold((0.0, 0.0, 0.0), |(a, b, c), r| (a + num(r, c_env), b + num(r, c_dec), c + num(r, c_upd)));
         let parts = env_s + dec_s + upd_s;
         let steps = (e.train.steps * e.train.envs * epochs) as f64;
-        let name = match (value, successors) {
-            (srsv_model::ValueMode::Srsv, s) => {
-                format!("srsv/{}", if s == srsv_model::Successors::Greedy { "greedy" } else { "taken" })
-            }
-            (v, _) => v.name().to_string(),
-        };
         rows.push(TrainBenchRow {
-            arch: arch.name().to_string(),
-            mode: name,
+            arch: v.arch.clone(),
+            mode: v.mode.clone(),
             epochs,
             env_steps_per_s: steps / wall,
             epoch_s: wall / epochs as f64,

@@ -233,7 +233,8 @@ pub fn profile_values(algo: AlgoName, table: &toml::Table) -> Vec<ProfileEntry> 
                 }
             }
             if algo == AlgoName::Rmappo {
-                v.push(("algo.chunk_len", i(10), "on-policy config.py data_chunk_length".into()));
+                let (len, why) = chunk_len(table);
+                v.push(("algo.chunk_len", i(len), format!("on-policy config.py data_chunk_length{why}")));
             }
         }
     }
@@ -257,10 +258,23 @@ fn algo_defaults(algo: AlgoName, table: &toml::Table) -> Vec<ProfileEntry> {
         // No fused backward for the GRU (or, yet, for MAPPO's MLPs): Burn's autodiff.
         v.push(("ppo.engine", s("autodiff"), format!("{}: trained with Burn's autodiff", algo.name())));
         if algo == AlgoName::Rmappo {
-            v.push(("algo.chunk_len", i(10), why()));
+            let (len, fit) = chunk_len(table);
+            v.push(("algo.chunk_len", i(len), format!("{}{fit}", why())));
         }
     }
     v
+}
+
+/// MAPPO's chunk of 10 steps, or the largest divisor of `train.steps` below 10 when 10 does not
+/// divide it (chunks tile the rollout), with a note saying so.
+fn chunk_len(table: &toml::Table) -> (i64, String) {
+    let steps = get(table, "train.steps")
+        .and_then(|v| v.as_integer())
+        .unwrap_or(crate::config::TrainSection::default().steps as i64)
+        .max(1);
+    let len = (1..=10).rev().find(|d| steps % d == 0).unwrap_or(1);
+    let why = if len == 10 { String::new() } else { format!(" (10 does not divide train.steps = {steps}: {len})") };
+    (len, why)
 }
 
 fn get<'a>(table: &'a toml::Table, key: &str) -> Option<&'a toml::Value> {
@@ -438,6 +452,10 @@ mod tests {
         let e = load(SMAC, &["algo.name=\"rmappo\"", "train.steps=200"]).unwrap();
         assert_eq!((e.ppo.epochs, e.train.envs), (10, 16));
         assert_eq!((e.algo.hidden, e.algo.layers, e.algo.chunk_len), (Some(64), Some(2), Some(10)));
+        // 256 steps: chunks of 8 tile the rollout.
+        let e = load(SMAC, &["algo.name=\"rmappo\""]).unwrap();
+        assert_eq!(e.algo.chunk_len, Some(8));
+        assert!(e.provenance.0["algo.chunk_len"].contains("train.steps = 256"));
         assert_eq!(e.ppo.engine, Engine::Autodiff);
         assert!(e.ppo.bootstrap_truncation);
         // MAT's original loss details.
