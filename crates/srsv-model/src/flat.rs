@@ -185,13 +185,13 @@ pub struct FlatParams {
     pub layout: Layout,
 }
 
-struct Builder {
-    data: Vec<f32>,
-    slots: Vec<Slot>,
+pub(crate) struct Builder {
+    pub(crate) data: Vec<f32>,
+    pub(crate) slots: Vec<Slot>,
 }
 
 impl Builder {
-    fn push<const D: usize>(&mut self, p: &Param<Tensor<D>>) -> Range<usize> {
+    pub(crate) fn push<const D: usize>(&mut self, p: &Param<Tensor<D>>) -> Range<usize> {
         let t = p.val();
         let shape = t.dims().to_vec();
         let v: Vec<f32> = t.into_data().try_to_vec::<f32>().expect("f32 parameters");
@@ -202,14 +202,14 @@ impl Builder {
         range
     }
 
-    fn lin(&mut self, l: &burn::nn::Linear) -> LinL {
+    pub(crate) fn lin(&mut self, l: &burn::nn::Linear) -> LinL {
         let [d_in, d_out] = l.weight.val().dims();
         let w = self.push(&l.weight);
         let b = l.bias.as_ref().map(|b| self.push(b));
         LinL { w, b, d_in, d_out }
     }
 
-    fn ln(&mut self, l: &burn::nn::LayerNorm) -> LnL {
+    pub(crate) fn ln(&mut self, l: &burn::nn::LayerNorm) -> LnL {
         let g = self.push(&l.gamma);
         let b = self.push(l.beta.as_ref().expect("LayerNorm with bias"));
         LnL { g, b }

@@ -1120,7 +1120,7 @@ pub fn huber(e: f32, delta: f32, mat: bool) -> (f32, f32) {
 }
 
 /// Clipped surrogate of one log-prob: its gradient and (loss, kl, clipped) contributions.
-fn surrogate(lp: f32, old: f32, adv: f32, mask: f32, count: f32, clip: f32) -> (f32, (f64, f64, f64)) {
+pub(crate) fn surrogate(lp: f32, old: f32, adv: f32, mask: f32, count: f32, clip: f32) -> (f32, (f64, f64, f64)) {
     let lr = lp - old;
     let ratio = lr.exp();
     let s1 = ratio * adv;

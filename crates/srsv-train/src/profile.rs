@@ -255,9 +255,13 @@ fn algo_defaults(algo: AlgoName, table: &toml::Table) -> Vec<ProfileEntry> {
         v.push(("algo.activation", s("relu"), why()));
         v.push(("algo.policy_gain", f(0.01), why()));
         v.push(("algo.log_std_init", f(0.0), why()));
-        // No fused backward for the GRU (or, yet, for MAPPO's MLPs): Burn's autodiff.
-        v.push(("ppo.engine", s("autodiff"), format!("{}: trained with Burn's autodiff", algo.name())));
         if algo == AlgoName::Rmappo {
+            // No fused backward for the GRU: Burn's autodiff.
+            v.push((
+                "ppo.engine",
+                s("autodiff"),
+                "rmappo: trained with Burn's autodiff (no fused GRU backward)".into(),
+            ));
             let (len, fit) = chunk_len(table);
             v.push(("algo.chunk_len", i(len), format!("{}{fit}", why())));
         }
@@ -385,9 +389,6 @@ pub fn resolve(table: &mut toml::Table, source: &str, set_keys: &[String]) -> Re
             &"\"fused\"",
             "rmappo trains with Burn's autodiff (no fused GRU backward)".into(),
         ));
-    }
-    if algo == AlgoName::Mappo && get(table, "ppo.engine").and_then(|v| v.as_str()) == Some("fused") {
-        return Err(bad(source, "ppo.engine", &"\"fused\"", "mappo trains with Burn's autodiff".into()));
     }
     insert(table, "algo.name", s(algo.name()));
     insert(table, "algo.profile", s(profile.name()));

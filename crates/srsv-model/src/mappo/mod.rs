@@ -16,6 +16,7 @@
 //! - [`net::MappoNet`]: the Burn module (autodiff training pass, the reference);
 //! - [`infer::MappoInference`]: the rollout path on plain `f32` buffers;
 
+pub mod fused;
 pub mod infer;
 pub mod net;
 

@@ -28,6 +28,7 @@ use srsv_envs::{EnvRng, EnvSpec};
 use srsv_model::checkpoint;
 use srsv_model::infer::ActionsOut;
 use srsv_model::mappo::MappoConfig;
+use srsv_model::mappo::fused::{self as mappo_fused, MappoCoefs, MappoFlat, MappoLossBatch};
 use srsv_model::mappo::infer::MappoInference;
 use srsv_model::mappo::net::{MappoBatch, MappoNet};
 use srsv_model::net::HostActions;
@@ -35,7 +36,7 @@ use srsv_model::net::HostActions;
 use super::{Algorithm, action_kind, model_err};
 use crate::buffer::{Buffer, BufferShape};
 use crate::clip::clip_global_norm;
-use crate::config::{AlgoName, Experiment, Huber, PpoSection};
+use crate::config::{AlgoName, Engine, Experiment, Huber, PpoSection};
 use crate::error::{Error, Result};
 use crate::policy::RolloutPolicy;
 use crate::ppo::{UpdateStats, huber};
@@ -68,6 +69,8 @@ pub struct Mappo {
     critic_lr: f64,
     /// Steps per training sequence (1: feed-forward).
     chunk_len: usize,
+    /// Flat weights for the fused engine (feed-forward MAPPO with `ppo.engine = "fused"`).
+    flat: Option<MappoFlat>,
 }
 
 fn adam(ppo: &PpoSection) -> ModuleOptimizer {
@@ -95,7 +98,10 @@ struct Chunk {
 impl Mappo {
     fn build(exp: &Experiment, net: MappoNet) -> Self {
         let recurrent = net.config().recurrent;
+        let flat = (exp.ppo.engine == Engine::Fused && !recurrent)
+            .then(|| MappoFlat::new(&net).expect("a feed-forward network has a flat copy"));
         Mappo {
+            flat,
             net: Some(net),
             actor_optim: adam(&exp.ppo),
             critic_optim: adam(&exp.ppo),
@@ -198,8 +204,81 @@ impl Mappo {
         ch
     }
 
+    /// Fused engine: losses and gradients on flat buffers, then the two Adams.
+    fn step_fused(&mut self, ch: &Chunk, lr: f64, critic_lr: f64) -> Result<UpdateStats> {
+        let c = self.ppo.clone();
+        self.value_norm.update(&ch.returns);
+        let targets: Vec<f32> = ch.returns.iter().map(|&r| self.value_norm.normalize(r)).collect();
+        let ones = vec![1.0f32; ch.active.len()];
+        let width = self.net().config().action.width();
+        let flat = self.flat.as_mut().expect("the fused engine keeps flat weights");
+        let out = mappo_fused::loss_and_grad(
+            flat,
+            &MappoLossBatch {
+                rows: ch.old_log_prob.len(),
+                obs: &ch.obs,
+                states: &ch.states,
+                actions: match &ch.actions {
+                    ActionsOut::Discrete(a) => HostActions::Discrete(a),
+                    ActionsOut::Continuous(a) => HostActions::Continuous(a),
+                },
+                available: ch.available.as_deref(),
+                old_log_prob: &ch.old_log_prob,
+                advantages: &ch.advantages,
+                old_values: &ch.old_values,
+                targets: &targets,
+                policy_mask: if c.policy_active_masks { &ch.active } else { &ones },
+                value_mask: if c.value_active_masks { &ch.active } else { &ones },
+            },
+            MappoCoefs {
+                clip: c.clip,
+                entropy_coef: crate::ppo::entropy_coef(&c, width),
+                value_coef: c.value_coef,
+                huber_delta: c.huber_delta,
+                value_clip: c.value_clip,
+                huber_mat: c.huber == Huber::Mat,
+            },
+        )
+        .map_err(|e| Error::Internal(e.to_string()))?;
+        let total = out.policy - f64::from(c.entropy_coef) * out.entropy + f64::from(c.value_coef) * out.value;
+        if !total.is_finite() {
+            return Err(Error::Diverged(format!(
+                "non-finite loss {total} (policy {}, value {}, entropy {}); the checkpoints hold the last good epoch (lower ppo.lr or ppo.max_grad_norm)",
+                out.policy, out.value, out.entropy
+            )));
+        }
+        let (norm, critic_norm) = (flat.group_norm(&out.grads, true), flat.group_norm(&out.grads, false));
+        if !(norm.is_finite() && critic_norm.is_finite()) {
+            return Err(Error::Diverged(format!(
+                "non-finite gradient norm (actor {norm}, critic {critic_norm}); the checkpoints hold the last good epoch"
+            )));
+        }
+        // Each group clipped to its own norm, as MAPPO's two clip_grad_norm_ calls.
+        let scale = |n: f32| if n > c.max_grad_norm { c.max_grad_norm / (n + 1e-6) } else { 1.0 };
+        let net = self.net.take().expect("model present");
+        let device = net.device().without_autodiff();
+        let ga = flat.gradients(&out.grads, true, scale(norm), &device);
+        let gc = flat.gradients(&out.grads, false, scale(critic_norm), &device);
+        let net = self.actor_optim.step(lr, net, ga);
+        let net = self.critic_optim.step(critic_lr, net, gc);
+        flat.refresh(&net).map_err(|e| Error::Internal(e.to_string()))?;
+        self.net = Some(net);
+        Ok(UpdateStats {
+            policy_loss: out.policy,
+            value_loss: out.value,
+            entropy: out.entropy,
+            approx_kl: out.approx_kl,
+            clip_fraction: out.clip_fraction,
+            grad_norm: f64::from(norm),
+            steps: 1,
+        })
+    }
+
     /// One actor step and one critic step on a minibatch.
     fn step(&mut self, ch: &Chunk, lr: f64, critic_lr: f64) -> Result<UpdateStats> {
+        if self.flat.is_some() {
+            return self.step_fused(ch, lr, critic_lr);
+        }
         let c = self.ppo.clone();
         let net = self.net.take().expect("model present");
         let device = net.device();
@@ -474,6 +553,139 @@ mod tests {
         assert_eq!(ch.keep, vec![1.0, 1.0, 1.0, 0.0]);
         let stored = &ha[(4 * 3 * n) * h..(4 * 3 * n + 1) * h];
         assert_eq!(&ch.h0_actor[..], stored);
+    }
+
+    /// The fused pass's losses and gradients equal Burn autodiff's on the same batch: both
+    /// action kinds, masked agents, unavailable actions, both sides of the ratio and value clips,
+    /// both parts of the Huber (MAT's too), two fused chunks.
+    #[test]
+    fn fused_gradients_equal_autodiff() {
+        use burn::module::{Module, ModuleVisitor, Param};
+        use rand::SeedableRng;
+        use srsv_model::ActionKind;
+        for (action, mat) in [(ActionKind::Discrete { n: 5 }, false), (ActionKind::Continuous { dim: 2 }, true)] {
+            let mut cfg = MappoConfig::new(7, 9, action);
+            cfg.hidden = 16;
+            cfg.policy_gain = 1.0;
+            cfg.log_std_init = -0.3;
+            let dev = Device::flex().autodiff();
+            let net = MappoNet::new(&cfg, 3, &dev).unwrap();
+            let rows = 300;
+            let obs: Vec<f32> = (0..rows * 7).map(|k| ((k as f32) * 0.37).sin() * 2.0).collect();
+            let states: Vec<f32> = (0..rows * 9).map(|k| ((k as f32) * 0.21).cos() * 3.0).collect();
+            let avail: Option<Vec<bool>> = matches!(action, ActionKind::Discrete { .. })
+                .then(|| (0..rows * 5).map(|k| k % 5 == 0 || (k * 7) % 3 != 0).collect());
+            let inf = MappoInference::new(&net);
+            let mut rngs = vec![rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(4)];
+            let acts = inf.act(&obs, avail.as_deref(), false, None, &mut rngs, rows);
+            let w = action.width();
+            let logp: Vec<f32> = acts.log_prob.chunks(w).map(|c| c.iter().sum()).collect();
+            let values = inf.values(&states, None);
+            let old_log_prob: Vec<f32> =
+                logp.iter().enumerate().map(|(k, l)| l + ((k % 7) as f32 - 3.0) * 0.1).collect();
+            let old_values: Vec<f32> =
+                values.iter().enumerate().map(|(k, v)| v - ((k % 5) as f32 - 2.0) * 0.15).collect();
+            let targets: Vec<f32> = values.iter().enumerate().map(|(k, v)| v + ((k % 3) as f32 - 1.0) * 0.8).collect();
+            let advantages: Vec<f32> = (0..rows).map(|k| ((k * 13 % 11) as f32 - 5.0) / 5.0).collect();
+            let pm: Vec<f32> = (0..rows).map(|k| if k % 5 == 0 { 0.0 } else { 1.0 }).collect();
+            let vm: Vec<f32> = (0..rows).map(|k| if k % 4 == 1 { 0.0 } else { 1.0 }).collect();
+            let ppo = PpoSection {
+                huber_delta: 0.5,
+                entropy_coef: 0.05,
+                huber: if mat { Huber::Mat } else { Huber::Symmetric },
+                ..PpoSection::default()
+            };
+            let host = match &acts.actions {
+                ActionsOut::Discrete(a) => HostActions::Discrete(a),
+                ActionsOut::Continuous(a) => HostActions::Continuous(a),
+            };
+            // Autodiff.
+            let out = net
+                .forward_train(&MappoBatch {
+                    steps: 1,
+                    seqs: rows,
+                    obs: &obs,
+                    states: &states,
+                    actions: host,
+                    available: avail.as_deref(),
+                    keep: None,
+                    h0_actor: None,
+                    h0_critic: None,
+                })
+                .unwrap();
+            let t1 = |v: &[f32]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [rows]), &dev);
+            let l = mappo_losses(
+                MappoLossInputs {
+                    log_prob: out.log_prob,
+                    old_log_prob: t1(&old_log_prob),
+                    advantages: t1(&advantages),
+                    entropy: out.entropy,
+                    values: out.values,
+                    old_values: t1(&old_values),
+                    targets: t1(&targets),
+                    policy_mask: t1(&pm),
+                    value_mask: t1(&vm),
+                },
+                &ppo,
+                w,
+            );
+            let (policy_ref, value_ref) = (s(l.policy.clone()), s(l.value.clone()));
+            let grads = GradientsParams::from_grads((l.actor + l.critic).backward(), &net);
+            // Fused.
+            let flat = MappoFlat::new(&net).unwrap();
+            let fo = mappo_fused::loss_and_grad(
+                &flat,
+                &MappoLossBatch {
+                    rows,
+                    obs: &obs,
+                    states: &states,
+                    actions: host,
+                    available: avail.as_deref(),
+                    old_log_prob: &old_log_prob,
+                    advantages: &advantages,
+                    old_values: &old_values,
+                    targets: &targets,
+                    policy_mask: &pm,
+                    value_mask: &vm,
+                },
+                MappoCoefs {
+                    clip: ppo.clip,
+                    entropy_coef: ppo.entropy_coef,
+                    value_coef: ppo.value_coef,
+                    huber_delta: ppo.huber_delta,
+                    value_clip: true,
+                    huber_mat: mat,
+                },
+            )
+            .unwrap();
+            assert!((fo.policy as f32 - policy_ref).abs() < 1e-5, "{action:?} policy {} vs {policy_ref}", fo.policy);
+            assert!((fo.value as f32 - value_ref).abs() < 1e-5, "{action:?} value {} vs {value_ref}", fo.value);
+            struct Cmp<'a> {
+                grads: &'a GradientsParams,
+                flat: &'a MappoFlat,
+                fused: &'a [f32],
+                worst: f32,
+                seen: usize,
+            }
+            impl ModuleVisitor for Cmp<'_> {
+                fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                    let slot = self.flat.slots.iter().find(|s| s.id == p.id).expect("every parameter has a slot");
+                    let reference: Vec<f32> = match self.grads.get::<D>(p.id) {
+                        Some(g) => g.into_data().try_to_vec::<f32>().unwrap(),
+                        None => vec![0.0; slot.range.len()],
+                    };
+                    for (a, b) in reference.iter().zip(&self.fused[slot.range.clone()]) {
+                        self.worst = self.worst.max((a - b).abs() / (1e-3 + a.abs()));
+                    }
+                    self.seen += 1;
+                }
+            }
+            let mut cmp = Cmp { grads: &grads, flat: &flat, fused: &fo.grads, worst: 0.0, seen: 0 };
+            net.visit(&mut cmp);
+            assert_eq!(cmp.seen, flat.slots.len());
+            eprintln!("{action:?}: worst relative gradient difference {} over {} slots", cmp.worst, cmp.seen);
+            assert!(cmp.worst < 2e-3, "{action:?}: worst relative gradient difference {}", cmp.worst);
+        }
     }
 
     #[test]
