@@ -111,6 +111,15 @@ fn a_tiny_smac_run_trains_and_evaluates() {
     assert_one_error_line(&srsv(&other), &["env.timing", "\"smac\"", "--cross-timing"]);
     let o = srsv(&[&other[..], &["--cross-timing"]].concat());
     assert!(o.status.success(), "{}", stderr(&o));
+    // A run's config edited to the other clock does not resume: the checkpoint's env identity
+    // holds its timing. Nothing is written.
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    std::fs::write(run.join("config.toml"), config.replace("timing = \"smac\"", "timing = \"smaclite\"")).unwrap();
+    let metrics = std::fs::read(run.join("metrics.csv")).unwrap();
+    let o = srsv(&["train", "--resume", ck, "--set", "train.epochs=3"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert_one_error_line(&o, &["smaclite"]);
+    assert_eq!(std::fs::read(run.join("metrics.csv")).unwrap(), metrics);
 }
 
 #[test]

@@ -308,13 +308,34 @@ fn a_diverged_run_exits_3_and_keeps_its_checkpoints() {
     let line: Vec<&str> = err.lines().filter(|l| l.starts_with("error")).collect();
     assert_eq!(line.len(), 1, "{err}");
     assert!(line[0].contains("training diverged"), "{err}");
+    // A run that diverges after 4 good epochs (its lr raised in the run's config before the
+    // resume): exit 3, and `latest` and `best` are byte for byte what the good epochs left.
+    let good = config(&d, &RUN.replace("epochs = 60", "epochs = 4"));
+    let runs = d.join("later");
+    let o = srsv(&["train", "--config", good.to_str().unwrap(), "--runs", runs.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
     let run = run_in(&runs).unwrap();
-    let latest = run.join("checkpoints/latest/state.json");
-    if latest.is_file() {
-        let state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&latest).unwrap()).unwrap();
-        let epoch = state["epoch"].as_u64().unwrap() as usize;
-        assert_eq!(metrics_without_time(&run).len(), epoch, "no row of the diverged epoch");
-    }
+    let files = |run: &Path| -> Vec<(String, Vec<u8>)> {
+        let mut v = Vec::new();
+        for ck in ["latest", "best"] {
+            let dir = run.join("checkpoints").join(ck);
+            let mut names: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+            names.sort();
+            v.extend(names.into_iter().map(|p| (p.display().to_string(), std::fs::read(&p).unwrap())));
+        }
+        v
+    };
+    let before = files(&run);
+    assert!(before.iter().any(|(p, _)| p.contains("best")), "the good epochs selected a best");
+    let cfg_path = run.join("config.toml");
+    let text = std::fs::read_to_string(&cfg_path).unwrap();
+    let text = text.replace("lr = 0.0005", "lr = 1e30").replace("max_grad_norm = 10.0", "max_grad_norm = 1e30");
+    std::fs::write(&cfg_path, text).unwrap();
+    let o = srsv(&["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=8"]);
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    assert!(stderr(&o).contains("training diverged"), "{}", stderr(&o));
+    assert_eq!(files(&run), before, "latest and best are untouched");
+    assert_eq!(metrics_without_time(&run).len(), 4, "no row of the diverged epoch");
 }
 
 #[test]

@@ -366,3 +366,33 @@ impl Collector {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A diverged policy's NaN action, value or log-prob is a training failure (exit 3), caught
+    /// before the env would refuse the action as bad input (exit 2).
+    #[test]
+    fn non_finite_decodes_are_divergence_not_bad_input() {
+        let ok = Decoded {
+            actions: ActionsOut::Continuous(vec![0.1, -0.2]),
+            log_prob: vec![-1.0, -1.2],
+            values: vec![0.5],
+            branch: None,
+            logits: vec![],
+        };
+        assert!(check_finite(&ok, 0).is_ok());
+        for bad in [
+            Decoded { actions: ActionsOut::Continuous(vec![f32::NAN, 0.0]), ..ok.clone() },
+            Decoded { actions: ActionsOut::Continuous(vec![f32::INFINITY, 0.0]), ..ok.clone() },
+            Decoded { values: vec![f32::NAN], ..ok.clone() },
+            Decoded { log_prob: vec![f32::NAN, 0.0], ..ok.clone() },
+        ] {
+            let err = check_finite(&bad, 7).unwrap_err();
+            assert!(matches!(err, Error::Diverged(_)), "{err}");
+            assert_eq!(err.exit_code(), 3, "{err}");
+            assert!(err.to_string().contains("rollout step 7"), "{err}");
+        }
+    }
+}

@@ -876,3 +876,61 @@ mod agent_state_tests {
         assert!(err.contains("another map"), "{err}");
     }
 }
+
+#[cfg(test)]
+mod tiny_map_tests {
+    use super::*;
+    use crate::rng::stream_rng;
+
+    fn map(size: f32, walk: [f32; 4]) -> String {
+        let c = size / 2.0;
+        format!(
+            "name = \"tiny\"\nsize = [{size}, {size}]\nwalkable = [{}, {}, {}, {}]\nlimit = 20\nally_spawn = [{c}, {c}]\nenemy_spawn = [{c}, {c}]\nattack_point = [{c}, {c}]\nally_types = [\"marine\", \"medivac\"]\nenemy_types = [\"marine\"]\n[[allies]]\ntype = \"medivac\"\ncount = 1\n[[allies]]\ntype = \"marine\"\ncount = 1\n[[enemies]]\ntype = \"marine\"\ncount = 1\n",
+            walk[0], walk[1], walk[2], walk[3]
+        )
+    }
+
+    fn build(text: &str, tag: &str) -> Result<Smac, EnvError> {
+        let dir = std::env::temp_dir().join(format!("srsv-tiny-{}-{tag}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("tiny.toml");
+        std::fs::write(&path, text).unwrap();
+        Smac::new(SmacConfig { map_file: Some(path), ..SmacConfig::default() })
+    }
+
+    /// An air unit on a map barely larger than it: refused when it cannot fit, and when it fits,
+    /// placed, moved and clamped without a panic (it once panicked in `clamp`).
+    #[test]
+    fn an_air_unit_on_a_tiny_map_is_refused_or_plays() {
+        let err =
+            build(&map(1.2, [0.0, 0.2, 1.2, 1.0]), "small").err().expect("a medivac cannot fit a 1.2 map").to_string();
+        assert!(err.contains("medivac") && err.contains("does not fit"), "{err}");
+        let mut e = build(&map(6.0, [0.0, 2.0, 6.0, 4.0]), "fits").unwrap();
+        let mut rng = stream_rng(3, "env", 0);
+        e.reset(&mut rng).unwrap();
+        let n = e.spec().n_agents;
+        let mut a = vec![0u32; n];
+        for t in 0..20 {
+            // Every move direction in turn for every agent, when available.
+            let masks = e.action_mask().unwrap().to_vec();
+            let na = masks.len() / n;
+            for (i, ai) in a.iter_mut().enumerate() {
+                let want = 2 + (t + i) % 4;
+                *ai = if masks[i * na + want] {
+                    want as u32
+                } else if masks[i * na + 1] {
+                    1
+                } else {
+                    0
+                };
+            }
+            let o = e.step(Actions::Discrete(&a), &mut rng).unwrap();
+            for u in &e.battle().units {
+                assert!(u.pos.iter().all(|x| x.is_finite() && (0.0..=6.0).contains(x)), "{:?}", u.pos);
+            }
+            if o.finished() {
+                break;
+            }
+        }
+    }
+}
