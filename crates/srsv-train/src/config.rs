@@ -538,15 +538,15 @@ impl Experiment {
                 return Err(bad("algo.log_std_init", &v, "must be in [-20, 20]"));
             }
         }
-        if let Some(c) = a.chunk_len {
-            if c == 0 || c > t.steps || !t.steps.is_multiple_of(c) {
-                let hint = (1..=c.min(t.steps)).rev().find(|d| t.steps.is_multiple_of(*d)).unwrap_or(1);
-                return Err(bad(
-                    "algo.chunk_len",
-                    &c,
-                    &format!("must be at least 1 and divide train.steps = {} (e.g. {hint})", t.steps),
-                ));
-            }
+        if let Some(c) = a.chunk_len
+            && (c == 0 || c > t.steps || !t.steps.is_multiple_of(c))
+        {
+            let hint = (1..=c.min(t.steps)).rev().find(|d| t.steps.is_multiple_of(*d)).unwrap_or(1);
+            return Err(bad(
+                "algo.chunk_len",
+                &c,
+                &format!("must be at least 1 and divide train.steps = {} (e.g. {hint})", t.steps),
+            ));
         }
         let e = &self.eval;
         if e.episodes == 0 {

@@ -185,9 +185,9 @@ impl RolloutPolicy for MappoInference {
 #[derive(Clone, Debug)]
 pub enum LoadedModel {
     /// SrSv, its ablations, MAT.
-    Srsv(SrsvNet),
+    Srsv(Box<SrsvNet>),
     /// MAPPO / rMAPPO.
-    Mappo(MappoNet),
+    Mappo(Box<MappoNet>),
 }
 
 impl LoadedModel {
@@ -196,10 +196,10 @@ impl LoadedModel {
         let input = |e: srsv_model::ModelError| Error::input(e.to_string());
         match checkpoint::read_network(dir).map_err(input)? {
             StoredNetwork::Srsv(_) => {
-                Ok(LoadedModel::Srsv(checkpoint::load_model(dir, &Device::flex(), None).map_err(input)?))
+                Ok(LoadedModel::Srsv(Box::new(checkpoint::load_model(dir, &Device::flex(), None).map_err(input)?)))
             }
             StoredNetwork::Mappo(_) => {
-                Ok(LoadedModel::Mappo(checkpoint::load_mappo(dir, &Device::flex(), None).map_err(input)?))
+                Ok(LoadedModel::Mappo(Box::new(checkpoint::load_mappo(dir, &Device::flex(), None).map_err(input)?)))
             }
         }
     }

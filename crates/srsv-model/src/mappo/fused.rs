@@ -202,6 +202,7 @@ fn trunk_fwd(w: &[f32], t: &TrunkL, act: Activation, m: usize, d_in: usize, x: &
     TrunkTape { input, layers, out: h }
 }
 
+#[allow(clippy::too_many_arguments)] // the forward's inputs and its tape, as at the call sites
 fn trunk_bwd(
     w: &[f32],
     g: &mut [f32],

@@ -137,7 +137,7 @@ impl MappoConfig {
         if self.policy_out() == 0 {
             return bad("the action space is empty".into());
         }
-        if !(self.policy_gain.is_finite() && self.policy_gain > 0.0) || !self.log_std_init.is_finite() {
+        if !(self.policy_gain.is_finite() && self.policy_gain > 0.0 && self.log_std_init.is_finite()) {
             return bad(format!("policy_gain {} / log_std_init {} out of range", self.policy_gain, self.log_std_init));
         }
         Ok(())
