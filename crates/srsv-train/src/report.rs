@@ -149,7 +149,7 @@ pub fn load_groups(inputs: &[PathBuf]) -> Result<Vec<Group>> {
             match existing {
                 Some(i) => groups[i].runs.push(run),
                 None => {
-                    let label = input.file_name().map_or("run".into(), |n| n.to_string_lossy().into_owned());
+                    let label = input.file_name().map_or("run".into(), |n| seedless(&n.to_string_lossy()));
                     groups.push(Group { label, runs: vec![run] });
                 }
             }
@@ -279,6 +279,20 @@ pub fn population_table(groups: &[Group], metric: &str, lower_is_better: bool) -
         notes.push(format!("{} of {runs} runs have no final evaluation yet", runs - with));
     }
     Some(Table { caption: format!("{metric} by evaluation population"), header, rows, notes })
+}
+
+/// A run folder's name without a trailing seed (`mat_seed-2` -> `mat`, `smac3m-mat-s2` ->
+/// `smac3m-mat`): the column of the group its seeds pool into.
+fn seedless(name: &str) -> String {
+    for sep in ["_seed-", "-seed-", "-s"] {
+        if let Some(at) = name.rfind(sep) {
+            let tail = &name[at + sep.len()..];
+            if !tail.is_empty() && tail.chars().all(|c| c.is_ascii_digit()) && at > 0 {
+                return name[..at].to_string();
+            }
+        }
+    }
+    name.to_string()
 }
 
 fn duration_label(s: f64) -> String {
@@ -528,6 +542,15 @@ pub fn marl_eval_export(groups: &[Group]) -> Result<Value> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn loose_runs_are_labelled_without_their_seed() {
+        assert_eq!(seedless("mat_seed-2"), "mat");
+        assert_eq!(seedless("smac3m-mat-s12"), "smac3m-mat");
+        assert_eq!(seedless("dubins8-transformer-s1-20261215-193639"), "dubins8-transformer-s1-20261215-193639");
+        assert_eq!(seedless("quickstart"), "quickstart");
+        assert_eq!(seedless("-s1"), "-s1");
+    }
 
     fn run(seed: u64, evals: &[(u64, f64)], walls: &[f64], final_mean: f64) -> RunData {
         let mut exp = Experiment::default();
