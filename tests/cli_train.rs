@@ -287,13 +287,14 @@ fn config_show_prints_the_resolved_config() {
 /// MAPPO and rMAPPO train, resume and evaluate from 8 to 1024 cars (the shared actor reads
 /// only each car's observation); their config keeps no `[model]` section.
 #[test]
-fn mappo_and_rmappo_train_with_8_cars_and_act_with_1024() {
-    for algo in ["mappo", "rmappo"] {
+fn mappo_rmappo_and_a2po_train_with_8_cars_and_act_with_1024() {
+    for algo in ["mappo", "rmappo", "a2po"] {
         let d = scratch(&format!("cli_{algo}_1024"));
         let run = d.join("run");
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
             .args(["train", "--config", "configs/quickstart.toml", "--out", run.to_str().unwrap()])
             .args(["--set", &format!("algo.name=\"{algo}\""), "--set", "algo.chunk_len=8"])
+            .args(if algo == "a2po" { &["--set", "algo.recurrent=true"][..] } else { &[] })
             .args(["--set", "train.epochs=2", "--set", "train.envs=2", "--set", "train.steps=16"])
             .args(["--set", "eval.episodes=1", "--set", "train.threads=1"])
             .output()

@@ -209,17 +209,22 @@ fn every_architecture_resumes_to_the_same_numbers_after_aborts_and_kills() {
 }
 
 #[test]
-fn mappo_and_rmappo_resume_to_the_same_numbers_after_aborts_and_kills() {
+fn mappo_rmappo_and_a2po_resume_to_the_same_numbers_after_aborts_and_kills() {
     let smac = RUN.replace("name = \"dubins\"\nagents = 3\nmax_steps = 12", "name = \"smac\"\nmap = \"3m\"");
     for (env, base) in [("dubins", RUN.to_string()), ("smac", smac)] {
-        for algo in ["mappo", "rmappo"] {
-            // rMAPPO: chunks of 4 steps of the 8-step rollout, so that hidden states stored
-            // mid-rollout and episode starts inside chunks are both exercised.
-            let extra = if algo == "rmappo" { "chunk_len = 4\n" } else { "" };
+        // rMAPPO and recurrent A2PO: chunks of 4 steps of the 8-step rollout, so that hidden
+        // states stored mid-rollout and episode starts inside chunks are both exercised. A2PO's
+        // random order draws from the run's stream: restored exactly or the rows differ.
+        for (tag, algo, extra) in [
+            ("mappo", "mappo", ""),
+            ("rmappo", "rmappo", "chunk_len = 4\n"),
+            ("a2po", "a2po", "order = \"random\"\n"),
+            ("a2po_gru", "a2po", "recurrent = true\nchunk_len = 4\ntrace_lambda = \"double\"\n"),
+        ] {
             let text = base
                 .replace("[model]\nn_embd = 16\n", &format!("[algo]\nname = \"{algo}\"\nhidden = 16\n{extra}"))
                 .replace("epochs = 60", "epochs = 9");
-            resumes_to_the_same_run(&format!("rel_algo_{env}_{algo}"), &text);
+            resumes_to_the_same_run(&format!("rel_algo_{env}_{tag}"), &text);
         }
     }
 }

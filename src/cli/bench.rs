@@ -31,7 +31,7 @@ pub struct TrainBenchArgs {
     /// each is timed with every value mode it accepts. Default: the config's.
     #[arg(long)]
     archs: Option<String>,
-    /// Algorithms, comma separated (`srsv`, `mat`, `mappo`, `rmappo`, or `all`): `srsv` times
+    /// Algorithms, comma separated (`srsv`, `mat`, `mappo`, `rmappo`, `a2po`, or `all`): `srsv` times
     /// every SrSv value mode of each architecture, `mat` MAT's. Default: every value mode of
     /// each architecture (SrSv's and MAT's).
     #[arg(long)]
@@ -242,7 +242,7 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                     .split(',')
                     .map(|x| {
                         AlgoName::ALL.into_iter().find(|n| n.name() == x.trim()).ok_or_else(|| {
-                            super::UsageError(format!("--algos: `{x}` is not one of srsv, mat, mappo, rmappo, all"))
+                            super::UsageError(format!("--algos: `{x}` is not one of srsv, mat, mappo, rmappo, a2po, all"))
                         })
                     })
                     .collect::<Result<_, _>>()?,
@@ -284,7 +284,7 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                 exp.ppo.minibatches
             );
             let header: Vec<String> =
-                ["arch", "mode", "env-steps/s", "epoch_s", "env", "decode", "update"].map(String::from).to_vec();
+                ["arch", "mode", "env-steps/s", "epoch_s", "env", "decode", "update", "passes"].map(String::from).to_vec();
             let body: Vec<Vec<String>> = rows
                 .iter()
                 .map(|r| {
@@ -296,6 +296,7 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                         format!("{:.1}%", 100.0 * r.env_share),
                         format!("{:.1}%", 100.0 * r.decode_share),
                         format!("{:.1}%", 100.0 * r.update_share),
+                        r.passes.to_string(),
                     ]
                 })
                 .collect();

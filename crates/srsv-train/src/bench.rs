@@ -352,6 +352,8 @@ pub struct TrainBenchRow {
     pub decode_share: f64,
     /// Share of the time in the PPO update.
     pub update_share: f64,
+    /// Minibatch passes (gradient steps) per update.
+    pub passes: usize,
 }
 
 /// One configuration `srsv bench train` times, with its row labels.
@@ -437,6 +439,7 @@ pub fn bench_train(variants: &[TrainBenchVariant], epochs: usize) -> Result<Vec<
             env_share: env_s / parts,
             decode_share: dec_s / parts,
             update_share: upd_s / parts,
+            passes: crate::algo::passes_per_update(&e, e.env.build().map_err(Error::from)?.spec().n_agents),
         });
         let _ = std::fs::remove_dir_all(run.path());
     }

@@ -47,9 +47,74 @@ pub struct AlgoSection {
     /// MAPPO: initial log-std of continuous actions.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub log_std_init: Option<f32>,
-    /// rMAPPO: steps per training chunk of the GRU.
+    /// rMAPPO (and recurrent A2PO): steps per training chunk of the GRU.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub chunk_len: Option<usize>,
+    /// A2PO: a GRU in actor and critic (its SMAC and MuJoCo recipes are rMAPPO's networks).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recurrent: Option<bool>,
+    /// A2PO: how the agents are ordered each update.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub order: Option<AgentOrder>,
+    /// A2PO: the order is split into this many blocks, updated one after another (`block_num`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub blocks: Option<usize>,
+    /// A2PO: block s updates the agents of blocks 1..=s (`use_cum_sequence`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cumulative_blocks: Option<bool>,
+    /// A2PO: a critic-only pass before each block's actor pass (`use_two_stage`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub two_stage: Option<bool>,
+    /// A2PO: per-agent clip parameters (`clip_param_tuner`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub clip_tuner: Option<ClipTuner>,
+    /// A2PO: clip of the other agents' ratio product, `[1 - d, 1 + d]` (`others_clip_param`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub others_clip: Option<f32>,
+    /// A2PO: recompute the advantage of each block with the preceding agents' off-policy trace
+    /// (`--adv gae_trace`); off: the rollout's GAE throughout.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub trace: Option<bool>,
+    /// A2PO: how lambda enters the trace (`"double"`: the code's, `"single"`: Retrace's).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub trace_lambda: Option<TraceLambda>,
+}
+
+/// A2PO's agent order (`seq_strategy`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AgentOrder {
+    /// Descending advantage score.
+    Greedy,
+    /// The top remaining agent, then a uniformly random one of the rest, and so on.
+    SemiGreedy,
+    /// A uniformly random permutation.
+    Random,
+    /// 0, 1, ..., n - 1.
+    Cyclic,
+}
+
+/// A2PO's per-agent clip parameter.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClipTuner {
+    /// `ppo.clip` for every agent.
+    None,
+    /// From the current-vs-rollout ratios of the agents at and after each index (SMAC).
+    WeightRp,
+    /// Linear in the order position: tighter for earlier agents (MuJoCo).
+    NearLinear,
+}
+
+/// How lambda enters A2PO's trace `A_t = delta_t + gamma lambda c_{t+1} A_{t+1}`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TraceLambda {
+    /// `c = lambda min(1, rho)`: lambda twice, as A2PO's code (with `rho = 1` it decays as
+    /// `(gamma lambda^2)^k`).
+    Double,
+    /// `c = min(1, rho)`: Retrace (with `rho = 1` exactly GAE).
+    Single,
 }
 
 /// The value loss's Huber function.
@@ -537,6 +602,16 @@ impl Experiment {
             {
                 return Err(bad("algo.log_std_init", &v, "must be in [-20, 20]"));
             }
+        }
+        if let Some(v) = a.blocks
+            && v == 0
+        {
+            return Err(bad("algo.blocks", &v, "must be at least 1"));
+        }
+        if let Some(v) = a.others_clip
+            && !(v.is_finite() && v > 0.0 && v < 1.0)
+        {
+            return Err(bad("algo.others_clip", &v, "must be in (0, 1)"));
         }
         if let Some(c) = a.chunk_len
             && (c == 0 || c > t.steps || !t.steps.is_multiple_of(c))

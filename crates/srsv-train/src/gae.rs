@@ -56,9 +56,96 @@ pub fn gae(input: &GaeInput<'_>, gamma: f32, lambda: f32) -> (Vec<f32>, Vec<f32>
     (adv, ret)
 }
 
+/// A2PO's off-policy trace advantage of agent `i` (`../shared/research/a2po.md` §5), the O(T)
+/// backward form of
+///
+/// ```text
+/// A_t = sum_{l >= t} (gamma lambda)^{l-t} prod_{q=t+1..l} (c_q m_q) delta_l
+///     = delta_t + gamma lambda c_{t+1} m_{t+1} A_{t+1}
+/// ```
+///
+/// with `delta_t` as in [`gae`] and `m_{t+1} = 1 - done_t`; `coef` `[T * n]` holds `c_t` per step
+/// and agent (A2PO: `lambda min(1, rho_t)` or `min(1, rho_t)`, `rho_t` the product of the
+/// preceding agents' ratios). With `c = 1` this is [`gae`]'s advantage. Returns the
+/// advantages of `agents` `[T * n]` (other agents' entries 0).
+pub fn trace_advantages(input: &GaeInput<'_>, coef: &[f32], agents: &[usize], gamma: f32, lambda: f32) -> Vec<f32> {
+    let (t_len, n) = (input.steps, input.n);
+    let mut adv = vec![0.0f32; t_len * n];
+    for &i in agents {
+        let mut next = 0.0f32;
+        for t in (0..t_len).rev() {
+            let k = t * n + i;
+            let next_v = if input.truncated[t] {
+                input.final_values[k]
+            } else if t + 1 == t_len {
+                input.last_values[i]
+            } else {
+                input.values[k + n]
+            };
+            let not_term = if input.terminated[t] { 0.0 } else { 1.0 };
+            let not_done = if input.terminated[t] || input.truncated[t] { 0.0 } else { 1.0 };
+            let delta = input.rewards[t] + gamma * next_v * not_term - input.values[k];
+            let c_next = if t + 1 < t_len { coef[k + n] } else { 0.0 };
+            let a = delta + gamma * lambda * c_next * not_done * next;
+            adv[k] = a;
+            next = a;
+        }
+    }
+    adv
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The O(T) recursion equals the note's O(T^2) sum, with episode ends, for both of A2PO's
+    /// lambda choices; with every `c = 1` and a single lambda it is GAE.
+    #[test]
+    fn the_trace_recursion_equals_the_direct_sum() {
+        let (t_len, n) = (9, 2);
+        let v: Vec<f32> = (0..t_len * n).map(|k| ((k as f32) * 0.7).sin() * 3.0).collect();
+        let rewards: Vec<f32> = (0..t_len).map(|t| ((t as f32) * 1.3).cos()).collect();
+        let terminated: Vec<bool> = (0..t_len).map(|t| t == 3).collect();
+        let truncated: Vec<bool> = (0..t_len).map(|t| t == 6).collect();
+        let finals: Vec<f32> = (0..t_len * n).map(|k| k as f32 * 0.1).collect();
+        let input = GaeInput {
+            steps: t_len,
+            n,
+            rewards: &rewards,
+            terminated: &terminated,
+            truncated: &truncated,
+            values: &v,
+            final_values: &finals,
+            last_values: &[0.5, -0.5],
+        };
+        let (gamma, lambda) = (0.97f32, 0.9f32);
+        let rho: Vec<f32> = (0..t_len * n).map(|k| 0.6 + 0.15 * (k % 6) as f32).collect();
+        for double in [true, false] {
+            let coef: Vec<f32> = rho.iter().map(|r| if double { lambda } else { 1.0 } * r.min(1.0)).collect();
+            let fast = trace_advantages(&input, &coef, &[0, 1], gamma, lambda);
+            // delta_l from the GAE with lambda = 0 (A = delta).
+            let (delta, _) = gae(&input, gamma, 0.0);
+            for i in 0..n {
+                for t in 0..t_len {
+                    let mut sum = 0.0f64;
+                    for l in t..t_len {
+                        let mut w = f64::from(gamma * lambda).powi((l - t) as i32);
+                        for q in t + 1..=l {
+                            let m = if terminated[q - 1] || truncated[q - 1] { 0.0 } else { 1.0 };
+                            w *= f64::from(coef[q * n + i]) * m;
+                        }
+                        sum += w * f64::from(delta[l * n + i]);
+                    }
+                    let got = f64::from(fast[t * n + i]);
+                    assert!((got - sum).abs() < 1e-4, "double {double}, agent {i}, t {t}: {got} vs {sum}");
+                }
+            }
+        }
+        let ones = vec![1.0f32; t_len * n];
+        let (g, _) = gae(&input, gamma, lambda);
+        let tr = trace_advantages(&input, &ones, &[0, 1], gamma, lambda);
+        assert!(g.iter().zip(&tr).all(|(a, b)| (a - b).abs() < 1e-5));
+    }
 
     #[test]
     fn matches_a_hand_computed_rollout() {

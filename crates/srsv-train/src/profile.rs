@@ -35,11 +35,14 @@ pub enum AlgoName {
     Mappo,
     /// rMAPPO: MAPPO with a GRU in actor and critic, trained on chunks of `algo.chunk_len` steps.
     Rmappo,
+    /// A2PO: MAPPO's networks, the agents updated one block after another with the preceding
+    /// agents' off-policy correction.
+    A2po,
 }
 
 impl AlgoName {
     /// Every algorithm, in the order tables list them.
-    pub const ALL: [AlgoName; 4] = [AlgoName::Srsv, AlgoName::Mat, AlgoName::Mappo, AlgoName::Rmappo];
+    pub const ALL: [AlgoName; 5] = [AlgoName::Srsv, AlgoName::Mat, AlgoName::Mappo, AlgoName::Rmappo, AlgoName::A2po];
 
     /// The name used in configs.
     pub fn name(self) -> &'static str {
@@ -48,12 +51,14 @@ impl AlgoName {
             AlgoName::Mat => "mat",
             AlgoName::Mappo => "mappo",
             AlgoName::Rmappo => "rmappo",
+            AlgoName::A2po => "a2po",
         }
     }
 
-    /// Whether this is one of MAPPO's variants (MLP actor + centralised critic).
+    /// Whether it trains MAPPO's networks (MLP actor + centralised critic, set under `[algo]`):
+    /// MAPPO, rMAPPO and A2PO.
     pub fn is_mappo(self) -> bool {
-        matches!(self, AlgoName::Mappo | AlgoName::Rmappo)
+        matches!(self, AlgoName::Mappo | AlgoName::Rmappo | AlgoName::A2po)
     }
 
     fn parse(s: &str) -> Option<Self> {
@@ -95,8 +100,20 @@ impl PartialEq for Provenance {
 
 /// `[algo]` keys only MAPPO's variants read.
 pub const MAPPO_KEYS: &[&str] = &["critic_lr", "hidden", "layers", "activation", "policy_gain", "log_std_init"];
-/// `[algo]` keys only rMAPPO reads.
+/// `[algo]` keys only rMAPPO reads (and A2PO with `recurrent = true`).
 pub const RMAPPO_KEYS: &[&str] = &["chunk_len"];
+/// `[algo]` keys only A2PO reads.
+pub const A2PO_KEYS: &[&str] = &[
+    "recurrent",
+    "order",
+    "blocks",
+    "cumulative_blocks",
+    "two_stage",
+    "clip_tuner",
+    "others_clip",
+    "trace",
+    "trace_lambda",
+];
 
 /// The `[algo]` keys `algo` reads (besides `name` and `profile`).
 fn algo_keys(algo: AlgoName) -> Vec<&'static str> {
@@ -104,6 +121,7 @@ fn algo_keys(algo: AlgoName) -> Vec<&'static str> {
         AlgoName::Srsv | AlgoName::Mat => vec![],
         AlgoName::Mappo => MAPPO_KEYS.to_vec(),
         AlgoName::Rmappo => MAPPO_KEYS.iter().chain(RMAPPO_KEYS).copied().collect(),
+        AlgoName::A2po => MAPPO_KEYS.iter().chain(RMAPPO_KEYS).chain(A2PO_KEYS).copied().collect(),
     }
 }
 
@@ -232,13 +250,116 @@ pub fn profile_values(algo: AlgoName, table: &toml::Table) -> Vec<ProfileEntry> 
                     v.push(("algo.policy_gain", f(0.01), src.into()));
                 }
             }
-            if algo == AlgoName::Rmappo {
-                let (len, why) = chunk_len(table);
-                v.push(("algo.chunk_len", i(len), format!("on-policy config.py data_chunk_length{why}")));
-            }
         }
+        AlgoName::A2po => a2po_profile(&mut v, &env, map.as_deref(), table),
     }
     v
+}
+
+/// A2PO's SMAC recipe for `map` (the trailing `# A2PO` line of `run_scripts/SMAC/<map>.sh` with
+/// `config/smac.yaml`, `../shared/research/a2po.md` §6): (ppo_epoch, clip, num_mini_batch, gain,
+/// others_clip, block_num, which script).
+fn a2po_smac_script(map: &str) -> (i64, f64, i64, f64, f64, i64, String) {
+    let (e, clip, mb, gain, oc, blocks, script) = match map {
+        "3s5z" => (8, 0.2, 1, 0.01, 0.1, 3, "3s5z.sh"),
+        "MMM2" => (5, 0.2, 2, 1.0, 0.1, 2, "MMM2.sh"),
+        "8m_vs_9m" => (15, 0.05, 1, 0.01, 0.025, 5, "8m_vs_9m.sh"),
+        _ => (8, 0.2, 1, 0.01, 0.1, 3, "3s5z.sh (no script for this map; the 3s5z recipe)"),
+    };
+    (e, clip, mb, gain, oc, blocks, format!("A2PO run_scripts/SMAC/{script} + config/smac.yaml"))
+}
+
+/// The `"original"` profile of A2PO: its SMAC recipe (DubinsCar: the 3s5z recipe, 8 agents
+/// like `dubins8`; the anchor has no DubinsCar script) or its HalfCheetah recipe.
+fn a2po_profile(v: &mut Vec<ProfileEntry>, env: &str, map: Option<&str>, table: &toml::Table) {
+    let push = |v: &mut Vec<ProfileEntry>, key: &'static str, value: toml::Value, why: &str| {
+        v.push((key, value, why.to_string()));
+    };
+    let _ = table;
+    if env == "mujoco-halfcheetah" {
+        let src = "A2PO run_scripts/MUJOCO/halfcheetah.sh (# A2PO line) + config/mujoco.yaml";
+        for (key, value) in [
+            ("ppo.lr", f(3e-4)),
+            ("algo.critic_lr", f(3e-4)),
+            ("ppo.clip", f(0.2)),
+            ("ppo.entropy_coef", f(0.0)),
+            ("ppo.epochs", i(5)),
+            ("ppo.minibatches", i(1)),
+            ("ppo.gae_lambda", f(0.93)),
+            ("ppo.gamma", f(0.99)),
+            ("ppo.adam_eps", f(1e-5)),
+            ("ppo.max_grad_norm", f(10.0)),
+            ("ppo.huber_delta", f(10.0)),
+            ("ppo.value_coef", f(1.0)),
+            ("ppo.value_clip", b(true)),
+            ("ppo.value_norm", b(true)),
+            ("ppo.lr_decay", b(false)),
+            ("ppo.bootstrap_truncation", b(true)),
+            ("ppo.policy_active_masks", b(false)),
+            ("ppo.value_active_masks", b(false)),
+            ("train.envs", i(16)),
+            ("train.steps", i(250)),
+            ("eval.episodes", i(10)),
+            ("algo.layers", i(3)),
+            ("algo.log_std_init", f(-0.5)),
+            ("algo.recurrent", b(true)),
+            ("algo.order", s("semi_greedy")),
+            // use_agent_block False: every agent its own block (blocks above n are one per agent).
+            ("algo.blocks", i(64)),
+            ("algo.cumulative_blocks", b(false)),
+            ("algo.two_stage", b(true)),
+            ("algo.clip_tuner", s("near_linear")),
+            ("algo.others_clip", f(0.1)),
+            ("algo.trace", b(true)),
+            ("algo.trace_lambda", s("double")),
+        ] {
+            push(v, key, value, src);
+        }
+        return;
+    }
+    let (epochs, clip, mb, gain, oc, blocks, src) = if env == "smac" {
+        a2po_smac_script(map.unwrap_or("3m"))
+    } else {
+        let (e, c, m, g, o, bl, _) = a2po_smac_script("3s5z");
+        (e, c, m, g, o, bl, "A2PO run_scripts/SMAC/3s5z.sh (no DubinsCar recipe; 3s5z has 8 agents)".to_string())
+    };
+    for (key, value) in [
+        ("ppo.lr", f(5e-4)),
+        ("algo.critic_lr", f(5e-4)),
+        ("ppo.entropy_coef", f(0.01)),
+        ("ppo.gamma", f(0.99)),
+        ("ppo.gae_lambda", f(0.95)),
+        ("ppo.adam_eps", f(1e-5)),
+        ("ppo.max_grad_norm", f(10.0)),
+        ("ppo.huber_delta", f(10.0)),
+        ("ppo.value_coef", f(1.0)),
+        ("ppo.value_clip", b(true)),
+        ("ppo.value_norm", b(true)),
+        ("ppo.lr_decay", b(false)),
+        ("ppo.policy_active_masks", b(true)),
+        ("ppo.value_active_masks", b(false)),
+        ("ppo.bootstrap_truncation", b(false)),
+        ("train.envs", i(10)),
+        ("train.steps", i(320)),
+        ("train.eval_every", i(25)),
+        ("eval.episodes", i(32)),
+        ("ppo.epochs", i(epochs)),
+        ("ppo.clip", f(clip)),
+        ("ppo.minibatches", i(mb)),
+        ("algo.policy_gain", f(gain)),
+        ("algo.layers", i(3)),
+        ("algo.recurrent", b(true)),
+        ("algo.order", s("semi_greedy")),
+        ("algo.blocks", i(blocks)),
+        ("algo.cumulative_blocks", b(true)),
+        ("algo.two_stage", b(true)),
+        ("algo.clip_tuner", s("weight_rp")),
+        ("algo.others_clip", f(oc)),
+        ("algo.trace", b(true)),
+        ("algo.trace_lambda", s("double")),
+    ] {
+        push(v, key, value, &src);
+    }
 }
 
 /// The network defaults of an algorithm's `[algo]` keys (the same under both profiles).
@@ -255,15 +376,32 @@ fn algo_defaults(algo: AlgoName, table: &toml::Table) -> Vec<ProfileEntry> {
         v.push(("algo.activation", s("relu"), why()));
         v.push(("algo.policy_gain", f(0.01), why()));
         v.push(("algo.log_std_init", f(0.0), why()));
-        if algo == AlgoName::Rmappo {
+        if algo == AlgoName::A2po {
+            let why = |what: &str| format!("a2po default: {what}");
+            let env = env_family(table).0;
+            v.push(("algo.recurrent", b(false), why("feed-forward, like mappo (the original profile: a GRU)")));
+            v.push(("algo.order", s("semi_greedy"), why("its recipes' seq_strategy")));
+            v.push(("algo.blocks", i(3), why("3s5z's block_num")));
+            v.push(("algo.cumulative_blocks", b(env != "mujoco-halfcheetah"), why("config/smac.yaml use_cum_sequence")));
+            v.push(("algo.two_stage", b(true), why("its recipes' use_two_stage")));
+            let tuner = if env == "mujoco-halfcheetah" { "near_linear" } else { "weight_rp" };
+            v.push(("algo.clip_tuner", s(tuner), why("its recipe for the env family")));
+            v.push(("algo.others_clip", f(0.1), why("others_clip_param")));
+            v.push(("algo.trace", b(true), why("--adv gae_trace")));
+            v.push(("algo.trace_lambda", s("single"), why("Retrace's single lambda (the original profile: the code's double)")));
+        }
+        let recurrent = algo == AlgoName::Rmappo
+            || (algo == AlgoName::A2po && get(table, "algo.recurrent").and_then(|r| r.as_bool()) == Some(true));
+        if recurrent {
             // No fused backward for the GRU: Burn's autodiff.
             v.push((
                 "ppo.engine",
                 s("autodiff"),
-                "rmappo: trained with Burn's autodiff (no fused GRU backward)".into(),
+                format!("{}: a GRU trains with Burn's autodiff (no fused GRU backward)", algo.name()),
             ));
+            // After the profile's values are in the table: the chunk tiles its train.steps.
             let (len, fit) = chunk_len(table);
-            v.push(("algo.chunk_len", i(len), format!("{}{fit}", why())));
+            v.push(("algo.chunk_len", i(len), format!("on-policy config.py data_chunk_length{fit}")));
         }
     }
     v
@@ -317,7 +455,7 @@ pub fn resolve(table: &mut toml::Table, source: &str, set_keys: &[String]) -> Re
         Some(v) => {
             let name = v.as_str().unwrap_or_default();
             AlgoName::parse(name).ok_or_else(|| {
-                bad(source, "algo.name", v, "expected \"srsv\", \"mat\", \"mappo\" or \"rmappo\"".into())
+                bad(source, "algo.name", v, "expected \"srsv\", \"mat\", \"mappo\", \"rmappo\" or \"a2po\"".into())
             })?
         }
         // Configs written before `[algo]` existed: the value mode says SrSv or MAT.
@@ -361,7 +499,7 @@ pub fn resolve(table: &mut toml::Table, source: &str, set_keys: &[String]) -> Re
     if let Some(t) = table.get("algo").and_then(|a| a.as_table()) {
         for k in t.keys() {
             if !matches!(k.as_str(), "name" | "profile") && !used.contains(&k.as_str()) {
-                let known = MAPPO_KEYS.contains(&k.as_str()) || RMAPPO_KEYS.contains(&k.as_str());
+                let known = [MAPPO_KEYS, RMAPPO_KEYS, A2PO_KEYS].iter().any(|keys| keys.contains(&k.as_str()));
                 let why = if known {
                     format!("not used by algorithm \"{}\"", algo.name())
                 } else {
@@ -382,14 +520,6 @@ pub fn resolve(table: &mut toml::Table, source: &str, set_keys: &[String]) -> Re
             format!("not used by algorithm \"{}\" (its network is set under [algo])", algo.name()),
         ));
     }
-    if algo == AlgoName::Rmappo && get(table, "ppo.engine").and_then(|v| v.as_str()) == Some("fused") {
-        return Err(bad(
-            source,
-            "ppo.engine",
-            &"\"fused\"",
-            "rmappo trains with Burn's autodiff (no fused GRU backward)".into(),
-        ));
-    }
     insert(table, "algo.name", s(algo.name()));
     insert(table, "algo.profile", s(profile.name()));
     prov.0.entry("algo.name".into()).or_insert_with(|| "derived from model.value".into());
@@ -407,6 +537,22 @@ pub fn resolve(table: &mut toml::Table, source: &str, set_keys: &[String]) -> Re
             insert(table, key, value);
             prov.0.insert(key.into(), why);
         }
+    }
+    // Checks that need the profile's values: a GRU has no fused backward, and only a GRU has chunks.
+    let recurrent = algo == AlgoName::Rmappo || get(table, "algo.recurrent").and_then(|r| r.as_bool()) == Some(true);
+    if recurrent && get(table, "ppo.engine").and_then(|v| v.as_str()) == Some("fused") {
+        return Err(bad(
+            source,
+            "ppo.engine",
+            &"\"fused\"",
+            format!("{} with a GRU trains with Burn's autodiff (no fused GRU backward)", algo.name()),
+        ));
+    }
+    if algo == AlgoName::A2po
+        && !recurrent
+        && let Some(v) = get(table, "algo.chunk_len")
+    {
+        return Err(bad(source, "algo.chunk_len", v, "used only with algo.recurrent = true".into()));
     }
     Ok(prov)
 }
@@ -482,6 +628,52 @@ mod tests {
         assert!(err.starts_with("x.toml:2:") && err.contains("unknown variant `ppo`"), "{err}");
         let err = load("[algo]\nname = \"rmappo\"\nchunk_len = 7\n[train]\nsteps = 20\n", &[]).unwrap_err();
         assert!(err.contains("`algo.chunk_len` = 7"), "{err}");
+    }
+
+    #[test]
+    fn a2po_recipes_and_keys() {
+        use crate::config::{AgentOrder, ClipTuner, TraceLambda};
+        // The original profile on 3s5z: its script's trailing "# A2PO" line.
+        let e = load("[env]\nname = \"smac\"\nmap = \"3s5z\"\n", &["algo.name=\"a2po\"", "algo.profile=\"original\""])
+            .unwrap();
+        let a = &e.algo;
+        assert_eq!((e.ppo.epochs, e.ppo.clip, e.ppo.minibatches, e.train.envs, e.train.steps), (8, 0.2, 1, 10, 320));
+        assert_eq!((a.blocks, a.others_clip, a.recurrent, a.chunk_len), (Some(3), Some(0.1), Some(true), Some(10)));
+        assert_eq!((a.order, a.clip_tuner, a.trace_lambda), (Some(AgentOrder::SemiGreedy), Some(ClipTuner::WeightRp), Some(TraceLambda::Double)));
+        assert_eq!((a.cumulative_blocks, a.two_stage, a.trace, a.layers), (Some(true), Some(true), Some(true), Some(3)));
+        assert_eq!(e.ppo.engine, Engine::Autodiff);
+        assert!(e.provenance.0["algo.blocks"].contains("3s5z.sh"), "{:?}", e.provenance.0);
+        // 8m_vs_9m: 15 epochs, clip 0.05, others 0.025, 5 blocks; another map: 3s5z's, said so.
+        let e = load(SMAC, &["algo.name=\"a2po\"", "algo.profile=\"original\""]).unwrap();
+        assert_eq!((e.ppo.epochs, e.ppo.clip, e.algo.others_clip, e.algo.blocks), (15, 0.05, Some(0.025), Some(5)));
+        let e = load("[env]\nname = \"smac\"\nmap = \"3m\"\n", &["algo.name=\"a2po\"", "algo.profile=\"original\""]).unwrap();
+        assert!(e.provenance.0["ppo.epochs"].contains("no script for this map"), "{:?}", e.provenance.0);
+        let e = load("", &["algo.name=\"a2po\"", "algo.profile=\"original\""]).unwrap();
+        assert!(e.provenance.0["algo.blocks"].contains("no DubinsCar recipe"), "{:?}", e.provenance.0);
+        // HalfCheetah: 16 x 250 steps, so GRU chunks of 10; near_linear, no cumulative blocks.
+        let e = load("[env]\nname = \"mujoco-halfcheetah\"\n", &["algo.name=\"a2po\"", "algo.profile=\"original\""])
+            .unwrap();
+        assert_eq!((e.train.steps, e.algo.chunk_len, e.ppo.gae_lambda), (250, Some(10), 0.93));
+        assert_eq!((e.algo.clip_tuner, e.algo.cumulative_blocks), (Some(ClipTuner::NearLinear), Some(false)));
+        // rMAPPO's original SMAC chunk tiles its 400 steps.
+        let e = load(SMAC, &["algo.name=\"rmappo\"", "algo.profile=\"original\""]).unwrap();
+        assert_eq!((e.train.steps, e.algo.chunk_len), (400, Some(10)));
+        // The shared profile: feed-forward, fused, Retrace's single lambda.
+        let e = load(SMAC, &["algo.name=\"a2po\""]).unwrap();
+        assert_eq!((e.algo.recurrent, e.algo.chunk_len, e.ppo.engine), (Some(false), None, Engine::Fused));
+        assert_eq!(e.algo.trace_lambda, Some(TraceLambda::Single));
+        assert_eq!(load(&e.to_toml(), &[]).unwrap(), e);
+        // Keys A2PO does not have, and A2PO's keys elsewhere.
+        let err = load("[algo]\nname = \"a2po\"\nchunk_len = 4\n", &[]).unwrap_err();
+        assert!(err.contains("`algo.chunk_len`") && err.contains("recurrent"), "{err}");
+        let err = load("[algo]\nname = \"mappo\"\norder = \"greedy\"\n", &[]).unwrap_err();
+        assert!(err.contains("`algo.order`") && err.contains("not used by algorithm \"mappo\""), "{err}");
+        let err = load("[algo]\nname = \"a2po\"\nrecurrent = true\n[ppo]\nengine = \"fused\"\n", &[]).unwrap_err();
+        assert!(err.contains("`ppo.engine`") && err.contains("a2po"), "{err}");
+        let err = load("[algo]\nname = \"a2po\"\norder = \"best\"\n", &[]).unwrap_err();
+        assert!(err.contains("unknown variant `best`"), "{err}");
+        let err = load("[algo]\nname = \"a2po\"\nothers_clip = 1.5\n", &[]).unwrap_err();
+        assert!(err.contains("`algo.others_clip`"), "{err}");
     }
 
     #[test]

@@ -147,6 +147,8 @@ pub struct MappoLossBatch<'a> {
     pub policy_mask: &'a [f32],
     /// 1 where the value loss counts.
     pub value_mask: &'a [f32],
+    /// Per-row ratio clip (A2PO's per-agent epsilon); `None`: [`MappoCoefs::clip`] everywhere.
+    pub ratio_clip: Option<&'a [f32]>,
 }
 
 /// Loss settings.
@@ -269,7 +271,7 @@ fn chunk(
                 let a = actions[r0 + k] as usize;
                 let lp = logits[a] - lse;
                 let ent: f32 = -logits.iter().map(|l| (l - lse).exp() * (l - lse)).sum::<f32>();
-                let (g_lp, (loss, kl, clipped)) = surrogate(lp, old[k], adv[k], pm[k], p_count, c.clip);
+                let (g_lp, (loss, kl, clipped)) = surrogate(lp, old[k], adv[k], pm[k], p_count, b.ratio_clip.map_or(c.clip, |rc| rc[r0 + k]));
                 let g_h = -c.entropy_coef * pm[k] / p_count;
                 sums.policy += loss;
                 sums.kl += kl;
@@ -296,7 +298,7 @@ fn chunk(
                     z[j] = (actions[(r0 + k) * dim + j] - out[k * dim + j]) / sigma;
                     lp += -0.5 * z[j] * z[j] - ls[j] - HALF_LN_2PI;
                 }
-                let (g_lp, (loss, kl, clipped)) = surrogate(lp, old[k], adv[k], pm[k], p_count, c.clip);
+                let (g_lp, (loss, kl, clipped)) = surrogate(lp, old[k], adv[k], pm[k], p_count, b.ratio_clip.map_or(c.clip, |rc| rc[r0 + k]));
                 let g_h = -c.entropy_coef * pm[k] / p_count;
                 sums.policy += loss;
                 sums.kl += kl;

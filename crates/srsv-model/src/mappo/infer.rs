@@ -216,6 +216,47 @@ impl MappoInference {
         }
     }
 
+    /// The log-prob (summed over dimensions) of the taken `actions` of each of `rows` agents under
+    /// the current weights: `obs` `[rows * obs_dim]`, `actions` `[rows]` indices or `[rows * D]`;
+    /// `hidden`: the actor's recurrent state `[rows * hidden]`, advanced in place. A2PO's ratios
+    /// of the other agents, and of the trace, read these (no gradient).
+    pub fn log_probs(
+        &self,
+        obs: &[f32],
+        actions: crate::net::HostActions<'_>,
+        available: Option<&[bool]>,
+        hidden: Option<&mut [f32]>,
+    ) -> Vec<f32> {
+        use crate::net::HostActions;
+        let rows = obs.len() / self.cfg.obs_dim;
+        let feats = self.actor.forward(obs, rows, self.cfg.activation, hidden);
+        let mut out = self.policy.forward(&feats, rows);
+        match (self.cfg.action, actions) {
+            (ActionKind::Discrete { n }, HostActions::Discrete(a)) => (0..rows)
+                .map(|r| {
+                    let logits = &mut out[r * n..(r + 1) * n];
+                    if let Some(av) = available {
+                        mask(logits, &av[r * n..(r + 1) * n]);
+                    }
+                    let m = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                    let log_z = m + logits.iter().map(|l| (l - m).exp()).sum::<f32>().ln();
+                    logits[a[r] as usize] - log_z
+                })
+                .collect(),
+            (ActionKind::Continuous { dim }, HostActions::Continuous(a)) => {
+                let log_std = self.log_std.as_ref().expect("continuous actions have a log-std");
+                (0..rows)
+                    .map(|r| {
+                        (0..dim)
+                            .map(|j| gauss_logp(a[r * dim + j], out[r * dim + j], log_std[j].exp()))
+                            .sum()
+                    })
+                    .collect()
+            }
+            _ => panic!("actions of another kind than the network's"),
+        }
+    }
+
     /// The critic's value (normalised scale) of each agent row of `states`
     /// `[rows * state_dim]`; `hidden`: the critic's recurrent state, updated in place.
     pub fn values(&self, states: &[f32], hidden: Option<&mut [f32]>) -> Vec<f32> {
@@ -313,6 +354,26 @@ mod tests {
                     v[r],
                     values[r]
                 );
+            }
+            // Re-evaluating the taken actions over the same sequence gives the sampled log-probs.
+            let mut ha = h0a.clone();
+            for l in 0..steps {
+                let rs = l * seqs..(l + 1) * seqs;
+                for (k, r) in rs.clone().enumerate() {
+                    if keep[r] == 0.0 {
+                        ha[k * 8..(k + 1) * 8].fill(0.0);
+                    }
+                }
+                let av = matches!(action, ActionKind::Discrete { .. }).then(|| &available[rs.start * 5..rs.end * 5]);
+                let a = if cont.is_empty() {
+                    HostActions::Discrete(&acts[rs.clone()])
+                } else {
+                    HostActions::Continuous(&cont[rs.start * 2..rs.end * 2])
+                };
+                let again = inf.log_probs(&obs[rs.start * 7..rs.end * 7], a, av, recurrent.then_some(&mut ha[..]));
+                for (k, r) in rs.enumerate() {
+                    assert!((again[k] - logp[r]).abs() < 1e-5, "{action:?} {recurrent} re-evaluated row {r}");
+                }
             }
         }
     }

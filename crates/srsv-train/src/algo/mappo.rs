@@ -50,7 +50,7 @@ pub const CRITIC_OPTIM_FILE: &str = "critic_optim.bpk";
 pub fn mappo_config(exp: &Experiment, spec: &EnvSpec) -> MappoConfig {
     let a = &exp.algo;
     let mut c = MappoConfig::new(spec.obs_dim, spec.agent_state_dim, action_kind(spec));
-    c.recurrent = a.name == AlgoName::Rmappo;
+    c.recurrent = a.name == AlgoName::Rmappo || (a.name == AlgoName::A2po && a.recurrent == Some(true));
     c.hidden = a.hidden.unwrap_or(c.hidden);
     c.layers = a.layers.unwrap_or(c.layers);
     c.activation = a.activation.unwrap_or(c.activation);
@@ -64,11 +64,11 @@ pub struct Mappo {
     net: Option<MappoNet>,
     actor_optim: ModuleOptimizer,
     critic_optim: ModuleOptimizer,
-    value_norm: ValueNorm,
-    ppo: PpoSection,
-    critic_lr: f64,
+    pub(super) value_norm: ValueNorm,
+    pub(super) ppo: PpoSection,
+    pub(super) critic_lr: f64,
     /// Steps per training sequence (1: feed-forward).
-    chunk_len: usize,
+    pub(super) chunk_len: usize,
     /// Flat weights for the fused engine (feed-forward MAPPO with `ppo.engine = "fused"`).
     flat: Option<MappoFlat>,
 }
@@ -78,7 +78,7 @@ fn adam(ppo: &PpoSection) -> ModuleOptimizer {
 }
 
 /// The host arrays of one minibatch, time-major (`row = l * seqs + c`).
-struct Chunk {
+pub(super) struct Chunk {
     steps: usize,
     seqs: usize,
     obs: Vec<f32>,
@@ -88,11 +88,13 @@ struct Chunk {
     keep: Vec<f32>,
     h0_actor: Vec<f32>,
     h0_critic: Vec<f32>,
-    old_log_prob: Vec<f32>,
+    pub(super) old_log_prob: Vec<f32>,
     old_values: Vec<f32>,
-    returns: Vec<f32>,
-    advantages: Vec<f32>,
+    pub(super) returns: Vec<f32>,
+    pub(super) advantages: Vec<f32>,
     active: Vec<f32>,
+    /// Per-row ratio clip (A2PO); `None`: `ppo.clip`.
+    pub(super) ratio_clip: Option<Vec<f32>>,
 }
 
 impl Mappo {
@@ -131,12 +133,18 @@ impl Mappo {
         Ok(m)
     }
 
-    fn net(&self) -> &MappoNet {
+    pub(super) fn net(&self) -> &MappoNet {
         self.net.as_ref().expect("the learner holds its model between steps")
     }
 
     /// Gathers the training units `units` (agent-steps, or chunks of one agent's steps) of `buf`.
     fn gather(&self, buf: &Buffer, units: &[usize]) -> Chunk {
+        self.gather_with(buf, units, &buf.returns, &buf.advantages)
+    }
+
+    /// [`Mappo::gather`] with the returns and advantages `[rows * n]` of `returns` and
+    /// `advantages` instead of the buffer's (A2PO recomputes them between stages).
+    pub(super) fn gather_with(&self, buf: &Buffer, units: &[usize], returns: &[f32], advantages: &[f32]) -> Chunk {
         let s = buf.shape;
         let (n, e, l_len) = (s.n, s.copies, self.chunk_len);
         let w = s.action.width();
@@ -168,6 +176,7 @@ impl Mappo {
             returns: Vec::with_capacity(rows),
             advantages: Vec::with_capacity(rows),
             active: Vec::with_capacity(rows),
+            ratio_clip: None,
         };
         let states = buf.states.as_ref().expect("MAPPO stores critic inputs");
         for l in 0..l_len {
@@ -189,8 +198,8 @@ impl Mappo {
                 ch.keep.push(if buf.episode_start[row] { 0.0 } else { 1.0 });
                 ch.old_log_prob.push(buf.log_prob[ar * w..(ar + 1) * w].iter().sum());
                 ch.old_values.push(buf.values[ar]);
-                ch.returns.push(buf.returns[ar]);
-                ch.advantages.push(buf.advantages[ar]);
+                ch.returns.push(returns[ar]);
+                ch.advantages.push(advantages[ar]);
                 ch.active.push(if buf.active[ar] { 1.0 } else { 0.0 });
             }
         }
@@ -205,7 +214,7 @@ impl Mappo {
     }
 
     /// Fused engine: losses and gradients on flat buffers, then the two Adams.
-    fn step_fused(&mut self, ch: &Chunk, lr: f64, critic_lr: f64) -> Result<UpdateStats> {
+    fn step_fused(&mut self, ch: &Chunk, lr: f64, critic_lr: f64, update_actor: bool) -> Result<UpdateStats> {
         let c = self.ppo.clone();
         self.value_norm.update(&ch.returns);
         let targets: Vec<f32> = ch.returns.iter().map(|&r| self.value_norm.normalize(r)).collect();
@@ -229,6 +238,7 @@ impl Mappo {
                 targets: &targets,
                 policy_mask: if c.policy_active_masks { &ch.active } else { &ones },
                 value_mask: if c.value_active_masks { &ch.active } else { &ones },
+                ratio_clip: ch.ratio_clip.as_deref(),
             },
             MappoCoefs {
                 clip: c.clip,
@@ -259,7 +269,7 @@ impl Mappo {
         let device = net.device().without_autodiff();
         let ga = flat.gradients(&out.grads, true, scale(norm), &device);
         let gc = flat.gradients(&out.grads, false, scale(critic_norm), &device);
-        let net = self.actor_optim.step(lr, net, ga);
+        let net = if update_actor { self.actor_optim.step(lr, net, ga) } else { net };
         let net = self.critic_optim.step(critic_lr, net, gc);
         flat.refresh(&net).map_err(|e| Error::Internal(e.to_string()))?;
         self.net = Some(net);
@@ -274,10 +284,11 @@ impl Mappo {
         })
     }
 
-    /// One actor step and one critic step on a minibatch.
-    fn step(&mut self, ch: &Chunk, lr: f64, critic_lr: f64) -> Result<UpdateStats> {
+    /// One actor step (unless `update_actor` is false: A2PO's critic-only stage) and one critic
+    /// step on a minibatch.
+    pub(super) fn step(&mut self, ch: &Chunk, lr: f64, critic_lr: f64, update_actor: bool) -> Result<UpdateStats> {
         if self.flat.is_some() {
-            return self.step_fused(ch, lr, critic_lr);
+            return self.step_fused(ch, lr, critic_lr, update_actor);
         }
         let c = self.ppo.clone();
         let net = self.net.take().expect("model present");
@@ -322,6 +333,7 @@ impl Mappo {
                 targets: t1(&targets),
                 policy_mask: if c.policy_active_masks { t1(&ch.active) } else { ones.clone() },
                 value_mask: if c.value_active_masks { t1(&ch.active) } else { ones },
+                ratio_clip: ch.ratio_clip.as_deref().map(t1),
             },
             &c,
             width,
@@ -357,7 +369,7 @@ impl Mappo {
                 "non-finite gradient norm (actor {norm}, critic {critic_norm}); the checkpoints hold the last good epoch"
             )));
         }
-        let net = self.actor_optim.step(lr, net, actor_g);
+        let net = if update_actor { self.actor_optim.step(lr, net, actor_g) } else { net };
         self.net = Some(self.critic_optim.step(critic_lr, net, critic_g));
         Ok(UpdateStats { grad_norm: f64::from(norm), ..stats })
     }
@@ -383,6 +395,8 @@ pub struct MappoLossInputs {
     pub policy_mask: Tensor<1>,
     /// 1 where the value loss counts.
     pub value_mask: Tensor<1>,
+    /// Per-row ratio clip (A2PO's per-agent epsilon); `None`: `ppo.clip`.
+    pub ratio_clip: Option<Tensor<1>>,
 }
 
 /// MAPPO's losses; `actor` and `critic` carry the gradients of the two steps.
@@ -413,8 +427,11 @@ pub fn mappo_losses(x: MappoLossInputs, c: &PpoSection, width: usize) -> MappoLo
     // Policy: clipped surrogate per agent, entropy bonus.
     let log_ratio = x.log_prob - x.old_log_prob;
     let ratio = log_ratio.clone().exp();
-    let surr =
-        (ratio.clone() * x.advantages.clone()).min_pair(ratio.clone().clamp(1.0 - c.clip, 1.0 + c.clip) * x.advantages);
+    let (clipped, clip) = match x.ratio_clip {
+        Some(eps) => (ratio.clone().max_pair(eps.clone().neg() + 1.0).min_pair(eps.clone() + 1.0), eps),
+        None => (ratio.clone().clamp(1.0 - c.clip, 1.0 + c.clip), x.policy_mask.zeros_like() + c.clip),
+    };
+    let surr = (ratio.clone() * x.advantages.clone()).min_pair(clipped * x.advantages);
     let policy = (surr.neg() * x.policy_mask.clone()).sum() / p_count.clone();
     let entropy = (x.entropy * x.policy_mask.clone()).sum() / p_count.clone();
 
@@ -434,7 +451,7 @@ pub fn mappo_losses(x: MappoLossInputs, c: &PpoSection, width: usize) -> MappoLo
     let critic = value.clone().mul_scalar(c.value_coef);
     let (lr_d, r_d) = (log_ratio.detach(), ratio.detach());
     let approx_kl = ((r_d.clone() - 1.0 - lr_d) * x.policy_mask.clone()).sum() / p_count.clone();
-    let clip_fraction = ((r_d - 1.0).abs().greater_elem(c.clip).float() * x.policy_mask).sum() / p_count;
+    let clip_fraction = ((r_d - 1.0).abs().greater(clip).float() * x.policy_mask).sum() / p_count;
     MappoLosses {
         actor,
         critic,
@@ -463,7 +480,7 @@ impl Algorithm for Mappo {
             order.shuffle(rng);
             for chunk in order.chunks(per) {
                 let ch = self.gather(buf, chunk);
-                total.add(&self.step(&ch, lr, critic_lr)?);
+                total.add(&self.step(&ch, lr, critic_lr, true)?);
             }
         }
         Ok(total.averaged())
@@ -625,6 +642,7 @@ mod tests {
                     targets: t1(&targets),
                     policy_mask: t1(&pm),
                     value_mask: t1(&vm),
+                    ratio_clip: None,
                 },
                 &ppo,
                 w,
@@ -647,6 +665,7 @@ mod tests {
                     targets: &targets,
                     policy_mask: &pm,
                     value_mask: &vm,
+                    ratio_clip: None,
                 },
                 MappoCoefs {
                     clip: ppo.clip,
@@ -701,6 +720,7 @@ mod tests {
             targets: t(&[1.0, -2.0, 0.0]),
             policy_mask: t(&[1.0, 1.0, 0.0]),
             value_mask: t(&[1.0, 1.0, 1.0]),
+            ratio_clip: None,
         };
         let c = PpoSection { huber_delta: 1.0, entropy_coef: 0.01, ..PpoSection::default() };
         let l = mappo_losses(inputs(), &c, 1);

@@ -3,8 +3,11 @@
 //! algorithm is. A new algorithm is a new module here.
 //!
 //! - [`sequence`]: PPO over the joint sequence (SrSv, its ablations, MAT);
-//! - [`mappo`]: MAPPO and rMAPPO (independent actor per agent, centralised critic, two Adams).
+//! - [`mappo`]: MAPPO and rMAPPO (independent actor per agent, centralised critic, two Adams);
+//! - [`a2po`]: A2PO (MAPPO's networks, agents updated block by block with the preceding agents'
+//!   off-policy correction).
 
+pub mod a2po;
 pub mod mappo;
 pub mod sequence;
 
@@ -61,6 +64,7 @@ pub fn create(exp: &Experiment, spec: &EnvSpec, seed: u64, device: &Device) -> R
     Ok(match exp.algo.name {
         AlgoName::Srsv | AlgoName::Mat => Box::new(sequence::SequencePpo::create(exp, spec, seed, device)?),
         AlgoName::Mappo | AlgoName::Rmappo => Box::new(mappo::Mappo::create(exp, spec, seed, device)?),
+        AlgoName::A2po => Box::new(a2po::A2po::create(exp, spec, seed, device)?),
     })
 }
 
@@ -69,7 +73,21 @@ pub fn load(exp: &Experiment, spec: &EnvSpec, dir: &Path, device: &Device) -> Re
     Ok(match exp.algo.name {
         AlgoName::Srsv | AlgoName::Mat => Box::new(sequence::SequencePpo::load(exp, spec, dir, device)?),
         AlgoName::Mappo | AlgoName::Rmappo => Box::new(mappo::Mappo::load(exp, spec, dir, device)?),
+        AlgoName::A2po => Box::new(a2po::A2po::load(exp, spec, dir, device)?),
     })
+}
+
+/// Minibatch passes (gradient steps) one update of `exp` makes with `n` agents: PPO's
+/// `epochs x minibatches`; A2PO's `ceil(epochs / blocks) x blocks x (2 with two_stage) x
+/// minibatches` (the critic-only passes included).
+pub fn passes_per_update(exp: &Experiment, n: usize) -> usize {
+    let p = &exp.ppo;
+    if exp.algo.name != AlgoName::A2po {
+        return p.epochs * p.minibatches;
+    }
+    let o = a2po::A2poOptions::of(exp);
+    let blocks = o.blocks.clamp(1, n.max(1));
+    p.epochs.div_ceil(blocks) * blocks * if o.two_stage { 2 } else { 1 } * p.minibatches
 }
 
 /// Maps a model error: a bad file or config is the user's input, anything else a bug.

@@ -1,0 +1,621 @@
+//! A2PO (xihuai18/A2PO-ICLR2023, `r_mappo.py` `sequential_train`): MAPPO's shared networks,
+//! the agents updated one block after another, each block's surrogate corrected for the
+//! agents updated before it. Read from `../shared/research/a2po.md`.
+//!
+//! One update (the "ppo loop" of a shared policy):
+//!
+//! ```text
+//! E = ceil(ppo.epochs / blocks)
+//! for p in 0..E:
+//!   eps_i    = per-agent clip (weight_rp: from the current ratios; near_linear: by position)
+//!   if p > 0 and trace: A_i <- trace advantage of every agent, renormalised
+//!   order    = strategy(score_i = mean_t |A_i,t / v_i,t|)         (seeded: the run's stream)
+//!   for each block B_s of the order (cumulative: B_1 u .. u B_s):
+//!     if s > 0 and trace: A_i <- trace advantage of the agents of B_s, renormalised
+//!     for stage in (critic only, actor + critic) if two_stage else (actor + critic):
+//!       for each minibatch of (time, env copy) groups:
+//!         r_j = pi(a_j) / pi_old(a_j) for every agent j (current weights, no gradient)
+//!         P_k = clip(prod_{j != k} r_j, 1 - d_o, 1 + d_o)
+//!         rho_k = (pi(a_k) / pi_old(a_k)) P_k            (the clip acts on the joint ratio)
+//!         L = -mean_{k in B_s} min(rho_k A_k, clip(rho_k, 1 +- eps_k) A_k) - c_ent H
+//!             + c_v L_v(k in B_s)
+//! ```
+//!
+//! The trace: `A_t = delta_t + gamma lambda c_{t+1} m_{t+1} A_{t+1}` ([`trace_advantages`]) with
+//! `c_t = lambda min(1, rho_t)` (the code's double lambda, `algo.trace_lambda = "double"`) or
+//! `min(1, rho_t)` (Retrace, `"single"`), `rho_t` the product of every agent's current ratio;
+//! the returns of the recomputed agents become `A + V_old` (`approx_trace`), the critic's
+//! targets too. The values are the rollout's, de-normalised with the current ValueNorm (the
+//! code refreshes the bootstrap after the last step with the current critic; we keep the
+//! rollout's: one value per env copy and agent).
+//!
+//! `rho_k = r_k P_k` is folded into the fused/autodiff MAPPO loss as a shifted old log-prob,
+//! `log pi_old(a_k) - log P_k`, so the MAPPO pass computes the joint ratio and its clip
+//! unchanged; `eps_k` is a per-row clip.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use burn::prelude::*;
+use rand::{Rng, RngExt};
+use rand::seq::SliceRandom;
+use srsv_envs::{EnvRng, EnvSpec};
+use srsv_model::infer::ActionsOut;
+use srsv_model::mappo::infer::MappoInference;
+use srsv_model::net::HostActions;
+
+use super::Algorithm;
+use super::mappo::Mappo;
+use crate::buffer::{Buffer, BufferShape};
+use crate::config::{AgentOrder, ClipTuner, Experiment, TraceLambda};
+use crate::error::{Error, Result};
+use crate::gae::{GaeInput, trace_advantages};
+use crate::policy::RolloutPolicy;
+use crate::ppo::UpdateStats;
+use crate::value_norm::ValueNorm;
+
+/// A2PO's own settings (resolved `[algo]` keys).
+#[derive(Clone, Debug)]
+pub struct A2poOptions {
+    /// Agent order strategy.
+    pub order: AgentOrder,
+    /// Blocks of the order (`block_num`; above n: one agent per block).
+    pub blocks: usize,
+    /// Block s updates blocks 1..=s.
+    pub cumulative: bool,
+    /// A critic-only pass before each block's actor pass.
+    pub two_stage: bool,
+    /// Per-agent clip.
+    pub tuner: ClipTuner,
+    /// Clip of the other agents' ratio product.
+    pub others_clip: f32,
+    /// Recompute advantages with the off-policy trace between stages.
+    pub trace: bool,
+    /// Lambda twice (the code) or once (Retrace) in the trace.
+    pub trace_lambda: TraceLambda,
+}
+
+impl A2poOptions {
+    /// The options of `exp` (every key filled by the profile).
+    pub fn of(exp: &Experiment) -> Self {
+        let a = &exp.algo;
+        A2poOptions {
+            order: a.order.unwrap_or(AgentOrder::SemiGreedy),
+            blocks: a.blocks.unwrap_or(3),
+            cumulative: a.cumulative_blocks.unwrap_or(true),
+            two_stage: a.two_stage.unwrap_or(true),
+            tuner: a.clip_tuner.unwrap_or(ClipTuner::WeightRp),
+            others_clip: a.others_clip.unwrap_or(0.1),
+            trace: a.trace.unwrap_or(true),
+            trace_lambda: a.trace_lambda.unwrap_or(TraceLambda::Single),
+        }
+    }
+}
+
+/// A2PO with a shared policy.
+pub struct A2po {
+    inner: Mappo,
+    opts: A2poOptions,
+    gamma: f32,
+    lambda: f32,
+}
+
+/// The update's working copy of the advantages: raw (real scale) and normalised, and the
+/// returns the critic regresses on.
+struct Work {
+    raw: Vec<f32>,
+    adv: Vec<f32>,
+    returns: Vec<f32>,
+}
+
+impl A2po {
+    fn wrap(exp: &Experiment, inner: Mappo) -> Self {
+        A2po { inner, opts: A2poOptions::of(exp), gamma: exp.ppo.gamma, lambda: exp.ppo.gae_lambda }
+    }
+
+    /// A fresh network drawn from `seed`.
+    pub fn create(exp: &Experiment, spec: &EnvSpec, seed: u64, device: &Device) -> Result<Self> {
+        Ok(Self::wrap(exp, Mappo::create(exp, spec, seed, device)?))
+    }
+
+    /// The network and optimisers of checkpoint folder `dir`.
+    pub fn load(exp: &Experiment, spec: &EnvSpec, dir: &Path, device: &Device) -> Result<Self> {
+        Ok(Self::wrap(exp, Mappo::load(exp, spec, dir, device)?))
+    }
+
+    /// Current log-probs `[groups.len() * L * n]` (order: group, step of the chunk, agent) of the
+    /// taken actions of every agent in the (chunk, env copy) groups `groups` (`g = c * E + k`),
+    /// a recurrent actor started from the stored state at each chunk's first step.
+    fn current_log_probs(&self, inf: &MappoInference, buf: &Buffer, groups: &[usize]) -> Vec<f32> {
+        let s = buf.shape;
+        let (n, e, l_len, od) = (s.n, s.copies, self.inner.chunk_len, s.obs_dim);
+        let w = s.action.width();
+        let na = buf.available.as_ref().map(|a| a.len() / (s.rows() * n));
+        let hidden = s.hidden.filter(|_| buf.hidden.is_some());
+        let mut h: Option<Vec<f32>> = hidden.map(|hw| {
+            let (ha, _) = buf.hidden.as_ref().expect("checked");
+            let mut v = Vec::with_capacity(groups.len() * n * hw);
+            for &g in groups {
+                let (c, k) = (g / e, g % e);
+                let row = c * l_len * e + k;
+                v.extend_from_slice(&ha[row * n * hw..(row + 1) * n * hw]);
+            }
+            v
+        });
+        let mut out = vec![0.0f32; groups.len() * l_len * n];
+        let mut obs = Vec::with_capacity(groups.len() * n * od);
+        let mut avail = Vec::new();
+        let (mut disc, mut cont) = (Vec::new(), Vec::new());
+        for l in 0..l_len {
+            obs.clear();
+            avail.clear();
+            disc.clear();
+            cont.clear();
+            for (gi, &g) in groups.iter().enumerate() {
+                let (c, k) = (g / e, g % e);
+                let row = (c * l_len + l) * e + k;
+                if let (Some(hv), Some(hw)) = (h.as_mut(), hidden)
+                    && l > 0
+                    && buf.episode_start[row]
+                {
+                    hv[gi * n * hw..(gi + 1) * n * hw].fill(0.0);
+                }
+                obs.extend_from_slice(&buf.obs[row * n * od..(row + 1) * n * od]);
+                if let (Some(src), Some(na)) = (buf.available.as_ref(), na) {
+                    avail.extend_from_slice(&src[row * n * na..(row + 1) * n * na]);
+                }
+                match &buf.actions {
+                    ActionsOut::Discrete(a) => disc.extend_from_slice(&a[row * n..(row + 1) * n]),
+                    ActionsOut::Continuous(a) => cont.extend_from_slice(&a[row * n * w..(row + 1) * n * w]),
+                }
+            }
+            let actions = match &buf.actions {
+                ActionsOut::Discrete(_) => HostActions::Discrete(&disc),
+                ActionsOut::Continuous(_) => HostActions::Continuous(&cont),
+            };
+            let lp = inf.log_probs(&obs, actions, na.map(|_| &avail[..]), h.as_deref_mut());
+            for gi in 0..groups.len() {
+                let dst = (gi * l_len + l) * n;
+                out[dst..dst + n].copy_from_slice(&lp[gi * n..(gi + 1) * n]);
+            }
+        }
+        out
+    }
+
+    /// The rollout log-probs in the layout of [`A2po::current_log_probs`].
+    fn old_log_probs(&self, buf: &Buffer, groups: &[usize]) -> Vec<f32> {
+        let s = buf.shape;
+        let (n, e, l_len, w) = (s.n, s.copies, self.inner.chunk_len, s.action.width());
+        let mut out = Vec::with_capacity(groups.len() * l_len * n);
+        for &g in groups {
+            let (c, k) = (g / e, g % e);
+            for l in 0..l_len {
+                let row = (c * l_len + l) * e + k;
+                for i in 0..n {
+                    let ar = row * n + i;
+                    out.push(buf.log_prob[ar * w..(ar + 1) * w].iter().sum());
+                }
+            }
+        }
+        out
+    }
+
+    /// Every (chunk, env copy) group of the buffer, in buffer order.
+    fn all_groups(&self, s: BufferShape) -> Vec<usize> {
+        (0..(s.steps / self.inner.chunk_len) * s.copies).collect()
+    }
+
+    /// Log-ratios of every agent over the whole buffer `[rows * n]` in buffer order.
+    fn buffer_log_ratios(&self, inf: &MappoInference, buf: &Buffer) -> Vec<f32> {
+        let s = buf.shape;
+        let groups = self.all_groups(s);
+        let cur = self.current_log_probs(inf, buf, &groups);
+        let old = self.old_log_probs(buf, &groups);
+        let (n, e, l_len) = (s.n, s.copies, self.inner.chunk_len);
+        let mut out = vec![0.0f32; s.rows() * n];
+        for (gi, &g) in groups.iter().enumerate() {
+            let (c, k) = (g / e, g % e);
+            for l in 0..l_len {
+                let row = (c * l_len + l) * e + k;
+                let src = (gi * l_len + l) * n;
+                for i in 0..n {
+                    out[row * n + i] = cur[src + i] - old[src + i];
+                }
+            }
+        }
+        out
+    }
+
+    /// Replaces the advantages and returns of `agents` with the trace advantage under the current
+    /// policy (`log_ratio`: every agent's, buffer order), then renormalises every agent's.
+    fn retrace(&self, buf: &Buffer, log_ratio: &[f32], agents: &[usize], work: &mut Work) {
+        let s = buf.shape;
+        let (t_len, e, n) = (s.steps, s.copies, s.n);
+        let vn = &self.inner.value_norm;
+        let double = self.opts.trace_lambda == TraceLambda::Double;
+        for k in 0..e {
+            let pick = |src: &[f32]| -> Vec<f32> {
+                (0..t_len)
+                    .flat_map(|t| src[(t * e + k) * n..(t * e + k + 1) * n].iter().map(|&x| vn.denormalize(x)))
+                    .collect()
+            };
+            let (values, finals) = (pick(&buf.values), pick(&buf.final_values));
+            let last: Vec<f32> = buf.last_values[k * n..(k + 1) * n].iter().map(|&x| vn.denormalize(x)).collect();
+            let rewards: Vec<f32> = (0..t_len).map(|t| buf.rewards[t * e + k]).collect();
+            let term: Vec<bool> = (0..t_len).map(|t| buf.terminated[t * e + k]).collect();
+            let trunc: Vec<bool> = (0..t_len).map(|t| buf.truncated[t * e + k]).collect();
+            // c_t from the joint ratio of every agent at step t (the shared policy's mask).
+            let mut coef = vec![0.0f32; t_len * n];
+            for t in 0..t_len {
+                let row = t * e + k;
+                let rho = log_ratio[row * n..(row + 1) * n].iter().sum::<f32>().exp();
+                let c = if double { self.lambda } else { 1.0 } * rho.min(1.0);
+                coef[t * n..(t + 1) * n].fill(c);
+            }
+            let input = GaeInput {
+                steps: t_len,
+                n,
+                rewards: &rewards,
+                terminated: &term,
+                truncated: &trunc,
+                values: &values,
+                final_values: &finals,
+                last_values: &last,
+            };
+            let adv = trace_advantages(&input, &coef, agents, self.gamma, self.lambda);
+            for t in 0..t_len {
+                let row = t * e + k;
+                for &i in agents {
+                    let (ar, a) = (row * n + i, adv[t * n + i]);
+                    work.raw[ar] = a;
+                    work.returns[ar] = a + values[t * n + i];
+                }
+            }
+        }
+        normalize(&work.raw, &buf.active, &mut work.adv);
+    }
+
+    /// The agent order of this epoch from the advantages `adv` and the rollout values.
+    fn order(&self, buf: &Buffer, adv: &[f32], rng: &mut EnvRng) -> Vec<usize> {
+        let n = buf.shape.n;
+        let score = agent_scores(adv, &buf.values, n);
+        agent_order(self.opts.order, &score, rng)
+    }
+
+    /// One pass of minibatches over agents `ids` (`update_actor` false: critic only).
+    #[allow(clippy::too_many_arguments)] // the stage's whole state, as at the one call site
+    fn stage(
+        &mut self,
+        buf: &Buffer,
+        work: &Work,
+        ids: &[usize],
+        eps: &[f32],
+        update_actor: bool,
+        lr: f64,
+        critic_lr: f64,
+        rng: &mut EnvRng,
+        total: &mut UpdateStats,
+    ) -> Result<()> {
+        let s = buf.shape;
+        let n = s.n;
+        let mut groups = self.all_groups(s);
+        groups.shuffle(rng);
+        let per = groups.len().div_ceil(self.inner.ppo.minibatches);
+        for mb in groups.chunks(per) {
+            let units: Vec<usize> = mb.iter().flat_map(|&g| ids.iter().map(move |&i| g * n + i)).collect();
+            let mut ch = self.inner.gather_with(buf, &units, &work.returns, &work.adv);
+            if update_actor {
+                let inf = MappoInference::new(self.inner.net());
+                let cur = self.current_log_probs(&inf, buf, mb);
+                let old = self.old_log_probs(buf, mb);
+                let seqs = units.len();
+                let log_ratio: Vec<f32> = cur.iter().zip(&old).map(|(c, o)| c - o).collect();
+                let mut clip = Vec::with_capacity(ch.old_log_prob.len());
+                for l in 0..self.inner.chunk_len {
+                    for (ui, &i) in (0..seqs).zip(ids.iter().cycle()) {
+                        let base = ((ui / ids.len()) * self.inner.chunk_len + l) * n;
+                        let row = l * seqs + ui;
+                        ch.old_log_prob[row] =
+                            joint_old_log_prob(ch.old_log_prob[row], &log_ratio[base..base + n], i, self.opts.others_clip);
+                        clip.push(eps[i]);
+                    }
+                }
+                ch.ratio_clip = Some(clip);
+            }
+            total.add(&self.inner.step(&ch, lr, critic_lr, update_actor)?);
+        }
+        Ok(())
+    }
+}
+
+/// The old log-prob of agent `k` that makes the MAPPO loss's ratio A2PO's joint ratio
+/// `rho_k = r_k P_k`: `log pi_old(a_k) - log P_k` with `P_k = clip(prod_{j != k} r_j, 1 - d, 1 + d)`;
+/// `log_ratios` `[n]`: every agent's current log-ratio at this step (no gradient).
+pub fn joint_old_log_prob(old_k: f32, log_ratios: &[f32], k: usize, others_clip: f32) -> f32 {
+    let others: f32 = log_ratios.iter().enumerate().filter(|(j, _)| *j != k).map(|(_, x)| x).sum();
+    old_k - others.clamp((1.0 - others_clip).ln(), (1.0 + others_clip).ln())
+}
+
+/// Normalises `raw` with the mean and population std of its active entries into `out`.
+fn normalize(raw: &[f32], active: &[bool], out: &mut [f32]) {
+    let sel: Vec<f64> = raw.iter().zip(active).filter(|(_, a)| **a).map(|(&x, _)| f64::from(x)).collect();
+    if sel.is_empty() {
+        out.copy_from_slice(raw);
+        return;
+    }
+    let mean = sel.iter().sum::<f64>() / sel.len() as f64;
+    let var = sel.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / sel.len() as f64;
+    let inv = 1.0 / (var.sqrt() + 1e-5);
+    for (o, &x) in out.iter_mut().zip(raw) {
+        *o = ((f64::from(x) - mean) * inv) as f32;
+    }
+}
+
+/// A2PO's order score per agent: `mean_t |A_i,t / v_i,t|` over the buffer's rows, `v` the
+/// stored (normalised) value prediction, as the code (it grows large where `v` is near 0; a
+/// non-finite ratio counts as the largest finite one).
+pub fn agent_scores(adv: &[f32], values: &[f32], n: usize) -> Vec<f64> {
+    let rows = adv.len() / n;
+    (0..n)
+        .map(|i| {
+            let sum: f64 = (0..rows)
+                .map(|r| {
+                    let x = f64::from(adv[r * n + i] / values[r * n + i]).abs();
+                    if x.is_finite() { x } else { f64::from(f32::MAX) }
+                })
+                .sum();
+            sum / rows.max(1) as f64
+        })
+        .collect()
+}
+
+/// The agent order of `strategy` for scores `score` (descending = greedy); draws from `rng`.
+pub fn agent_order<R: Rng>(strategy: AgentOrder, score: &[f64], rng: &mut R) -> Vec<usize> {
+    let n = score.len();
+    let mut sorted: Vec<usize> = (0..n).collect();
+    // Stable: ties keep the agent index order.
+    sorted.sort_by(|&a, &b| score[b].total_cmp(&score[a]));
+    match strategy {
+        AgentOrder::Greedy => sorted,
+        AgentOrder::Cyclic => (0..n).collect(),
+        AgentOrder::Random => {
+            let mut p: Vec<usize> = (0..n).collect();
+            p.shuffle(rng);
+            p
+        }
+        AgentOrder::SemiGreedy => {
+            // The top remaining agent, then a uniformly random one of the rest, repeated.
+            let mut rest = sorted;
+            let mut seq = Vec::with_capacity(n);
+            let mut greedy = true;
+            while !rest.is_empty() {
+                let k = if greedy { 0 } else { rng.random_range(0..rest.len()) };
+                seq.push(rest.remove(k));
+                greedy = !greedy;
+            }
+            seq
+        }
+    }
+}
+
+/// `np.array_split(seq, blocks)` (the first `len % blocks` blocks one longer; at most one agent
+/// per block), made cumulative (`[B1], [B1 u B2], ...`) when asked.
+pub fn agent_blocks(seq: &[usize], blocks: usize, cumulative: bool) -> Vec<Vec<usize>> {
+    let k = blocks.clamp(1, seq.len().max(1));
+    let (base, extra) = (seq.len() / k, seq.len() % k);
+    let mut out = Vec::with_capacity(k);
+    let mut at = 0;
+    for b in 0..k {
+        let len = base + usize::from(b < extra);
+        let start = if cumulative { 0 } else { at };
+        out.push(seq[start..at + len].to_vec());
+        at += len;
+    }
+    out
+}
+
+/// Per-agent clip of `weight_rp` (`r_mappo.py` 1231-1237): with `x_j = 1 + |1 - r_j|` per row
+/// and `c_i = prod_{j >= i} x_j` (agent index), `eps_i = eps E[1/c_i] / max_i E[1/c_i]`;
+/// `log_ratio` `[rows * n]`.
+pub fn weight_rp_clips(log_ratio: &[f32], n: usize, eps: f32) -> Vec<f32> {
+    let rows = log_ratio.len() / n;
+    let mut mean_inv = vec![0.0f64; n];
+    for r in 0..rows {
+        let mut c = 1.0f64;
+        for i in (0..n).rev() {
+            c *= 1.0 + (1.0 - f64::from(log_ratio[r * n + i]).exp()).abs();
+            mean_inv[i] += 1.0 / c;
+        }
+    }
+    let max = mean_inv.iter().copied().fold(0.0f64, f64::max);
+    mean_inv.iter().map(|&m| if max > 0.0 { (f64::from(eps) * m / max) as f32 } else { eps }).collect()
+}
+
+/// Per-agent clip of `near_linear` (`tune_constant.py`): `eps ((pos / n) w + 1 - w)`, `w = 0.5`,
+/// `pos` the agent's 1-based position in the order.
+pub fn near_linear_clips(seq: &[usize], eps: f32) -> Vec<f32> {
+    let n = seq.len();
+    let mut out = vec![eps; n];
+    for (pos, &i) in seq.iter().enumerate() {
+        out[i] = eps * (((pos + 1) as f32 / n as f32) * 0.5 + 0.5);
+    }
+    out
+}
+
+impl Algorithm for A2po {
+    fn policy(&self) -> Arc<dyn RolloutPolicy> {
+        self.inner.policy()
+    }
+
+    fn update(&mut self, buf: &Buffer, lr: f64, rng: &mut EnvRng) -> Result<UpdateStats> {
+        let s = buf.shape;
+        let n = s.n;
+        let ppo = self.inner.ppo.clone();
+        let critic_lr = self.inner.critic_lr * lr / ppo.lr;
+        let vn = &self.inner.value_norm;
+        // The raw advantages as the rollout's GAE gave them (returns - V_old).
+        let raw: Vec<f32> =
+            buf.returns.iter().zip(&buf.values).map(|(&r, &v)| r - vn.denormalize(v)).collect();
+        let mut work = Work { raw, adv: buf.advantages.clone(), returns: buf.returns.clone() };
+        let initial = buf.advantages.clone();
+        let blocks = self.opts.blocks.min(n);
+        let outer = ppo.epochs.div_ceil(blocks);
+        let mut total = UpdateStats::default();
+        for p in 0..outer {
+            // Ratios at the start of the epoch: every one is 1 at p = 0.
+            let log_ratio = (p > 0 && (self.opts.trace || self.opts.tuner == ClipTuner::WeightRp))
+                .then(|| self.buffer_log_ratios(&MappoInference::new(self.inner.net()), buf));
+            if let (true, Some(lr_all)) = (self.opts.trace, log_ratio.as_ref()) {
+                let all: Vec<usize> = (0..n).collect();
+                self.retrace(buf, lr_all, &all, &mut work);
+            }
+            let seq = self.order(buf, &initial, rng);
+            let eps = match (self.opts.tuner, log_ratio.as_ref()) {
+                (ClipTuner::WeightRp, Some(lr_all)) => weight_rp_clips(lr_all, n, ppo.clip),
+                (ClipTuner::NearLinear, _) => near_linear_clips(&seq, ppo.clip),
+                _ => vec![ppo.clip; n],
+            };
+            for (b, ids) in agent_blocks(&seq, blocks, self.opts.cumulative).iter().enumerate() {
+                if b > 0 && self.opts.trace {
+                    let lr_now = self.buffer_log_ratios(&MappoInference::new(self.inner.net()), buf);
+                    self.retrace(buf, &lr_now, ids, &mut work);
+                }
+                if self.opts.two_stage {
+                    self.stage(buf, &work, ids, &eps, false, lr, critic_lr, rng, &mut total)?;
+                }
+                self.stage(buf, &work, ids, &eps, true, lr, critic_lr, rng, &mut total)?;
+            }
+        }
+        if total.steps == 0 {
+            return Err(Error::Internal("an A2PO update without a step".into()));
+        }
+        Ok(total.averaged())
+    }
+
+    fn value_norm(&self) -> &ValueNorm {
+        self.inner.value_norm()
+    }
+
+    fn set_value_norm(&mut self, vn: ValueNorm) {
+        self.inner.set_value_norm(vn);
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        self.inner.save(dir)
+    }
+
+    fn weights_finite(&self) -> bool {
+        self.inner.weights_finite()
+    }
+
+    fn buffer_shape(&self, steps: usize, copies: usize, spec: &EnvSpec) -> BufferShape {
+        self.inner.buffer_shape(steps, copies, spec)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn rng() -> rand_xoshiro::Xoshiro256PlusPlus {
+        rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(3)
+    }
+
+    /// Scores, each strategy and the blocks on a fixed advantage table.
+    #[test]
+    fn orders_and_blocks_on_a_fixed_table() {
+        // 2 rows x 4 agents: |A / v| means 1.5, 0.5, 3, 1 -> greedy 2, 0, 3, 1.
+        let adv = [1.0, 1.0, -3.0, 2.0, 2.0, 0.0, 3.0, 0.0];
+        let values = [1.0, 2.0, 1.0, 2.0, 1.0, 1.0, -1.0, 1.0];
+        let score = agent_scores(&adv, &values, 4);
+        assert_eq!(score, vec![1.5, 0.25, 3.0, 0.5]);
+        assert_eq!(agent_order(AgentOrder::Greedy, &score, &mut rng()), vec![2, 0, 3, 1]);
+        assert_eq!(agent_order(AgentOrder::Cyclic, &score, &mut rng()), vec![0, 1, 2, 3]);
+        // Semi-greedy: positions 0 and 2 are the best remaining agents.
+        for seed in 0..20 {
+            let mut r = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(seed);
+            let seq = agent_order(AgentOrder::SemiGreedy, &score, &mut r);
+            assert_eq!(seq[0], 2);
+            let rest: Vec<usize> = [0, 3, 1].into_iter().filter(|a| *a != seq[1]).collect();
+            assert_eq!(seq[2], rest[0], "{seq:?}");
+            let mut sorted = seq.clone();
+            sorted.sort();
+            assert_eq!(sorted, vec![0, 1, 2, 3]);
+        }
+        // Random: a permutation, seeded, not always the same.
+        let perms: std::collections::BTreeSet<Vec<usize>> = (0..20)
+            .map(|seed| {
+                agent_order(AgentOrder::Random, &score, &mut rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(seed))
+            })
+            .collect();
+        assert!(perms.len() > 5 && perms.iter().all(|p| p.len() == 4));
+        assert_eq!(agent_order(AgentOrder::Random, &score, &mut rng()), agent_order(AgentOrder::Random, &score, &mut rng()));
+        // A zero value counts as the largest score, not NaN.
+        let s0 = agent_scores(&[1.0, 1.0], &[0.0, 1.0], 2);
+        assert!(s0[0] > s0[1] && s0[0].is_finite());
+        // Blocks: np.array_split of 8 agents into 3 = 3, 3, 2; cumulative unions.
+        let seq = [5, 1, 7, 0, 2, 6, 3, 4];
+        assert_eq!(agent_blocks(&seq, 3, false), vec![vec![5, 1, 7], vec![0, 2, 6], vec![3, 4]]);
+        assert_eq!(
+            agent_blocks(&seq, 3, true),
+            vec![vec![5, 1, 7], vec![5, 1, 7, 0, 2, 6], vec![5, 1, 7, 0, 2, 6, 3, 4]]
+        );
+        assert_eq!(agent_blocks(&[2, 0, 1], 64, false), vec![vec![2], vec![0], vec![1]]);
+    }
+
+    /// The other agents' product is clipped, then the clip of the surrogate acts on the joint
+    /// ratio (hand-made batch of 3 agents with ratios 1.5, 0.8, 1.2, d_o = 0.1, eps = 0.2).
+    #[test]
+    fn the_clipped_ratio_product_on_a_hand_made_batch() {
+        use crate::algo::mappo::{MappoLossInputs, mappo_losses};
+        use burn::tensor::TensorData;
+        let lr = [1.5f32.ln(), 0.8f32.ln(), 1.2f32.ln()];
+        // P_0 = 0.96 (inside), P_1 = 1.8 -> 1.1, P_2 = 1.2 -> 1.1.
+        let joint: Vec<f32> = (0..3).map(|k| (lr[k] - joint_old_log_prob(0.0, &lr, k, 0.1)).exp()).collect();
+        let want = [1.5 * 0.96, 0.8 * 1.1, 1.2 * 1.1];
+        for k in 0..3 {
+            assert!((joint[k] - want[k]).abs() < 1e-5, "agent {k}: {} vs {}", joint[k], want[k]);
+        }
+        // Through MAPPO's loss with per-agent clips 0.2, 0.2, 0.1 and advantages 1, -1, 1:
+        // min(1.44, 1.2) = 1.2; min(-0.88, -0.88) = -0.88; min(1.32, 1.1) = 1.1.
+        let dev = Device::flex();
+        let t = |v: &[f32]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [v.len()]), &dev);
+        let old: Vec<f32> = (0..3).map(|k| joint_old_log_prob(0.0, &lr, k, 0.1)).collect();
+        let l = mappo_losses(
+            MappoLossInputs {
+                log_prob: t(&lr),
+                old_log_prob: t(&old),
+                advantages: t(&[1.0, -1.0, 1.0]),
+                entropy: t(&[0.0; 3]),
+                values: t(&[0.0; 3]),
+                old_values: t(&[0.0; 3]),
+                targets: t(&[0.0; 3]),
+                policy_mask: t(&[1.0; 3]),
+                value_mask: t(&[1.0; 3]),
+                ratio_clip: Some(t(&[0.2, 0.2, 0.1])),
+            },
+            &crate::config::PpoSection::default(),
+            1,
+        );
+        let policy = l.policy.into_scalar::<f32>();
+        assert!((policy + (1.2 - 0.88 + 1.1) / 3.0).abs() < 1e-5, "{policy}");
+        // Clipped: agents 0 (|1.44 - 1| > 0.2) and 2 (|1.32 - 1| > 0.1).
+        assert!((l.clip_fraction.into_scalar::<f32>() - 2.0 / 3.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn per_agent_clips() {
+        // Every ratio 1: every agent gets eps.
+        assert_eq!(weight_rp_clips(&[0.0; 6], 3, 0.2), vec![0.2; 3]);
+        // One row, ratios 1, 1.5, 0.5: x = 1, 1.5, 1.5; c_2 = 1.5, c_1 = 2.25, c_0 = 2.25.
+        let lr = [0.0, 1.5f32.ln(), 0.5f32.ln()];
+        let e = weight_rp_clips(&lr, 3, 0.2);
+        let want = [0.2 * (1.0 / 2.25) / (1.0 / 1.5), 0.2 * (1.0 / 2.25) / (1.0 / 1.5), 0.2];
+        for (a, b) in e.iter().zip(want) {
+            assert!((a - b).abs() < 1e-6, "{e:?}");
+        }
+        // near_linear, 2 agents ordered [1, 0]: agent 1 first (0.75 eps), agent 0 last (eps).
+        assert_eq!(near_linear_clips(&[1, 0], 0.2), vec![0.2, 0.15]);
+    }
+}
