@@ -333,3 +333,40 @@ fn mappo_rmappo_and_a2po_train_with_8_cars_and_act_with_1024() {
         assert_eq!(agents, [8, 1024], "{v}");
     }
 }
+
+/// A2PO with one policy per agent trains, resumes and evaluates with its 8 cars, and refuses
+/// another population with one line, exit 2.
+#[test]
+fn a2po_separate_policies_act_only_with_their_population() {
+    let d = scratch("cli_a2po_separate");
+    let run = d.join("run");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
+        .args(["train", "--config", "configs/quickstart.toml", "--out", run.to_str().unwrap()])
+        .args(["--set", "algo.name=\"a2po\"", "--set", "algo.shared_policy=false"])
+        .args(["--set", "train.epochs=2", "--set", "train.envs=2", "--set", "train.steps=16"])
+        .args(["--set", "eval.episodes=1", "--set", "train.threads=1"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let model = std::fs::read_to_string(run.join("checkpoints/latest/model.json")).unwrap();
+    assert!(model.contains("\"agents\": 8"), "{model}");
+    assert!(run.join("checkpoints/latest/critic_optim_agent7.bpk").is_file());
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
+        .args(["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=3"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let eval = |agents: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
+            .args(["eval", "--checkpoint", run.to_str().unwrap(), "--agents", agents, "--episodes", "1", "--json"])
+            .output()
+            .unwrap()
+    };
+    let out = eval("8");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = eval("8,64");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("one policy per agent") && stderr.contains("not 64"), "{stderr}");
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+}

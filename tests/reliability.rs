@@ -219,6 +219,7 @@ fn mappo_rmappo_and_a2po_resume_to_the_same_numbers_after_aborts_and_kills() {
             ("mappo", "mappo", ""),
             ("rmappo", "rmappo", "chunk_len = 4\n"),
             ("a2po", "a2po", "order = \"random\"\n"),
+            ("a2po_separate", "a2po", "shared_policy = false\n"),
             ("a2po_gru", "a2po", "recurrent = true\nchunk_len = 4\ntrace_lambda = \"double\"\n"),
         ] {
             let text = base

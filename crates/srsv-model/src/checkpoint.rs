@@ -44,6 +44,59 @@ pub fn save_mappo(net: &MappoNet, dir: &Path) -> Result<(), ModelError> {
     save_module(net.clone(), &text, dir)
 }
 
+/// One MAPPO network per agent (A2PO's separate policies) in one file: agent i's actor and
+/// critic are the i-th entry.
+#[derive(Module, Debug)]
+pub struct MappoAgents {
+    /// Agent i's network.
+    pub agents: Vec<MappoNet>,
+}
+
+/// The key of `model.json` that marks one network per agent, with their count.
+pub const AGENTS_KEY: &str = "agents";
+
+/// Writes the per-agent networks `nets` (one config) into folder `dir`.
+pub fn save_mappo_agents(nets: &[MappoNet], dir: &Path) -> Result<(), ModelError> {
+    let mut v = serde_json::to_value(nets[0].config()).expect("config serialises");
+    v[AGENTS_KEY] = serde_json::Value::from(nets.len());
+    let text = serde_json::to_string_pretty(&v).expect("config serialises");
+    save_module(MappoAgents { agents: nets.to_vec() }, &text, dir)
+}
+
+/// Loads the per-agent networks of folder `dir` (with `expected`, the config and the count
+/// must equal it).
+pub fn load_mappo_agents(
+    dir: &Path,
+    device: &Device,
+    expected: Option<(&MappoConfig, usize)>,
+) -> Result<Vec<MappoNet>, ModelError> {
+    let path = dir.join(CONFIG_FILE);
+    let (cfg, n) = match read_network(dir)? {
+        StoredNetwork::MappoAgents(c, n) => (c, n),
+        _ => {
+            return Err(ModelError::Checkpoint {
+                path: path.display().to_string(),
+                reason: "the file holds one shared network, not one per agent".into(),
+            });
+        }
+    };
+    if let Some((want, m)) = expected
+        && (want != &cfg || m != n)
+    {
+        return Err(ModelError::Checkpoint {
+            path: dir.display().to_string(),
+            reason: format!("the file holds {n} agents' models for {cfg:?}, but {m} for {want:?} were expected"),
+        });
+    }
+    let nets = (0..n).map(|_| MappoNet::new(&cfg, 0, device)).collect::<Result<Vec<_>, _>>()?;
+    let weights = dir.join(WEIGHTS_FILE);
+    let loaded = MappoAgents { agents: nets }.try_load_file(&weights).map_err(|e| ModelError::Checkpoint {
+        path: weights.display().to_string(),
+        reason: format!("{e} ({n} agents, model config {cfg:?})"),
+    })?;
+    Ok(loaded.agents)
+}
+
 fn save_module<M: Module>(net: M, text: &str, dir: &Path) -> Result<(), ModelError> {
     std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
     let weights = dir.join(WEIGHTS_FILE);
@@ -64,8 +117,10 @@ fn save_module<M: Module>(net: M, text: &str, dir: &Path) -> Result<(), ModelErr
 pub enum StoredNetwork {
     /// SrSv, its ablations and MAT.
     Srsv(SrsvConfig),
-    /// MAPPO / rMAPPO.
+    /// MAPPO / rMAPPO / A2PO with a shared policy.
     Mappo(MappoConfig),
+    /// One MAPPO network per agent (A2PO's separate policies): the config and the agent count.
+    MappoAgents(MappoConfig, usize),
 }
 
 /// Reads which network folder `dir` holds, and its config.
@@ -76,9 +131,18 @@ pub fn read_network(dir: &Path) -> Result<StoredNetwork, ModelError> {
         path: path.display().to_string(),
         reason: format!("bad model config: {e}"),
     };
-    let v: serde_json::Value = serde_json::from_str(&text).map_err(bad)?;
+    let mut v: serde_json::Value = serde_json::from_str(&text).map_err(bad)?;
     if crate::mappo::is_mappo_config(&v) {
-        serde_json::from_value(v).map(StoredNetwork::Mappo).map_err(bad)
+        match v.as_object_mut().and_then(|o| o.remove(AGENTS_KEY)) {
+            Some(n) => {
+                let n = n.as_u64().filter(|&n| n > 0).ok_or_else(|| ModelError::Checkpoint {
+                    path: path.display().to_string(),
+                    reason: format!("bad model config: `{AGENTS_KEY}` = {n} is not a count"),
+                })?;
+                serde_json::from_value(v).map(|c| StoredNetwork::MappoAgents(c, n as usize)).map_err(bad)
+            }
+            None => serde_json::from_value(v).map(StoredNetwork::Mappo).map_err(bad),
+        }
     } else {
         serde_json::from_value(v).map(StoredNetwork::Srsv).map_err(bad)
     }
@@ -88,7 +152,7 @@ pub fn read_network(dir: &Path) -> Result<StoredNetwork, ModelError> {
 pub fn read_config(dir: &Path) -> Result<SrsvConfig, ModelError> {
     match read_network(dir)? {
         StoredNetwork::Srsv(c) => Ok(c),
-        StoredNetwork::Mappo(_) => Err(ModelError::Checkpoint {
+        StoredNetwork::Mappo(_) | StoredNetwork::MappoAgents(..) => Err(ModelError::Checkpoint {
             path: dir.join(CONFIG_FILE).display().to_string(),
             reason: "the file holds a MAPPO network, not an SrSv/MAT one".into(),
         }),
@@ -104,6 +168,12 @@ pub fn load_mappo(dir: &Path, device: &Device, expected: Option<&MappoConfig>) -
             return Err(ModelError::Checkpoint {
                 path: dir.join(CONFIG_FILE).display().to_string(),
                 reason: "the file holds an SrSv/MAT network, not a MAPPO one".into(),
+            });
+        }
+        StoredNetwork::MappoAgents(_, n) => {
+            return Err(ModelError::Checkpoint {
+                path: dir.join(CONFIG_FILE).display().to_string(),
+                reason: format!("the file holds {n} separate per-agent networks, not one shared network"),
             });
         }
     };
@@ -151,6 +221,10 @@ pub fn load_weights(dir: &Path) -> Result<Vec<f32>, ModelError> {
     match read_network(dir)? {
         StoredNetwork::Srsv(_) => Ok(crate::flat::FlatParams::new(&load_model(dir, &Device::flex(), None)?).data),
         StoredNetwork::Mappo(_) => Ok(module_weights(&load_mappo(dir, &Device::flex(), None)?)),
+        StoredNetwork::MappoAgents(..) => Ok(load_mappo_agents(dir, &Device::flex(), None)?
+            .iter()
+            .flat_map(|net| module_weights(net))
+            .collect()),
     }
 }
 

@@ -53,6 +53,10 @@ pub struct AlgoSection {
     /// A2PO: a GRU in actor and critic (its SMAC and MuJoCo recipes are rMAPPO's networks).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub recurrent: Option<bool>,
+    /// A2PO: one policy shared by all agents (`true`: acts with any population) or one network
+    /// per agent (`false`, its MuJoCo recipe: acts only with the training population).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shared_policy: Option<bool>,
     /// A2PO: how the agents are ordered each update.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub order: Option<AgentOrder>,

@@ -181,13 +181,133 @@ impl RolloutPolicy for MappoInference {
     }
 }
 
+/// One MAPPO network per agent (A2PO's separate policies): agent `i` of every copy acts with
+/// network `i`, so it acts only with its training population.
+#[derive(Clone, Debug)]
+pub struct SeparateMappoInference {
+    agents: Vec<MappoInference>,
+}
+
+impl SeparateMappoInference {
+    /// Copies the weights of every agent's network.
+    pub fn new(nets: &[MappoNet]) -> Self {
+        SeparateMappoInference { agents: nets.iter().map(MappoInference::new).collect() }
+    }
+
+    fn population_err(&self, n: usize) -> Error {
+        let m = self.agents.len();
+        Error::input(format!(
+            "the model has one policy per agent (A2PO's separate policies) for {m} agents: it acts only with {m} agents, not {n}"
+        ))
+    }
+}
+
+/// Rows of agent `i` of every copy of a `[rows * n * width]` array.
+fn agent_rows<T: Copy>(src: &[T], rows: usize, n: usize, i: usize) -> Vec<T> {
+    let width = src.len() / (rows * n).max(1);
+    (0..rows).flat_map(|r| src[(r * n + i) * width..(r * n + i + 1) * width].iter().copied()).collect()
+}
+
+/// Writes agent `i`'s rows back into a `[rows * n * width]` array.
+fn put_agent_rows<T: Copy>(dst: &mut [T], part: &[T], rows: usize, n: usize, i: usize) {
+    let width = dst.len() / (rows * n).max(1);
+    for r in 0..rows {
+        dst[(r * n + i) * width..(r * n + i + 1) * width].copy_from_slice(&part[r * width..(r + 1) * width]);
+    }
+}
+
+impl RolloutPolicy for SeparateMappoInference {
+    fn decode(&self, x: &PolicyInput<'_>, rngs: &mut [EnvRng], mut memory: Option<&mut Memory>) -> Result<Decoded> {
+        let n = self.agents.len();
+        if x.n != n {
+            return Err(self.population_err(x.n));
+        }
+        let cfg = self.agents[0].config();
+        let (rows, w) = (x.rows, cfg.action.width());
+        if cfg.recurrent && memory.is_none() {
+            return Err(Error::Internal("a recurrent policy needs its memory".into()));
+        }
+        let mut actions = match cfg.action {
+            ActionKind::Discrete { .. } => srsv_model::infer::ActionsOut::Discrete(vec![0; rows * n]),
+            ActionKind::Continuous { dim } => srsv_model::infer::ActionsOut::Continuous(vec![0.0; rows * n * dim]),
+        };
+        let mut log_prob = vec![0.0f32; rows * n * w];
+        let mut values = if x.values { vec![0.0f32; rows * n] } else { Vec::new() };
+        for (i, net) in self.agents.iter().enumerate() {
+            let obs = agent_rows(x.obs, rows, n, i);
+            let avail = x.available.map(|a| agent_rows(a, rows, n, i));
+            let mut hidden = memory.as_ref().filter(|_| cfg.recurrent).map(|m| {
+                (agent_rows(&m.actor, rows, n, i), agent_rows(&m.critic, rows, n, i))
+            });
+            // Copy r is row r of this agent's batch: it draws from rngs[r].
+            let a = net.act(&obs, avail.as_deref(), x.greedy, hidden.as_mut().map(|h| &mut h.0[..]), rngs, 1);
+            match (&mut actions, a.actions) {
+                (srsv_model::infer::ActionsOut::Discrete(d), srsv_model::infer::ActionsOut::Discrete(p)) => {
+                    put_agent_rows(d, &p, rows, n, i)
+                }
+                (srsv_model::infer::ActionsOut::Continuous(d), srsv_model::infer::ActionsOut::Continuous(p)) => {
+                    put_agent_rows(d, &p, rows, n, i)
+                }
+                _ => unreachable!("one action kind per model"),
+            }
+            put_agent_rows(&mut log_prob, &a.log_prob, rows, n, i);
+            if x.values {
+                let states =
+                    x.states.ok_or_else(|| Error::Internal("MAPPO's critic needs the critic inputs".into()))?;
+                let s = agent_rows(states, rows, n, i);
+                let v = net.values(&s, hidden.as_mut().map(|h| &mut h.1[..]));
+                put_agent_rows(&mut values, &v, rows, n, i);
+            }
+            if let (Some(m), Some((ha, hc))) = (memory.as_deref_mut(), hidden) {
+                put_agent_rows(&mut m.actor, &ha, rows, n, i);
+                put_agent_rows(&mut m.critic, &hc, rows, n, i);
+            }
+        }
+        Ok(Decoded { actions, log_prob, values, branch: None, logits: Vec::new() })
+    }
+
+    fn needs_states(&self) -> bool {
+        true
+    }
+
+    fn memory_width(&self) -> Option<usize> {
+        let c = self.agents[0].config();
+        c.recurrent.then_some(c.hidden)
+    }
+
+    fn io(&self) -> (usize, ActionKind) {
+        (self.agents[0].config().obs_dim, self.agents[0].config().action)
+    }
+
+    fn check_env(&self, spec: &EnvSpec) -> Result<()> {
+        if spec.n_agents != self.agents.len() {
+            return Err(self.population_err(spec.n_agents));
+        }
+        let (obs_dim, action) = self.io();
+        let kind_ok = match (action, &spec.action) {
+            (ActionKind::Discrete { n }, ActionSpace::Discrete { n: m }) => n == *m,
+            (ActionKind::Continuous { dim }, ActionSpace::Continuous { dim: m }) => dim == *m,
+            _ => false,
+        };
+        if obs_dim != spec.obs_dim || !kind_ok {
+            return Err(Error::input(format!(
+                "the model takes obs width {obs_dim} and actions {action:?}, but env {} gives obs width {} and actions {:?}",
+                spec.name, spec.obs_dim, spec.action
+            )));
+        }
+        Ok(())
+    }
+}
+
 /// A trained network loaded from a model folder, whichever algorithm trained it.
 #[derive(Clone, Debug)]
 pub enum LoadedModel {
     /// SrSv, its ablations, MAT.
     Srsv(Box<SrsvNet>),
-    /// MAPPO / rMAPPO.
+    /// MAPPO / rMAPPO / A2PO with a shared policy.
     Mappo(Box<MappoNet>),
+    /// A2PO's separate policies: one network per agent.
+    MappoAgents(Vec<MappoNet>),
 }
 
 impl LoadedModel {
@@ -201,6 +321,9 @@ impl LoadedModel {
             StoredNetwork::Mappo(_) => {
                 Ok(LoadedModel::Mappo(Box::new(checkpoint::load_mappo(dir, &Device::flex(), None).map_err(input)?)))
             }
+            StoredNetwork::MappoAgents(..) => Ok(LoadedModel::MappoAgents(
+                checkpoint::load_mappo_agents(dir, &Device::flex(), None).map_err(input)?,
+            )),
         }
     }
 
@@ -209,6 +332,7 @@ impl LoadedModel {
         match self {
             LoadedModel::Srsv(net) => std::sync::Arc::new(Inference::new(net)),
             LoadedModel::Mappo(net) => std::sync::Arc::new(MappoInference::new(net)),
+            LoadedModel::MappoAgents(nets) => std::sync::Arc::new(SeparateMappoInference::new(nets)),
         }
     }
 
@@ -222,6 +346,11 @@ impl LoadedModel {
             LoadedModel::Mappo(net) => {
                 let c = net.config();
                 format!("{} network, hidden {} x {}", if c.recurrent { "rmappo" } else { "mappo" }, c.hidden, c.layers)
+            }
+            LoadedModel::MappoAgents(nets) => {
+                let c = nets[0].config();
+                let kind = if c.recurrent { "rmappo" } else { "mappo" };
+                format!("{} separate {kind} networks (one per agent), hidden {} x {}", nets.len(), c.hidden, c.layers)
             }
         }
     }

@@ -105,6 +105,7 @@ pub const RMAPPO_KEYS: &[&str] = &["chunk_len"];
 /// `[algo]` keys only A2PO reads.
 pub const A2PO_KEYS: &[&str] = &[
     "recurrent",
+    "shared_policy",
     "order",
     "blocks",
     "cumulative_blocks",
@@ -303,6 +304,7 @@ fn a2po_profile(v: &mut Vec<ProfileEntry>, env: &str, map: Option<&str>, table: 
             ("algo.layers", i(3)),
             ("algo.log_std_init", f(-0.5)),
             ("algo.recurrent", b(true)),
+            ("algo.shared_policy", b(false)),
             ("algo.order", s("semi_greedy")),
             // use_agent_block False: every agent its own block (blocks above n are one per agent).
             ("algo.blocks", i(64)),
@@ -380,6 +382,11 @@ fn algo_defaults(algo: AlgoName, table: &toml::Table) -> Vec<ProfileEntry> {
             let why = |what: &str| format!("a2po default: {what}");
             let env = env_family(table).0;
             v.push(("algo.recurrent", b(false), why("feed-forward, like mappo (the original profile: a GRU)")));
+            v.push((
+                "algo.shared_policy",
+                b(env != "mujoco-halfcheetah"),
+                why("shared on SMAC and DubinsCar; one per agent on HalfCheetah, as its MuJoCo recipe"),
+            ));
             v.push(("algo.order", s("semi_greedy"), why("its recipes' seq_strategy")));
             v.push(("algo.blocks", i(3), why("3s5z's block_num")));
             v.push(("algo.cumulative_blocks", b(env != "mujoco-halfcheetah"), why("config/smac.yaml use_cum_sequence")));
@@ -655,6 +662,12 @@ mod tests {
             .unwrap();
         assert_eq!((e.train.steps, e.algo.chunk_len, e.ppo.gae_lambda), (250, Some(10), 0.93));
         assert_eq!((e.algo.clip_tuner, e.algo.cumulative_blocks), (Some(ClipTuner::NearLinear), Some(false)));
+        assert_eq!(e.algo.shared_policy, Some(false));
+        // One policy per agent on HalfCheetah under the shared profile too (A2PO's structure);
+        // shared on SMAC and DubinsCar.
+        let e = load("[env]\nname = \"mujoco-halfcheetah\"\n", &["algo.name=\"a2po\""]).unwrap();
+        assert_eq!(e.algo.shared_policy, Some(false));
+        assert_eq!(load("", &["algo.name=\"a2po\""]).unwrap().algo.shared_policy, Some(true));
         // rMAPPO's original SMAC chunk tiles its 400 steps.
         let e = load(SMAC, &["algo.name=\"rmappo\"", "algo.profile=\"original\""]).unwrap();
         assert_eq!((e.train.steps, e.algo.chunk_len), (400, Some(10)));

@@ -29,6 +29,13 @@
 //! code refreshes the bootstrap after the last step with the current critic; we keep the
 //! rollout's: one value per env copy and agent).
 //!
+//! With separate policies (`algo.shared_policy = false`, its MuJoCo recipe: one network and
+//! two Adams per agent, one ValueNorm for all — the code keeps one per agent) the loops turn
+//! around (the "agent loop"): one order per update, and each agent k in turn trains for every
+//! PPO epoch with `P_k` the clipped product of the ratios of the agents before it (their
+//! networks are final by then, so `P_k` is computed once) and the trace's `rho` over those
+//! agents only.
+//!
 //! `rho_k = r_k P_k` is folded into the fused/autodiff MAPPO loss as a shifted old log-prob,
 //! `log pi_old(a_k) - log P_k`, so the MAPPO pass computes the joint ratio and its clip
 //! unchanged; `eps_k` is a per-row clip.
@@ -40,8 +47,10 @@ use burn::prelude::*;
 use rand::{Rng, RngExt};
 use rand::seq::SliceRandom;
 use srsv_envs::{EnvRng, EnvSpec};
+use srsv_model::checkpoint;
 use srsv_model::infer::ActionsOut;
 use srsv_model::mappo::infer::MappoInference;
+use srsv_model::mappo::net::MappoNet;
 use srsv_model::net::HostActions;
 
 use super::Algorithm;
@@ -50,7 +59,7 @@ use crate::buffer::{Buffer, BufferShape};
 use crate::config::{AgentOrder, ClipTuner, Experiment, TraceLambda};
 use crate::error::{Error, Result};
 use crate::gae::{GaeInput, trace_advantages};
-use crate::policy::RolloutPolicy;
+use crate::policy::{RolloutPolicy, SeparateMappoInference};
 use crate::ppo::UpdateStats;
 use crate::value_norm::ValueNorm;
 
@@ -92,12 +101,16 @@ impl A2poOptions {
     }
 }
 
-/// A2PO with a shared policy.
+/// A2PO: one shared MAPPO network, or one per agent.
 pub struct A2po {
-    inner: Mappo,
+    /// The networks with their optimisers: one (shared policy) or one per agent.
+    agents: Vec<Mappo>,
+    /// The value normaliser (one for every agent's critic, also with separate policies).
+    value_norm: ValueNorm,
     opts: A2poOptions,
     gamma: f32,
     lambda: f32,
+    chunk_len: usize,
 }
 
 /// The update's working copy of the advantages: raw (real scale) and normalised, and the
@@ -108,75 +121,132 @@ struct Work {
     returns: Vec<f32>,
 }
 
+/// Agent `i`'s optimiser files with separate policies.
+fn optim_files(i: usize) -> (String, String) {
+    (format!("optim_agent{i}.bpk"), format!("critic_optim_agent{i}.bpk"))
+}
+
+/// Agent `i`'s initialisation seed with separate policies.
+fn agent_seed(seed: u64, i: usize) -> u64 {
+    seed ^ (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
 impl A2po {
-    fn wrap(exp: &Experiment, inner: Mappo) -> Self {
-        A2po { inner, opts: A2poOptions::of(exp), gamma: exp.ppo.gamma, lambda: exp.ppo.gae_lambda }
+    fn wrap(exp: &Experiment, agents: Vec<Mappo>) -> Self {
+        A2po {
+            value_norm: agents[0].value_norm.clone(),
+            chunk_len: agents[0].chunk_len,
+            agents,
+            opts: A2poOptions::of(exp),
+            gamma: exp.ppo.gamma,
+            lambda: exp.ppo.gae_lambda,
+        }
     }
 
-    /// A fresh network drawn from `seed`.
+    fn shared(exp: &Experiment) -> bool {
+        exp.algo.shared_policy.unwrap_or(true)
+    }
+
+    /// Fresh networks drawn from `seed`.
     pub fn create(exp: &Experiment, spec: &EnvSpec, seed: u64, device: &Device) -> Result<Self> {
-        Ok(Self::wrap(exp, Mappo::create(exp, spec, seed, device)?))
+        if Self::shared(exp) {
+            return Ok(Self::wrap(exp, vec![Mappo::create(exp, spec, seed, device)?]));
+        }
+        let agents = (0..spec.n_agents)
+            .map(|i| Mappo::create(exp, spec, agent_seed(seed, i), device))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self::wrap(exp, agents))
     }
 
-    /// The network and optimisers of checkpoint folder `dir`.
+    /// The networks and optimisers of checkpoint folder `dir`.
     pub fn load(exp: &Experiment, spec: &EnvSpec, dir: &Path, device: &Device) -> Result<Self> {
-        Ok(Self::wrap(exp, Mappo::load(exp, spec, dir, device)?))
+        if Self::shared(exp) {
+            return Ok(Self::wrap(exp, vec![Mappo::load(exp, spec, dir, device)?]));
+        }
+        let cfg = super::mappo::mappo_config(exp, spec);
+        let nets =
+            checkpoint::load_mappo_agents(dir, device, Some((&cfg, spec.n_agents))).map_err(super::model_err)?;
+        let mut agents = Vec::with_capacity(nets.len());
+        for (i, net) in nets.into_iter().enumerate() {
+            let mut m = Mappo::build(exp, net);
+            let (a, c) = optim_files(i);
+            m.load_optims(exp, dir, &a, &c)?;
+            agents.push(m);
+        }
+        Ok(Self::wrap(exp, agents))
+    }
+
+    fn separate(&self) -> bool {
+        self.agents.len() > 1
+    }
+
+    /// The network slot of agent `i`.
+    fn slot(&self, i: usize) -> usize {
+        if self.separate() { i } else { 0 }
+    }
+
+    fn inferences(&self) -> Vec<MappoInference> {
+        self.agents.iter().map(|m| MappoInference::new(m.net())).collect()
     }
 
     /// Current log-probs `[groups.len() * L * n]` (order: group, step of the chunk, agent) of the
     /// taken actions of every agent in the (chunk, env copy) groups `groups` (`g = c * E + k`),
-    /// a recurrent actor started from the stored state at each chunk's first step.
-    fn current_log_probs(&self, inf: &MappoInference, buf: &Buffer, groups: &[usize]) -> Vec<f32> {
+    /// a recurrent actor started from the stored state at each chunk's first step; `infs`: one
+    /// inference per network slot.
+    fn current_log_probs(&self, infs: &[MappoInference], buf: &Buffer, groups: &[usize]) -> Vec<f32> {
         let s = buf.shape;
-        let (n, e, l_len, od) = (s.n, s.copies, self.inner.chunk_len, s.obs_dim);
+        let (n, e, l_len, od) = (s.n, s.copies, self.chunk_len, s.obs_dim);
         let w = s.action.width();
         let na = buf.available.as_ref().map(|a| a.len() / (s.rows() * n));
-        let hidden = s.hidden.filter(|_| buf.hidden.is_some());
-        let mut h: Option<Vec<f32>> = hidden.map(|hw| {
-            let (ha, _) = buf.hidden.as_ref().expect("checked");
-            let mut v = Vec::with_capacity(groups.len() * n * hw);
-            for &g in groups {
-                let (c, k) = (g / e, g % e);
-                let row = c * l_len * e + k;
-                v.extend_from_slice(&ha[row * n * hw..(row + 1) * n * hw]);
-            }
-            v
-        });
+        let hw = s.hidden.filter(|_| buf.hidden.is_some());
         let mut out = vec![0.0f32; groups.len() * l_len * n];
-        let mut obs = Vec::with_capacity(groups.len() * n * od);
-        let mut avail = Vec::new();
-        let (mut disc, mut cont) = (Vec::new(), Vec::new());
-        for l in 0..l_len {
-            obs.clear();
-            avail.clear();
-            disc.clear();
-            cont.clear();
-            for (gi, &g) in groups.iter().enumerate() {
-                let (c, k) = (g / e, g % e);
-                let row = (c * l_len + l) * e + k;
-                if let (Some(hv), Some(hw)) = (h.as_mut(), hidden)
-                    && l > 0
-                    && buf.episode_start[row]
-                {
-                    hv[gi * n * hw..(gi + 1) * n * hw].fill(0.0);
+        for (slot, inf) in infs.iter().enumerate() {
+            // The agents this network acts for: all (shared) or agent `slot`.
+            let agents = if infs.len() == 1 { 0..n } else { slot..slot + 1 };
+            let m = agents.len();
+            let mut h: Option<Vec<f32>> = hw.map(|hw| {
+                let (ha, _) = buf.hidden.as_ref().expect("checked");
+                let mut v = Vec::with_capacity(groups.len() * m * hw);
+                for &g in groups {
+                    let row = (g / e) * l_len * e + g % e;
+                    v.extend_from_slice(&ha[(row * n + agents.start) * hw..(row * n + agents.end) * hw]);
                 }
-                obs.extend_from_slice(&buf.obs[row * n * od..(row + 1) * n * od]);
-                if let (Some(src), Some(na)) = (buf.available.as_ref(), na) {
-                    avail.extend_from_slice(&src[row * n * na..(row + 1) * n * na]);
+                v
+            });
+            let mut obs = Vec::with_capacity(groups.len() * m * od);
+            let (mut avail, mut disc, mut cont) = (Vec::new(), Vec::new(), Vec::new());
+            for l in 0..l_len {
+                obs.clear();
+                avail.clear();
+                disc.clear();
+                cont.clear();
+                for (gi, &g) in groups.iter().enumerate() {
+                    let row = ((g / e) * l_len + l) * e + g % e;
+                    if let (Some(hv), Some(hw)) = (h.as_mut(), hw)
+                        && l > 0
+                        && buf.episode_start[row]
+                    {
+                        hv[gi * m * hw..(gi + 1) * m * hw].fill(0.0);
+                    }
+                    let ars = row * n + agents.start..row * n + agents.end;
+                    obs.extend_from_slice(&buf.obs[ars.start * od..ars.end * od]);
+                    if let (Some(src), Some(na)) = (buf.available.as_ref(), na) {
+                        avail.extend_from_slice(&src[ars.start * na..ars.end * na]);
+                    }
+                    match &buf.actions {
+                        ActionsOut::Discrete(a) => disc.extend_from_slice(&a[ars.clone()]),
+                        ActionsOut::Continuous(a) => cont.extend_from_slice(&a[ars.start * w..ars.end * w]),
+                    }
                 }
-                match &buf.actions {
-                    ActionsOut::Discrete(a) => disc.extend_from_slice(&a[row * n..(row + 1) * n]),
-                    ActionsOut::Continuous(a) => cont.extend_from_slice(&a[row * n * w..(row + 1) * n * w]),
+                let actions = match &buf.actions {
+                    ActionsOut::Discrete(_) => HostActions::Discrete(&disc),
+                    ActionsOut::Continuous(_) => HostActions::Continuous(&cont),
+                };
+                let lp = inf.log_probs(&obs, actions, na.map(|_| &avail[..]), h.as_deref_mut());
+                for gi in 0..groups.len() {
+                    let dst = (gi * l_len + l) * n + agents.start;
+                    out[dst..dst + m].copy_from_slice(&lp[gi * m..(gi + 1) * m]);
                 }
-            }
-            let actions = match &buf.actions {
-                ActionsOut::Discrete(_) => HostActions::Discrete(&disc),
-                ActionsOut::Continuous(_) => HostActions::Continuous(&cont),
-            };
-            let lp = inf.log_probs(&obs, actions, na.map(|_| &avail[..]), h.as_deref_mut());
-            for gi in 0..groups.len() {
-                let dst = (gi * l_len + l) * n;
-                out[dst..dst + n].copy_from_slice(&lp[gi * n..(gi + 1) * n]);
             }
         }
         out
@@ -185,7 +255,7 @@ impl A2po {
     /// The rollout log-probs in the layout of [`A2po::current_log_probs`].
     fn old_log_probs(&self, buf: &Buffer, groups: &[usize]) -> Vec<f32> {
         let s = buf.shape;
-        let (n, e, l_len, w) = (s.n, s.copies, self.inner.chunk_len, s.action.width());
+        let (n, e, l_len, w) = (s.n, s.copies, self.chunk_len, s.action.width());
         let mut out = Vec::with_capacity(groups.len() * l_len * n);
         for &g in groups {
             let (c, k) = (g / e, g % e);
@@ -202,16 +272,16 @@ impl A2po {
 
     /// Every (chunk, env copy) group of the buffer, in buffer order.
     fn all_groups(&self, s: BufferShape) -> Vec<usize> {
-        (0..(s.steps / self.inner.chunk_len) * s.copies).collect()
+        (0..(s.steps / self.chunk_len) * s.copies).collect()
     }
 
     /// Log-ratios of every agent over the whole buffer `[rows * n]` in buffer order.
-    fn buffer_log_ratios(&self, inf: &MappoInference, buf: &Buffer) -> Vec<f32> {
+    fn buffer_log_ratios(&self, buf: &Buffer) -> Vec<f32> {
         let s = buf.shape;
         let groups = self.all_groups(s);
-        let cur = self.current_log_probs(inf, buf, &groups);
+        let cur = self.current_log_probs(&self.inferences(), buf, &groups);
         let old = self.old_log_probs(buf, &groups);
-        let (n, e, l_len) = (s.n, s.copies, self.inner.chunk_len);
+        let (n, e, l_len) = (s.n, s.copies, self.chunk_len);
         let mut out = vec![0.0f32; s.rows() * n];
         for (gi, &g) in groups.iter().enumerate() {
             let (c, k) = (g / e, g % e);
@@ -226,12 +296,13 @@ impl A2po {
         out
     }
 
-    /// Replaces the advantages and returns of `agents` with the trace advantage under the current
-    /// policy (`log_ratio`: every agent's, buffer order), then renormalises every agent's.
-    fn retrace(&self, buf: &Buffer, log_ratio: &[f32], agents: &[usize], work: &mut Work) {
+    /// Replaces the advantages and returns of `agents` with the trace advantage, `rho_t` the
+    /// product of the ratios of agents `mask` (`log_ratio`: every agent's, buffer order), then
+    /// renormalises every agent's.
+    fn retrace(&self, buf: &Buffer, log_ratio: &[f32], mask: &[usize], agents: &[usize], work: &mut Work) {
         let s = buf.shape;
         let (t_len, e, n) = (s.steps, s.copies, s.n);
-        let vn = &self.inner.value_norm;
+        let vn = &self.value_norm;
         let double = self.opts.trace_lambda == TraceLambda::Double;
         for k in 0..e {
             let pick = |src: &[f32]| -> Vec<f32> {
@@ -244,11 +315,10 @@ impl A2po {
             let rewards: Vec<f32> = (0..t_len).map(|t| buf.rewards[t * e + k]).collect();
             let term: Vec<bool> = (0..t_len).map(|t| buf.terminated[t * e + k]).collect();
             let trunc: Vec<bool> = (0..t_len).map(|t| buf.truncated[t * e + k]).collect();
-            // c_t from the joint ratio of every agent at step t (the shared policy's mask).
             let mut coef = vec![0.0f32; t_len * n];
             for t in 0..t_len {
                 let row = t * e + k;
-                let rho = log_ratio[row * n..(row + 1) * n].iter().sum::<f32>().exp();
+                let rho = mask.iter().map(|&j| log_ratio[row * n + j]).sum::<f32>().exp();
                 let c = if double { self.lambda } else { 1.0 } * rho.min(1.0);
                 coef[t * n..(t + 1) * n].fill(c);
             }
@@ -275,21 +345,18 @@ impl A2po {
         normalize(&work.raw, &buf.active, &mut work.adv);
     }
 
-    /// The agent order of this epoch from the advantages `adv` and the rollout values.
-    fn order(&self, buf: &Buffer, adv: &[f32], rng: &mut EnvRng) -> Vec<usize> {
-        let n = buf.shape.n;
-        let score = agent_scores(adv, &buf.values, n);
-        agent_order(self.opts.order, &score, rng)
-    }
-
-    /// One pass of minibatches over agents `ids` (`update_actor` false: critic only).
-    #[allow(clippy::too_many_arguments)] // the stage's whole state, as at the one call site
+    /// One pass of minibatches over agents `ids` (`update_actor` false: critic only). The other
+    /// agents' product is `fixed_others` (separate policies: the preceding agents, whose
+    /// networks no longer change, `[rows * n]` log-products per agent row) or, with a shared
+    /// policy, recomputed per minibatch from every other agent's current ratio.
+    #[allow(clippy::too_many_arguments)] // the stage's whole state, as at the call sites
     fn stage(
         &mut self,
         buf: &Buffer,
         work: &Work,
         ids: &[usize],
         eps: &[f32],
+        fixed_others: Option<&[f32]>,
         update_actor: bool,
         lr: f64,
         critic_lr: f64,
@@ -297,34 +364,139 @@ impl A2po {
         total: &mut UpdateStats,
     ) -> Result<()> {
         let s = buf.shape;
-        let n = s.n;
+        let (n, e, l_len) = (s.n, s.copies, self.chunk_len);
+        let slot = self.slot(ids[0]);
         let mut groups = self.all_groups(s);
         groups.shuffle(rng);
-        let per = groups.len().div_ceil(self.inner.ppo.minibatches);
+        let per = groups.len().div_ceil(self.agents[slot].ppo.minibatches);
         for mb in groups.chunks(per) {
             let units: Vec<usize> = mb.iter().flat_map(|&g| ids.iter().map(move |&i| g * n + i)).collect();
-            let mut ch = self.inner.gather_with(buf, &units, &work.returns, &work.adv);
+            let mut ch = self.agents[slot].gather_with(buf, &units, &work.returns, &work.adv);
             if update_actor {
-                let inf = MappoInference::new(self.inner.net());
-                let cur = self.current_log_probs(&inf, buf, mb);
-                let old = self.old_log_probs(buf, mb);
                 let seqs = units.len();
-                let log_ratio: Vec<f32> = cur.iter().zip(&old).map(|(c, o)| c - o).collect();
                 let mut clip = Vec::with_capacity(ch.old_log_prob.len());
-                for l in 0..self.inner.chunk_len {
-                    for (ui, &i) in (0..seqs).zip(ids.iter().cycle()) {
-                        let base = ((ui / ids.len()) * self.inner.chunk_len + l) * n;
-                        let row = l * seqs + ui;
-                        ch.old_log_prob[row] =
-                            joint_old_log_prob(ch.old_log_prob[row], &log_ratio[base..base + n], i, self.opts.others_clip);
-                        clip.push(eps[i]);
+                match fixed_others {
+                    Some(others) => {
+                        let (lo, hi) = ((1.0 - self.opts.others_clip).ln(), (1.0 + self.opts.others_clip).ln());
+                        for l in 0..l_len {
+                            for (ui, &i) in (0..seqs).zip(ids.iter().cycle()) {
+                                let g = mb[ui / ids.len()];
+                                let row = ((g / e) * l_len + l) * e + g % e;
+                                ch.old_log_prob[l * seqs + ui] -= others[row * n + i].clamp(lo, hi);
+                                clip.push(eps[i]);
+                            }
+                        }
+                    }
+                    None => {
+                        let cur = self.current_log_probs(&self.inferences(), buf, mb);
+                        let old = self.old_log_probs(buf, mb);
+                        let log_ratio: Vec<f32> = cur.iter().zip(&old).map(|(c, o)| c - o).collect();
+                        for l in 0..l_len {
+                            for (ui, &i) in (0..seqs).zip(ids.iter().cycle()) {
+                                let base = ((ui / ids.len()) * l_len + l) * n;
+                                let row = l * seqs + ui;
+                                ch.old_log_prob[row] = joint_old_log_prob(
+                                    ch.old_log_prob[row],
+                                    &log_ratio[base..base + n],
+                                    i,
+                                    self.opts.others_clip,
+                                );
+                                clip.push(eps[i]);
+                            }
+                        }
                     }
                 }
                 ch.ratio_clip = Some(clip);
             }
-            total.add(&self.inner.step(&ch, lr, critic_lr, update_actor)?);
+            // One value normaliser for every critic: the network's copy follows it.
+            let agent = &mut self.agents[slot];
+            agent.value_norm = self.value_norm.clone();
+            let stats = agent.step(&ch, lr, critic_lr, update_actor);
+            self.value_norm = agent.value_norm.clone();
+            total.add(&stats?);
         }
         Ok(())
+    }
+
+    /// The "ppo loop" of a shared policy (SMAC, DubinsCar): epochs outside, blocks inside.
+    fn update_shared(&mut self, buf: &Buffer, work: &mut Work, lr: f64, critic_lr: f64, rng: &mut EnvRng) -> Result<UpdateStats> {
+        let n = buf.shape.n;
+        let ppo = self.agents[0].ppo.clone();
+        let initial = buf.advantages.clone();
+        let blocks = self.opts.blocks.min(n);
+        let mut total = UpdateStats::default();
+        for p in 0..ppo.epochs.div_ceil(blocks) {
+            // Ratios at the start of the epoch (every one is 1 at p = 0).
+            let log_ratio =
+                (p > 0 && (self.opts.trace || self.opts.tuner == ClipTuner::WeightRp)).then(|| self.buffer_log_ratios(buf));
+            let all: Vec<usize> = (0..n).collect();
+            if let (true, Some(lr_all)) = (self.opts.trace, log_ratio.as_ref()) {
+                self.retrace(buf, lr_all, &all, &all, work);
+            }
+            let seq = agent_order(self.opts.order, &agent_scores(&initial, &buf.values, n), rng);
+            let eps = match (self.opts.tuner, log_ratio.as_ref()) {
+                (ClipTuner::WeightRp, Some(lr_all)) => weight_rp_clips(lr_all, n, ppo.clip),
+                (ClipTuner::NearLinear, _) => near_linear_clips(&seq, ppo.clip),
+                _ => vec![ppo.clip; n],
+            };
+            for (b, ids) in agent_blocks(&seq, blocks, self.opts.cumulative).iter().enumerate() {
+                if b > 0 && self.opts.trace {
+                    let lr_now = self.buffer_log_ratios(buf);
+                    self.retrace(buf, &lr_now, &all, ids, work);
+                }
+                if self.opts.two_stage {
+                    self.stage(buf, work, ids, &eps, None, false, lr, critic_lr, rng, &mut total)?;
+                }
+                self.stage(buf, work, ids, &eps, None, true, lr, critic_lr, rng, &mut total)?;
+            }
+        }
+        Ok(total)
+    }
+
+    /// The "agent loop" of separate policies (HalfCheetah): one order per update, each agent
+    /// trained for every PPO epoch against the preceding agents' (final) ratios.
+    fn update_separate(
+        &mut self,
+        buf: &Buffer,
+        work: &mut Work,
+        lr: f64,
+        critic_lr: f64,
+        rng: &mut EnvRng,
+    ) -> Result<UpdateStats> {
+        let n = buf.shape.n;
+        let ppo = self.agents[0].ppo.clone();
+        let seq = agent_order(self.opts.order, &agent_scores(&buf.advantages, &buf.values, n), rng);
+        let mut total = UpdateStats::default();
+        for (pos, &k) in seq.iter().enumerate() {
+            let preceding = &seq[..pos];
+            let log_ratio = (pos > 0).then(|| self.buffer_log_ratios(buf));
+            if let (true, Some(lr_all)) = (self.opts.trace, log_ratio.as_ref()) {
+                self.retrace(buf, lr_all, preceding, &[k], work);
+            }
+            // log prod_{j preceding} r_j per agent row (k's own entry; the others unused).
+            let others = log_ratio.as_ref().map(|lr_all| {
+                let rows = buf.shape.rows();
+                let mut o = vec![0.0f32; rows * n];
+                for r in 0..rows {
+                    o[r * n + k] = preceding.iter().map(|&j| lr_all[r * n + j]).sum();
+                }
+                o
+            });
+            let zero = vec![0.0f32; buf.shape.rows() * n];
+            let eps = match (self.opts.tuner, log_ratio.as_ref()) {
+                (ClipTuner::WeightRp, Some(lr_all)) => weight_rp_clips(lr_all, n, ppo.clip),
+                (ClipTuner::NearLinear, _) => near_linear_clips(&seq, ppo.clip),
+                _ => vec![ppo.clip; n],
+            };
+            for _ in 0..ppo.epochs {
+                let fixed = others.as_deref().unwrap_or(&zero);
+                if self.opts.two_stage {
+                    self.stage(buf, work, &[k], &eps, Some(fixed), false, lr, critic_lr, rng, &mut total)?;
+                }
+                self.stage(buf, work, &[k], &eps, Some(fixed), true, lr, critic_lr, rng, &mut total)?;
+            }
+        }
+        Ok(total)
     }
 }
 
@@ -444,48 +616,29 @@ pub fn near_linear_clips(seq: &[usize], eps: f32) -> Vec<f32> {
 
 impl Algorithm for A2po {
     fn policy(&self) -> Arc<dyn RolloutPolicy> {
-        self.inner.policy()
+        if self.separate() {
+            let nets: Vec<MappoNet> = self.agents.iter().map(|m| m.net().clone()).collect();
+            Arc::new(SeparateMappoInference::new(&nets))
+        } else {
+            self.agents[0].policy()
+        }
     }
 
     fn update(&mut self, buf: &Buffer, lr: f64, rng: &mut EnvRng) -> Result<UpdateStats> {
-        let s = buf.shape;
-        let n = s.n;
-        let ppo = self.inner.ppo.clone();
-        let critic_lr = self.inner.critic_lr * lr / ppo.lr;
-        let vn = &self.inner.value_norm;
+        let ppo = self.agents[0].ppo.clone();
+        let critic_lr = self.agents[0].critic_lr * lr / ppo.lr;
+        let vn = &self.value_norm;
         // The raw advantages as the rollout's GAE gave them (returns - V_old).
-        let raw: Vec<f32> =
-            buf.returns.iter().zip(&buf.values).map(|(&r, &v)| r - vn.denormalize(v)).collect();
+        let raw: Vec<f32> = buf.returns.iter().zip(&buf.values).map(|(&r, &v)| r - vn.denormalize(v)).collect();
         let mut work = Work { raw, adv: buf.advantages.clone(), returns: buf.returns.clone() };
-        let initial = buf.advantages.clone();
-        let blocks = self.opts.blocks.min(n);
-        let outer = ppo.epochs.div_ceil(blocks);
-        let mut total = UpdateStats::default();
-        for p in 0..outer {
-            // Ratios at the start of the epoch: every one is 1 at p = 0.
-            let log_ratio = (p > 0 && (self.opts.trace || self.opts.tuner == ClipTuner::WeightRp))
-                .then(|| self.buffer_log_ratios(&MappoInference::new(self.inner.net()), buf));
-            if let (true, Some(lr_all)) = (self.opts.trace, log_ratio.as_ref()) {
-                let all: Vec<usize> = (0..n).collect();
-                self.retrace(buf, lr_all, &all, &mut work);
-            }
-            let seq = self.order(buf, &initial, rng);
-            let eps = match (self.opts.tuner, log_ratio.as_ref()) {
-                (ClipTuner::WeightRp, Some(lr_all)) => weight_rp_clips(lr_all, n, ppo.clip),
-                (ClipTuner::NearLinear, _) => near_linear_clips(&seq, ppo.clip),
-                _ => vec![ppo.clip; n],
-            };
-            for (b, ids) in agent_blocks(&seq, blocks, self.opts.cumulative).iter().enumerate() {
-                if b > 0 && self.opts.trace {
-                    let lr_now = self.buffer_log_ratios(&MappoInference::new(self.inner.net()), buf);
-                    self.retrace(buf, &lr_now, ids, &mut work);
-                }
-                if self.opts.two_stage {
-                    self.stage(buf, &work, ids, &eps, false, lr, critic_lr, rng, &mut total)?;
-                }
-                self.stage(buf, &work, ids, &eps, true, lr, critic_lr, rng, &mut total)?;
-            }
+        if self.separate() && buf.shape.n != self.agents.len() {
+            return Err(Error::Internal(format!("{} separate policies, a buffer of {} agents", self.agents.len(), buf.shape.n)));
         }
+        let total = if self.separate() {
+            self.update_separate(buf, &mut work, lr, critic_lr, rng)?
+        } else {
+            self.update_shared(buf, &mut work, lr, critic_lr, rng)?
+        };
         if total.steps == 0 {
             return Err(Error::Internal("an A2PO update without a step".into()));
         }
@@ -493,23 +646,36 @@ impl Algorithm for A2po {
     }
 
     fn value_norm(&self) -> &ValueNorm {
-        self.inner.value_norm()
+        &self.value_norm
     }
 
     fn set_value_norm(&mut self, vn: ValueNorm) {
-        self.inner.set_value_norm(vn);
+        for a in &mut self.agents {
+            a.set_value_norm(vn.clone());
+        }
+        self.value_norm = vn;
     }
 
     fn save(&self, dir: &Path) -> Result<()> {
-        self.inner.save(dir)
+        if !self.separate() {
+            return self.agents[0].save(dir);
+        }
+        let nets: Vec<MappoNet> = self.agents.iter().map(|m| m.net().clone()).collect();
+        checkpoint::save_mappo_agents(&nets, dir).map_err(super::model_err)?;
+        crate::fault::point();
+        for (i, m) in self.agents.iter().enumerate() {
+            let (a, c) = optim_files(i);
+            m.save_optims(dir, &a, &c)?;
+        }
+        Ok(())
     }
 
     fn weights_finite(&self) -> bool {
-        self.inner.weights_finite()
+        self.agents.iter().all(|a| a.weights_finite())
     }
 
     fn buffer_shape(&self, steps: usize, copies: usize, spec: &EnvSpec) -> BufferShape {
-        self.inner.buffer_shape(steps, copies, spec)
+        self.agents[0].buffer_shape(steps, copies, spec)
     }
 }
 
@@ -602,6 +768,49 @@ mod tests {
         assert!((policy + (1.2 - 0.88 + 1.1) / 3.0).abs() < 1e-5, "{policy}");
         // Clipped: agents 0 (|1.44 - 1| > 0.2) and 2 (|1.32 - 1| > 0.1).
         assert!((l.clip_fraction.into_scalar::<f32>() - 2.0 / 3.0).abs() < 1e-6);
+    }
+
+    /// Separate policies: one network per agent, each its own weights, saved and loaded with
+    /// both optimisers of every agent; the loaded policy acts exactly as the saved one.
+    #[test]
+    fn separate_policy_checkpoints_save_and_load() {
+        use crate::policy::{Memory, PolicyInput};
+        let text = "[env]\nname = \"dubins\"\nagents = 3\n[algo]\nname = \"a2po\"\nshared_policy = false\nhidden = 8\n";
+        let exp = Experiment::from_toml(text, "x.toml", &[]).unwrap();
+        let spec = exp.env.build().unwrap().spec().clone();
+        let dev = Device::flex().autodiff();
+        let a = A2po::create(&exp, &spec, 7, &dev).unwrap();
+        assert_eq!(a.agents.len(), 3);
+        let w: Vec<Vec<f32>> = a.agents.iter().map(|m| checkpoint::module_weights(m.net())).collect();
+        assert!(w[0] != w[1] && w[1] != w[2], "each agent draws its own weights");
+        let dir = std::env::temp_dir().join(format!("srsv-a2po-separate-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        a.save(&dir).unwrap();
+        for i in 0..3 {
+            let (oa, oc) = optim_files(i);
+            assert!(dir.join(oa).is_file() && dir.join(oc).is_file());
+        }
+        let b = A2po::load(&exp, &spec, &dir, &dev).unwrap();
+        let wb: Vec<Vec<f32>> = b.agents.iter().map(|m| checkpoint::module_weights(m.net())).collect();
+        assert_eq!(w, wb);
+        // Acting: both policies give the same actions and values on the same input.
+        let (rows, n) = (2, 3);
+        let obs: Vec<f32> = (0..rows * n * spec.obs_dim).map(|k| ((k as f32) * 0.3).sin()).collect();
+        let states: Vec<f32> = (0..rows * n * spec.agent_state_dim).map(|k| ((k as f32) * 0.2).cos()).collect();
+        let x = PolicyInput { rows, n, obs: &obs, available: None, states: Some(&states), greedy: false, values: true };
+        let mut r1: Vec<EnvRng> = (0..rows).map(|k| rand::SeedableRng::seed_from_u64(k as u64)).collect();
+        let mut r2 = r1.clone();
+        let da = a.policy().decode(&x, &mut r1, None::<&mut Memory>).unwrap();
+        let db = b.policy().decode(&x, &mut r2, None::<&mut Memory>).unwrap();
+        assert_eq!((da.actions, da.log_prob, da.values), (db.actions, db.log_prob, db.values));
+        // Another population is refused; a shared-policy loader refuses the file.
+        let err = b.policy().decode(&PolicyInput { n: 1, rows: 6, ..x }, &mut r1, None).unwrap_err().to_string();
+        assert!(err.contains("one policy per agent") && err.contains("not 1"), "{err}");
+        let shared = Experiment::from_toml(&text.replace("shared_policy = false\n", ""), "x.toml", &[]).unwrap();
+        let err = A2po::load(&shared, &spec, &dir, &dev).err().unwrap().to_string();
+        assert!(err.contains("separate per-agent networks"), "{err}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

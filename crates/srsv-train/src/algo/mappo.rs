@@ -98,7 +98,7 @@ pub(super) struct Chunk {
 }
 
 impl Mappo {
-    fn build(exp: &Experiment, net: MappoNet) -> Self {
+    pub(super) fn build(exp: &Experiment, net: MappoNet) -> Self {
         let recurrent = net.config().recurrent;
         let flat = (exp.ppo.engine == Engine::Fused && !recurrent)
             .then(|| MappoFlat::new(&net).expect("a feed-forward network has a flat copy"));
@@ -124,13 +124,32 @@ impl Mappo {
     pub fn load(exp: &Experiment, spec: &EnvSpec, dir: &Path, device: &Device) -> Result<Self> {
         let net = checkpoint::load_mappo(dir, device, Some(&mappo_config(exp, spec))).map_err(model_err)?;
         let mut m = Self::build(exp, net);
+        m.load_optims(exp, dir, OPTIM_FILE, CRITIC_OPTIM_FILE)?;
+        Ok(m)
+    }
+
+    /// Loads both optimisers' states from files `actor` and `critic` of folder `dir`.
+    pub(super) fn load_optims(&mut self, exp: &Experiment, dir: &Path, actor: &str, critic: &str) -> Result<()> {
         let load = |file: &str| {
             let path = dir.join(file);
             adam(&exp.ppo).load(&path).map_err(|e| Error::input(format!("{}: {e}", path.display())))
         };
-        m.actor_optim = load(OPTIM_FILE)?;
-        m.critic_optim = load(CRITIC_OPTIM_FILE)?;
-        Ok(m)
+        self.actor_optim = load(actor)?;
+        self.critic_optim = load(critic)?;
+        Ok(())
+    }
+
+    /// Saves both optimisers' states as files `actor` and `critic` of folder `dir` (each a
+    /// fault point).
+    pub(super) fn save_optims(&self, dir: &Path, actor: &str, critic: &str) -> Result<()> {
+        for (optim, file) in [(&self.actor_optim, actor), (&self.critic_optim, critic)] {
+            let path = dir.join(file);
+            optim
+                .save(&path)
+                .map_err(|e| Error::Internal(format!("saving the optimiser to {}: {e}", path.display())))?;
+            crate::fault::point();
+        }
+        Ok(())
     }
 
     pub(super) fn net(&self) -> &MappoNet {
@@ -497,14 +516,7 @@ impl Algorithm for Mappo {
     fn save(&self, dir: &Path) -> Result<()> {
         checkpoint::save_mappo(self.net(), dir).map_err(model_err)?;
         crate::fault::point();
-        for (optim, file) in [(&self.actor_optim, OPTIM_FILE), (&self.critic_optim, CRITIC_OPTIM_FILE)] {
-            let path = dir.join(file);
-            optim
-                .save(&path)
-                .map_err(|e| Error::Internal(format!("saving the optimiser to {}: {e}", path.display())))?;
-            crate::fault::point();
-        }
-        Ok(())
+        self.save_optims(dir, OPTIM_FILE, CRITIC_OPTIM_FILE)
     }
 
     fn weights_finite(&self) -> bool {
