@@ -340,6 +340,17 @@ fn mappo_rmappo_and_a2po_train_with_8_cars_and_act_with_1024() {
 fn a2po_separate_policies_act_only_with_their_population() {
     let d = scratch("cli_a2po_separate");
     let run = d.join("run");
+    // An option A2PO does not have here (GRU chunks without a GRU): one line, exit 2, nothing written.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
+        .args(["train", "--config", "configs/quickstart.toml", "--out", run.to_str().unwrap()])
+        .args(["--set", "algo.name=\"a2po\"", "--set", "algo.chunk_len=4"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("`algo.chunk_len`") && stderr.contains("recurrent"), "{stderr}");
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    assert!(!run.exists());
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
         .args(["train", "--config", "configs/quickstart.toml", "--out", run.to_str().unwrap()])
         .args(["--set", "algo.name=\"a2po\"", "--set", "algo.shared_policy=false"])

@@ -242,7 +242,9 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                     .split(',')
                     .map(|x| {
                         AlgoName::ALL.into_iter().find(|n| n.name() == x.trim()).ok_or_else(|| {
-                            super::UsageError(format!("--algos: `{x}` is not one of srsv, mat, mappo, rmappo, a2po, all"))
+                            super::UsageError(format!(
+                                "--algos: `{x}` is not one of srsv, mat, mappo, rmappo, a2po, all"
+                            ))
                         })
                     })
                     .collect::<Result<_, _>>()?,
@@ -283,8 +285,9 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                 exp.ppo.epochs,
                 exp.ppo.minibatches
             );
-            let header: Vec<String> =
-                ["arch", "mode", "env-steps/s", "epoch_s", "env", "decode", "update", "passes"].map(String::from).to_vec();
+            let header: Vec<String> = ["arch", "mode", "env-steps/s", "epoch_s", "env", "decode", "update", "passes"]
+                .map(String::from)
+                .to_vec();
             let body: Vec<Vec<String>> = rows
                 .iter()
                 .map(|r| {

@@ -221,10 +221,9 @@ pub fn load_weights(dir: &Path) -> Result<Vec<f32>, ModelError> {
     match read_network(dir)? {
         StoredNetwork::Srsv(_) => Ok(crate::flat::FlatParams::new(&load_model(dir, &Device::flex(), None)?).data),
         StoredNetwork::Mappo(_) => Ok(module_weights(&load_mappo(dir, &Device::flex(), None)?)),
-        StoredNetwork::MappoAgents(..) => Ok(load_mappo_agents(dir, &Device::flex(), None)?
-            .iter()
-            .flat_map(|net| module_weights(net))
-            .collect()),
+        StoredNetwork::MappoAgents(..) => {
+            Ok(load_mappo_agents(dir, &Device::flex(), None)?.iter().flat_map(module_weights).collect())
+        }
     }
 }
 

@@ -236,9 +236,10 @@ impl RolloutPolicy for SeparateMappoInference {
         for (i, net) in self.agents.iter().enumerate() {
             let obs = agent_rows(x.obs, rows, n, i);
             let avail = x.available.map(|a| agent_rows(a, rows, n, i));
-            let mut hidden = memory.as_ref().filter(|_| cfg.recurrent).map(|m| {
-                (agent_rows(&m.actor, rows, n, i), agent_rows(&m.critic, rows, n, i))
-            });
+            let mut hidden = memory
+                .as_ref()
+                .filter(|_| cfg.recurrent)
+                .map(|m| (agent_rows(&m.actor, rows, n, i), agent_rows(&m.critic, rows, n, i)));
             // Copy r is row r of this agent's batch: it draws from rngs[r].
             let a = net.act(&obs, avail.as_deref(), x.greedy, hidden.as_mut().map(|h| &mut h.0[..]), rngs, 1);
             match (&mut actions, a.actions) {
@@ -321,9 +322,9 @@ impl LoadedModel {
             StoredNetwork::Mappo(_) => {
                 Ok(LoadedModel::Mappo(Box::new(checkpoint::load_mappo(dir, &Device::flex(), None).map_err(input)?)))
             }
-            StoredNetwork::MappoAgents(..) => Ok(LoadedModel::MappoAgents(
-                checkpoint::load_mappo_agents(dir, &Device::flex(), None).map_err(input)?,
-            )),
+            StoredNetwork::MappoAgents(..) => {
+                Ok(LoadedModel::MappoAgents(checkpoint::load_mappo_agents(dir, &Device::flex(), None).map_err(input)?))
+            }
         }
     }
 

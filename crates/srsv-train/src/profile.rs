@@ -389,13 +389,21 @@ fn algo_defaults(algo: AlgoName, table: &toml::Table) -> Vec<ProfileEntry> {
             ));
             v.push(("algo.order", s("semi_greedy"), why("its recipes' seq_strategy")));
             v.push(("algo.blocks", i(3), why("3s5z's block_num")));
-            v.push(("algo.cumulative_blocks", b(env != "mujoco-halfcheetah"), why("config/smac.yaml use_cum_sequence")));
+            v.push((
+                "algo.cumulative_blocks",
+                b(env != "mujoco-halfcheetah"),
+                why("config/smac.yaml use_cum_sequence"),
+            ));
             v.push(("algo.two_stage", b(true), why("its recipes' use_two_stage")));
             let tuner = if env == "mujoco-halfcheetah" { "near_linear" } else { "weight_rp" };
             v.push(("algo.clip_tuner", s(tuner), why("its recipe for the env family")));
             v.push(("algo.others_clip", f(0.1), why("others_clip_param")));
             v.push(("algo.trace", b(true), why("--adv gae_trace")));
-            v.push(("algo.trace_lambda", s("single"), why("Retrace's single lambda (the original profile: the code's double)")));
+            v.push((
+                "algo.trace_lambda",
+                s("single"),
+                why("Retrace's single lambda (the original profile: the code's double)"),
+            ));
         }
         let recurrent = algo == AlgoName::Rmappo
             || (algo == AlgoName::A2po && get(table, "algo.recurrent").and_then(|r| r.as_bool()) == Some(true));
@@ -646,14 +654,21 @@ mod tests {
         let a = &e.algo;
         assert_eq!((e.ppo.epochs, e.ppo.clip, e.ppo.minibatches, e.train.envs, e.train.steps), (8, 0.2, 1, 10, 320));
         assert_eq!((a.blocks, a.others_clip, a.recurrent, a.chunk_len), (Some(3), Some(0.1), Some(true), Some(10)));
-        assert_eq!((a.order, a.clip_tuner, a.trace_lambda), (Some(AgentOrder::SemiGreedy), Some(ClipTuner::WeightRp), Some(TraceLambda::Double)));
-        assert_eq!((a.cumulative_blocks, a.two_stage, a.trace, a.layers), (Some(true), Some(true), Some(true), Some(3)));
+        assert_eq!(
+            (a.order, a.clip_tuner, a.trace_lambda),
+            (Some(AgentOrder::SemiGreedy), Some(ClipTuner::WeightRp), Some(TraceLambda::Double))
+        );
+        assert_eq!(
+            (a.cumulative_blocks, a.two_stage, a.trace, a.layers),
+            (Some(true), Some(true), Some(true), Some(3))
+        );
         assert_eq!(e.ppo.engine, Engine::Autodiff);
         assert!(e.provenance.0["algo.blocks"].contains("3s5z.sh"), "{:?}", e.provenance.0);
         // 8m_vs_9m: 15 epochs, clip 0.05, others 0.025, 5 blocks; another map: 3s5z's, said so.
         let e = load(SMAC, &["algo.name=\"a2po\"", "algo.profile=\"original\""]).unwrap();
         assert_eq!((e.ppo.epochs, e.ppo.clip, e.algo.others_clip, e.algo.blocks), (15, 0.05, Some(0.025), Some(5)));
-        let e = load("[env]\nname = \"smac\"\nmap = \"3m\"\n", &["algo.name=\"a2po\"", "algo.profile=\"original\""]).unwrap();
+        let e = load("[env]\nname = \"smac\"\nmap = \"3m\"\n", &["algo.name=\"a2po\"", "algo.profile=\"original\""])
+            .unwrap();
         assert!(e.provenance.0["ppo.epochs"].contains("no script for this map"), "{:?}", e.provenance.0);
         let e = load("", &["algo.name=\"a2po\"", "algo.profile=\"original\""]).unwrap();
         assert!(e.provenance.0["algo.blocks"].contains("no DubinsCar recipe"), "{:?}", e.provenance.0);

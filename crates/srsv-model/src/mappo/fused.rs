@@ -271,7 +271,8 @@ fn chunk(
                 let a = actions[r0 + k] as usize;
                 let lp = logits[a] - lse;
                 let ent: f32 = -logits.iter().map(|l| (l - lse).exp() * (l - lse)).sum::<f32>();
-                let (g_lp, (loss, kl, clipped)) = surrogate(lp, old[k], adv[k], pm[k], p_count, b.ratio_clip.map_or(c.clip, |rc| rc[r0 + k]));
+                let (g_lp, (loss, kl, clipped)) =
+                    surrogate(lp, old[k], adv[k], pm[k], p_count, b.ratio_clip.map_or(c.clip, |rc| rc[r0 + k]));
                 let g_h = -c.entropy_coef * pm[k] / p_count;
                 sums.policy += loss;
                 sums.kl += kl;
@@ -298,7 +299,8 @@ fn chunk(
                     z[j] = (actions[(r0 + k) * dim + j] - out[k * dim + j]) / sigma;
                     lp += -0.5 * z[j] * z[j] - ls[j] - HALF_LN_2PI;
                 }
-                let (g_lp, (loss, kl, clipped)) = surrogate(lp, old[k], adv[k], pm[k], p_count, b.ratio_clip.map_or(c.clip, |rc| rc[r0 + k]));
+                let (g_lp, (loss, kl, clipped)) =
+                    surrogate(lp, old[k], adv[k], pm[k], p_count, b.ratio_clip.map_or(c.clip, |rc| rc[r0 + k]));
                 let g_h = -c.entropy_coef * pm[k] / p_count;
                 sums.policy += loss;
                 sums.kl += kl;

@@ -246,11 +246,7 @@ impl MappoInference {
             (ActionKind::Continuous { dim }, HostActions::Continuous(a)) => {
                 let log_std = self.log_std.as_ref().expect("continuous actions have a log-std");
                 (0..rows)
-                    .map(|r| {
-                        (0..dim)
-                            .map(|j| gauss_logp(a[r * dim + j], out[r * dim + j], log_std[j].exp()))
-                            .sum()
-                    })
+                    .map(|r| (0..dim).map(|j| gauss_logp(a[r * dim + j], out[r * dim + j], log_std[j].exp())).sum())
                     .collect()
             }
             _ => panic!("actions of another kind than the network's"),

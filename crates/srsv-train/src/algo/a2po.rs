@@ -44,8 +44,8 @@ use std::path::Path;
 use std::sync::Arc;
 
 use burn::prelude::*;
-use rand::{Rng, RngExt};
 use rand::seq::SliceRandom;
+use rand::{Rng, RngExt};
 use srsv_envs::{EnvRng, EnvSpec};
 use srsv_model::checkpoint;
 use srsv_model::infer::ActionsOut;
@@ -164,8 +164,7 @@ impl A2po {
             return Ok(Self::wrap(exp, vec![Mappo::load(exp, spec, dir, device)?]));
         }
         let cfg = super::mappo::mappo_config(exp, spec);
-        let nets =
-            checkpoint::load_mappo_agents(dir, device, Some((&cfg, spec.n_agents))).map_err(super::model_err)?;
+        let nets = checkpoint::load_mappo_agents(dir, device, Some((&cfg, spec.n_agents))).map_err(super::model_err)?;
         let mut agents = Vec::with_capacity(nets.len());
         for (i, net) in nets.into_iter().enumerate() {
             let mut m = Mappo::build(exp, net);
@@ -192,8 +191,14 @@ impl A2po {
     /// Current log-probs `[groups.len() * L * n]` (order: group, step of the chunk, agent) of the
     /// taken actions of every agent in the (chunk, env copy) groups `groups` (`g = c * E + k`),
     /// a recurrent actor started from the stored state at each chunk's first step; `infs`: one
-    /// inference per network slot.
-    fn current_log_probs(&self, infs: &[MappoInference], buf: &Buffer, groups: &[usize]) -> Vec<f32> {
+    /// inference per network slot; `only`: the slots to compute (the others' entries stay 0).
+    fn current_log_probs(
+        &self,
+        infs: &[MappoInference],
+        buf: &Buffer,
+        groups: &[usize],
+        only: Option<&[usize]>,
+    ) -> Vec<f32> {
         let s = buf.shape;
         let (n, e, l_len, od) = (s.n, s.copies, self.chunk_len, s.obs_dim);
         let w = s.action.width();
@@ -201,8 +206,12 @@ impl A2po {
         let hw = s.hidden.filter(|_| buf.hidden.is_some());
         let mut out = vec![0.0f32; groups.len() * l_len * n];
         for (slot, inf) in infs.iter().enumerate() {
-            // The agents this network acts for: all (shared) or agent `slot`.
+            // The agents this network acts for: all (shared) or agent `slot`; a separate
+            // agent whose ratio is not needed is skipped (its entries stay 0).
             let agents = if infs.len() == 1 { 0..n } else { slot..slot + 1 };
+            if only.is_some_and(|o| !o.contains(&slot)) {
+                continue;
+            }
             let m = agents.len();
             let mut h: Option<Vec<f32>> = hw.map(|hw| {
                 let (ha, _) = buf.hidden.as_ref().expect("checked");
@@ -275,11 +284,13 @@ impl A2po {
         (0..(s.steps / self.chunk_len) * s.copies).collect()
     }
 
-    /// Log-ratios of every agent over the whole buffer `[rows * n]` in buffer order.
-    fn buffer_log_ratios(&self, buf: &Buffer) -> Vec<f32> {
+    /// Log-ratios over the whole buffer `[rows * n]` in buffer order of every agent (shared
+    /// policy) or of the separate agents `agents` (the others' entries 0: not computed).
+    fn buffer_log_ratios(&self, buf: &Buffer, agents: &[usize]) -> Vec<f32> {
         let s = buf.shape;
         let groups = self.all_groups(s);
-        let cur = self.current_log_probs(&self.inferences(), buf, &groups);
+        let only = self.separate().then_some(agents);
+        let cur = self.current_log_probs(&self.inferences(), buf, &groups, only);
         let old = self.old_log_probs(buf, &groups);
         let (n, e, l_len) = (s.n, s.copies, self.chunk_len);
         let mut out = vec![0.0f32; s.rows() * n];
@@ -289,7 +300,9 @@ impl A2po {
                 let row = (c * l_len + l) * e + k;
                 let src = (gi * l_len + l) * n;
                 for i in 0..n {
-                    out[row * n + i] = cur[src + i] - old[src + i];
+                    if !self.separate() || agents.contains(&i) {
+                        out[row * n + i] = cur[src + i] - old[src + i];
+                    }
                 }
             }
         }
@@ -388,7 +401,7 @@ impl A2po {
                         }
                     }
                     None => {
-                        let cur = self.current_log_probs(&self.inferences(), buf, mb);
+                        let cur = self.current_log_probs(&self.inferences(), buf, mb, None);
                         let old = self.old_log_probs(buf, mb);
                         let log_ratio: Vec<f32> = cur.iter().zip(&old).map(|(c, o)| c - o).collect();
                         for l in 0..l_len {
@@ -419,17 +432,24 @@ impl A2po {
     }
 
     /// The "ppo loop" of a shared policy (SMAC, DubinsCar): epochs outside, blocks inside.
-    fn update_shared(&mut self, buf: &Buffer, work: &mut Work, lr: f64, critic_lr: f64, rng: &mut EnvRng) -> Result<UpdateStats> {
+    fn update_shared(
+        &mut self,
+        buf: &Buffer,
+        work: &mut Work,
+        lr: f64,
+        critic_lr: f64,
+        rng: &mut EnvRng,
+    ) -> Result<UpdateStats> {
         let n = buf.shape.n;
         let ppo = self.agents[0].ppo.clone();
         let initial = buf.advantages.clone();
         let blocks = self.opts.blocks.min(n);
+        let all: Vec<usize> = (0..n).collect();
         let mut total = UpdateStats::default();
         for p in 0..ppo.epochs.div_ceil(blocks) {
             // Ratios at the start of the epoch (every one is 1 at p = 0).
-            let log_ratio =
-                (p > 0 && (self.opts.trace || self.opts.tuner == ClipTuner::WeightRp)).then(|| self.buffer_log_ratios(buf));
-            let all: Vec<usize> = (0..n).collect();
+            let log_ratio = (p > 0 && (self.opts.trace || self.opts.tuner == ClipTuner::WeightRp))
+                .then(|| self.buffer_log_ratios(buf, &all));
             if let (true, Some(lr_all)) = (self.opts.trace, log_ratio.as_ref()) {
                 self.retrace(buf, lr_all, &all, &all, work);
             }
@@ -441,7 +461,7 @@ impl A2po {
             };
             for (b, ids) in agent_blocks(&seq, blocks, self.opts.cumulative).iter().enumerate() {
                 if b > 0 && self.opts.trace {
-                    let lr_now = self.buffer_log_ratios(buf);
+                    let lr_now = self.buffer_log_ratios(buf, &all);
                     self.retrace(buf, &lr_now, &all, ids, work);
                 }
                 if self.opts.two_stage {
@@ -469,7 +489,10 @@ impl A2po {
         let mut total = UpdateStats::default();
         for (pos, &k) in seq.iter().enumerate() {
             let preceding = &seq[..pos];
-            let log_ratio = (pos > 0).then(|| self.buffer_log_ratios(buf));
+            // Only the preceding agents' ratios are needed (weight_rp reads every agent's).
+            let needed: Vec<usize> =
+                if self.opts.tuner == ClipTuner::WeightRp { (0..n).collect() } else { preceding.to_vec() };
+            let log_ratio = (pos > 0).then(|| self.buffer_log_ratios(buf, &needed));
             if let (true, Some(lr_all)) = (self.opts.trace, log_ratio.as_ref()) {
                 self.retrace(buf, lr_all, preceding, &[k], work);
             }
@@ -632,7 +655,11 @@ impl Algorithm for A2po {
         let raw: Vec<f32> = buf.returns.iter().zip(&buf.values).map(|(&r, &v)| r - vn.denormalize(v)).collect();
         let mut work = Work { raw, adv: buf.advantages.clone(), returns: buf.returns.clone() };
         if self.separate() && buf.shape.n != self.agents.len() {
-            return Err(Error::Internal(format!("{} separate policies, a buffer of {} agents", self.agents.len(), buf.shape.n)));
+            return Err(Error::Internal(format!(
+                "{} separate policies, a buffer of {} agents",
+                self.agents.len(),
+                buf.shape.n
+            )));
         }
         let total = if self.separate() {
             self.update_separate(buf, &mut work, lr, critic_lr, rng)?
@@ -716,7 +743,10 @@ mod tests {
             })
             .collect();
         assert!(perms.len() > 5 && perms.iter().all(|p| p.len() == 4));
-        assert_eq!(agent_order(AgentOrder::Random, &score, &mut rng()), agent_order(AgentOrder::Random, &score, &mut rng()));
+        assert_eq!(
+            agent_order(AgentOrder::Random, &score, &mut rng()),
+            agent_order(AgentOrder::Random, &score, &mut rng())
+        );
         // A zero value counts as the largest score, not NaN.
         let s0 = agent_scores(&[1.0, 1.0], &[0.0, 1.0], 2);
         assert!(s0[0] > s0[1] && s0[0].is_finite());
