@@ -36,6 +36,12 @@
 //! networks are final by then, so `P_k` is computed once) and the trace's `rho` over those
 //! agents only.
 //!
+//! Other differences from the code (README, Algorithms): agents not yet recomputed keep the
+//! rollout's raw advantages when all are renormalised (the code re-derives them with the
+//! current ValueNorm); time limits bootstrap from the final observation's value like every
+//! algorithm here; no `reverse_*` / `*_r` orders; `blocks` is clamped to n (the code's empty
+//! blocks would lower the epoch count).
+//!
 //! `rho_k = r_k P_k` is folded into the fused/autodiff MAPPO loss as a shifted old log-prob,
 //! `log pi_old(a_k) - log P_k`, so the MAPPO pass computes the joint ratio and its clip
 //! unchanged; `eps_k` is a per-row clip.
