@@ -689,7 +689,7 @@ mod tests {
         impl ModuleVisitor for Cmp<'_> {
             fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
                 let get = |g: &GradientsParams| {
-                    g.get::<D>(p.id).map(|t| t.into_data().convert::<f32>().to_vec::<f32>().unwrap())
+                    g.get::<D>(p.id).map(|t| t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap())
                 };
                 let (a, b) = (get(self.cpu), get(self.gpu));
                 let (a, b) = match (a, b) {
