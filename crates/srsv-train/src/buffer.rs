@@ -41,6 +41,54 @@ fn empty_actions(kind: ActionKind, count: usize) -> ActionsOut {
     }
 }
 
+/// The mean and `1 / (std + 1e-5)` (population std) of the entries of `values` where `active`;
+/// `None` when none is active.
+pub fn active_mean_inv_std(values: &[f32], active: &[bool]) -> Option<(f64, f64)> {
+    let sel: Vec<f64> = values.iter().zip(active).filter(|(_, a)| **a).map(|(&x, _)| f64::from(x)).collect();
+    if sel.is_empty() {
+        return None;
+    }
+    let mean = sel.iter().sum::<f64>() / sel.len() as f64;
+    let var = sel.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / sel.len() as f64;
+    Some((mean, 1.0 / (var.sqrt() + 1e-5)))
+}
+
+/// One env copy's rollout as owned time series (see [`Buffer::copy_series`]).
+pub struct CopySeries {
+    /// Steps T.
+    pub steps: usize,
+    /// Agents n.
+    pub n: usize,
+    /// Values (real scale) `[T * n]`.
+    pub values: Vec<f32>,
+    /// Bootstrap values of truncated episodes (real scale) `[T * n]`.
+    pub final_values: Vec<f32>,
+    /// Values after the last step (real scale) `[n]`.
+    pub last_values: Vec<f32>,
+    /// Team rewards `[T]`.
+    pub rewards: Vec<f32>,
+    /// Terminal flags `[T]`.
+    pub terminated: Vec<bool>,
+    /// Truncation flags `[T]`.
+    pub truncated: Vec<bool>,
+}
+
+impl CopySeries {
+    /// The series as GAE's input.
+    pub fn input(&self) -> GaeInput<'_> {
+        GaeInput {
+            steps: self.steps,
+            n: self.n,
+            rewards: &self.rewards,
+            terminated: &self.terminated,
+            truncated: &self.truncated,
+            values: &self.values,
+            final_values: &self.final_values,
+            last_values: &self.last_values,
+        }
+    }
+}
+
 /// Rollout storage; row `t * E + k` is step t of copy k.
 pub struct Buffer {
     /// Sizes.
@@ -169,36 +217,33 @@ impl Buffer {
         self.final_values[row * n..(row + 1) * n].copy_from_slice(values);
     }
 
+    /// Env copy `k`'s rollout as time series, values de-normalised with `vn` (GAE's input).
+    pub fn copy_series(&self, vn: &ValueNorm, k: usize) -> CopySeries {
+        let s = self.shape;
+        let (t_len, e, n) = (s.steps, s.copies, s.n);
+        let pick = |src: &[f32]| -> Vec<f32> {
+            (0..t_len)
+                .flat_map(|t| src[(t * e + k) * n..(t * e + k + 1) * n].iter().map(|&x| vn.denormalize(x)))
+                .collect()
+        };
+        CopySeries {
+            steps: t_len,
+            n,
+            values: pick(&self.values),
+            final_values: pick(&self.final_values),
+            last_values: self.last_values[k * n..(k + 1) * n].iter().map(|&x| vn.denormalize(x)).collect(),
+            rewards: (0..t_len).map(|t| self.rewards[t * e + k]).collect(),
+            terminated: (0..t_len).map(|t| self.terminated[t * e + k]).collect(),
+            truncated: (0..t_len).map(|t| self.truncated[t * e + k]).collect(),
+        }
+    }
+
     /// Per-agent GAE on the de-normalised values; fills `advantages` and `returns`.
     pub fn compute_returns(&mut self, vn: &ValueNorm, gamma: f32, lambda: f32) {
         let s = self.shape;
         let (t_len, e, n) = (s.steps, s.copies, s.n);
         for k in 0..e {
-            // Gather copy k's time series.
-            let pick = |src: &[f32], per: usize| -> Vec<f32> {
-                (0..t_len).flat_map(|t| src[(t * e + k) * per..(t * e + k + 1) * per].iter().copied()).collect()
-            };
-            let denorm = |v: Vec<f32>| v.into_iter().map(|x| vn.denormalize(x)).collect::<Vec<_>>();
-            let values = denorm(pick(&self.values, n));
-            let finals = denorm(pick(&self.final_values, n));
-            let last = denorm(self.last_values[k * n..(k + 1) * n].to_vec());
-            let rewards: Vec<f32> = (0..t_len).map(|t| self.rewards[t * e + k]).collect();
-            let term: Vec<bool> = (0..t_len).map(|t| self.terminated[t * e + k]).collect();
-            let trunc: Vec<bool> = (0..t_len).map(|t| self.truncated[t * e + k]).collect();
-            let (adv, ret) = gae(
-                &GaeInput {
-                    steps: t_len,
-                    n,
-                    rewards: &rewards,
-                    terminated: &term,
-                    truncated: &trunc,
-                    values: &values,
-                    final_values: &finals,
-                    last_values: &last,
-                },
-                gamma,
-                lambda,
-            );
+            let (adv, ret) = gae(&self.copy_series(vn, k).input(), gamma, lambda);
             for t in 0..t_len {
                 let row = t * e + k;
                 self.advantages[row * n..(row + 1) * n].copy_from_slice(&adv[t * n..(t + 1) * n]);
@@ -209,16 +254,10 @@ impl Buffer {
 
     /// Normalises the advantages with the mean and (population) std of the active tokens.
     pub fn normalize_advantages(&mut self) {
-        let sel: Vec<f64> =
-            self.advantages.iter().zip(&self.active).filter(|(_, a)| **a).map(|(&x, _)| f64::from(x)).collect();
-        if sel.is_empty() {
-            return;
-        }
-        let mean = sel.iter().sum::<f64>() / sel.len() as f64;
-        let var = sel.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / sel.len() as f64;
-        let inv = 1.0 / (var.sqrt() + 1e-5);
-        for a in &mut self.advantages {
-            *a = ((f64::from(*a) - mean) * inv) as f32;
+        if let Some((mean, inv)) = active_mean_inv_std(&self.advantages, &self.active) {
+            for a in &mut self.advantages {
+                *a = ((f64::from(*a) - mean) * inv) as f32;
+            }
         }
     }
 

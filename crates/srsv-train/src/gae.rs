@@ -28,6 +28,22 @@ pub struct GaeInput<'a> {
     pub last_values: &'a [f32],
 }
 
+/// Agent `i`'s TD error at step `t` and whether its episode goes on after `t` (`1 - done_t`).
+fn td_error(input: &GaeInput<'_>, gamma: f32, t: usize, i: usize) -> (f32, f32) {
+    let (t_len, n) = (input.steps, input.n);
+    let k = t * n + i;
+    let next_v = if input.truncated[t] {
+        input.final_values[k]
+    } else if t + 1 == t_len {
+        input.last_values[i]
+    } else {
+        input.values[k + n]
+    };
+    let not_term = if input.terminated[t] { 0.0 } else { 1.0 };
+    let not_done = if input.terminated[t] || input.truncated[t] { 0.0 } else { 1.0 };
+    (input.rewards[t] + gamma * next_v * not_term - input.values[k], not_done)
+}
+
 /// Advantages and returns `[T * n]`.
 pub fn gae(input: &GaeInput<'_>, gamma: f32, lambda: f32) -> (Vec<f32>, Vec<f32>) {
     let (t_len, n) = (input.steps, input.n);
@@ -37,16 +53,7 @@ pub fn gae(input: &GaeInput<'_>, gamma: f32, lambda: f32) -> (Vec<f32>, Vec<f32>
         let mut next_adv = 0.0f32;
         for t in (0..t_len).rev() {
             let k = t * n + i;
-            let next_v = if input.truncated[t] {
-                input.final_values[k]
-            } else if t + 1 == t_len {
-                input.last_values[i]
-            } else {
-                input.values[k + n]
-            };
-            let not_term = if input.terminated[t] { 0.0 } else { 1.0 };
-            let not_done = if input.terminated[t] || input.truncated[t] { 0.0 } else { 1.0 };
-            let delta = input.rewards[t] + gamma * next_v * not_term - input.values[k];
+            let (delta, not_done) = td_error(input, gamma, t, i);
             let a = delta + gamma * lambda * not_done * next_adv;
             adv[k] = a;
             ret[k] = a + input.values[k];
@@ -75,16 +82,7 @@ pub fn trace_advantages(input: &GaeInput<'_>, coef: &[f32], agents: &[usize], ga
         let mut next = 0.0f32;
         for t in (0..t_len).rev() {
             let k = t * n + i;
-            let next_v = if input.truncated[t] {
-                input.final_values[k]
-            } else if t + 1 == t_len {
-                input.last_values[i]
-            } else {
-                input.values[k + n]
-            };
-            let not_term = if input.terminated[t] { 0.0 } else { 1.0 };
-            let not_done = if input.terminated[t] || input.truncated[t] { 0.0 } else { 1.0 };
-            let delta = input.rewards[t] + gamma * next_v * not_term - input.values[k];
+            let (delta, not_done) = td_error(input, gamma, t, i);
             let c_next = if t + 1 < t_len { coef[k + n] } else { 0.0 };
             let a = delta + gamma * lambda * c_next * not_done * next;
             adv[k] = a;

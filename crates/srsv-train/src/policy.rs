@@ -93,20 +93,24 @@ pub trait RolloutPolicy: Send + Sync {
 
     /// Refuses an env whose observations or actions the policy was not built for.
     fn check_env(&self, spec: &EnvSpec) -> Result<()> {
-        let (obs_dim, action) = self.io();
-        let kind_ok = match (action, &spec.action) {
-            (ActionKind::Discrete { n }, ActionSpace::Discrete { n: m }) => n == *m,
-            (ActionKind::Continuous { dim }, ActionSpace::Continuous { dim: m }) => dim == *m,
-            _ => false,
-        };
-        if obs_dim != spec.obs_dim || !kind_ok {
-            return Err(Error::input(format!(
-                "the model takes obs width {obs_dim} and actions {action:?}, but env {} gives obs width {} and actions {:?}",
-                spec.name, spec.obs_dim, spec.action
-            )));
-        }
-        Ok(())
+        check_io(self.io(), spec)
     }
+}
+
+/// Refuses an env whose observation width or action kind is not `io`'s.
+fn check_io((obs_dim, action): (usize, ActionKind), spec: &EnvSpec) -> Result<()> {
+    let kind_ok = match (action, &spec.action) {
+        (ActionKind::Discrete { n }, ActionSpace::Discrete { n: m }) => n == *m,
+        (ActionKind::Continuous { dim }, ActionSpace::Continuous { dim: m }) => dim == *m,
+        _ => false,
+    };
+    if obs_dim != spec.obs_dim || !kind_ok {
+        return Err(Error::input(format!(
+            "the model takes obs width {obs_dim} and actions {action:?}, but env {} gives obs width {} and actions {:?}",
+            spec.name, spec.obs_dim, spec.action
+        )));
+    }
+    Ok(())
 }
 
 fn decode_err(e: srsv_model::ModelError) -> Error {
@@ -284,19 +288,7 @@ impl RolloutPolicy for SeparateMappoInference {
         if spec.n_agents != self.agents.len() {
             return Err(self.population_err(spec.n_agents));
         }
-        let (obs_dim, action) = self.io();
-        let kind_ok = match (action, &spec.action) {
-            (ActionKind::Discrete { n }, ActionSpace::Discrete { n: m }) => n == *m,
-            (ActionKind::Continuous { dim }, ActionSpace::Continuous { dim: m }) => dim == *m,
-            _ => false,
-        };
-        if obs_dim != spec.obs_dim || !kind_ok {
-            return Err(Error::input(format!(
-                "the model takes obs width {obs_dim} and actions {action:?}, but env {} gives obs width {} and actions {:?}",
-                spec.name, spec.obs_dim, spec.action
-            )));
-        }
-        Ok(())
+        check_io(self.io(), spec)
     }
 }
 

@@ -192,22 +192,8 @@ pub fn profile_values(algo: AlgoName, table: &toml::Table) -> Vec<ProfileEntry> 
         }
         AlgoName::Mappo | AlgoName::Rmappo => {
             let common = |v: &mut Vec<ProfileEntry>, src: &str| {
+                on_policy_common(v, src, 5e-4, 0.01, 0.95, true, false);
                 let why = src.to_string();
-                v.push(("ppo.lr", f(5e-4), why.clone()));
-                v.push(("algo.critic_lr", f(5e-4), why.clone()));
-                v.push(("ppo.adam_eps", f(1e-5), why.clone()));
-                v.push(("ppo.lr_decay", b(false), why.clone()));
-                v.push(("ppo.gamma", f(0.99), why.clone()));
-                v.push(("ppo.gae_lambda", f(0.95), why.clone()));
-                v.push(("ppo.entropy_coef", f(0.01), why.clone()));
-                v.push(("ppo.value_coef", f(1.0), why.clone()));
-                v.push(("ppo.max_grad_norm", f(10.0), why.clone()));
-                v.push(("ppo.huber_delta", f(10.0), why.clone()));
-                v.push(("ppo.value_clip", b(true), why.clone()));
-                v.push(("ppo.value_norm", b(true), why.clone()));
-                v.push(("ppo.policy_active_masks", b(true), why.clone()));
-                v.push(("ppo.value_active_masks", b(false), format!("{why} (--use_value_active_masks turns it off)")));
-                v.push(("ppo.bootstrap_truncation", b(false), format!("{why} (use_proper_time_limits off)")));
                 v.push(("train.envs", i(8), why.clone()));
                 v.push(("train.steps", i(400), why.clone()));
                 v.push(("train.eval_every", i(25), format!("{why} (eval_interval)")));
@@ -252,7 +238,7 @@ pub fn profile_values(algo: AlgoName, table: &toml::Table) -> Vec<ProfileEntry> 
                 }
             }
         }
-        AlgoName::A2po => a2po_profile(&mut v, &env, map.as_deref(), table),
+        AlgoName::A2po => a2po_profile(&mut v, &env, map.as_deref()),
     }
     v
 }
@@ -271,97 +257,94 @@ fn a2po_smac_script(map: &str) -> (i64, f64, i64, f64, f64, i64, String) {
 }
 
 /// The `"original"` profile of A2PO: its SMAC recipe (DubinsCar: the 3s5z recipe, 8 agents
-/// like `dubins8`; the anchor has no DubinsCar script) or its HalfCheetah recipe.
-fn a2po_profile(v: &mut Vec<ProfileEntry>, env: &str, map: Option<&str>, table: &toml::Table) {
-    let push = |v: &mut Vec<ProfileEntry>, key: &'static str, value: toml::Value, why: &str| {
-        v.push((key, value, why.to_string()));
-    };
-    let _ = table;
-    if env == "mujoco-halfcheetah" {
-        let src = "A2PO run_scripts/MUJOCO/halfcheetah.sh (# A2PO line) + config/mujoco.yaml";
-        for (key, value) in [
-            ("ppo.lr", f(3e-4)),
-            ("algo.critic_lr", f(3e-4)),
+/// like `dubins8`; the anchor has no DubinsCar script) or its HalfCheetah recipe. Both sit on
+/// marlbenchmark/on-policy's PPO values ([`on_policy_common`]).
+fn a2po_profile(v: &mut Vec<ProfileEntry>, env: &str, map: Option<&str>) {
+    let (src, rest) = if env == "mujoco-halfcheetah" {
+        let src = "A2PO run_scripts/MUJOCO/halfcheetah.sh (# A2PO line) + config/mujoco.yaml".to_string();
+        on_policy_common(v, &src, 3e-4, 0.0, 0.93, false, true);
+        let rest = vec![
             ("ppo.clip", f(0.2)),
-            ("ppo.entropy_coef", f(0.0)),
             ("ppo.epochs", i(5)),
             ("ppo.minibatches", i(1)),
-            ("ppo.gae_lambda", f(0.93)),
-            ("ppo.gamma", f(0.99)),
-            ("ppo.adam_eps", f(1e-5)),
-            ("ppo.max_grad_norm", f(10.0)),
-            ("ppo.huber_delta", f(10.0)),
-            ("ppo.value_coef", f(1.0)),
-            ("ppo.value_clip", b(true)),
-            ("ppo.value_norm", b(true)),
-            ("ppo.lr_decay", b(false)),
-            ("ppo.bootstrap_truncation", b(true)),
-            ("ppo.policy_active_masks", b(false)),
-            ("ppo.value_active_masks", b(false)),
             ("train.envs", i(16)),
             ("train.steps", i(250)),
             ("eval.episodes", i(10)),
-            ("algo.layers", i(3)),
             ("algo.log_std_init", f(-0.5)),
-            ("algo.recurrent", b(true)),
             ("algo.shared_policy", b(false)),
-            ("algo.order", s("semi_greedy")),
             // use_agent_block False: every agent its own block (blocks above n are one per agent).
             ("algo.blocks", i(64)),
             ("algo.cumulative_blocks", b(false)),
-            ("algo.two_stage", b(true)),
             ("algo.clip_tuner", s("near_linear")),
             ("algo.others_clip", f(0.1)),
-            ("algo.trace", b(true)),
-            ("algo.trace_lambda", s("double")),
-        ] {
-            push(v, key, value, src);
-        }
-        return;
-    }
-    let (epochs, clip, mb, gain, oc, blocks, src) = if env == "smac" {
-        a2po_smac_script(map.unwrap_or("3m"))
+        ];
+        (src, rest)
     } else {
-        let (e, c, m, g, o, bl, _) = a2po_smac_script("3s5z");
-        (e, c, m, g, o, bl, "A2PO run_scripts/SMAC/3s5z.sh (no DubinsCar recipe; 3s5z has 8 agents)".to_string())
+        let (epochs, clip, mb, gain, oc, blocks, src) = if env == "smac" {
+            a2po_smac_script(map.unwrap_or("3m"))
+        } else {
+            let (e, c, m, g, o, bl, _) = a2po_smac_script("3s5z");
+            (e, c, m, g, o, bl, "A2PO run_scripts/SMAC/3s5z.sh (no DubinsCar recipe; 3s5z has 8 agents)".to_string())
+        };
+        on_policy_common(v, &src, 5e-4, 0.01, 0.95, true, false);
+        let rest = vec![
+            ("train.envs", i(10)),
+            ("train.steps", i(320)),
+            ("train.eval_every", i(25)),
+            ("eval.episodes", i(32)),
+            ("ppo.epochs", i(epochs)),
+            ("ppo.clip", f(clip)),
+            ("ppo.minibatches", i(mb)),
+            ("algo.policy_gain", f(gain)),
+            ("algo.blocks", i(blocks)),
+            ("algo.cumulative_blocks", b(true)),
+            ("algo.clip_tuner", s("weight_rp")),
+            ("algo.others_clip", f(oc)),
+        ];
+        (src, rest)
     };
-    for (key, value) in [
-        ("ppo.lr", f(5e-4)),
-        ("algo.critic_lr", f(5e-4)),
-        ("ppo.entropy_coef", f(0.01)),
-        ("ppo.gamma", f(0.99)),
-        ("ppo.gae_lambda", f(0.95)),
-        ("ppo.adam_eps", f(1e-5)),
-        ("ppo.max_grad_norm", f(10.0)),
-        ("ppo.huber_delta", f(10.0)),
-        ("ppo.value_coef", f(1.0)),
-        ("ppo.value_clip", b(true)),
-        ("ppo.value_norm", b(true)),
-        ("ppo.lr_decay", b(false)),
-        ("ppo.policy_active_masks", b(true)),
-        ("ppo.value_active_masks", b(false)),
-        ("ppo.bootstrap_truncation", b(false)),
-        ("train.envs", i(10)),
-        ("train.steps", i(320)),
-        ("train.eval_every", i(25)),
-        ("eval.episodes", i(32)),
-        ("ppo.epochs", i(epochs)),
-        ("ppo.clip", f(clip)),
-        ("ppo.minibatches", i(mb)),
-        ("algo.policy_gain", f(gain)),
+    // Both recipes: rMAPPO's GRU networks with layer_N 2, semi-greedy order, two-stage critic
+    // passes, the trace with the code's double lambda.
+    let both = [
         ("algo.layers", i(3)),
         ("algo.recurrent", b(true)),
         ("algo.order", s("semi_greedy")),
-        ("algo.blocks", i(blocks)),
-        ("algo.cumulative_blocks", b(true)),
         ("algo.two_stage", b(true)),
-        ("algo.clip_tuner", s("weight_rp")),
-        ("algo.others_clip", f(oc)),
         ("algo.trace", b(true)),
         ("algo.trace_lambda", s("double")),
-    ] {
-        push(v, key, value, &src);
-    }
+    ];
+    v.extend(rest.into_iter().chain(both).map(|(key, value)| (key, value, src.clone())));
+}
+
+/// marlbenchmark/on-policy's PPO values that MAPPO's and A2PO's recipes share (both Adams at
+/// `lr`, value loss unmasked), with the recipe's entropy, GAE lambda, policy mask and
+/// time-limit handling; `src` names the recipe.
+fn on_policy_common(
+    v: &mut Vec<ProfileEntry>,
+    src: &str,
+    lr: f64,
+    entropy: f64,
+    lambda: f64,
+    policy_masks: bool,
+    bootstrap_truncation: bool,
+) {
+    let why = src.to_string();
+    v.push(("ppo.lr", f(lr), why.clone()));
+    v.push(("algo.critic_lr", f(lr), why.clone()));
+    v.push(("ppo.adam_eps", f(1e-5), why.clone()));
+    v.push(("ppo.lr_decay", b(false), why.clone()));
+    v.push(("ppo.gamma", f(0.99), why.clone()));
+    v.push(("ppo.gae_lambda", f(lambda), why.clone()));
+    v.push(("ppo.entropy_coef", f(entropy), why.clone()));
+    v.push(("ppo.value_coef", f(1.0), why.clone()));
+    v.push(("ppo.max_grad_norm", f(10.0), why.clone()));
+    v.push(("ppo.huber_delta", f(10.0), why.clone()));
+    v.push(("ppo.value_clip", b(true), why.clone()));
+    v.push(("ppo.value_norm", b(true), why.clone()));
+    v.push(("ppo.policy_active_masks", b(policy_masks), why.clone()));
+    v.push(("ppo.value_active_masks", b(false), format!("{why} (--use_value_active_masks turns it off)")));
+    let limits = if bootstrap_truncation { "on" } else { "off" };
+    v.push(("ppo.bootstrap_truncation", b(bootstrap_truncation), format!("{why} (use_proper_time_limits {limits})")));
 }
 
 /// The network defaults of an algorithm's `[algo]` keys (the same under both profiles).

@@ -254,6 +254,17 @@ fn chunk(
     let out = lin_fwd(w, &p.head, m, &tape.out);
     let (adv, old, pm) = (&b.advantages[rs.clone()], &b.old_log_prob[rs.clone()], &b.policy_mask[rs.clone()]);
     let mut dout = vec![0.0f32; out.len()];
+    // Row k's surrogate and entropy terms, folded into the sums; their gradients with respect to
+    // the log-prob and the entropy.
+    let policy_row = |k: usize, lp: f32, ent: f32, sums: &mut Sums| {
+        let eps = b.ratio_clip.map_or(c.clip, |rc| rc[r0 + k]);
+        let (g_lp, (loss, kl, clipped)) = surrogate(lp, old[k], adv[k], pm[k], p_count, eps);
+        sums.policy += loss;
+        sums.kl += kl;
+        sums.clipped += clipped;
+        sums.entropy += f64::from(pm[k] * ent);
+        (g_lp, -c.entropy_coef * pm[k] / p_count)
+    };
     match (cfg.action, b.actions) {
         (ActionKind::Discrete { n: na }, HostActions::Discrete(actions)) => {
             let mut logits = vec![0.0f32; na];
@@ -271,13 +282,7 @@ fn chunk(
                 let a = actions[r0 + k] as usize;
                 let lp = logits[a] - lse;
                 let ent: f32 = -logits.iter().map(|l| (l - lse).exp() * (l - lse)).sum::<f32>();
-                let (g_lp, (loss, kl, clipped)) =
-                    surrogate(lp, old[k], adv[k], pm[k], p_count, b.ratio_clip.map_or(c.clip, |rc| rc[r0 + k]));
-                let g_h = -c.entropy_coef * pm[k] / p_count;
-                sums.policy += loss;
-                sums.kl += kl;
-                sums.clipped += clipped;
-                sums.entropy += f64::from(pm[k] * ent);
+                let (g_lp, g_h) = policy_row(k, lp, ent, &mut sums);
                 let d = &mut dout[k * na..(k + 1) * na];
                 for (j, (dj, &l)) in d.iter_mut().zip(&logits).enumerate() {
                     let (lpj, pj) = (l - lse, (l - lse).exp());
@@ -299,13 +304,7 @@ fn chunk(
                     z[j] = (actions[(r0 + k) * dim + j] - out[k * dim + j]) / sigma;
                     lp += -0.5 * z[j] * z[j] - ls[j] - HALF_LN_2PI;
                 }
-                let (g_lp, (loss, kl, clipped)) =
-                    surrogate(lp, old[k], adv[k], pm[k], p_count, b.ratio_clip.map_or(c.clip, |rc| rc[r0 + k]));
-                let g_h = -c.entropy_coef * pm[k] / p_count;
-                sums.policy += loss;
-                sums.kl += kl;
-                sums.clipped += clipped;
-                sums.entropy += f64::from(pm[k] * ent);
+                let (g_lp, g_h) = policy_row(k, lp, ent, &mut sums);
                 for j in 0..dim {
                     let sigma = ls[j].exp();
                     dout[k * dim + j] = g_lp * z[j] / sigma;

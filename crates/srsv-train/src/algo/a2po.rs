@@ -64,7 +64,7 @@ use super::mappo::Mappo;
 use crate::buffer::{Buffer, BufferShape};
 use crate::config::{AgentOrder, ClipTuner, Experiment, TraceLambda};
 use crate::error::{Error, Result};
-use crate::gae::{GaeInput, trace_advantages};
+use crate::gae::trace_advantages;
 use crate::policy::{RolloutPolicy, SeparateMappoInference};
 use crate::ppo::UpdateStats;
 use crate::value_norm::ValueNorm;
@@ -324,16 +324,7 @@ impl A2po {
         let vn = &self.value_norm;
         let double = self.opts.trace_lambda == TraceLambda::Double;
         for k in 0..e {
-            let pick = |src: &[f32]| -> Vec<f32> {
-                (0..t_len)
-                    .flat_map(|t| src[(t * e + k) * n..(t * e + k + 1) * n].iter().map(|&x| vn.denormalize(x)))
-                    .collect()
-            };
-            let (values, finals) = (pick(&buf.values), pick(&buf.final_values));
-            let last: Vec<f32> = buf.last_values[k * n..(k + 1) * n].iter().map(|&x| vn.denormalize(x)).collect();
-            let rewards: Vec<f32> = (0..t_len).map(|t| buf.rewards[t * e + k]).collect();
-            let term: Vec<bool> = (0..t_len).map(|t| buf.terminated[t * e + k]).collect();
-            let trunc: Vec<bool> = (0..t_len).map(|t| buf.truncated[t * e + k]).collect();
+            let series = buf.copy_series(vn, k);
             let mut coef = vec![0.0f32; t_len * n];
             for t in 0..t_len {
                 let row = t * e + k;
@@ -341,27 +332,27 @@ impl A2po {
                 let c = if double { self.lambda } else { 1.0 } * rho.min(1.0);
                 coef[t * n..(t + 1) * n].fill(c);
             }
-            let input = GaeInput {
-                steps: t_len,
-                n,
-                rewards: &rewards,
-                terminated: &term,
-                truncated: &trunc,
-                values: &values,
-                final_values: &finals,
-                last_values: &last,
-            };
-            let adv = trace_advantages(&input, &coef, agents, self.gamma, self.lambda);
+            let adv = trace_advantages(&series.input(), &coef, agents, self.gamma, self.lambda);
             for t in 0..t_len {
                 let row = t * e + k;
                 for &i in agents {
                     let (ar, a) = (row * n + i, adv[t * n + i]);
                     work.raw[ar] = a;
-                    work.returns[ar] = a + values[t * n + i];
+                    work.returns[ar] = a + series.values[t * n + i];
                 }
             }
         }
         normalize(&work.raw, &buf.active, &mut work.adv);
+    }
+
+    /// Every agent's clip parameter for this order: `weight_rp` from the current ratios
+    /// `log_ratio` (none yet: every one is 1), `near_linear` by position in `seq`.
+    fn clips(&self, seq: &[usize], log_ratio: Option<&[f32]>, n: usize, clip: f32) -> Vec<f32> {
+        match (self.opts.tuner, log_ratio) {
+            (ClipTuner::WeightRp, Some(lr_all)) => weight_rp_clips(lr_all, n, clip),
+            (ClipTuner::NearLinear, _) => near_linear_clips(seq, clip),
+            _ => vec![clip; n],
+        }
     }
 
     /// One pass of minibatches over agents `ids` (`update_actor` false: critic only). The other
@@ -460,11 +451,7 @@ impl A2po {
                 self.retrace(buf, lr_all, &all, &all, work);
             }
             let seq = agent_order(self.opts.order, &agent_scores(&initial, &buf.values, n), rng);
-            let eps = match (self.opts.tuner, log_ratio.as_ref()) {
-                (ClipTuner::WeightRp, Some(lr_all)) => weight_rp_clips(lr_all, n, ppo.clip),
-                (ClipTuner::NearLinear, _) => near_linear_clips(&seq, ppo.clip),
-                _ => vec![ppo.clip; n],
-            };
+            let eps = self.clips(&seq, log_ratio.as_deref(), n, ppo.clip);
             for (b, ids) in agent_blocks(&seq, blocks, self.opts.cumulative).iter().enumerate() {
                 if b > 0 && self.opts.trace {
                     let lr_now = self.buffer_log_ratios(buf, &all);
@@ -512,11 +499,7 @@ impl A2po {
                 o
             });
             let zero = vec![0.0f32; buf.shape.rows() * n];
-            let eps = match (self.opts.tuner, log_ratio.as_ref()) {
-                (ClipTuner::WeightRp, Some(lr_all)) => weight_rp_clips(lr_all, n, ppo.clip),
-                (ClipTuner::NearLinear, _) => near_linear_clips(&seq, ppo.clip),
-                _ => vec![ppo.clip; n],
-            };
+            let eps = self.clips(&seq, log_ratio.as_deref(), n, ppo.clip);
             for _ in 0..ppo.epochs {
                 let fixed = others.as_deref().unwrap_or(&zero);
                 if self.opts.two_stage {
@@ -539,16 +522,13 @@ pub fn joint_old_log_prob(old_k: f32, log_ratios: &[f32], k: usize, others_clip:
 
 /// Normalises `raw` with the mean and population std of its active entries into `out`.
 fn normalize(raw: &[f32], active: &[bool], out: &mut [f32]) {
-    let sel: Vec<f64> = raw.iter().zip(active).filter(|(_, a)| **a).map(|(&x, _)| f64::from(x)).collect();
-    if sel.is_empty() {
-        out.copy_from_slice(raw);
-        return;
-    }
-    let mean = sel.iter().sum::<f64>() / sel.len() as f64;
-    let var = sel.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / sel.len() as f64;
-    let inv = 1.0 / (var.sqrt() + 1e-5);
-    for (o, &x) in out.iter_mut().zip(raw) {
-        *o = ((f64::from(x) - mean) * inv) as f32;
+    match crate::buffer::active_mean_inv_std(raw, active) {
+        Some((mean, inv)) => {
+            for (o, &x) in out.iter_mut().zip(raw) {
+                *o = ((f64::from(x) - mean) * inv) as f32;
+            }
+        }
+        None => out.copy_from_slice(raw),
     }
 }
 
