@@ -292,7 +292,7 @@ fn mappo_rmappo_and_a2po_train_with_8_cars_and_act_with_1024() {
         let d = scratch(&format!("cli_{algo}_1024"));
         let run = d.join("run");
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
-            .args(["train", "--config", "configs/quickstart.toml", "--out", run.to_str().unwrap()])
+            .args(["train", "--config", "configs/dubins8.toml", "--out", run.to_str().unwrap()])
             .args(["--set", &format!("algo.name=\"{algo}\""), "--set", "algo.chunk_len=8"])
             .args(if algo == "a2po" { &["--set", "algo.recurrent=true"][..] } else { &[] })
             .args(["--set", "train.epochs=2", "--set", "train.envs=2", "--set", "train.steps=16"])
@@ -306,7 +306,7 @@ fn mappo_rmappo_and_a2po_train_with_8_cars_and_act_with_1024() {
             assert!(stderr.contains("`algo.chunk_len`") && stderr.contains("\"mappo\""), "{stderr}");
             assert!(!run.exists());
             let out = std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
-                .args(["train", "--config", "configs/quickstart.toml", "--out", run.to_str().unwrap()])
+                .args(["train", "--config", "configs/dubins8.toml", "--out", run.to_str().unwrap()])
                 .args(["--set", "algo.name=\"mappo\"", "--set", "train.epochs=2", "--set", "train.envs=2"])
                 .args(["--set", "train.steps=16", "--set", "eval.episodes=1", "--set", "train.threads=1"])
                 .output()
@@ -342,7 +342,7 @@ fn a2po_separate_policies_act_only_with_their_population() {
     let run = d.join("run");
     // An option A2PO does not have here (GRU chunks without a GRU): one line, exit 2, nothing written.
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
-        .args(["train", "--config", "configs/quickstart.toml", "--out", run.to_str().unwrap()])
+        .args(["train", "--config", "configs/dubins8.toml", "--out", run.to_str().unwrap()])
         .args(["--set", "algo.name=\"a2po\"", "--set", "algo.chunk_len=4"])
         .output()
         .unwrap();
@@ -352,7 +352,7 @@ fn a2po_separate_policies_act_only_with_their_population() {
     assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
     assert!(!run.exists());
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
-        .args(["train", "--config", "configs/quickstart.toml", "--out", run.to_str().unwrap()])
+        .args(["train", "--config", "configs/dubins8.toml", "--out", run.to_str().unwrap()])
         .args(["--set", "algo.name=\"a2po\"", "--set", "algo.shared_policy=false"])
         .args(["--set", "train.epochs=2", "--set", "train.envs=2", "--set", "train.steps=16"])
         .args(["--set", "eval.episodes=1", "--set", "train.threads=1"])

@@ -19,6 +19,8 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
+use srsv_envs::dubins::{PresetScalar, ScenarioPreset};
+
 use crate::error::ConfigError;
 
 /// The algorithm a run trains.
@@ -434,6 +436,28 @@ fn bad(source: &str, key: &str, value: &dyn std::fmt::Display, reason: String) -
     ConfigError::Invalid { source_name: source.into(), key: key.into(), value: value.to_string(), reason }
 }
 
+/// Fills the keys of a DubinsCar `env.scenario` preset where the table is silent (the stored
+/// config then holds them explicitly, with the preset's name).
+fn env_scenario(table: &mut toml::Table, prov: &mut Provenance) {
+    // Another env, or a value that is not a preset: deserialisation reports it with its position.
+    let preset = match (env_family(table).0.as_str(), get(table, "env.scenario").and_then(|v| v.as_str())) {
+        ("dubins", Some("paper")) => ScenarioPreset::Paper,
+        _ => return,
+    };
+    for p in preset.settings() {
+        let key = format!("env.{}", p.key);
+        if get(table, &key).is_none() {
+            let value = match p.value {
+                PresetScalar::Str(x) => s(x),
+                PresetScalar::Int(x) => i(x),
+                PresetScalar::Float(x) => f(x),
+            };
+            insert(table, &key, value);
+            prov.0.insert(key, format!("scenario {}: {}", preset.name(), p.why));
+        }
+    }
+}
+
 /// Resolves the algorithm of `table` (a config file with its `--set`s applied), refuses keys
 /// it does not use, and fills in its profile's values where the table is silent. `set_keys`
 /// are the dotted keys given by `--set` (for the provenance).
@@ -448,6 +472,7 @@ pub fn resolve(table: &mut toml::Table, source: &str, set_keys: &[String]) -> Re
             }
         }
     }
+    env_scenario(table, &mut prov);
     let value_mode = get(table, "model.value").and_then(|v| v.as_str()).map(String::from);
     let algo = match get(table, "algo.name") {
         Some(v) => {
@@ -699,5 +724,26 @@ mod tests {
             assert_eq!(e.algo.name.is_mappo(), !text.contains("[model]"), "{text}");
             assert_eq!(load(&text, &[]).unwrap(), e, "{sets:?}");
         }
+    }
+
+    #[test]
+    fn the_paper_scenario_fills_its_keys_where_the_config_is_silent() {
+        use srsv_envs::EnvConfig;
+        use srsv_envs::dubins::{DubinsConfig, ScenarioPreset};
+        let paper = load("[env]\nname = \"dubins\"\nscenario = \"paper\"\n", &[]).unwrap();
+        assert_eq!(paper.env, EnvConfig::Dubins(DubinsConfig::preset(ScenarioPreset::Paper)));
+        // The preset really differs from ours, and an explicit key wins over it.
+        let ours = load("", &[]).unwrap();
+        assert_ne!(paper.env, ours.env);
+        let e = load("[env]\nscenario = \"paper\"\nobstacles = 16\n", &[]).unwrap();
+        let EnvConfig::Dubins(c) = &e.env else { panic!() };
+        assert_eq!((c.obstacles, c.freeze_radius), (Some(16), 0.025));
+        // The stored config holds every value and reloads to itself.
+        assert_eq!(load(&paper.to_toml(), &[]).unwrap(), paper);
+        // Scenarios are DubinsCar's (SMAC's table has no such key); a typo names the key.
+        let err = load(SMAC, &["env.scenario=\"paper\""]).unwrap_err();
+        assert!(err.contains("scenario") && err.contains("unknown field"), "{err}");
+        let err = load("[env]\nscenario = \"papr\"\n", &[]).unwrap_err();
+        assert!(err.contains("x.toml:2:") && err.contains("papr") && err.contains("`paper`"), "{err}");
     }
 }

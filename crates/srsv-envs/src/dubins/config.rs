@@ -15,6 +15,86 @@ pub enum ActionMode {
     Direct,
 }
 
+/// Which setting the defaults follow (`scenario = "..."` in `[env]`). A preset only fills keys
+/// the config leaves out: an explicit key always wins.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ScenarioPreset {
+    /// Ours: residual actions, N obstacles at N cars, trips of at most 3, cars stop at the
+    /// reach radius.
+    #[default]
+    Srsv,
+    /// The SrSv paper's and GCBF+'s stated settings wherever ours differ ([`PAPER_SETTINGS`]).
+    Paper,
+}
+
+/// One key a preset sets: the dotted `[env]` key, its value, and the source that states it.
+pub struct PresetValue {
+    /// Key inside `[env]`.
+    pub key: &'static str,
+    /// The value (as it is written in TOML).
+    pub value: PresetScalar,
+    /// Where the setting comes from.
+    pub why: &'static str,
+}
+
+/// A preset value: the few kinds `[env]` keys take.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PresetScalar {
+    /// A string (an enum variant).
+    Str(&'static str),
+    /// An integer.
+    Int(i64),
+    /// A float.
+    Float(f64),
+}
+
+/// The `paper` scenario: where the SrSv paper or GCBF+ (`gcbfplus/env/dubins_car.py`, `test.py`)
+/// state a setting that differs from ours. Everything else (area 4 at 8 cars, dt 0.03, radius
+/// 0.05, sensing 0.5, 32 rays, 256 steps, obstacle sizes, reach within 0.1 at any step) is the
+/// same in both; the observation and the reward stay ours (the paper gives neither in full).
+pub const PAPER_SETTINGS: &[PresetValue] = &[
+    PresetValue {
+        key: "action",
+        value: PresetScalar::Str("direct"),
+        why: "SrSv paper: the action is a = [omega, v_dot] (no nominal controller)",
+    },
+    PresetValue {
+        key: "obstacles",
+        value: PresetScalar::Int(8),
+        why: "SrSv paper: 8-1024 agents and 8 obstacles (GCBF+ trains 8 cars with 8 obstacles)",
+    },
+    PresetValue {
+        key: "freeze_radius",
+        value: PresetScalar::Float(0.025),
+        why: "GCBF+: a car stops for good within 0.5 r = 0.025 of its goal",
+    },
+    PresetValue {
+        key: "max_travel",
+        value: PresetScalar::Float(4.0),
+        why: "GCBF+: goals anywhere in the 4 x 4 training area; bounded by that side (test.py --max-travel) so \
+              trips at larger areas keep the training lengths",
+    },
+];
+
+impl ScenarioPreset {
+    /// The keys this preset sets where a config is silent.
+    pub fn settings(self) -> &'static [PresetValue] {
+        match self {
+            ScenarioPreset::Srsv => &[],
+            ScenarioPreset::Paper => PAPER_SETTINGS,
+        }
+    }
+
+    /// The name written in configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            ScenarioPreset::Srsv => "srsv",
+            ScenarioPreset::Paper => "paper",
+        }
+    }
+}
+
 /// Reward weights (per agent and step, see [`super::reward`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -41,6 +121,8 @@ impl Default for RewardConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DubinsConfig {
+    /// The setting the other keys' defaults follow (filled in when the config is loaded).
+    pub scenario: ScenarioPreset,
     /// Number of cars N.
     pub agents: usize,
     /// Side of the square area; default `4 * sqrt(N / 8)` (the training density at every N).
@@ -84,6 +166,7 @@ pub struct DubinsConfig {
 impl Default for DubinsConfig {
     fn default() -> Self {
         DubinsConfig {
+            scenario: ScenarioPreset::Srsv,
             agents: 8,
             area: None,
             obstacles: None,
@@ -113,6 +196,22 @@ pub const V_MAX: f32 = 0.8;
 pub const U_MAX: f32 = 3.0;
 
 impl DubinsConfig {
+    /// The defaults of `preset` (for code; configs get the same values when they are loaded).
+    pub fn preset(preset: ScenarioPreset) -> Self {
+        let mut c = DubinsConfig { scenario: preset, ..DubinsConfig::default() };
+        for p in preset.settings() {
+            match (p.key, p.value) {
+                ("action", PresetScalar::Str("direct")) => c.action = ActionMode::Direct,
+                ("action", PresetScalar::Str("residual")) => c.action = ActionMode::Residual,
+                ("obstacles", PresetScalar::Int(k)) => c.obstacles = Some(k as usize),
+                ("freeze_radius", PresetScalar::Float(x)) => c.freeze_radius = x as f32,
+                ("max_travel", PresetScalar::Float(x)) => c.max_travel = Some(x as f32),
+                (key, value) => unreachable!("preset key {key} = {value:?} has no field"),
+            }
+        }
+        c
+    }
+
     /// The config for `n` cars with every size scaled as the defaults scale.
     pub fn with_agents(mut self, n: usize) -> Self {
         self.agents = n;

@@ -17,7 +17,7 @@ pub mod sensing;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
-pub use config::{ActionMode, DubinsConfig, RewardConfig};
+pub use config::{ActionMode, DubinsConfig, PresetScalar, PresetValue, RewardConfig, ScenarioPreset};
 use dynamics::{Car, clip_control, euler_step};
 use metrics::NavMetrics;
 use reward::{CarStep, RewardTerms, TERM_NAMES, car_reward};
