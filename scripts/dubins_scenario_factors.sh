@@ -45,7 +45,7 @@ for v in "${variants[@]}"; do
         row+=" $(python3 -c '
 import json, sys
 m = json.load(open(sys.argv[1]))["populations"][0]["metrics"]
-print(" / ".join(f"{m[k][\"mean\"]:.3f}" for k in ("reach_ratio", "safe_ratio", "success_ratio")))
+print(" / ".join("%.3f" % m[k]["mean"] for k in ("reach_ratio", "safe_ratio", "success_ratio")))
 ' "$tmp/out.json") |"
     done
     echo "$row"

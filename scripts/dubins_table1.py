@@ -6,7 +6,7 @@ after 100 and after 300 epochs, as the paper's "Train 100 / 300 epoch") are eval
 zero-shot, at every population on fresh episodes of another seed than the one that selected
 `best`. Reach ratio next to the paper's (its Table 1, SrSv and MAT columns), then success ratio.
 
-    scripts/dubins_table1.py [--agents 8,64,256,512,1024] [--episodes 10] [--seeds 3] [--seed 5000] \
+    scripts/dubins_table1.py [--agents 8,64,256,512] [--episodes 10] [--seeds 3] [--seed 5000] \
         LABEL=RUN_DIR...
 
 LABEL is `SrSv` or `MAT` (the paper's columns) or any name (no paper column).
@@ -36,7 +36,7 @@ def evaluate(bin_, ckpt, agents, episodes, seeds, seed):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--agents", default="8,64,256,512,1024")
+    ap.add_argument("--agents", default="8,64,256,512")  # the paper's rows
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--seed", type=int, default=5000)
