@@ -15,16 +15,22 @@ seed=${4:-5000}
 srsv=${SRSV:-target/release/srsv}
 [ -x "$srsv" ] || { echo "error: $srsv not found (cargo build --release, or set SRSV)" >&2; exit 2; }
 
-variants=(
-    "ours (max_travel 3, N obstacles, freeze 0.1)|"
-    "obstacles = 8 at every N|--set env.obstacles=8"
-    "freeze_radius = 0.025|--set env.freeze_radius=0.025"
-    "max_travel = 4|--set env.max_travel=4.0"
-    "max_travel = 6 (anywhere in 4 x 4)|--set env.max_travel=6.0"
-    "all paper settings (8 obstacles, freeze 0.025, max_travel 4)|--set env.obstacles=8 --set env.freeze_radius=0.025 --set env.max_travel=4.0"
-)
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
+# The `paper` scenario's settings as `srsv config show` resolves them (one description: the
+# preset table in srsv-envs), without the action mode.
+printf '[env]\nname = "dubins"\nscenario = "paper"\n' > "$tmp/paper.toml"
+mapfile -t paper < <("$srsv" config show --config "$tmp/paper.toml" |
+    awk -F'  # ' '$2 ~ /^scenario paper:/ { split($1, kv, " = "); if (kv[1] != "action") print kv[1] "=" (kv[2] ~ /^[0-9.]+$/ ? sprintf("%g", kv[2]) : kv[2]) }')
+[ "${#paper[@]}" -gt 0 ] || { echo "error: srsv config show listed no paper scenario settings" >&2; exit 1; }
+variants=("ours (srsv scenario defaults)|")
+all_sets=""
+for kv in "${paper[@]}"; do
+    variants+=("${kv/=/ = }|--set env.$kv")
+    all_sets+=" --set env.$kv"
+done
+variants+=("max_travel = 6 (anywhere in 4 x 4)|--set env.max_travel=6.0")
+variants+=("all paper settings (${paper[*]})|${all_sets# }")
 echo "Policy \`$ckpt\`, greedy, seed $seed; reach / safe / success per population (mean over episodes)."
 echo "Command: \`scripts/dubins_scenario_factors.sh $*\`"
 echo

@@ -440,9 +440,11 @@ fn bad(source: &str, key: &str, value: &dyn std::fmt::Display, reason: String) -
 /// config then holds them explicitly, with the preset's name).
 fn env_scenario(table: &mut toml::Table, prov: &mut Provenance) {
     // Another env, or a value that is not a preset: deserialisation reports it with its position.
-    let preset = match (env_family(table).0.as_str(), get(table, "env.scenario").and_then(|v| v.as_str())) {
-        ("dubins", Some("paper")) => ScenarioPreset::Paper,
-        _ => return,
+    if env_family(table).0 != "dubins" {
+        return;
+    }
+    let Some(Ok(preset)) = get(table, "env.scenario").map(|v| v.clone().try_into::<ScenarioPreset>()) else {
+        return;
     };
     for p in preset.settings() {
         let key = format!("env.{}", p.key);

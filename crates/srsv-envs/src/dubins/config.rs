@@ -77,6 +77,17 @@ pub const PAPER_SETTINGS: &[PresetValue] = &[
     },
 ];
 
+impl PresetScalar {
+    /// The value as JSON (for deserialising it into a config).
+    pub fn to_json(self) -> serde_json::Value {
+        match self {
+            PresetScalar::Str(x) => x.into(),
+            PresetScalar::Int(x) => x.into(),
+            PresetScalar::Float(x) => x.into(),
+        }
+    }
+}
+
 impl ScenarioPreset {
     /// The keys this preset sets where a config is silent.
     pub fn settings(self) -> &'static [PresetValue] {
@@ -196,20 +207,15 @@ pub const V_MAX: f32 = 0.8;
 pub const U_MAX: f32 = 3.0;
 
 impl DubinsConfig {
-    /// The defaults of `preset` (for code; configs get the same values when they are loaded).
+    /// The defaults of `preset` (for code; configs get the same values when they are loaded):
+    /// its settings deserialised as `[env]` keys, so the table is the only description.
     pub fn preset(preset: ScenarioPreset) -> Self {
-        let mut c = DubinsConfig { scenario: preset, ..DubinsConfig::default() };
+        let mut keys = serde_json::Map::new();
+        keys.insert("scenario".into(), preset.name().into());
         for p in preset.settings() {
-            match (p.key, p.value) {
-                ("action", PresetScalar::Str("direct")) => c.action = ActionMode::Direct,
-                ("action", PresetScalar::Str("residual")) => c.action = ActionMode::Residual,
-                ("obstacles", PresetScalar::Int(k)) => c.obstacles = Some(k as usize),
-                ("freeze_radius", PresetScalar::Float(x)) => c.freeze_radius = x as f32,
-                ("max_travel", PresetScalar::Float(x)) => c.max_travel = Some(x as f32),
-                (key, value) => unreachable!("preset key {key} = {value:?} has no field"),
-            }
+            keys.insert(p.key.into(), p.value.to_json());
         }
-        c
+        serde_json::from_value(keys.into()).expect("every preset key is a DubinsConfig field")
     }
 
     /// The config for `n` cars with every size scaled as the defaults scale.
