@@ -2,6 +2,7 @@
 
 use clap::{Args, Subcommand};
 use srsv_train::bench::{bench_decode, bench_env, bench_train_step};
+use srsv_train::config::ValueBranches;
 use srsv_train::config::env_with_overrides;
 
 use super::output::print_table;
@@ -81,6 +82,10 @@ pub struct TrainStepBenchArgs {
     /// srsv-prefix, srsv/taken, srsv/greedy (default: all).
     #[arg(long)]
     modes: Option<String>,
+    /// `model.value_branches` settings to time the greedy value at, comma separated: `all`,
+    /// `default`, a count K or a fraction of n (e.g. `all,1,2,0.25`).
+    #[arg(long, default_value = "all,default")]
+    value_branches: String,
     /// Learner device, as `train.device`: `cpu`, or `gpu` (a build with `--features wgpu` or
     /// `cuda`; use `--engines autodiff`, the engine that runs on it).
     #[arg(long, default_value = "cpu")]
@@ -103,6 +108,28 @@ fn parse_shapes(s: &str) -> Result<Vec<(usize, usize)>, super::UsageError> {
             match (r.parse::<usize>(), n.parse::<usize>()) {
                 (Ok(r), Ok(n)) if r > 0 && n > 0 => Ok((r, n)),
                 _ => Err(super::UsageError(format!("--shapes: `{x}` needs two positive numbers"))),
+            }
+        })
+        .collect()
+}
+
+fn parse_value_branches(s: &str) -> Result<Vec<ValueBranches>, super::UsageError> {
+    s.split(',')
+        .map(|x| {
+            let x = x.trim();
+            let vb = match x {
+                "all" => ValueBranches::all(),
+                "default" => ValueBranches::default(),
+                _ if x.contains('.') => ValueBranches::Fraction(x.parse().map_err(|_| {
+                    super::UsageError(format!("--value-branches: `{x}` is not all, default, a count or a fraction"))
+                })?),
+                _ => ValueBranches::Count(x.parse().map_err(|_| {
+                    super::UsageError(format!("--value-branches: `{x}` is not all, default, a count or a fraction"))
+                })?),
+            };
+            match vb.check() {
+                Some(why) => Err(super::UsageError(format!("--value-branches: `{x}`: {why}"))),
+                None => Ok(vb),
             }
         })
         .collect()
@@ -319,7 +346,9 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                 .collect::<Result<Vec<_>, _>>()?;
             let modes: Option<Vec<String>> =
                 a.modes.as_ref().map(|m| m.split(',').map(|x| x.trim().to_string()).collect());
-            let rows = bench_train_step(&shapes, &engines, modes.as_deref(), a.threads, a.reps, &a.device)?;
+            let value_branches = parse_value_branches(&a.value_branches)?;
+            let rows =
+                bench_train_step(&shapes, &engines, modes.as_deref(), &value_branches, a.threads, a.reps, &a.device)?;
             if a.json {
                 for r in &rows {
                     println!("{}", serde_json::to_string(r)?);

@@ -21,13 +21,12 @@ use crate::flat::{AttnL, FlatParams, FuseL, HeadL, LinL, LnL, MixL};
 use crate::heads::UNAVAILABLE_LOGIT;
 use crate::kernels::{View, gelu, matmul};
 use crate::net::{HostActions, TrainBatch};
-use crate::tree::{ActionSource, TokenTree};
+use crate::tree::{ActionSource, KeyBlocks, TokenTree};
 
 /// Rows per parallel chunk (a constant, so results never depend on the thread count).
 pub const CHUNK_ROWS: usize = 64;
 const LN_EPS: f32 = 1e-5;
 const HALF_LN_2PI: f32 = 0.918_938_5;
-const MASKED: f32 = -1e9;
 
 /// PPO loss settings.
 #[derive(Clone, Copy, Debug)]
@@ -63,6 +62,11 @@ pub struct LossBatch<'a> {
     pub policy_mask: &'a [f32],
     /// 1 where a token's value loss counts `[rows * n]`.
     pub value_mask: &'a [f32],
+    /// `[rows * K]`: the greedy branches (agents, ascending) whose values this step trains in
+    /// each row, K < n (`model.value_branches`); `None`: every branch. Each sampled term is
+    /// weighted n / K and the value loss still divides by the full active count, so it is an
+    /// unbiased estimate of the loss over all branches.
+    pub branches: Option<&'a [u32]>,
 }
 
 /// Losses (means, as the Burn path reports them) and gradients of the total loss.
@@ -251,13 +255,13 @@ pub(crate) fn gelu_bwd(x: &[f32], dy: &[f32]) -> Vec<f32> {
     dx
 }
 
-/// Attention tape: softmax weights `[R, H, Lq, Lk]`.
+/// Attention tape: softmax weights `[R, H, blocks]` in the layout of the [`KeyBlocks`].
 struct AttnTape {
     p: Vec<f32>,
 }
 
-/// Per-row, per-head attention of `q` `[R*Lq, d]` over `k`, `v` `[R*Lk, d]` with an optional
-/// `[Lq, Lk]` hidden mask; returns the context `[R*Lq, d]`.
+/// Per-row, per-head attention of `q` `[R*Lq, d]` over `k`, `v` `[R*Lk, d]`, computed only on
+/// the key blocks `kb` (every visible key, a few hidden ones); returns the context `[R*Lq, d]`.
 #[allow(clippy::too_many_arguments)]
 fn attn_fwd(
     q: &[f32],
@@ -268,51 +272,59 @@ fn attn_fwd(
     lk: usize,
     d: usize,
     h: usize,
-    hidden: Option<&[bool]>,
+    kb: &KeyBlocks,
 ) -> (Vec<f32>, AttnTape) {
     let dh = d / h;
     let scale = 1.0 / (dh as f32).sqrt();
     let mut ctx = vec![0.0; r * lq * d];
-    let mut p = vec![0.0; r * h * lq * lk];
+    let mut p = vec![0.0; r * h * kb.size];
     for row in 0..r {
         for hh in 0..h {
-            let s = &mut p[(row * h + hh) * lq * lk..(row * h + hh + 1) * lq * lk];
+            let base = (row * h + hh) * kb.size;
             let (qo, ko) = (row * lq * d + hh * dh, row * lk * d + hh * dh);
-            matmul(
-                lq,
-                dh,
-                lk,
-                View { data: &q[qo..], rs: d, cs: 1 },
-                View { data: &k[ko..], rs: 1, cs: d },
-                s,
-                lk,
-                false,
-            );
-            for i in 0..lq {
-                let sr = &mut s[i * lk..(i + 1) * lk];
-                let mut mx = f32::NEG_INFINITY;
-                for j in 0..lk {
-                    sr[j] = if hidden.is_some_and(|m| m[i * lk + j]) { MASKED } else { sr[j] * scale };
-                    mx = mx.max(sr[j]);
+            for blk in &kb.blocks {
+                let (m, cols, a, nb) = (blk.q.len(), blk.cols(), blk.a_len, blk.b.len());
+                let s = &mut p[base + blk.off..base + blk.off + m * cols];
+                let qv = View { data: &q[qo + blk.q.start * d..], rs: d, cs: 1 };
+                matmul(m, dh, a, qv, View { data: &k[ko..], rs: 1, cs: d }, s, cols, false);
+                if nb > 0 {
+                    let kbv = View { data: &k[ko + blk.b.start * d..], rs: 1, cs: d };
+                    matmul(m, dh, nb, qv, kbv, &mut s[a..], cols, false);
                 }
-                // A hidden entry's exp(MASKED - mx) underflows to exactly 0 unless the whole row
-                // is hidden; writing the 0 skips the slow underflow path of `exp`.
-                let mask_row = hidden.filter(|_| mx > MASKED).map(|m| &m[i * lk..(i + 1) * lk]);
-                let mut z = 0.0;
-                for (j, x) in sr.iter_mut().enumerate() {
-                    *x = if mask_row.is_some_and(|m| m[j]) { 0.0 } else { (*x - mx).exp() };
-                    z += *x;
+                for i in 0..m {
+                    let (_, va, vb) = kb.of_token[blk.q.start + i];
+                    let sr = &mut s[i * cols..(i + 1) * cols];
+                    // Hidden columns get weight exactly 0; every row sees at least one key.
+                    let vis = |c: usize| if c < a { c < va } else { c - a < vb };
+                    let mut mx = f32::NEG_INFINITY;
+                    for (c, x) in sr.iter_mut().enumerate() {
+                        if vis(c) {
+                            *x *= scale;
+                            mx = mx.max(*x);
+                        }
+                    }
+                    let mut z = 0.0;
+                    for (c, x) in sr.iter_mut().enumerate() {
+                        *x = if vis(c) { (*x - mx).exp() } else { 0.0 };
+                        z += *x;
+                    }
+                    let iz = 1.0 / z;
+                    sr.iter_mut().for_each(|x| *x *= iz);
                 }
-                let iz = 1.0 / z;
-                sr.iter_mut().for_each(|x| *x *= iz);
+                let s = &*s;
+                let co = qo + blk.q.start * d;
+                matmul(m, a, dh, View::rows(s, cols), View { data: &v[ko..], rs: d, cs: 1 }, &mut ctx[co..], d, false);
+                if nb > 0 {
+                    let vb = View { data: &v[ko + blk.b.start * d..], rs: d, cs: 1 };
+                    matmul(m, nb, dh, View { data: &s[a..], rs: cols, cs: 1 }, vb, &mut ctx[co..], d, true);
+                }
             }
-            matmul(lq, lk, dh, View::rows(s, lk), View { data: &v[ko..], rs: d, cs: 1 }, &mut ctx[qo..], d, false);
         }
     }
     (ctx, AttnTape { p })
 }
 
-/// Backward of [`attn_fwd`]: `(dq, dk, dv)`. `dw_mean` `[R, Lq, Lk]` is an extra gradient on
+/// Backward of [`attn_fwd`]: `(dq, dk, dv)`. `dw_mean` `[R, kb.size]` is an extra gradient on
 /// the head-averaged weights (the SrSv value reads them).
 #[allow(clippy::too_many_arguments)]
 fn attn_bwd(
@@ -327,63 +339,61 @@ fn attn_bwd(
     lk: usize,
     d: usize,
     h: usize,
+    kb: &KeyBlocks,
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let dh = d / h;
     let scale = 1.0 / (dh as f32).sqrt();
     let mut dq = vec![0.0; r * lq * d];
     let mut dk = vec![0.0; r * lk * d];
     let mut dv = vec![0.0; r * lk * d];
-    let mut dp = vec![0.0; lq * lk];
+    let biggest = kb.blocks.iter().map(|b| b.q.len() * b.cols()).max().unwrap_or(0);
+    let mut dp = vec![0.0; biggest];
+    let inv_h = 1.0 / h as f32;
     for row in 0..r {
         for hh in 0..h {
-            let p = &t.p[(row * h + hh) * lq * lk..(row * h + hh + 1) * lq * lk];
+            let base = (row * h + hh) * kb.size;
             let (qo, ko) = (row * lq * d + hh * dh, row * lk * d + hh * dh);
-            // dV = P^T dCtx.
-            matmul(
-                lk,
-                lq,
-                dh,
-                View::transposed(p, lk),
-                View { data: &dctx[qo..], rs: d, cs: 1 },
-                &mut dv[ko..],
-                d,
-                false,
-            );
-            // dP = dCtx V^T (+ the weights' own gradient).
-            matmul(
-                lq,
-                dh,
-                lk,
-                View { data: &dctx[qo..], rs: d, cs: 1 },
-                View { data: &v[ko..], rs: 1, cs: d },
-                &mut dp,
-                lk,
-                false,
-            );
-            if let Some(dw) = dw_mean {
-                let dw = &dw[row * lq * lk..(row + 1) * lq * lk];
-                let inv_h = 1.0 / h as f32;
-                dp.iter_mut().zip(dw).for_each(|(a, b)| *a += b * inv_h);
-            }
-            // dS = P (dP - rowsum(dP P)), scaled back through the 1/sqrt(dh).
-            for i in 0..lq {
-                let (pr, dr) = (&p[i * lk..(i + 1) * lk], &mut dp[i * lk..(i + 1) * lk]);
-                let dot: f32 = pr.iter().zip(dr.iter()).map(|(a, b)| a * b).sum();
-                for j in 0..lk {
-                    dr[j] = pr[j] * (dr[j] - dot) * scale;
+            for blk in &kb.blocks {
+                let (m, cols, a, nb) = (blk.q.len(), blk.cols(), blk.a_len, blk.b.len());
+                let p = &t.p[base + blk.off..base + blk.off + m * cols];
+                let (qb, kbo) = (qo + blk.q.start * d, ko + blk.b.start * d);
+                let own = nb > 0;
+                let dc = View { data: &dctx[qb..], rs: d, cs: 1 };
+                // dV += P^T dCtx.
+                matmul(a, m, dh, View::transposed(p, cols), dc, &mut dv[ko..], d, true);
+                if own {
+                    matmul(nb, m, dh, View { data: &p[a..], rs: 1, cs: cols }, dc, &mut dv[kbo..], d, true);
+                }
+                // dP = dCtx V^T (+ the weights' own gradient).
+                let dpb = &mut dp[..m * cols];
+                matmul(m, dh, a, dc, View { data: &v[ko..], rs: 1, cs: d }, dpb, cols, false);
+                if own {
+                    matmul(m, dh, nb, dc, View { data: &v[kbo..], rs: 1, cs: d }, &mut dpb[a..], cols, false);
+                }
+                if let Some(dw) = dw_mean {
+                    let dw = &dw[row * kb.size + blk.off..row * kb.size + blk.off + m * cols];
+                    dpb.iter_mut().zip(dw).for_each(|(x, y)| *x += y * inv_h);
+                }
+                // dS = P (dP - rowsum(dP P)), scaled back through the 1/sqrt(dh); hidden
+                // columns have P = 0 and so no gradient.
+                for i in 0..m {
+                    let (pr, dr) = (&p[i * cols..(i + 1) * cols], &mut dpb[i * cols..(i + 1) * cols]);
+                    let dot: f32 = pr.iter().zip(dr.iter()).map(|(x, y)| x * y).sum();
+                    for c in 0..cols {
+                        dr[c] = pr[c] * (dr[c] - dot) * scale;
+                    }
+                }
+                let ds = &*dpb;
+                // dQ = dS K, dK += dS^T Q.
+                matmul(m, a, dh, View::rows(ds, cols), View { data: &k[ko..], rs: d, cs: 1 }, &mut dq[qb..], d, true);
+                let qv = View { data: &q[qb..], rs: d, cs: 1 };
+                matmul(a, m, dh, View::transposed(ds, cols), qv, &mut dk[ko..], d, true);
+                if own {
+                    let kv = View { data: &k[kbo..], rs: d, cs: 1 };
+                    matmul(m, nb, dh, View { data: &ds[a..], rs: cols, cs: 1 }, kv, &mut dq[qb..], d, true);
+                    matmul(nb, m, dh, View { data: &ds[a..], rs: 1, cs: cols }, qv, &mut dk[kbo..], d, true);
                 }
             }
-            matmul(lq, lk, dh, View::rows(&dp, lk), View { data: &k[ko..], rs: d, cs: 1 }, &mut dq[qo..], d, false);
-            matmul(
-                lk,
-                lq,
-                dh,
-                View::transposed(&dp, lk),
-                View { data: &q[qo..], rs: d, cs: 1 },
-                &mut dk[ko..],
-                d,
-                false,
-            );
         }
     }
     (dq, dk, dv)
@@ -463,7 +473,7 @@ struct SlotShape<'a> {
     l: usize,
     d: usize,
     h: usize,
-    hidden: Option<&'a [bool]>,
+    keys: &'a KeyBlocks,
     nb: Neighbours<'a>,
 }
 
@@ -480,7 +490,7 @@ fn mix_fwd(
     match mix {
         MixL::Attn(a) => {
             let (q, k, v) = qkv.unwrap_or_else(|| qkv_fwd(w, a, m, x));
-            let (ctx, att) = attn_fwd(&q, &k, &v, sh.r, sh.l, sh.l, sh.d, sh.h, sh.hidden);
+            let (ctx, att) = attn_fwd(&q, &k, &v, sh.r, sh.l, sh.l, sh.d, sh.h, sh.keys);
             let out = lin_fwd(w, &a.o, m, &ctx);
             (out, MixTape::Attn(SelfAttnTape { q, k, v, att, ctx }))
         }
@@ -518,7 +528,7 @@ fn mix_bwd(
     match (mix, t) {
         (MixL::Attn(a), MixTape::Attn(t)) => {
             let dctx = lin_bwd(w, g, &a.o, m, &t.ctx, dout, true).expect("dx");
-            let (dq, dk, dv) = attn_bwd(&t.q, &t.k, &t.v, &t.att, &dctx, None, sh.r, sh.l, sh.l, sh.d, sh.h);
+            let (dq, dk, dv) = attn_bwd(&t.q, &t.k, &t.v, &t.att, &dctx, None, sh.r, sh.l, sh.l, sh.d, sh.h, sh.keys);
             if split_qkv {
                 return Some(QkvGrads { dq, dk, dv });
             }
@@ -597,11 +607,15 @@ struct Plan<'a> {
     p: &'a FlatParams,
     tree: &'a TokenTree,
     main_tree: bool,
-    hidden: Vec<bool>,
+    /// The decoder's attention blocks (of `tree`) and the encoder's (complete).
+    keys: KeyBlocks,
+    enc_keys: KeyBlocks,
     n: usize,
     coefs: LossCoefs,
     p_count: f32,
     v_count: f32,
+    /// Weight of each computed value term: n / K with K sampled branches per row, else 1.
+    value_weight: f32,
 }
 
 impl Plan<'_> {
@@ -626,7 +640,7 @@ impl Plan<'_> {
         let z1 = lin_fwd(w, &lay.obs_fc, m_enc, &y0);
         let g1 = gelu_fwd(&z1);
         let (mut x, ln_e) = ln_fwd(w, &lay.emb_ln, d, &g1);
-        let enc_shape = SlotShape { r, l: n, d, h, hidden: None, nb: Neighbours::All };
+        let enc_shape = SlotShape { r, l: n, d, h, keys: &self.enc_keys, nb: Neighbours::All };
         let mut enc_tapes = Vec::with_capacity(lay.enc.len());
         for e in &lay.enc {
             let (mut s1, mix) = mix_fwd(w, &e.mix, enc_shape, &x, None);
@@ -649,7 +663,7 @@ impl Plan<'_> {
             l,
             d,
             h,
-            hidden: Some(&self.hidden[..]),
+            keys: &self.keys,
             nb: Neighbours::Visible { prefix: &tree.prefix, own: &tree.own },
         };
         let (act_in, act_idx) = if has_dec { self.action_tokens(&tb, r0, r) } else { (Vec::new(), None) };
@@ -697,7 +711,7 @@ impl Plan<'_> {
                     let qc = gather_q(lin_fwd(w, &ca.q, m_enc, &rep));
                     let kc = lin_fwd(w, &ca.k, m_dec, &x1);
                     let vc = lin_fwd(w, &ca.v, m_dec, &x1);
-                    let (cctx, catt) = attn_fwd(&qc, &kc, &vc, r, l, l, d, h, dec_shape.hidden);
+                    let (cctx, catt) = attn_fwd(&qc, &kc, &vc, r, l, l, d, h, dec_shape.keys);
                     let out = lin_fwd(w, &ca.o, m_dec, &cctx);
                     (out, FuseTape::Attn { qc, kc, vc, catt, cctx })
                 }
@@ -758,19 +772,28 @@ impl Plan<'_> {
                 let gz = gelu_fwd(&z);
                 let (yz, lnz) = ln_fwd(w, &vl.ln, d, &gz);
                 let f = lin_fwd(w, &vl.out, m_dec, &yz); // [r * l]
-                // Rows of the weights the values read.
-                let rows_of: Vec<usize> =
-                    if mode == ValueMode::SrsvPrefix { (0..n).collect() } else { tree.appended.clone() };
+                // (agent, token) of each value: the token whose weights the value reads. With
+                // sampled branches only the sampled agents have one (the others stay 0 with
+                // weight 0 in the loss).
+                let rows_of: Vec<(usize, usize)> = if mode == ValueMode::SrsvPrefix {
+                    (0..n).map(|i| (i, i)).collect()
+                } else {
+                    tree.value_agent.iter().copied().zip(tree.appended.iter().copied()).collect()
+                };
+                let kb = &self.keys;
                 let mut v = vec![0.0f32; m_enc];
                 for row in 0..r {
                     let fr = &f[row * l..(row + 1) * l];
-                    for (i, &t) in rows_of.iter().enumerate() {
+                    for &(i, t) in &rows_of {
                         v[row * n + i] = match attn_p {
                             Some(pc) => {
+                                let blk = &kb.blocks[kb.of_token[t].0];
+                                let cols = blk.cols();
+                                let o = blk.off + (t - blk.q.start) * cols;
                                 let mut acc = 0.0f32;
                                 for hh in 0..h {
-                                    let pr = &pc[((row * h + hh) * l + t) * l..((row * h + hh) * l + t + 1) * l];
-                                    acc += pr.iter().zip(fr).map(|(a, b)| a * b).sum::<f32>();
+                                    let pr = &pc[(row * h + hh) * kb.size + o..][..cols];
+                                    acc += pr.iter().enumerate().map(|(c, a)| a * fr[blk.key(c)]).sum::<f32>();
                                 }
                                 acc / h as f32
                             }
@@ -791,8 +814,18 @@ impl Plan<'_> {
         let rs = r0 * n..(r0 + r) * n;
         let (adv, pm, vm) = (&b.advantages[rs.clone()], &b.policy_mask[rs.clone()], &b.value_mask[rs.clone()]);
         let (v_old, tgt) = (&b.old_values[rs.clone()], &b.targets[rs.clone()]);
+        let value_agents: Vec<usize> =
+            if cfg.value == ValueMode::Srsv { tree.value_agent.clone() } else { (0..n).collect() };
+        let mut weight = vec![0.0f32; n];
+        for &i in &value_agents {
+            weight[i] = self.value_weight;
+        }
         for k in 0..m_enc {
-            // Value: clipped Huber.
+            // Value: clipped Huber (weighted: 1, n / K for a sampled branch, 0 for one not drawn).
+            let wk = weight[k % n];
+            if wk == 0.0 {
+                continue;
+            }
             let vv = values[k];
             let e = tgt[k] - vv;
             let (he, de) = huber(e, c.huber_delta, c.huber_mat);
@@ -805,8 +838,8 @@ impl Plan<'_> {
             } else {
                 (he, -de)
             };
-            sums.value += f64::from(hv * vm[k]);
-            dvalues[k] = c.value_coef * vm[k] / self.v_count * dv;
+            sums.value += f64::from(hv * vm[k] * wk);
+            dvalues[k] = c.value_coef * vm[k] * wk / self.v_count * dv;
         }
         let mut dout = vec![0.0f32; out.len()];
         let mut dstd = vec![0.0f32; cfg.action.width()];
@@ -903,20 +936,25 @@ impl Plan<'_> {
                 let (z, lnz, yz, f, rows_of) = f_t.as_ref().expect("tape");
                 // V_i = mean_h sum_j P[h, t_i, j] f_j (or sum over the visible j of f_j / count).
                 let mut df = vec![0.0f32; m_dec];
-                let mut dw = vec![0.0f32; if attn_p.is_some() { r * l * l } else { 0 }];
+                let kb = &self.keys;
+                let mut dw = vec![0.0f32; if attn_p.is_some() { r * kb.size } else { 0 }];
                 for row in 0..r {
-                    for (i, &t) in rows_of.iter().enumerate() {
+                    for &(i, t) in rows_of {
                         let dvi = dvalues[row * n + i];
                         if dvi == 0.0 {
                             continue;
                         }
                         match attn_p {
                             Some(pc) => {
-                                for j in 0..l {
-                                    dw[(row * l + t) * l + j] += dvi * f[row * l + j];
+                                let blk = &kb.blocks[kb.of_token[t].0];
+                                let cols = blk.cols();
+                                let o = blk.off + (t - blk.q.start) * cols;
+                                for c in 0..cols {
+                                    let j = blk.key(c);
+                                    dw[row * kb.size + o + c] += dvi * f[row * l + j];
                                     let mut pm = 0.0f32;
                                     for hh in 0..h {
-                                        pm += pc[((row * h + hh) * l + t) * l + j];
+                                        pm += pc[(row * h + hh) * kb.size + o + c];
                                     }
                                     df[row * l + j] += dvi * pm / h as f32;
                                 }
@@ -971,7 +1009,7 @@ impl Plan<'_> {
                 (FuseL::Attn(ca), FuseTape::Attn { qc, kc, vc, catt, cctx }) => {
                     let dcctx = lin_bwd(w, &mut g, &ca.o, m_dec, cctx, &ds2, true).expect("dx");
                     let extra = if bi == last { dw_last.as_deref() } else { None };
-                    let (dqc, dkc, dvc) = attn_bwd(qc, kc, vc, catt, &dcctx, extra, r, l, l, d, h);
+                    let (dqc, dkc, dvc) = attn_bwd(qc, kc, vc, catt, &dcctx, extra, r, l, l, d, h, dec_shape.keys);
                     lin_bwd_into(w, &mut g, &ca.q, m_enc, &rep, &scatter_q(dqc), &mut d_rep);
                     let mut dx1 = lin_bwd(w, &mut g, &ca.k, m_dec, &t.x1, &dkc, true).expect("dx");
                     lin_bwd_into(w, &mut g, &ca.v, m_dec, &t.x1, &dvc, &mut dx1);
@@ -1137,6 +1175,101 @@ pub(crate) fn surrogate(lp: f32, old: f32, adv: f32, mask: f32, count: f32, clip
     (grad, (loss, kl, clipped))
 }
 
+/// The checked branch draw of a batch: (K, per-row agents as `usize`), or `None` for all.
+fn sampled_branches(
+    b: &LossBatch<'_>,
+    cfg: &crate::config::SrsvConfig,
+) -> Result<Option<(usize, Vec<usize>)>, ModelError> {
+    let Some(sets) = b.branches else { return Ok(None) };
+    let (rows, n) = (b.batch.rows, b.batch.n);
+    if !cfg.needs_branches() {
+        return Err(ModelError::Input("sampled branches need the greedy SrSv value".into()));
+    }
+    if sets.is_empty() || sets.len() % rows != 0 || sets.len() / rows > n {
+        return Err(ModelError::Input(format!("{} sampled branches do not fill {rows} rows of 1..={n}", sets.len())));
+    }
+    let k = sets.len() / rows;
+    for row in sets.chunks(k) {
+        if row.iter().any(|&i| i as usize >= n) || row.windows(2).any(|w| w[0] >= w[1]) {
+            return Err(ModelError::Input(format!("sampled branches {row:?} are not ascending agents of 0..{n}")));
+        }
+    }
+    Ok((k < n).then(|| (k, sets.iter().map(|&i| i as usize).collect())))
+}
+
+/// A batch with its rows reordered (owned copies of every per-row input).
+struct PermutedBatch {
+    obs: Vec<f32>,
+    taken_d: Vec<u32>,
+    taken_c: Vec<f32>,
+    available: Option<Vec<bool>>,
+    branch_d: Vec<u32>,
+    branch_c: Vec<f32>,
+    old_log_prob: Vec<f32>,
+    advantages: Vec<f32>,
+    old_values: Vec<f32>,
+    targets: Vec<f32>,
+    policy_mask: Vec<f32>,
+    value_mask: Vec<f32>,
+}
+
+/// `x` holds `order.len()` rows of `per` values: the rows in `order`.
+fn take_rows<T: Copy>(x: &[T], order: &[usize], per: usize) -> Vec<T> {
+    order.iter().flat_map(|&r| x[r * per..(r + 1) * per].iter().copied()).collect()
+}
+
+impl PermutedBatch {
+    fn new(b: &LossBatch<'_>, order: &[usize], cfg: &crate::config::SrsvConfig, n: usize) -> Self {
+        let (tb, wd, bl) = (&b.batch, cfg.action.width(), branch_len(n));
+        let host = |x: Option<HostActions<'_>>, per: usize| match x {
+            Some(HostActions::Discrete(a)) => (take_rows(a, order, per), Vec::new()),
+            Some(HostActions::Continuous(a)) => (Vec::new(), take_rows(a, order, per * wd)),
+            None => (Vec::new(), Vec::new()),
+        };
+        let (taken_d, taken_c) = host(Some(tb.actions), n);
+        let (branch_d, branch_c) = host(tb.branch, bl);
+        PermutedBatch {
+            obs: take_rows(tb.obs, order, n * cfg.obs_dim),
+            taken_d,
+            taken_c,
+            available: tb.available.map(|a| take_rows(a, order, a.len() / tb.rows)),
+            branch_d,
+            branch_c,
+            old_log_prob: take_rows(b.old_log_prob, order, n * wd),
+            advantages: take_rows(b.advantages, order, n),
+            old_values: take_rows(b.old_values, order, n),
+            targets: take_rows(b.targets, order, n),
+            policy_mask: take_rows(b.policy_mask, order, n),
+            value_mask: take_rows(b.value_mask, order, n),
+        }
+    }
+
+    /// The batch `b` reads in this order (its branch draw is consumed: `None`).
+    fn view<'s>(&'s self, b: &LossBatch<'_>) -> LossBatch<'s> {
+        let acts = |d: &'s [u32], c: &'s [f32], like: HostActions<'_>| match like {
+            HostActions::Discrete(_) => HostActions::Discrete(d),
+            HostActions::Continuous(_) => HostActions::Continuous(c),
+        };
+        LossBatch {
+            batch: TrainBatch {
+                rows: b.batch.rows,
+                n: b.batch.n,
+                obs: &self.obs,
+                actions: acts(&self.taken_d, &self.taken_c, b.batch.actions),
+                available: self.available.as_deref(),
+                branch: b.batch.branch.map(|x| acts(&self.branch_d, &self.branch_c, x)),
+            },
+            old_log_prob: &self.old_log_prob,
+            advantages: &self.advantages,
+            old_values: &self.old_values,
+            targets: &self.targets,
+            policy_mask: &self.policy_mask,
+            value_mask: &self.value_mask,
+            branches: None,
+        }
+    }
+}
+
 /// Loss and gradients of a minibatch.
 pub fn loss_and_grad(p: &FlatParams, b: &LossBatch<'_>, coefs: LossCoefs) -> Result<FusedOutput, ModelError> {
     let cfg = &p.cfg;
@@ -1183,18 +1316,70 @@ pub fn loss_and_grad(p: &FlatParams, b: &LossBatch<'_>, coefs: LossCoefs) -> Res
             return Err(ModelError::Input("greedy successors need the branch actions of every row".into()));
         }
     }
-    let plan = Plan {
-        p,
-        main_tree: tree.len() == n,
-        hidden: tree.hidden.clone(),
-        tree: &tree,
-        n,
-        coefs,
-        p_count: b.policy_mask.iter().sum::<f32>().max(1.0),
-        v_count: b.value_mask.iter().sum::<f32>().max(1.0),
+    let p_count = b.policy_mask.iter().sum::<f32>().max(1.0);
+    let v_count = b.value_mask.iter().sum::<f32>().max(1.0);
+    let sampled = sampled_branches(b, cfg)?;
+    // Rows that drew the same branches share a tree: sort them together (a stable order, so
+    // the chunks and the gradient sum are the same at any thread count).
+    let (order, groups): (Vec<usize>, Vec<(Option<Vec<usize>>, usize)>) = match &sampled {
+        None => ((0..rows).collect(), vec![(None, rows)]),
+        Some((k, sets)) => {
+            let set = |row: usize| &sets[row * k..(row + 1) * k];
+            let mut order: Vec<usize> = (0..rows).collect();
+            order.sort_by(|&x, &y| set(x).cmp(set(y)));
+            let mut groups: Vec<(Option<Vec<usize>>, usize)> = Vec::new();
+            for (pos, &row) in order.iter().enumerate() {
+                match groups.last_mut() {
+                    Some((Some(g), len)) if pos > 0 && set(order[pos - 1]) == set(row) => {
+                        debug_assert_eq!(g.len(), *k);
+                        *len += 1;
+                    }
+                    _ => groups.push((Some(set(row).to_vec()), 1)),
+                }
+            }
+            (order, groups)
+        }
     };
-    let chunks: Vec<(usize, usize)> = (0..rows).step_by(CHUNK_ROWS).map(|r0| (r0, CHUNK_ROWS.min(rows - r0))).collect();
-    let parts: Vec<(Vec<f32>, Sums)> = chunks.par_iter().map(|&(r0, r)| plan.chunk(b, r0, r)).collect();
+    let permuted = sampled.as_ref().map(|_| PermutedBatch::new(b, &order, cfg, n));
+    let b = match &permuted {
+        Some(pb) => pb.view(b),
+        None => *b,
+    };
+    let value_weight = match &sampled {
+        Some((k, _)) => n as f32 / *k as f32,
+        None => 1.0,
+    };
+    let trees: Vec<TokenTree> = groups
+        .iter()
+        .map(|(set, _)| match set {
+            Some(s) => TokenTree::with_branches(cfg, n, Some(s)),
+            None => tree.clone(),
+        })
+        .collect();
+    let plans: Vec<Plan<'_>> = trees
+        .iter()
+        .map(|t| Plan {
+            p,
+            main_tree: t.len() == n,
+            keys: KeyBlocks::of_tree(t),
+            enc_keys: KeyBlocks::full(n, n),
+            tree: t,
+            n,
+            coefs,
+            p_count,
+            v_count,
+            value_weight,
+        })
+        .collect();
+    let mut chunks: Vec<(usize, usize, usize)> = Vec::new();
+    let mut g0 = 0;
+    for (gi, &(_, len)) in groups.iter().enumerate() {
+        for r0 in (g0..g0 + len).step_by(CHUNK_ROWS) {
+            chunks.push((gi, r0, CHUNK_ROWS.min(g0 + len - r0)));
+        }
+        g0 += len;
+    }
+    let parts: Vec<(Vec<f32>, Sums)> = chunks.par_iter().map(|&(gi, r0, r)| plans[gi].chunk(&b, r0, r)).collect();
     let mut grads = vec![0.0f32; p.data.len()];
     let mut s = Sums::default();
     for (g, cs) in parts {
@@ -1205,8 +1390,8 @@ pub fn loss_and_grad(p: &FlatParams, b: &LossBatch<'_>, coefs: LossCoefs) -> Res
         s.kl += cs.kl;
         s.clipped += cs.clipped;
     }
-    let pc = f64::from(plan.p_count);
-    let vc = f64::from(plan.v_count);
+    let pc = f64::from(p_count);
+    let vc = f64::from(v_count);
     let policy = s.policy / pc;
     let value = s.value / vc;
     let entropy = s.entropy / pc;

@@ -342,7 +342,7 @@ impl SrsvNet {
         let mut query: Vec<usize> = (0..n).collect();
         query.push(i);
         let l = n + 1;
-        let tree = TokenTree::from_visibility(n, action, query, (1..=l).collect(), vec![0..0; l], vec![n]);
+        let tree = TokenTree::from_visibility(n, action, query, (1..=l).collect(), vec![0..0; l], vec![n], vec![i]);
         let plain = TrainBatch { branch: None, ..*b };
         let (_, _, fw) = self.forward_tree(&plain, &tree, true);
         let (f, w) = fw.expect("f requested");

@@ -242,11 +242,15 @@ pub struct TrainStepBenchRow {
     pub vs_mat: f64,
 }
 
-/// Times one PPO gradient step per value mode, shape and engine, in a pool of `threads` threads.
+/// Times one PPO gradient step per value mode, shape and engine, in a pool of `threads` threads;
+/// the greedy SrSv value once per entry of `value_branches` (`model.value_branches`, each step
+/// drawing its branches as training does).
+#[allow(clippy::too_many_arguments)]
 pub fn bench_train_step(
     shapes: &[(usize, usize)],
     engines: &[crate::config::Engine],
     modes_filter: Option<&[String]>,
+    value_branches: &[crate::config::ValueBranches],
     threads: usize,
     reps: usize,
     device: &str,
@@ -266,60 +270,75 @@ pub fn bench_train_step(
             // Every mode of this shape is set up first and then timed in round-robin, so a
             // disturbance of the machine hits all modes alike and the ratios stay fair.
             let mut cases = Vec::new();
+            let all = [crate::config::ValueBranches::all()];
             for (value, successors, name) in modes {
                 if value != ValueMode::Mat && modes_filter.is_some_and(|f| !f.iter().any(|m| m == name)) {
                     continue;
                 }
-                let cfg = yardstick_config(value, successors);
-                // The learner's parameters on `train.device`'s device ("gpu": the GPU backend of
-                // this build); the decode that makes the data runs on the CPU as in training.
-                let dev = crate::ppo::named_device(device)?;
-                let net = SrsvNet::new(&cfg, 2, &dev).map_err(|e| Error::Internal(e.to_string()))?;
-                // Realistic data: actions, log-probs, values and branches from a real decode.
-                let obs = bench_obs(rows, n, cfg.obs_dim, 3);
-                let inf = Inference::new(&net.valid());
-                let mut rngs: Vec<srsv_envs::EnvRng> =
-                    (0..rows).map(|k| srsv_envs::stream_rng(2, "bench-policy", k as u64)).collect();
-                let req = DecodeRequest {
-                    rows,
-                    n,
-                    obs: &obs,
-                    available: None,
-                    greedy: false,
-                    values: true,
-                    keep_logits: false,
-                };
-                let dec = inf.decode(&req, &mut rngs).map_err(|e| Error::Internal(e.to_string()))?;
-                let mb = crate::buffer::Minibatch {
-                    rows,
-                    n,
-                    obs,
-                    actions: dec.actions,
-                    branch: dec.branch,
-                    available: None,
-                    active: vec![true; rows * n],
-                    old_log_prob: dec.log_prob,
-                    old_values: dec.values.clone(),
-                    returns: dec.values.iter().map(|v| v + 0.5).collect(),
-                    advantages: (0..rows * n).map(|k| ((k * 37 % 17) as f32 - 8.0) / 8.0).collect(),
-                };
-                let ppo = crate::config::PpoSection { engine, ..crate::config::PpoSection::default() };
-                let learner = crate::ppo::Learner::new(net, &ppo);
-                cases.push((name, srsv_model::net::tokens_per_row(&cfg, n), learner, mb));
+                let greedy = value == ValueMode::Srsv && successors == Successors::Greedy;
+                for vb in if greedy { value_branches } else { &all[..] } {
+                    let cfg = yardstick_config(value, successors);
+                    // The learner's parameters on `train.device`'s device ("gpu": the GPU backend of
+                    // this build); the decode that makes the data runs on the CPU as in training.
+                    let dev = crate::ppo::named_device(device)?;
+                    let net = SrsvNet::new(&cfg, 2, &dev).map_err(|e| Error::Internal(e.to_string()))?;
+                    // Realistic data: actions, log-probs, values and branches from a real decode.
+                    let obs = bench_obs(rows, n, cfg.obs_dim, 3);
+                    let inf = Inference::new(&net.valid());
+                    let mut rngs: Vec<srsv_envs::EnvRng> =
+                        (0..rows).map(|k| srsv_envs::stream_rng(2, "bench-policy", k as u64)).collect();
+                    let req = DecodeRequest {
+                        rows,
+                        n,
+                        obs: &obs,
+                        available: None,
+                        greedy: false,
+                        values: true,
+                        keep_logits: false,
+                    };
+                    let dec = inf.decode(&req, &mut rngs).map_err(|e| Error::Internal(e.to_string()))?;
+                    let mb = crate::buffer::Minibatch {
+                        rows,
+                        n,
+                        obs,
+                        actions: dec.actions,
+                        branch: dec.branch,
+                        available: None,
+                        active: vec![true; rows * n],
+                        old_log_prob: dec.log_prob,
+                        old_values: dec.values.clone(),
+                        returns: dec.values.iter().map(|v| v + 0.5).collect(),
+                        advantages: (0..rows * n).map(|k| ((k * 37 % 17) as f32 - 8.0) / 8.0).collect(),
+                    };
+                    let ppo = crate::config::PpoSection { engine, ..crate::config::PpoSection::default() };
+                    let learner = crate::ppo::Learner::new(net, &ppo).with_value_branches(vb);
+                    // Tokens per row: n main tokens and, per trained branch i, n - i more (on
+                    // average (n + 1) / 2 for a drawn one).
+                    let (label, tokens) = match vb.per_row(n).filter(|_| greedy) {
+                        Some(k) => (format!("{name} K={k}"), n + (k * (n + 1)).div_ceil(2)),
+                        None if greedy => (format!("{name} K=all"), srsv_model::net::tokens_per_row(&cfg, n)),
+                        None => (name.to_string(), srsv_model::net::tokens_per_row(&cfg, n)),
+                    };
+                    let rng = srsv_envs::stream_rng(2, "bench-branches", cases.len() as u64);
+                    cases.push((label, tokens, learner, mb, rng));
+                }
             }
             let times = p.install(|| {
                 let mut steps: Vec<Box<dyn FnMut() -> Result<()> + '_>> = cases
                     .iter_mut()
-                    .map(|(_, _, learner, mb)| {
-                        Box::new(move || learner.step(mb, 5e-4).map(|_| ())) as Box<dyn FnMut() -> Result<()>>
+                    .map(|(_, _, learner, mb, rng)| {
+                        Box::new(move || {
+                            let branches = learner.draw(mb.rows, mb.n, rng);
+                            learner.step(mb, branches.as_deref(), 5e-4).map(|_| ())
+                        }) as Box<dyn FnMut() -> Result<()>>
                     })
                     .collect();
                 time_round_robin(reps, &mut steps)
             })?;
             let mat_s = times[0]; // `mat` is always the first case
-            for ((name, tokens_per_row, _, _), step_s) in cases.iter().zip(times) {
+            for ((name, tokens_per_row, _, _, _), step_s) in cases.iter().zip(times) {
                 out.push(TrainStepBenchRow {
-                    mode: (*name).into(),
+                    mode: name.clone(),
                     engine: format!("{engine:?}").to_lowercase(),
                     rows,
                     agents: n,

@@ -152,6 +152,71 @@ pub struct ModelSection {
     pub successors: Successors,
     /// Initial pre-sigmoid std parameter of continuous actions (sigma = 0.5 sigmoid(p); MAT: 1).
     pub std_init: f32,
+    /// Greedy branches whose value each PPO minibatch row trains (`value = "srsv"` with
+    /// `successors = "greedy"` only; other values ignore it): `"all"`, a count K (capped at
+    /// n), or a fraction of n (rounded up). The rest of the branches are not computed in the
+    /// update; rollout values are unchanged.
+    pub value_branches: ValueBranches,
+}
+
+/// `model.value_branches`: `"all"`, a count, or a fraction of the agents.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum ValueBranches {
+    /// A count K (checked: at least 1).
+    Count(i64),
+    /// A fraction of n in (0, 1] (checked).
+    Fraction(f64),
+    /// `"all"` (checked: no other word).
+    Word(String),
+}
+
+impl Default for ValueBranches {
+    fn default() -> Self {
+        ValueBranches::Count(DEFAULT_VALUE_BRANCHES)
+    }
+}
+
+/// The default `model.value_branches` (chosen by `srsv bench train-step`, README).
+pub const DEFAULT_VALUE_BRANCHES: i64 = 1;
+
+impl ValueBranches {
+    /// Every branch (the value loss without sampling).
+    pub fn all() -> Self {
+        ValueBranches::Word("all".into())
+    }
+
+    /// Why the value is out of its domain, if it is.
+    pub fn check(&self) -> Option<&'static str> {
+        match self {
+            ValueBranches::Count(k) if *k < 1 => Some("a count must be at least 1"),
+            ValueBranches::Fraction(f) if !(f.is_finite() && *f > 0.0 && *f <= 1.0) => {
+                Some("a fraction must be in (0, 1]")
+            }
+            ValueBranches::Word(w) if w != "all" => Some("expected \"all\", a count K >= 1 or a fraction in (0, 1]"),
+            _ => None,
+        }
+    }
+
+    /// The branches K per row at `n` agents, or `None` where that is every branch.
+    pub fn per_row(&self, n: usize) -> Option<usize> {
+        let k = match self {
+            ValueBranches::Count(k) => usize::try_from(*k).unwrap_or(usize::MAX).clamp(1, n.max(1)),
+            ValueBranches::Fraction(f) => ((f * n as f64).ceil() as usize).clamp(1, n.max(1)),
+            ValueBranches::Word(_) => n,
+        };
+        (k < n).then_some(k)
+    }
+}
+
+impl std::fmt::Display for ValueBranches {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ValueBranches::Count(k) => write!(f, "{k}"),
+            ValueBranches::Fraction(x) => write!(f, "{x}"),
+            ValueBranches::Word(w) => write!(f, "{w:?}"),
+        }
+    }
 }
 
 impl Default for ModelSection {
@@ -164,6 +229,7 @@ impl Default for ModelSection {
             value: ValueMode::Srsv,
             successors: Successors::Greedy,
             std_init: 1.0,
+            value_branches: ValueBranches::default(),
         }
     }
 }
@@ -500,6 +566,9 @@ impl Experiment {
         }
         if !m.std_init.is_finite() {
             return Err(bad("model.std_init", &m.std_init, "must be finite"));
+        }
+        if let Some(why) = m.value_branches.check() {
+            return Err(bad("model.value_branches", &m.value_branches, why));
         }
         if let Err(why) = m.arch.check_value(m.value) {
             return Err(bad("model.arch", &format!("\"{}\"", m.arch.name()), &why));

@@ -10,6 +10,14 @@
 //! L    = L_pi - c_ent H + c_v L_v
 //! ```
 //! where `R~` is the return normalised with ValueNorm after folding this minibatch's returns in.
+//!
+//! With `model.value_branches = K < n` (the greedy SrSv value), each row trains the values of
+//! K drawn branches only: each drawn term is weighted n / K and the mean still divides by the
+//! full active count, so `L_v` is an unbiased estimate of the loss over every branch (exactly:
+//! its mean over the K-subsets is the full loss, and so is its gradient's). ValueNorm folds
+//! in every return and the rollout values behind GAE and the advantages are the full ones. The
+//! *update* is not exactly unbiased: the global gradient-norm clip and Adam's normalisation
+//! are nonlinear in the gradient, so a noisier value gradient changes their scale.
 
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
@@ -23,7 +31,7 @@ use srsv_model::fused::{self, LossBatch, LossCoefs};
 
 use crate::buffer::{Buffer, Minibatch};
 use crate::clip::clip_global_norm;
-use crate::config::{Engine, PpoSection};
+use crate::config::{Engine, PpoSection, ValueBranches};
 use crate::error::{Error, Result};
 use crate::value_norm::ValueNorm;
 
@@ -82,6 +90,42 @@ pub struct Learner {
     cfg: PpoSection,
     /// Flat copy of the weights for the fused engine.
     flat: Option<FlatParams>,
+    /// `model.value_branches` where the value reads greedy branches, else `None` (all).
+    value_branches: Option<ValueBranches>,
+}
+
+/// Draws the greedy branches each of `rows` minibatch rows trains: K distinct agents of `0..n`
+/// per row, ascending, `[rows * K]`. One random permutation `pi` of the agents per minibatch;
+/// row r takes `pi` at the cyclic positions `rK .. rK + K - 1 (mod n)`. Each row's set is
+/// thus a uniformly drawn K-subset (all the unbiasedness needs), the minibatch trains every
+/// agent's value on `rows K / n` rows (to within one: stratified, less noisy than independent
+/// draws), and the rows fall into at most n distinct trees, so the fused engine's chunks stay
+/// full.
+pub fn draw_branches(rows: usize, n: usize, k: usize, rng: &mut EnvRng) -> Vec<u32> {
+    let mut pi: Vec<u32> = (0..n as u32).collect();
+    pi.shuffle(rng);
+    let mut out = Vec::with_capacity(rows * k);
+    let mut set = Vec::with_capacity(k);
+    for r in 0..rows {
+        set.clear();
+        set.extend((0..k).map(|j| pi[(r * k + j) % n]));
+        set.sort_unstable();
+        out.extend_from_slice(&set);
+    }
+    out
+}
+
+/// The loss weight of each value term `[rows * n]` of a branch draw: n / K for a drawn
+/// branch, 0 for the others (the autodiff engine's form of the fused engine's sampling).
+pub fn branch_weights(rows: usize, n: usize, branches: &[u32]) -> Vec<f32> {
+    let k = branches.len() / rows.max(1);
+    let mut w = vec![0.0f32; rows * n];
+    for (row, set) in branches.chunks(k.max(1)).enumerate() {
+        for &i in set {
+            w[row * n + i as usize] = n as f32 / k as f32;
+        }
+    }
+    w
 }
 
 /// The device a learner's model lives on (Burn's optimiser works on autodiff modules; the
@@ -180,6 +224,9 @@ pub struct LossInputs {
     pub policy_mask: Tensor<2>,
     /// 1 where a token's value loss counts `[B, n]`.
     pub value_mask: Tensor<2>,
+    /// Weight of each value term `[B, n]` where branches were sampled ([`branch_weights`]);
+    /// the loss still divides by the count of `value_mask`.
+    pub value_weight: Option<Tensor<2>>,
 }
 
 /// The losses of a minibatch; only `total` carries gradients to use.
@@ -223,6 +270,10 @@ pub fn ppo_losses(x: LossInputs, c: &PpoSection) -> Losses {
     } else {
         huber(err, c.huber_delta, mat)
     };
+    let vl = match x.value_weight {
+        Some(w) => vl * w,
+        None => vl,
+    };
     let value = (vl * x.value_mask).sum() / v_count;
     let total =
         policy.clone() - entropy.clone().mul_scalar(entropy_coef(c, w)) + value.clone().mul_scalar(c.value_coef);
@@ -252,7 +303,27 @@ impl Learner {
     pub fn new(net: SrsvNet, cfg: &PpoSection) -> Self {
         let optim = AdamConfig::new().with_epsilon(cfg.adam_eps as f32).init();
         let flat = (cfg.engine == Engine::Fused).then(|| FlatParams::new(&net));
-        Learner { net: Some(net), optim, value_norm: ValueNorm::new(cfg.value_norm), cfg: cfg.clone(), flat }
+        Learner {
+            net: Some(net),
+            optim,
+            value_norm: ValueNorm::new(cfg.value_norm),
+            cfg: cfg.clone(),
+            flat,
+            value_branches: None,
+        }
+    }
+
+    /// Trains the values of `vb` greedy branches per row (`model.value_branches`); a no-op
+    /// unless the network's value reads greedy branches.
+    pub fn with_value_branches(mut self, vb: &ValueBranches) -> Self {
+        self.value_branches = self.net().config().needs_branches().then(|| vb.clone());
+        self
+    }
+
+    /// The branch draw of one minibatch of `rows` rows of `n` agents (`None`: every branch).
+    pub fn draw(&self, rows: usize, n: usize, rng: &mut EnvRng) -> Option<Vec<u32>> {
+        let k = self.value_branches.as_ref()?.per_row(n)?;
+        Some(draw_branches(rows, n, k, rng))
     }
 
     /// The current model.
@@ -280,17 +351,19 @@ impl Learner {
             order.shuffle(rng);
             for chunk in order.chunks(per) {
                 let mb = buf.minibatch(chunk);
-                total.add(&self.step(&mb, lr)?);
+                let branches = self.draw(mb.rows, mb.n, rng);
+                total.add(&self.step(&mb, branches.as_deref(), lr)?);
             }
         }
         Ok(total.averaged())
     }
 
-    /// One gradient step on a minibatch.
-    pub fn step(&mut self, mb: &Minibatch, lr: f64) -> Result<UpdateStats> {
+    /// One gradient step on a minibatch, training the values of the greedy branches
+    /// `branches` (`[rows * K]`, [`Learner::draw`]) or of every branch (`None`).
+    pub fn step(&mut self, mb: &Minibatch, branches: Option<&[u32]>, lr: f64) -> Result<UpdateStats> {
         match self.cfg.engine {
-            Engine::Fused => self.step_fused(mb, lr),
-            Engine::Autodiff => self.step_autodiff(mb, lr),
+            Engine::Fused => self.step_fused(mb, branches, lr),
+            Engine::Autodiff => self.step_autodiff(mb, branches, lr),
         }
     }
 
@@ -303,7 +376,7 @@ impl Learner {
     }
 
     /// Fused engine: loss and gradients on flat buffers, then Burn's Adam.
-    fn step_fused(&mut self, mb: &Minibatch, lr: f64) -> Result<UpdateStats> {
+    fn step_fused(&mut self, mb: &Minibatch, branches: Option<&[u32]>, lr: f64) -> Result<UpdateStats> {
         let c = self.cfg.clone();
         self.value_norm.update(&mb.returns);
         let targets: Vec<f32> = mb.returns.iter().map(|&r| self.value_norm.normalize(r)).collect();
@@ -319,6 +392,7 @@ impl Learner {
                 targets: &targets,
                 policy_mask: &pm,
                 value_mask: &vm,
+                branches,
             },
             LossCoefs {
                 clip: c.clip,
@@ -364,7 +438,7 @@ impl Learner {
     }
 
     /// Autodiff engine: Burn's forward, losses and backward.
-    fn step_autodiff(&mut self, mb: &Minibatch, lr: f64) -> Result<UpdateStats> {
+    fn step_autodiff(&mut self, mb: &Minibatch, branches: Option<&[u32]>, lr: f64) -> Result<UpdateStats> {
         let c = &self.cfg;
         let net = self.net.take().expect("model present");
         let device = net.device();
@@ -394,6 +468,7 @@ impl Learner {
                 targets,
                 policy_mask: if c.policy_active_masks { active.clone() } else { ones.clone() },
                 value_mask: if c.value_active_masks { active } else { ones },
+                value_weight: branches.map(|b| t2(branch_weights(rows, n, b))),
             },
             c,
         );
@@ -561,11 +636,23 @@ mod tests {
     }
 
     /// Burn autodiff's losses and gradients of a test case, with the loss masks.
+    #[cfg_attr(not(feature = "wgpu"), allow(dead_code))]
     fn autodiff_losses(
         net: &SrsvNet,
         mb: &crate::buffer::Minibatch,
         targets: &[f32],
         ppo: &PpoSection,
+    ) -> (Losses, GradientsParams, Vec<f32>, Vec<f32>) {
+        autodiff_losses_sampled(net, mb, targets, ppo, None)
+    }
+
+    /// [`autodiff_losses`] training the values of the greedy branches `branches` only.
+    fn autodiff_losses_sampled(
+        net: &SrsvNet,
+        mb: &crate::buffer::Minibatch,
+        targets: &[f32],
+        ppo: &PpoSection,
+        branches: Option<&[u32]>,
     ) -> (Losses, GradientsParams, Vec<f32>, Vec<f32>) {
         let dev = net.device();
         let (rows, n) = (mb.rows, mb.n);
@@ -585,6 +672,7 @@ mod tests {
                 targets: t2(targets.to_vec()),
                 policy_mask: t2(pm.clone()),
                 value_mask: t2(vm.clone()),
+                value_weight: branches.map(|b| t2(branch_weights(rows, n, b))),
             },
             ppo,
         );
@@ -592,21 +680,38 @@ mod tests {
         (losses, grads, pm, vm)
     }
 
-    /// Fused gradients equal Burn autodiff's for every architecture, value mode and action kind.
+    /// K = 2 branches per row that differ from row to row (so rows of one fused chunk need
+    /// different trees).
+    fn varied_branches(rows: usize, n: usize) -> Vec<u32> {
+        (0..rows)
+            .flat_map(|r| {
+                let (a, b) = (r % n, (r / n + r + 1) % n);
+                let b = if a == b { (b + 1) % n } else { b };
+                [a.min(b) as u32, a.max(b) as u32]
+            })
+            .collect()
+    }
+
+    /// Fused gradients equal Burn autodiff's for every architecture, value mode and action
+    /// kind, and for the greedy value also with sampled branches (`model.value_branches`).
     #[test]
     fn fused_gradients_equal_autodiff() {
         use burn::module::{ModuleVisitor, Param};
         for (idx, (cfg, n)) in every_network().into_iter().enumerate() {
-            {
+            let rows = 66; // two fused chunks
+            let mut draws = vec![None];
+            if cfg.needs_branches() {
+                draws.push(Some(varied_branches(rows, n)));
+            }
+            for branches in draws {
                 let (arch, action, value, succ, d) = (cfg.arch, cfg.action, cfg.value, cfg.successors, cfg.n_embd);
                 let dev = Device::flex().autodiff();
-                let rows = 66; // two fused chunks
                 let (net, mb, targets, mut ppo) = test_case(&cfg, n, rows, &dev);
                 // Every other network with MAT's Huber (targets 0.8 below the value hit its zero part).
                 if idx % 2 == 1 {
                     ppo.huber = crate::config::Huber::Mat;
                 }
-                let (losses, grads, pm, vm) = autodiff_losses(&net, &mb, &targets, &ppo);
+                let (losses, grads, pm, vm) = autodiff_losses_sampled(&net, &mb, &targets, &ppo, branches.as_deref());
                 let total_ref = scalar(losses.total.clone().detach());
                 // Fused.
                 let flat = FlatParams::new(&net);
@@ -620,6 +725,7 @@ mod tests {
                         targets: &targets,
                         policy_mask: &pm,
                         value_mask: &vm,
+                        branches: branches.as_deref(),
                     },
                     LossCoefs {
                         clip: ppo.clip,
@@ -631,13 +737,20 @@ mod tests {
                     },
                 )
                 .unwrap();
-                let tag = format!("{arch:?} d{d} n{n}/{action:?}/{value:?}/{succ:?}");
+                let sampled = if branches.is_some() { " sampled" } else { "" };
+                let tag = format!("{arch:?} d{d} n{n}/{action:?}/{value:?}/{succ:?}{sampled}");
                 assert!(
                     (fo.total - total_ref).abs() < 1e-4 * (1.0 + total_ref.abs()),
                     "{tag}: loss {} vs {total_ref}",
                     fo.total
                 );
                 assert!((fo.policy - scalar(losses.policy)).abs() < 1e-4, "{tag}: policy loss");
+                let v_ref = scalar(losses.value.clone());
+                assert!(
+                    (fo.value - v_ref).abs() < 1e-4 * (1.0 + v_ref.abs()),
+                    "{tag}: value loss {} vs {v_ref}",
+                    fo.value
+                );
                 assert!((fo.approx_kl - scalar(losses.approx_kl)).abs() < 1e-5, "{tag}: kl");
                 struct Cmp<'a> {
                     grads: &'a GradientsParams,
@@ -668,6 +781,121 @@ mod tests {
                 assert!(c.worst.0 < 2e-3, "{tag}: worst relative gradient error {} at {}", c.worst.0, c.worst.1);
             }
         }
+    }
+
+    /// All K-subsets of `0..n`, ascending.
+    fn subsets(n: usize, k: usize) -> Vec<Vec<u32>> {
+        if k == 0 {
+            return vec![Vec::new()];
+        }
+        (k - 1..n)
+            .flat_map(|last| {
+                subsets(last, k - 1).into_iter().map(move |mut s| {
+                    s.push(last as u32);
+                    s
+                })
+            })
+            .collect()
+    }
+
+    /// The sampled value loss is an unbiased estimate of the full one: over every K-subset of
+    /// branches (each drawn with the same probability), the mean of the fused engine's value
+    /// loss and of its gradients is the all-branch loss and gradient, with a value mask that
+    /// drops some agents (so dividing by the full active count matters).
+    #[test]
+    fn sampled_value_loss_and_gradients_are_unbiased() {
+        use srsv_model::{ActionKind, SrsvConfig, Successors, ValueMode};
+        let n = 4;
+        let cfg = SrsvConfig::new(7, ActionKind::Discrete { n: 5 })
+            .with_value(ValueMode::Srsv)
+            .with_successors(Successors::Greedy)
+            .with_sizes(2, 16, 2);
+        let rows = 10;
+        let (net, mb, targets, ppo) = test_case(&cfg, n, rows, &Device::flex().autodiff());
+        let learner = Learner::new(net.clone(), &ppo);
+        let (pm, vm) = learner.loss_masks(&mb);
+        assert!(vm.contains(&0.0) && vm.contains(&1.0));
+        let flat = FlatParams::new(&net);
+        let run = |branches: Option<&[u32]>| {
+            fused::loss_and_grad(
+                &flat,
+                &LossBatch {
+                    batch: mb.batch(),
+                    old_log_prob: &mb.old_log_prob,
+                    advantages: &mb.advantages,
+                    old_values: &mb.old_values,
+                    targets: &targets,
+                    policy_mask: &pm,
+                    value_mask: &vm,
+                    branches,
+                },
+                LossCoefs {
+                    clip: ppo.clip,
+                    entropy_coef: ppo.entropy_coef,
+                    value_coef: ppo.value_coef,
+                    huber_delta: ppo.huber_delta,
+                    value_clip: true,
+                    huber_mat: false,
+                },
+            )
+            .unwrap()
+        };
+        let full = run(None);
+        let scale = full.grads.iter().fold(1e-6f32, |m, g| m.max(g.abs()));
+        for k in 1..n {
+            let sets = subsets(n, k);
+            let (mut value, mut grads) = (0.0f64, vec![0.0f64; full.grads.len()]);
+            let mut values = Vec::new();
+            for set in &sets {
+                let branches: Vec<u32> = (0..rows).flat_map(|_| set.iter().copied()).collect();
+                let o = run(Some(&branches));
+                value += o.value / sets.len() as f64;
+                values.push(o.value);
+                grads.iter_mut().zip(&o.grads).for_each(|(a, &g)| *a += f64::from(g) / sets.len() as f64);
+            }
+            assert!(
+                (value - full.value).abs() < 1e-5 * (1.0 + full.value.abs()),
+                "K = {k}: mean {value} vs {}",
+                full.value
+            );
+            // Not trivially so: single draws differ from the full loss.
+            assert!(values.iter().any(|v| (v - full.value).abs() > 1e-3), "K = {k}: {values:?}");
+            let worst = grads.iter().zip(&full.grads).map(|(a, &b)| (a - f64::from(b)).abs()).fold(0.0, f64::max);
+            assert!(worst < 1e-4 * f64::from(scale), "K = {k}: worst gradient difference {worst} (largest {scale})");
+        }
+    }
+
+    /// The learner's draw: K distinct ascending agents per row, every agent on rows K / n of
+    /// the rows (to within one) of each minibatch, each K-subset as often as the others over
+    /// draws, the same draw from the same stream.
+    #[test]
+    fn branch_draws_are_balanced_uniform_k_subsets() {
+        let (n, k, rows) = (5, 2, 37);
+        let mut rng = srsv_envs::stream_rng(9, "draw", 0);
+        let mut per_set = std::collections::BTreeMap::<Vec<u32>, usize>::new();
+        let reps = 2000;
+        for _ in 0..reps {
+            let b = draw_branches(rows, n, k, &mut rng);
+            assert_eq!(b.len(), rows * k);
+            let mut counts = [0usize; 5];
+            for set in b.chunks(k) {
+                assert!(set.windows(2).all(|w| w[0] < w[1]) && set.iter().all(|&i| (i as usize) < n));
+                set.iter().for_each(|&i| counts[i as usize] += 1);
+            }
+            let (lo, hi) = (rows * k / n, (rows * k).div_ceil(n));
+            assert!(counts.iter().all(|&c| c >= lo && c <= hi), "{counts:?}");
+            *per_set.entry(b[..k].to_vec()).or_default() += 1;
+        }
+        // Row 0's set over the draws: each of the 10 pairs about 200 times.
+        assert_eq!(per_set.len(), 10);
+        for (set, c) in &per_set {
+            assert!((*c as f64 / 200.0 - 1.0).abs() < 0.25, "{set:?} drawn {c} times of {reps}");
+        }
+        let mut a = srsv_envs::stream_rng(9, "draw", 1);
+        let mut b = srsv_envs::stream_rng(9, "draw", 1);
+        assert_eq!(draw_branches(rows, n, k, &mut a), draw_branches(rows, n, k, &mut b));
+        let w = branch_weights(2, 4, &[0, 2, 1, 3]);
+        assert_eq!(w, vec![2.0, 0.0, 2.0, 0.0, 0.0, 2.0, 0.0, 2.0]);
     }
 
     /// Burn's autodiff on the GPU backend of this build (lavapipe's software Vulkan device in
@@ -762,6 +990,7 @@ mod tests {
             targets: t(vec![2.0, 0.0, 0.0], [1, 3]),
             policy_mask: t(vec![1.0, 1.0, 0.0], [1, 3]),
             value_mask: t(vec![1.0, 1.0, 1.0], [1, 3]),
+            value_weight: None,
         };
         let l = ppo_losses(x, &c);
         // Token 1: min(e^.5 * 1, 1.2 * 1) = 1.2; token 2: min(e^-.5 * -2, 0.8 * -2) = -1.6 (the

@@ -45,7 +45,7 @@ impl SequencePpo {
     /// A fresh network drawn from `seed`.
     pub fn create(exp: &Experiment, spec: &EnvSpec, seed: u64, device: &Device) -> Result<Self> {
         let net = SrsvNet::new(&model_config(exp, spec), seed, device).map_err(model_err)?;
-        Ok(SequencePpo { learner: Learner::new(net, &exp.ppo) })
+        Ok(SequencePpo { learner: Learner::new(net, &exp.ppo).with_value_branches(&exp.model.value_branches) })
     }
 
     /// The network and optimiser of checkpoint folder `dir`.
@@ -57,7 +57,7 @@ impl SequencePpo {
             .init()
             .load(&path)
             .map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
-        let mut learner = Learner::new(net, &exp.ppo);
+        let mut learner = Learner::new(net, &exp.ppo).with_value_branches(&exp.model.value_branches);
         learner.set_optimizer(optim);
         Ok(SequencePpo { learner })
     }
