@@ -37,6 +37,10 @@ pub struct TrainBenchArgs {
     /// each architecture (SrSv's and MAT's).
     #[arg(long)]
     algos: Option<String>,
+    /// `model.value_branches` settings to time the greedy SrSv value at, comma separated (`all`,
+    /// `default`, a count or a fraction; default: the config's).
+    #[arg(long)]
+    value_branches: Option<String>,
     /// Override a key (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
@@ -286,6 +290,30 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                 }
             }
             let mut variants = srsv_train::bench::sequence_variants(&exp, &modes);
+            // The greedy value once per value-branch setting, labelled with its K.
+            let settings = match &a.value_branches {
+                Some(list) => parse_value_branches(list)?,
+                None => vec![exp.model.value_branches.clone()],
+            };
+            let agents = exp.env.agents().unwrap_or(0);
+            variants = variants
+                .into_iter()
+                .flat_map(|v| {
+                    if v.mode != "srsv/greedy" {
+                        return vec![v];
+                    }
+                    settings
+                        .iter()
+                        .map(|vb| {
+                            let mut g = v.clone();
+                            g.exp.model.value_branches = vb.clone();
+                            let k = vb.per_row(agents).map_or_else(|| "all".to_string(), |k| k.to_string());
+                            g.mode = format!("srsv/greedy K={k}");
+                            g
+                        })
+                        .collect()
+                })
+                .collect();
             for algo in algos.into_iter().filter(|a| a.is_mappo()) {
                 // MAPPO's networks read [algo], not [model]: the config resolved again for it.
                 let mut sets = a.sets.clone();

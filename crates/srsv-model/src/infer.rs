@@ -7,9 +7,9 @@
 //! run in parallel; the split does not depend on the thread count, so results do not either.
 //!
 //! With values requested, the same pass yields every value mode:
-//! - `srsv` + `greedy`: after agent i's logits, branch i continues greedily from the cached
-//!   prefix (cache positions i+1..n, then the appended token at position n), and the branch is
-//!   discarded by the next main token, which overwrites position i+1;
+//! - `srsv` + `greedy`: after the main sequence, branch i continues greedily from a copy of
+//!   the cached prefix `0..=i` (positions i+1..n-1, then the appended token at position n);
+//!   the branches run in lock-step, every branch at position p in one batched token pass;
 //! - `srsv` + `taken`: after the main sequence, one appended token per agent at position n;
 //! - `srsv-prefix`: the last block's cross-attention row of each main token;
 //! - `mat`: the encoder's value head.
@@ -29,6 +29,9 @@ use crate::net::SrsvNet;
 
 /// Rows decoded together; chunks run in parallel.
 pub const CHUNK_ROWS: usize = 8;
+/// Floats of one decoder cache of a group of greedy branches decoded together (16 MiB): all
+/// branches of a chunk at once up to a few hundred agents, groups beyond.
+const BRANCH_CACHE_FLOATS: usize = 1 << 22;
 /// From this many keys on, attention rows use gemm instead of plain loops.
 const GEMM_KEYS: usize = 48;
 const LN_EPS: f32 = 1e-5;
@@ -263,6 +266,8 @@ pub struct Inference {
     policy: HeadW,
     value: Option<ValueW>,
     sigma: Option<Vec<f32>>,
+    /// [`BRANCH_CACHE_FLOATS`] (tests set it lower to split the branches into groups).
+    branch_cache_floats: usize,
 }
 
 /// Per-chunk decode state.
@@ -332,7 +337,16 @@ impl Inference {
                 out: Lin::of(&v.fc_out),
             }),
             sigma: net.sigma(),
+            branch_cache_floats: BRANCH_CACHE_FLOATS,
         }
+    }
+
+    /// Decodes the greedy branches in groups whose caches hold at most `floats` floats
+    /// (tests: the grouped decode equals the ungrouped one).
+    #[doc(hidden)]
+    pub fn with_branch_cache_floats(mut self, floats: usize) -> Self {
+        self.branch_cache_floats = floats;
+        self
     }
 
     /// The configuration.
@@ -494,12 +508,12 @@ impl Inference {
         act_ln.apply(x);
     }
 
-    /// One decoder token for every row of the chunk at cache position `pos`, querying agent
-    /// `q_agent`; it sees positions `0..=pos`. `x` `[r * d]` holds the embedded action on entry
-    /// and h on exit. With `weights`, writes the last block's cross-attention weights
-    /// `[r * (pos + 1)]`.
-    fn token(&self, ch: &mut Chunk, pos: usize, q_agent: usize, x: &mut [f32], mut weights: Option<&mut [f32]>) {
-        let (r, d, cap, n) = (ch.r, ch.d, ch.cap, ch.n);
+    /// One decoder token for every row of the chunk at cache position `pos`; row `row` queries
+    /// the encoder row `q[row]` (`source row * n + agent` of `rep`, `q_cross`); it sees
+    /// positions `0..=pos`. `x` `[r * d]` holds the embedded action on entry and h on exit.
+    /// With `weights`, writes the last block's cross-attention weights `[r * (pos + 1)]`.
+    fn token(&self, ch: &mut Chunk, pos: usize, qi: &[usize], x: &mut [f32], mut weights: Option<&mut [f32]>) {
+        let (r, d, cap) = (qi.len(), ch.d, ch.cap);
         let last = self.dec.len() - 1;
         let mut q = vec![0.0; r * d];
         let mut kv = vec![0.0; r * d];
@@ -564,7 +578,7 @@ impl Inference {
                             .copy_from_slice(&kv[row * d..(row + 1) * d]);
                     }
                     for row in 0..r {
-                        let qa = &ch.q_cross[bi][(row * n + q_agent) * d..(row * n + q_agent + 1) * d];
+                        let qa = &ch.q_cross[bi][qi[row] * d..(qi[row] + 1) * d];
                         let kc = &ch.k_cross[bi][row * cap * d..(row * cap + pos + 1) * d];
                         let vc = &ch.v_cross[bi][row * cap * d..(row * cap + pos + 1) * d];
                         let wout = match (&mut weights, want_w) {
@@ -578,7 +592,7 @@ impl Inference {
                 FuseW::Mlp { fc_x, fc2, .. } => {
                     let mut z = fc_x.out(r, x);
                     for row in 0..r {
-                        let qa = &ch.q_cross[bi][(row * n + q_agent) * d..(row * n + q_agent + 1) * d];
+                        let qa = &ch.q_cross[bi][qi[row] * d..(qi[row] + 1) * d];
                         axpy(1.0, qa, &mut z[row * d..(row + 1) * d]);
                     }
                     gelu_all(&mut z);
@@ -588,7 +602,7 @@ impl Inference {
                     neigh.apply(r, x, &mut kv);
                     let mean = ch.mean_cross[bi].as_mut().expect("mean cache").push(pos, &kv[..r * d]);
                     for row in 0..r {
-                        let qa = &ch.q_cross[bi][(row * n + q_agent) * d..(row * n + q_agent + 1) * d];
+                        let qa = &ch.q_cross[bi][qi[row] * d..(qi[row] + 1) * d];
                         for ((o, q), m) in a[row * d..(row + 1) * d].iter_mut().zip(qa).zip(&mean[row * d..]) {
                             *o = q + m;
                         }
@@ -602,7 +616,7 @@ impl Inference {
                 }
             }
             for row in 0..r {
-                let rep = &ch.rep[(row * n + q_agent) * d..(row * n + q_agent + 1) * d];
+                let rep = &ch.rep[qi[row] * d..(qi[row] + 1) * d];
                 for ((xv, av), rv) in x[row * d..(row + 1) * d].iter_mut().zip(&a[row * d..(row + 1) * d]).zip(rep) {
                     *xv = rv + av;
                 }
@@ -617,13 +631,13 @@ impl Inference {
         }
     }
 
-    /// f_theta for every row: `f[row * cap + pos] = f([ô^q_agent; h_row])`.
-    fn f_value(&self, ch: &mut Chunk, pos: usize, q_agent: usize, h: &[f32]) {
+    /// f_theta for every row: `f[row * cap + pos] = f([ô^q[row]; h_row])`.
+    fn f_value(&self, ch: &mut Chunk, pos: usize, q: &[usize], h: &[f32]) {
         let v = self.value.as_ref().expect("srsv modes have f_theta");
-        let (r, d, n, cap) = (ch.r, ch.d, ch.n, ch.cap);
+        let (r, d, cap) = (q.len(), ch.d, ch.cap);
         let mut z = v.emb.out(r, h);
         for row in 0..r {
-            axpy(1.0, &ch.v_obs[(row * n + q_agent) * d..(row * n + q_agent + 1) * d], &mut z[row * d..(row + 1) * d]);
+            axpy(1.0, &ch.v_obs[q[row] * d..(q[row] + 1) * d], &mut z[row * d..(row + 1) * d]);
         }
         gelu_all(&mut z);
         v.ln.apply(&mut z);
@@ -689,12 +703,17 @@ impl Inference {
         let mut x = vec![0.0; r * d];
         let mut wts = vec![0.0; r * cap];
         let mut prev = Prev::Start;
+        let greedy_values = srsv_values && cfg.needs_branches();
+        // The masked logits of each main token (the first action of its greedy branch).
+        let mut main_logits: Vec<Vec<f32>> = Vec::new();
+        let at = |agent: usize| (0..r).map(|row| row * n + agent).collect::<Vec<usize>>();
         for t in 0..n {
             self.embed(r, &prev.input(), &mut x);
             let want_w = srsv_values && cfg.value == ValueMode::SrsvPrefix;
-            self.token(&mut ch, t, t, &mut x, want_w.then(|| &mut wts[..r * (t + 1)]));
+            let qt = at(t);
+            self.token(&mut ch, t, &qt, &mut x, want_w.then(|| &mut wts[..r * (t + 1)]));
             if srsv_values {
-                self.f_value(&mut ch, t, t, &x);
+                self.f_value(&mut ch, t, &qt, &x);
             }
             let mut logits = self.policy.apply(r, &x);
             let av_t = |row: usize| available.map(|a| &a[(row * n + t) * na..(row * n + t + 1) * na]);
@@ -734,31 +753,29 @@ impl Inference {
                     }
                 }
             }
-            if srsv_values {
-                match (cfg.value, cfg.successors) {
-                    (ValueMode::SrsvPrefix, _) => {
-                        for row in 0..r {
-                            let ws = &wts[row * (t + 1)..(row + 1) * (t + 1)];
-                            out.values[row * n + t] = dot(ws, &ch.f[row * cap..row * cap + t + 1]);
-                        }
-                    }
-                    (ValueMode::Srsv, Successors::Greedy) => {
-                        self.branch(&mut ch, t, &logits, available, &mut wts, &mut out, t_len);
-                    }
-                    _ => {}
+            if srsv_values && cfg.value == ValueMode::SrsvPrefix {
+                for row in 0..r {
+                    let ws = &wts[row * (t + 1)..(row + 1) * (t + 1)];
+                    out.values[row * n + t] = dot(ws, &ch.f[row * cap..row * cap + t + 1]);
                 }
+            }
+            if greedy_values {
+                main_logits.push(logits);
             }
             prev = match cfg.action {
                 ActionKind::Discrete { .. } => Prev::Discrete(chosen_d),
                 ActionKind::Continuous { .. } => Prev::Continuous(chosen_c),
             };
         }
-        if srsv_values && cfg.value == ValueMode::Srsv && cfg.successors == Successors::Taken {
+        if greedy_values {
+            self.branches(&ch, &main_logits, available, &mut out, t_len);
+        } else if srsv_values && cfg.value == ValueMode::Srsv && cfg.successors == Successors::Taken {
             // Appended token per agent at position n, reading a^n; it sees 0..n-1 and itself.
             for i in 0..n {
                 self.embed(r, &prev.input(), &mut x);
-                self.token(&mut ch, n, i, &mut x, Some(&mut wts[..r * cap]));
-                self.f_value(&mut ch, n, i, &x);
+                let qi = at(i);
+                self.token(&mut ch, n, &qi, &mut x, Some(&mut wts[..r * cap]));
+                self.f_value(&mut ch, n, &qi, &x);
                 for row in 0..r {
                     out.values[row * n + i] = dot(&wts[row * cap..(row + 1) * cap], &ch.f[row * cap..(row + 1) * cap]);
                 }
@@ -819,48 +836,119 @@ impl Inference {
         out
     }
 
-    /// Greedy branch of agent `i` from the cached prefix `0..=i`: positions i+1..n-1, then the
-    /// appended token at position n; writes the branch actions and V^i.
-    #[allow(clippy::too_many_arguments)]
-    fn branch(
+    /// Every greedy branch of a decoded chunk, in lock-step. Branch i continues the main
+    /// prefix `0..=i` of its row greedily over positions i+1..n-1, then its appended token at
+    /// position n (query ô^i) gives V^i. The branches are independent (each reads the shared
+    /// prefix and its own tokens), so all that reach position p run it together: the dense
+    /// layers see up to r * n rows at once instead of r per branch token. Branches go in
+    /// groups `i0..i1` whose caches fit [`BRANCH_CACHE_FLOATS`] (all of them up to hundreds of
+    /// agents); virtual row `v = (i - i0) * r + row` holds branch i of `row`, so the branches
+    /// at position p are the first (min(p, i1) - i0) * r virtual rows, and each starts with a
+    /// copy of its row's cached prefix.
+    fn branches(
         &self,
-        ch: &mut Chunk,
-        i: usize,
-        logits_i: &[f32],
+        main: &Chunk,
+        logits: &[Vec<f32>],
         available: Option<&[bool]>,
-        wts: &mut [f32],
+        out: &mut ChunkOut,
+        t_len: usize,
+    ) {
+        let (r, n, cap) = (main.r, main.n, main.cap);
+        let group = (self.branch_cache_floats / (r * cap * main.d).max(1)).clamp(1, n);
+        for i0 in (0..n).step_by(group) {
+            self.branch_group(main, i0..(i0 + group).min(n), logits, available, out, t_len);
+        }
+    }
+
+    /// The greedy branches `ib` of [`Inference::branches`].
+    fn branch_group(
+        &self,
+        main: &Chunk,
+        ib: std::ops::Range<usize>,
+        logits: &[Vec<f32>],
+        available: Option<&[bool]>,
         out: &mut ChunkOut,
         t_len: usize,
     ) {
         let cfg = &self.cfg;
-        let (r, n, d, cap) = (ch.r, ch.n, ch.d, ch.cap);
+        let (r, n, d, cap) = (main.r, main.n, main.d, main.cap);
+        let (i0, g) = (ib.start, ib.len());
         let na = self.out_width();
         let w = cfg.action.width();
-        let off = branch_offset(n, i);
-        // The branch's action of agent i is the greedy pick from the shared logits.
-        let mut g = greedy_rows(cfg.action, logits_i, r, na);
-        out.set_branch(&g, off, t_len, w);
-        let mut x = vec![0.0; r * d];
-        for p in (i + 1)..n {
-            self.embed(r, &g.input(), &mut x);
-            self.token(ch, p, p, &mut x, None);
-            self.f_value(ch, p, p, &x);
-            let mut lg = self.policy.apply(r, &x);
-            if let (Some(av), ActionKind::Discrete { .. }) = (available, cfg.action) {
-                for row in 0..r {
-                    mask(&mut lg[row * na..(row + 1) * na], &av[(row * n + p) * na..(row * n + p + 1) * na]);
+        let prefixes = |src: &[f32], per: usize| branch_prefixes(src, r, ib.clone(), cap, per);
+        let caches =
+            |c: &[Vec<f32>]| c.iter().map(|x| if x.is_empty() { Vec::new() } else { prefixes(x, d) }).collect();
+        let means = |m: &[Option<MeanCache>]| {
+            m.iter().map(|c| c.as_ref().map(|c| MeanCache::from_sums(prefixes(c.sums(), d), cap, d))).collect()
+        };
+        let mut vc = Chunk {
+            r: r * g,
+            n,
+            d,
+            cap,
+            k_self: caches(&main.k_self),
+            v_self: caches(&main.v_self),
+            mean_self: means(&main.mean_self),
+            k_cross: caches(&main.k_cross),
+            v_cross: caches(&main.v_cross),
+            mean_cross: means(&main.mean_cross),
+            f: prefixes(&main.f, 1),
+            rep: main.rep.clone(),
+            q_cross: main.q_cross.clone(),
+            v_obs: main.v_obs.clone(),
+        };
+        // The next action input of every running virtual row.
+        let mut next = Prev::Start;
+        let mut x = vec![0.0f32; r * g * d];
+        let mut wts = vec![0.0f32; r * g * cap];
+        for p in (i0 + 1)..=n {
+            if p - 1 < ib.end {
+                // Branch p - 1 starts from the greedy pick of the main logits of agent p - 1.
+                let first = greedy_rows(cfg.action, &logits[p - 1], r, na);
+                out.set_branch(&first, branch_offset(n, p - 1), t_len, w);
+                next = next.extended(first);
+            }
+            let m = (p.min(ib.end) - i0) * r;
+            let branch = |v: usize| i0 + v / r;
+            let qi: Vec<usize> = (0..m).map(|v| (v % r) * n + if p < n { p } else { branch(v) }).collect();
+            let xm = &mut x[..m * d];
+            self.embed(m, &next.input(), xm);
+            if p < n {
+                self.token(&mut vc, p, &qi, xm, None);
+                self.f_value(&mut vc, p, &qi, xm);
+                let mut lg = self.policy.apply(m, xm);
+                if let (Some(av), ActionKind::Discrete { .. }) = (available, cfg.action) {
+                    for v in 0..m {
+                        let k = (v % r) * n + p;
+                        mask(&mut lg[v * na..(v + 1) * na], &av[k * na..(k + 1) * na]);
+                    }
+                }
+                next = greedy_rows(cfg.action, &lg, m, na);
+                out.set_branch_virtual(&next, r, t_len, w, |k| branch_offset(n, i0 + k) + p - (i0 + k));
+            } else {
+                self.token(&mut vc, n, &qi, xm, Some(&mut wts[..m * cap]));
+                self.f_value(&mut vc, n, &qi, xm);
+                for v in 0..m {
+                    let (i, row) = (branch(v), v % r);
+                    out.values[row * n + i] = dot(&wts[v * cap..(v + 1) * cap], &vc.f[v * cap..(v + 1) * cap]);
                 }
             }
-            g = greedy_rows(cfg.action, &lg, r, na);
-            out.set_branch(&g, off + (p - i), t_len, w);
-        }
-        self.embed(r, &g.input(), &mut x);
-        self.token(ch, n, i, &mut x, Some(&mut wts[..r * cap]));
-        self.f_value(ch, n, i, &x);
-        for row in 0..r {
-            out.values[row * n + i] = dot(&wts[row * cap..(row + 1) * cap], &ch.f[row * cap..(row + 1) * cap]);
         }
     }
+}
+
+/// Per-branch copies of a chunk's cache `src` `[r * cap * per]`: virtual row
+/// `(i - ib.start) * r + row` of the result `[r * ib.len() * cap * per]` holds positions
+/// `0..=i` of `row` (the prefix branch i continues), the rest 0.
+fn branch_prefixes(src: &[f32], r: usize, ib: std::ops::Range<usize>, cap: usize, per: usize) -> Vec<f32> {
+    let mut dst = vec![0.0f32; r * ib.len() * cap * per];
+    for (k, i) in ib.enumerate() {
+        for row in 0..r {
+            let (from, to, len) = (row * cap * per, (k * r + row) * cap * per, (i + 1) * per);
+            dst[to..to + len].copy_from_slice(&src[from..from + len]);
+        }
+    }
+    dst
 }
 
 /// The encoder's unmasked self-attention over each row's `n` agents, `h` `[r * n * d]`:
@@ -915,6 +1003,22 @@ enum Prev {
 }
 
 impl Prev {
+    /// These rows' actions followed by `more`'s (a new branch's rows after the running ones).
+    fn extended(self, more: Prev) -> Prev {
+        match (self, more) {
+            (Prev::Start, m) => m,
+            (Prev::Discrete(mut a), Prev::Discrete(b)) => {
+                a.extend(b);
+                Prev::Discrete(a)
+            }
+            (Prev::Continuous(mut a), Prev::Continuous(b)) => {
+                a.extend(b);
+                Prev::Continuous(a)
+            }
+            _ => unreachable!("one action kind per decode"),
+        }
+    }
+
     fn input(&self) -> TokenInput<'_> {
         match self {
             Prev::Start => TokenInput::Start,
@@ -980,6 +1084,25 @@ impl ChunkOut {
             v[k..k + self.w].copy_from_slice(a);
         }
         self.log_prob[k..k + self.w].copy_from_slice(lp);
+    }
+
+    /// Stores the greedy action of each virtual row `v` of [`Inference::branches`] (row
+    /// `v % r` of branch `v / r`) at branch slot `slot(branch)`.
+    fn set_branch_virtual(&mut self, g: &Prev, r: usize, t_len: usize, w: usize, slot: impl Fn(usize) -> usize) {
+        match (&mut self.branch, g) {
+            (Some(ActionsOut::Discrete(b)), Prev::Discrete(a)) => {
+                for (v, &a) in a.iter().enumerate() {
+                    b[(v % r) * t_len + slot(v / r)] = a;
+                }
+            }
+            (Some(ActionsOut::Continuous(b)), Prev::Continuous(a)) => {
+                for (v, a) in a.chunks(w).enumerate() {
+                    let k = ((v % r) * t_len + slot(v / r)) * w;
+                    b[k..k + w].copy_from_slice(a);
+                }
+            }
+            _ => {}
+        }
     }
 
     /// Stores one greedy action per row at branch slot `slot`.

@@ -136,6 +136,41 @@ fn cached_decode_equals_full_recompute() {
     }
 }
 
+/// The greedy branches decoded in groups (one branch at a time, or a few) give the values and
+/// branch actions of the all-at-once decode, which the test above checks against the training
+/// forward.
+#[test]
+fn greedy_branches_decoded_in_groups_equal_all_at_once() {
+    for cfg in configs().into_iter().filter(|c| c.needs_branches()) {
+        let net = net(&cfg, 4);
+        let (rows, n) = (11, 7); // two decode chunks, the second partial
+        let o = obs(rows, n, 3);
+        let av = match cfg.action {
+            ActionKind::Discrete { n: na } => Some(available(rows, n, na)),
+            _ => None,
+        };
+        let req = DecodeRequest {
+            rows,
+            n,
+            obs: &o,
+            available: av.as_deref(),
+            greedy: false,
+            values: true,
+            keep_logits: false,
+        };
+        let all = Inference::new(&net).decode(&req, &mut rngs(rows, 5)).unwrap();
+        let d = cfg.n_embd;
+        for floats in [1, 3 * 8 * (n + 1) * d] {
+            let grouped =
+                Inference::new(&net).with_branch_cache_floats(floats).decode(&req, &mut rngs(rows, 5)).unwrap();
+            assert_eq!(grouped.actions, all.actions);
+            assert_eq!(grouped.branch, all.branch, "{:?}/{:?}: branch actions", cfg.arch, cfg.action);
+            let dv = max_diff(&grouped.values, &all.values);
+            assert!(dv < 1e-5, "{:?}/{:?} groups of {floats} floats: values differ by {dv}", cfg.arch, cfg.action);
+        }
+    }
+}
+
 #[test]
 fn appended_token_values_equal_one_full_pass_per_agent() {
     for cfg in configs().into_iter().filter(|c| c.value == ValueMode::Srsv) {

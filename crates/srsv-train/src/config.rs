@@ -781,4 +781,25 @@ mod tests {
         let err = load("", &["ppo.lr=0"]).unwrap_err().to_string();
         assert!(err.contains("`ppo.lr` = 0"), "{err}");
     }
+
+    #[test]
+    fn value_branches_take_all_a_count_or_a_fraction() {
+        let k = |sets: &[&str], n: usize| load("", sets).unwrap().model.value_branches.per_row(n);
+        assert_eq!(k(&[], 8), Some(DEFAULT_VALUE_BRANCHES as usize));
+        assert_eq!(k(&["model.value_branches=\"all\""], 8), None);
+        assert_eq!(k(&["model.value_branches=3"], 8), Some(3));
+        // Capped at n: every branch, so no sampling.
+        assert_eq!(k(&["model.value_branches=3"], 3), None);
+        assert_eq!(k(&["model.value_branches=0.25"], 8), Some(2));
+        assert_eq!(k(&["model.value_branches=0.25"], 10), Some(3), "rounded up");
+        assert_eq!(k(&["model.value_branches=1.0"], 8), None);
+        for (bad, why) in [("0", "at least 1"), ("-2", "at least 1"), ("1.5", "(0, 1]"), ("\"most\"", "\"all\"")] {
+            let err = load("", &[&format!("model.value_branches={bad}")]).unwrap_err().to_string();
+            assert!(err.contains("`model.value_branches`") && err.contains(why), "{bad}: {err}");
+        }
+        // A stored config keeps the value's type: it reloads the same.
+        let e = load("", &["model.value_branches=0.5"]).unwrap();
+        let again: Experiment = toml::from_str(&toml::to_string(&e).unwrap()).unwrap();
+        assert_eq!(again.model.value_branches, ValueBranches::Fraction(0.5));
+    }
 }

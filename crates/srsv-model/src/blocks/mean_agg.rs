@@ -234,6 +234,16 @@ impl MeanCache {
         MeanCache { sums: vec![0.0; r * cap * d], cap, d }
     }
 
+    /// A cache holding `sums` `[r * cap * d]` (the running sums of each row's positions).
+    pub fn from_sums(sums: Vec<f32>, cap: usize, d: usize) -> Self {
+        MeanCache { sums, cap, d }
+    }
+
+    /// The running sums `[r * cap * d]`.
+    pub fn sums(&self) -> &[f32] {
+        &self.sums
+    }
+
     /// Adds the projected key `y` `[r * d]` at position `pos` (after `0..pos`) and returns the
     /// means `[r * d]` over positions `0..=pos`.
     pub fn push(&mut self, pos: usize, y: &[f32]) -> Vec<f32> {
