@@ -797,6 +797,9 @@ mod tests {
             let err = load("", &[&format!("model.value_branches={bad}")]).unwrap_err().to_string();
             assert!(err.contains("`model.value_branches`") && err.contains(why), "{bad}: {err}");
         }
+        // SrSv's own recipe trains every branch; a key in the file still wins.
+        assert_eq!(k(&["algo.profile=\"original\""], 8), None);
+        assert_eq!(k(&["algo.profile=\"original\"", "model.value_branches=2"], 8), Some(2));
         // A stored config keeps the value's type: it reloads the same.
         let e = load("", &["model.value_branches=0.5"]).unwrap();
         let again: Experiment = toml::from_str(&toml::to_string(&e).unwrap()).unwrap();

@@ -180,7 +180,13 @@ pub fn profile_values(algo: AlgoName, table: &toml::Table) -> Vec<ProfileEntry> 
     let mut v: Vec<ProfileEntry> = Vec::new();
     match algo {
         AlgoName::Srsv => {
-            // SrSv's own recipe is the shared one: nothing differs.
+            // SrSv's own recipe is the shared one except for the value's branch sampling, an
+            // srsv speed-up (`model.value_branches`): the paper trains every agent's value.
+            v.push((
+                "model.value_branches",
+                s("all"),
+                "SrSv (the paper's Alg. 1): every agent's sequential value trained in each minibatch".into(),
+            ));
         }
         AlgoName::Mat => {
             let why = "MAT (mat/algorithms/utils/util.py huber_loss, mat_trainer.py)".to_string();
