@@ -26,10 +26,13 @@ run() { # name, command...: print the table and keep it
 
 run env-dubins bench env --env dubins --agents 8,64,256,1024
 run env-smac bench env --env smac --map 3m,2s3z,27m_vs_30m --policy random
-run decode bench decode --agents 8,64,256,1024
-run train-step-1t bench train-step --threads 1
-run train-step-2t bench train-step --shapes 3200x8 --threads 2 --engines fused
-run train-dubins8 bench train --config configs/dubins8.toml
+run decode bench decode --agents 8,16,32,64,256,1024
+run train-step-1t bench train-step --threads 1 --value-branches all,1,2,4
+run train-step-2t bench train-step --shapes 3200x8 --threads 2 --engines fused --value-branches all,1
+run train-dubins8 bench train --config configs/dubins8.toml --value-branches 1,all
+# The paper's Table 2 populations: DubinsCar trained with 16 and 32 cars.
+run train-dubins16 bench train --config configs/dubins8.toml --set env.agents=16 --epochs 2 --algos srsv,mat --value-branches 1,all
+run train-dubins32 bench train --config configs/dubins8.toml --set env.agents=32 --epochs 2 --algos srsv,mat --value-branches 1,all
 run train-smac3m bench train --config configs/smac_3m.toml --epochs 2 --archs all
 
 if [[ -x "$torch" && -f "$yardstick" ]]; then

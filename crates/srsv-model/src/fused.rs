@@ -1270,6 +1270,10 @@ impl PermutedBatch {
     }
 }
 
+/// Consecutive rows (after sorting) that share a branch draw (`None`: every branch), and how
+/// many there are.
+type RowGroup = (Option<Vec<usize>>, usize);
+
 /// Loss and gradients of a minibatch.
 pub fn loss_and_grad(p: &FlatParams, b: &LossBatch<'_>, coefs: LossCoefs) -> Result<FusedOutput, ModelError> {
     let cfg = &p.cfg;
@@ -1321,13 +1325,13 @@ pub fn loss_and_grad(p: &FlatParams, b: &LossBatch<'_>, coefs: LossCoefs) -> Res
     let sampled = sampled_branches(b, cfg)?;
     // Rows that drew the same branches share a tree: sort them together (a stable order, so
     // the chunks and the gradient sum are the same at any thread count).
-    let (order, groups): (Vec<usize>, Vec<(Option<Vec<usize>>, usize)>) = match &sampled {
+    let (order, groups): (Vec<usize>, Vec<RowGroup>) = match &sampled {
         None => ((0..rows).collect(), vec![(None, rows)]),
         Some((k, sets)) => {
             let set = |row: usize| &sets[row * k..(row + 1) * k];
             let mut order: Vec<usize> = (0..rows).collect();
             order.sort_by(|&x, &y| set(x).cmp(set(y)));
-            let mut groups: Vec<(Option<Vec<usize>>, usize)> = Vec::new();
+            let mut groups: Vec<RowGroup> = Vec::new();
             for (pos, &row) in order.iter().enumerate() {
                 match groups.last_mut() {
                     Some((Some(g), len)) if pos > 0 && set(order[pos - 1]) == set(row) => {
