@@ -152,9 +152,15 @@ fn a_signal_stops_every_run_and_the_next_run_resumes_them_to_the_same_numbers() 
             }
             let st = std::fs::read_to_string(interrupted.join("index.json")).ok();
             let running = st.as_deref().map_or(0, |s| s.matches("\"state\": \"running\"").count());
+            // A point in the middle of its training (checkpointed, epochs left): not between
+            // its last epoch and its final evaluation, where a SIGTERM stops no training.
             let progressed = POINTS.iter().any(|p| {
-                interrupted.join("runs").join(p).join("checkpoints/latest/state.json").is_file()
-                    && !interrupted.join("runs").join(p).join("final_eval.json").is_file()
+                let run = interrupted.join("runs").join(p);
+                let epochs =
+                    std::fs::read_to_string(run.join("metrics.csv")).map_or(0, |m| m.lines().count().max(1) - 1);
+                run.join("checkpoints/latest/state.json").is_file()
+                    && !run.join("final_eval.json").is_file()
+                    && epochs < 30
             });
             if running == 2 && progressed {
                 break;

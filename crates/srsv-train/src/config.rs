@@ -466,19 +466,30 @@ impl Experiment {
 
     /// Reads a run folder's stored config: like [`Experiment::load`], except that a SMAC env
     /// stored before `env.timing` existed keeps the clock it ran on, `"smaclite"` (the default
-    /// of new configs is `"smac"`), so resuming or evaluating an old run changes nothing.
+    /// of new configs is `"smac"`), and a model stored before `model.value_branches` existed
+    /// keeps training every branch (`"all"`; the default of new configs is 1), so resuming or
+    /// evaluating an old run changes nothing.
     pub fn load_run(path: &Path, sets: &[String]) -> Result<Self, ConfigError> {
         let text =
             std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
         let mut table: toml::Table =
             toml::from_str(&text).map_err(|e| toml_error(&path.display().to_string(), &text, &e))?;
-        let text = match table.get_mut("env").and_then(|e| e.as_table_mut()) {
-            Some(env) if env.get("name").and_then(|n| n.as_str()) == Some("smac") && !env.contains_key("timing") => {
-                env.insert("timing".into(), toml::Value::String("smaclite".into()));
-                toml::to_string_pretty(&table).expect("a parsed table serialises")
-            }
-            _ => text,
-        };
+        let mut patched = false;
+        if let Some(env) = table.get_mut("env").and_then(|e| e.as_table_mut())
+            && env.get("name").and_then(|n| n.as_str()) == Some("smac")
+            && !env.contains_key("timing")
+        {
+            env.insert("timing".into(), toml::Value::String("smaclite".into()));
+            patched = true;
+        }
+        // Runs from before `model.value_branches` trained every branch's value.
+        if let Some(model) = table.get_mut("model").and_then(|m| m.as_table_mut())
+            && !model.contains_key("value_branches")
+        {
+            model.insert("value_branches".into(), toml::Value::String("all".into()));
+            patched = true;
+        }
+        let text = if patched { toml::to_string_pretty(&table).expect("a parsed table serialises") } else { text };
         Self::from_toml(&text, &path.display().to_string(), sets)
     }
 
@@ -800,6 +811,17 @@ mod tests {
         // SrSv's own recipe trains every branch; a key in the file still wins.
         assert_eq!(k(&["algo.profile=\"original\""], 8), None);
         assert_eq!(k(&["algo.profile=\"original\"", "model.value_branches=2"], 8), Some(2));
+        // A run stored before the key existed trained every branch, and resumes so.
+        let dir = std::env::temp_dir().join(format!("srsv-vb-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let old = dir.join("config.toml");
+        let mut stored = load("", &[]).unwrap().to_toml();
+        stored = stored.lines().filter(|l| !l.starts_with("value_branches")).collect::<Vec<_>>().join("\n");
+        std::fs::write(&old, &stored).unwrap();
+        assert_eq!(Experiment::load_run(&old, &[]).unwrap().model.value_branches, ValueBranches::all());
+        std::fs::write(&old, load("", &[]).unwrap().to_toml()).unwrap();
+        assert_eq!(Experiment::load_run(&old, &[]).unwrap().model.value_branches, ValueBranches::default());
+        std::fs::remove_dir_all(&dir).unwrap();
         // A stored config keeps the value's type: it reloads the same.
         let e = load("", &["model.value_branches=0.5"]).unwrap();
         let again: Experiment = toml::from_str(&toml::to_string(&e).unwrap()).unwrap();
