@@ -65,6 +65,25 @@ fn available(rows: usize, n: usize, na: usize) -> Vec<bool> {
     (0..rows * n * na).map(|k| (k * 7 + 3) % 5 != 0 || k % na == 0).collect()
 }
 
+/// Availability masks for a discrete config (none for continuous actions).
+fn availability(cfg: &SrsvConfig, rows: usize, n: usize) -> Option<Vec<bool>> {
+    match cfg.action {
+        ActionKind::Discrete { n: na } => Some(available(rows, n, na)),
+        _ => None,
+    }
+}
+
+/// A sampled decode that also computes the values.
+fn sampled_values<'a>(
+    rows: usize,
+    n: usize,
+    obs: &'a [f32],
+    available: Option<&'a [bool]>,
+    keep_logits: bool,
+) -> DecodeRequest<'a> {
+    DecodeRequest { rows, n, obs, available, greedy: false, values: true, keep_logits }
+}
+
 fn host(a: &ActionsOut) -> HostActions<'_> {
     match a {
         ActionsOut::Discrete(x) => HostActions::Discrete(x),
@@ -93,19 +112,8 @@ fn cached_decode_equals_full_recompute() {
         for n in [1usize, 2, 7, 33] {
             let rows = if n > 7 { 2 } else { 3 };
             let o = obs(rows, n, n as u64);
-            let av = match cfg.action {
-                ActionKind::Discrete { n: na } => Some(available(rows, n, na)),
-                _ => None,
-            };
-            let req = DecodeRequest {
-                rows,
-                n,
-                obs: &o,
-                available: av.as_deref(),
-                greedy: false,
-                values: true,
-                keep_logits: true,
-            };
+            let av = availability(&cfg, rows, n);
+            let req = sampled_values(rows, n, &o, av.as_deref(), true);
             let dec = inf.decode(&req, &mut rngs(rows, 5)).unwrap();
             let batch = TrainBatch {
                 rows,
@@ -145,19 +153,8 @@ fn greedy_branches_decoded_in_groups_equal_all_at_once() {
         let net = net(&cfg, 4);
         let (rows, n) = (11, 7); // two decode chunks, the second partial
         let o = obs(rows, n, 3);
-        let av = match cfg.action {
-            ActionKind::Discrete { n: na } => Some(available(rows, n, na)),
-            _ => None,
-        };
-        let req = DecodeRequest {
-            rows,
-            n,
-            obs: &o,
-            available: av.as_deref(),
-            greedy: false,
-            values: true,
-            keep_logits: false,
-        };
+        let av = availability(&cfg, rows, n);
+        let req = sampled_values(rows, n, &o, av.as_deref(), false);
         let all = Inference::new(&net).decode(&req, &mut rngs(rows, 5)).unwrap();
         let d = cfg.n_embd;
         for floats in [1, 3 * 8 * (n + 1) * d] {

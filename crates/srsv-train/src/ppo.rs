@@ -204,6 +204,18 @@ pub fn entropy_coef(c: &PpoSection, width: usize) -> f32 {
     if c.entropy_mean_over_dims { c.entropy_coef / width.max(1) as f32 } else { c.entropy_coef }
 }
 
+/// The fused engine's loss coefficients of `[ppo]` for actions of `width` dimensions.
+pub fn loss_coefs(c: &PpoSection, width: usize) -> LossCoefs {
+    LossCoefs {
+        clip: c.clip,
+        entropy_coef: entropy_coef(c, width),
+        value_coef: c.value_coef,
+        huber_delta: c.huber_delta,
+        value_clip: c.value_clip,
+        huber_mat: c.huber == crate::config::Huber::Mat,
+    }
+}
+
 /// Everything the losses read, `[B, n]` or `[B, n, W]`.
 pub struct LossInputs {
     /// Current log-probs `[B, n, W]` (with gradients).
@@ -394,14 +406,7 @@ impl Learner {
                 value_mask: &vm,
                 branches,
             },
-            LossCoefs {
-                clip: c.clip,
-                entropy_coef: entropy_coef(&c, mb.old_log_prob.len() / mb.active.len().max(1)),
-                value_coef: c.value_coef,
-                huber_delta: c.huber_delta,
-                value_clip: c.value_clip,
-                huber_mat: c.huber == crate::config::Huber::Mat,
-            },
+            loss_coefs(&c, mb.old_log_prob.len() / mb.active.len().max(1)),
         )
         .map_err(|e| Error::Internal(e.to_string()))?;
         if !out.total.is_finite() {
@@ -692,6 +697,28 @@ mod tests {
             .collect()
     }
 
+    /// The fused engine's losses and gradients of a test case under the masks `(policy, value)`.
+    fn fused_losses(
+        flat: &FlatParams,
+        mb: &crate::buffer::Minibatch,
+        targets: &[f32],
+        (pm, vm): (&[f32], &[f32]),
+        ppo: &PpoSection,
+        branches: Option<&[u32]>,
+    ) -> fused::FusedOutput {
+        let batch = LossBatch {
+            batch: mb.batch(),
+            old_log_prob: &mb.old_log_prob,
+            advantages: &mb.advantages,
+            old_values: &mb.old_values,
+            targets,
+            policy_mask: pm,
+            value_mask: vm,
+            branches,
+        };
+        fused::loss_and_grad(flat, &batch, loss_coefs(ppo, mb.old_log_prob.len() / mb.active.len())).unwrap()
+    }
+
     /// Fused gradients equal Burn autodiff's for every architecture, value mode and action
     /// kind, and for the greedy value also with sampled branches (`model.value_branches`).
     #[test]
@@ -715,28 +742,7 @@ mod tests {
                 let total_ref = scalar(losses.total.clone().detach());
                 // Fused.
                 let flat = FlatParams::new(&net);
-                let fo = fused::loss_and_grad(
-                    &flat,
-                    &LossBatch {
-                        batch: mb.batch(),
-                        old_log_prob: &mb.old_log_prob,
-                        advantages: &mb.advantages,
-                        old_values: &mb.old_values,
-                        targets: &targets,
-                        policy_mask: &pm,
-                        value_mask: &vm,
-                        branches: branches.as_deref(),
-                    },
-                    LossCoefs {
-                        clip: ppo.clip,
-                        entropy_coef: ppo.entropy_coef,
-                        value_coef: ppo.value_coef,
-                        huber_delta: ppo.huber_delta,
-                        value_clip: true,
-                        huber_mat: ppo.huber == crate::config::Huber::Mat,
-                    },
-                )
-                .unwrap();
+                let fo = fused_losses(&flat, &mb, &targets, (&pm, &vm), &ppo, branches.as_deref());
                 let sampled = if branches.is_some() { " sampled" } else { "" };
                 let tag = format!("{arch:?} d{d} n{n}/{action:?}/{value:?}/{succ:?}{sampled}");
                 assert!(
@@ -816,30 +822,7 @@ mod tests {
         let (pm, vm) = learner.loss_masks(&mb);
         assert!(vm.contains(&0.0) && vm.contains(&1.0));
         let flat = FlatParams::new(&net);
-        let run = |branches: Option<&[u32]>| {
-            fused::loss_and_grad(
-                &flat,
-                &LossBatch {
-                    batch: mb.batch(),
-                    old_log_prob: &mb.old_log_prob,
-                    advantages: &mb.advantages,
-                    old_values: &mb.old_values,
-                    targets: &targets,
-                    policy_mask: &pm,
-                    value_mask: &vm,
-                    branches,
-                },
-                LossCoefs {
-                    clip: ppo.clip,
-                    entropy_coef: ppo.entropy_coef,
-                    value_coef: ppo.value_coef,
-                    huber_delta: ppo.huber_delta,
-                    value_clip: true,
-                    huber_mat: false,
-                },
-            )
-            .unwrap()
-        };
+        let run = |branches: Option<&[u32]>| fused_losses(&flat, &mb, &targets, (&pm, &vm), &ppo, branches);
         let full = run(None);
         let scale = full.grads.iter().fold(1e-6f32, |m, g| m.max(g.abs()));
         for k in 1..n {
