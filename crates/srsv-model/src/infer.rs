@@ -905,7 +905,7 @@ impl Inference {
             if p - 1 < ib.end {
                 // Branch p - 1 starts from the greedy pick of the main logits of agent p - 1.
                 let first = greedy_rows(cfg.action, &logits[p - 1], r, na);
-                out.set_branch(&first, branch_offset(n, p - 1), t_len, w);
+                out.set_branch(&first, r, t_len, w, |_| branch_offset(n, p - 1));
                 next = next.extended(first);
             }
             let m = (p.min(ib.end) - i0) * r;
@@ -924,7 +924,7 @@ impl Inference {
                     }
                 }
                 next = greedy_rows(cfg.action, &lg, m, na);
-                out.set_branch_virtual(&next, r, t_len, w, |k| branch_offset(n, i0 + k) + p - (i0 + k));
+                out.set_branch(&next, r, t_len, w, |k| branch_offset(n, i0 + k) + p - (i0 + k));
             } else {
                 self.token(&mut vc, n, &qi, xm, Some(&mut wts[..m * cap]));
                 self.f_value(&mut vc, n, &qi, xm);
@@ -1088,7 +1088,7 @@ impl ChunkOut {
 
     /// Stores the greedy action of each virtual row `v` of [`Inference::branches`] (row
     /// `v % r` of branch `v / r`) at branch slot `slot(branch)`.
-    fn set_branch_virtual(&mut self, g: &Prev, r: usize, t_len: usize, w: usize, slot: impl Fn(usize) -> usize) {
+    fn set_branch(&mut self, g: &Prev, r: usize, t_len: usize, w: usize, slot: impl Fn(usize) -> usize) {
         match (&mut self.branch, g) {
             (Some(ActionsOut::Discrete(b)), Prev::Discrete(a)) => {
                 for (v, &a) in a.iter().enumerate() {
@@ -1098,24 +1098,6 @@ impl ChunkOut {
             (Some(ActionsOut::Continuous(b)), Prev::Continuous(a)) => {
                 for (v, a) in a.chunks(w).enumerate() {
                     let k = ((v % r) * t_len + slot(v / r)) * w;
-                    b[k..k + w].copy_from_slice(a);
-                }
-            }
-            _ => {}
-        }
-    }
-
-    /// Stores one greedy action per row at branch slot `slot`.
-    fn set_branch(&mut self, g: &Prev, slot: usize, t_len: usize, w: usize) {
-        match (&mut self.branch, g) {
-            (Some(ActionsOut::Discrete(b)), Prev::Discrete(a)) => {
-                for (row, &a) in a.iter().enumerate() {
-                    b[row * t_len + slot] = a;
-                }
-            }
-            (Some(ActionsOut::Continuous(b)), Prev::Continuous(a)) => {
-                for (row, a) in a.chunks(w).enumerate() {
-                    let k = (row * t_len + slot) * w;
                     b[k..k + w].copy_from_slice(a);
                 }
             }
