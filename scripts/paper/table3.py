@@ -1,0 +1,40 @@
+#!/usr/bin/env python3
+"""The paper's Table 3: training efficiency on SMAC 3s5z as SRT (env steps to the first greedy
+evaluation at or above 25 / 50 / 75 / 100% win rate) and ATT (training wall time to it), for
+SrSv / MAT (MAT's hyperparameters) and MAPPO / A2PO (their own code's). The laptop budget runs
+the easier 2s3z, whose thresholds a short run can reach; its wall times are this machine's.
+
+    scripts/paper/table3.py --budget laptop          # here: ~20 min on 2 cores
+    scripts/paper/table3.py --budget paper --slurm --partition P --time 12:00:00
+"""
+from common import Experiment, main, md_table
+from smac import smac_report
+
+PAPER = [["MAPPO", "0.98M (45m)", "1.30M (1h)", "4.34M (3h18m)", "-", "5M (3h49m)"],
+         ["A2PO", "0.82M (45m)", "1.62M (1h28m)", "2.74M (2h29m)", "-", "5M (4h32m)"],
+         ["MAT", "1.44M (1h13m)", "2.00M (1h42m)", "2.88M (2h26m)", "4.92M (4h12m)", "5M (4h15m)"],
+         ["SrSv", "0.96M (50m)", "1.12M (59m)", "1.52M (1h20m)", "3.56M (3h7m)", "5M (4h23m)"]]
+
+
+def report(ctx):
+    sweeps = [f"table3_{ctx.budget}_mat", f"table3_{ctx.budget}_onpolicy"]
+    mp = "2s3z" if ctx.budget == "laptop" else "3s5z"
+    body = [f"**Ours, {mp}** (`srsv report` over the runs of both sweeps; the final evaluation is each "
+            f"run's best checkpoint on 100 episodes of seed 5000):\n",
+            smac_report(ctx, sweeps, "table3"),
+            "\n**The paper's Table 3, 3s5z, 4 seeds, 5 M steps** (its machine; SRT (ATT)):\n",
+            md_table(["algo", "25%", "50%", "75%", "100%", "total"], PAPER)]
+    if ctx.budget == "laptop":
+        body.append("\nThe laptop budget trains 2s3z (5 units a side) instead of 3s5z: a short run does "
+                    "not reach 3s5z's thresholds. Its SRT/ATT are therefore not comparable to the "
+                    "paper's in size, only in ordering.\n")
+    return "\n".join(body)
+
+
+main(Experiment(
+    "table3", "Table 3: SRT / ATT on SMAC",
+    {b: [f"table3_{b}_mat.toml", f"table3_{b}_onpolicy.toml"] for b in ("laptop", "paper")},
+    report,
+    paper_budget="3s5z, 4 algorithms x 4 seeds x 1,563 epochs of 3,200 steps (5.0 M), evaluation every 10 epochs",
+    laptop_budget="2s3z (the easier map), 4 algorithms x 2 seeds x 80 epochs of 3,200 steps (256 k), "
+                  "evaluation every 4 epochs (12.8 k steps)"))
