@@ -300,3 +300,94 @@ fn marl_eval_accepts_the_export() {
         figs.join("dubins_reach_ratio_aggregate.png").is_file() && figs.join("dubins_reach_ratio_curves.png").is_file()
     );
 }
+
+/// Every sweep file of the paper scripts (scripts/paper/sweeps, both budgets) resolves — each
+/// point checked like a config file — and its Slurm array script is written: a typo in the
+/// paper budget fails here, not hours into a cluster allocation.
+#[test]
+fn the_paper_sweep_files_resolve_and_write_their_slurm_scripts() {
+    let d = scratch("paper_sweep_files");
+    let files = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/paper/sweeps");
+    let mut checked = 0;
+    for entry in std::fs::read_dir(&files).unwrap() {
+        let file = entry.unwrap().path();
+        if file.extension().and_then(|e| e.to_str()) != Some("toml") {
+            continue;
+        }
+        let out = d.join(file.file_stem().unwrap());
+        let o = srsv(&["sweep", "slurm", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--dry-run"]);
+        assert!(o.status.success(), "{}: {}", file.display(), stderr(&o));
+        assert!(out.join("slurm/array-1.sbatch").is_file(), "{}", file.display());
+        checked += 1;
+    }
+    // 2 budgets x (Table 1: 2, Table 2: 1, Table 3: 2, w/o pi: 1, ablation: 1, HalfCheetah: 4)
+    // + SMAC curves (laptop 6, paper 4: its 3s5z is Table 3's)
+    assert_eq!(checked, 2 * 11 + 10);
+}
+
+/// A paper driver end to end on tiny sweeps in its place (SRSV_PAPER_SWEEP_FILES): Table 3's
+/// runs both of its sweeps, reports them together (the four algorithms, the paper's numbers
+/// beside), writes the LaTeX table, the win-rate and dead-ratio curves and the archived sweeps
+/// (no checkpoints), and says the command and the commit; `--report-only` writes the same tables
+/// again from the finished sweeps.
+#[test]
+fn a_paper_driver_runs_its_sweeps_and_writes_the_report_folder() {
+    let d = scratch("paper_driver");
+    let files = d.join("files");
+    std::fs::create_dir_all(&files).unwrap();
+    let env = "[env]\nname = \"smac\"\nmap = \"3m\"\nobs_agent_id = true\n";
+    write(&files, "mat.toml", &format!("{env}[train]\nepochs = 2\nenvs = 2\nsteps = 30\n[eval]\nepisodes = 2\n"));
+    write(&files, "onpolicy.toml", &format!("{env}[algo]\nprofile = \"original\"\n"));
+    let grid = |base: &str, a: &str, b: &str| {
+        format!(
+            "[sweep]\nconfig = \"{base}\"\n[set]\n\"train.epochs\" = 2\n\"train.envs\" = 2\n\"train.steps\" = 30\n\"train.eval_every\" = 1\n\"eval.episodes\" = 2\n[[points]]\nlabel = \"{a}\"\n\"algo.name\" = \"{a}\"\n[[points]]\nlabel = \"{b}\"\n\"algo.name\" = \"{b}\"\n[axes]\n\"train.seed\" = [1]\n[eval]\nepisodes = 2\n"
+        )
+    };
+    write(&files, "table3_laptop_mat.toml", &grid("mat.toml", "srsv", "mat"));
+    write(&files, "table3_laptop_onpolicy.toml", &grid("onpolicy.toml", "mappo", "a2po"));
+    let (sweeps, results) = (d.join("sweeps"), d.join("results"));
+    let driver = |extra: &[&str]| {
+        Command::new("python3")
+            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/paper/table3.py"))
+            .args(["--budget", "laptop", "--bin", env!("CARGO_BIN_EXE_srsv"), "--jobs", "2"])
+            .args(["--sweeps", sweeps.to_str().unwrap(), "--results", results.to_str().unwrap()])
+            .args(extra)
+            .env("SRSV_PAPER_SWEEP_FILES", &files)
+            .output()
+            .expect("python3 runs")
+    };
+    let o = driver(&[]);
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    let readme = std::fs::read_to_string(results.join("README.md")).unwrap();
+    for needle in [
+        "# Table 3: SRT / ATT on SMAC (laptop budget)",
+        "command: `scripts/paper/table3.py --budget laptop`",
+        "- commit: `",
+        "| srsv |",
+        "| mat |",
+        "| mappo |",
+        "| a2po |",
+        "| SrSv | 0.96M (50m) |",
+        "Ordering (best first)",
+        "2s3z",
+    ] {
+        assert!(readme.contains(needle), "`{needle}` not in:\n{readme}");
+    }
+    let tex = std::fs::read_to_string(results.join("table3.tex")).unwrap();
+    assert!(tex.contains("\\toprule") && tex.contains("a2po"), "{tex}");
+    for png in ["win_rate.png", "dead_ratio.png"] {
+        let bytes = std::fs::read(results.join("curves_table3").join(png)).unwrap();
+        assert_eq!(&bytes[..4], b"\x89PNG", "{png}");
+    }
+    let archived = results.join("sweeps/table3_laptop_onpolicy");
+    assert!(archived.join("index.json").is_file());
+    assert!(archived.join("runs/a2po_seed-1/metrics.csv").is_file());
+    assert!(!archived.join("runs/a2po_seed-1/checkpoints").exists(), "checkpoints are not archived");
+
+    // The tables again from the finished sweeps: the same lines (only the wall-time line and
+    // the curves' files are rewritten).
+    let tables = |text: &str| text.lines().filter(|l| l.starts_with('|')).map(String::from).collect::<Vec<_>>();
+    let o = driver(&["--report-only"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(tables(&std::fs::read_to_string(results.join("README.md")).unwrap()), tables(&readme));
+}

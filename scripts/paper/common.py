@@ -25,7 +25,8 @@ import sys
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-SWEEP_FILES = os.path.join(ROOT, "scripts", "paper", "sweeps")
+# The sweep files; SRSV_PAPER_SWEEP_FILES points elsewhere (the tests run the drivers on tiny ones).
+SWEEP_FILES = os.environ.get("SRSV_PAPER_SWEEP_FILES", os.path.join(ROOT, "scripts", "paper", "sweeps"))
 
 
 class Experiment:
@@ -166,7 +167,7 @@ def main(exp):
         "",
     ]
     with open(os.path.join(args.results, "README.md"), "w") as f:
-        f.write("\n".join(head) + body.rstrip() + "\n")
+        f.write("\n".join(head) + "\n" + body.rstrip() + "\n")
     print(f"report: {os.path.relpath(os.path.join(args.results, 'README.md'), os.getcwd())}")
 
 

@@ -11,7 +11,7 @@ actions in our default scenario.
 """
 import os
 
-from common import Experiment, main, md_table
+from common import Experiment, main
 from dubins import ALGOS, PAPER_NAMES, evaluate_checkpoints, ordering_lines, write_tables
 
 AGENTS = [8, 64, 256, 512, 1024]

@@ -6,6 +6,8 @@ with direct actions in the paper's scenario (as Table 1's reach part), success r
     scripts/paper/table2.py --budget laptop          # here: ~15 min on 2 cores
     scripts/paper/table2.py --budget paper --slurm --partition P --time 8:00:00
 """
+import os
+
 from common import Experiment, main
 from dubins import ALGOS, PAPER_NAMES, evaluate_checkpoints, ordering_lines, write_tables
 
@@ -44,6 +46,13 @@ def report(ctx):
     body.append(ordering_lines(res, [(16, "16 training cars"), (32, "32 training cars")], AGENTS, "reach_ratio", PAPER))
     body.append(write_tables(ctx, res, cols, AGENTS, "success_ratio", "Success ratio, trained with 16 / 32 cars",
                              "table2_success"))
+    ctx.report(sweep, "--table", "population", "--metric", "reach_ratio", "--curves",
+               os.path.join(ctx.results, "curves"), "--curve-metrics", "reach_ratio,success_ratio",
+               output="final_eval.md")
+    body.append("Learning curves (periodic greedy evaluations on the selection episodes, at the training "
+                "population; one group per algorithm and population): ![reach ratio](curves/reach_ratio.png) "
+                "![success ratio](curves/success_ratio.png); the sweep's final evaluation of each run's "
+                "best checkpoint at its training population: [final_eval.md](final_eval.md).\n")
     return "\n".join(body)
 
 
