@@ -49,4 +49,4 @@ main(Experiment(
     report,
     paper_budget="2x3 and 6x1, 4 algorithms x 4 seeds x 2,500 epochs of 4,000 steps (10 M, MAT's budget), "
                  "evaluation every 25 epochs",
-    laptop_budget="2x3 and 6x1, 4 algorithms x 1 seed x 25 epochs of 4,000 steps (100 k), evaluation every 5 epochs"))
+    laptop_budget="2x3 and 6x1, 4 algorithms x 1 seed x 20 epochs of 4,000 steps (80 k), evaluation every 4 epochs"))

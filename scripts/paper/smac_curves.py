@@ -33,4 +33,4 @@ main(Experiment(
     report,
     paper_budget="3s5z (Table 3's runs, 5.0 M steps), MMM2 10 M, 8m_vs_9m 5 M (MAT's budgets); "
                  "4 algorithms x 4 seeds; evaluation every 25 epochs (10 on 3s5z)",
-    laptop_budget="3s5z, MMM2, 8m_vs_9m: 4 algorithms x 1 seed x 25 epochs of 3,200 steps (80 k), evaluation every 5 epochs"))
+    laptop_budget="3s5z, MMM2, 8m_vs_9m: 4 algorithms x 1 seed x 20 epochs of 3,200 steps (64 k), evaluation every 4 epochs"))

@@ -36,5 +36,5 @@ main(Experiment(
     {b: [f"table3_{b}_mat.toml", f"table3_{b}_onpolicy.toml"] for b in ("laptop", "paper")},
     report,
     paper_budget="3s5z, 4 algorithms x 4 seeds x 1,563 epochs of 3,200 steps (5.0 M), evaluation every 10 epochs",
-    laptop_budget="2s3z (the easier map), 4 algorithms x 2 seeds x 80 epochs of 3,200 steps (256 k), "
-                  "evaluation every 4 epochs (12.8 k steps)"))
+    laptop_budget="2s3z (the easier map), 4 algorithms x 2 seeds x 60 epochs of 3,200 steps (192 k), "
+                  "evaluation every 3 epochs (9.6 k steps)"))

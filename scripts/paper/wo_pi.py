@@ -22,4 +22,4 @@ main(Experiment(
     {b: [f"table3_{b}_mat.toml", f"wo_pi_{b}.toml"] for b in ("laptop", "paper")},
     report,
     paper_budget="3s5z, SrSv / SrSv (w/o pi) / MAT x 4 seeds x 5.0 M steps (Table 3's budget)",
-    laptop_budget="2s3z, SrSv / SrSv (w/o pi) / MAT x 2 seeds x 80 epochs of 3,200 steps (Table 3's laptop budget)"))
+    laptop_budget="2s3z, SrSv / SrSv (w/o pi) / MAT x 2 seeds x 60 epochs of 3,200 steps (Table 3's laptop budget)"))
