@@ -369,7 +369,7 @@ fn a_paper_driver_runs_its_sweeps_and_writes_the_report_folder() {
         "| a2po |",
         "| SrSv | 0.96M (50m) |",
         "Ordering (best first)",
-        "2s3z",
+        "instead of 3s5z",
     ] {
         assert!(readme.contains(needle), "`{needle}` not in:\n{readme}");
     }

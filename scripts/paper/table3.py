@@ -2,7 +2,8 @@
 """The paper's Table 3: training efficiency on SMAC 3s5z as SRT (env steps to the first greedy
 evaluation at or above 25 / 50 / 75 / 100% win rate) and ATT (training wall time to it), for
 SrSv / MAT (MAT's hyperparameters) and MAPPO / A2PO (their own code's). The laptop budget runs
-the easier 2s3z, whose thresholds a short run can reach; its wall times are this machine's.
+the easy 3m, whose thresholds a short run reaches (2s3z's did not: SrSv's greedy win rate stayed
+at or below 0.12 for 150 k steps); its wall times are this machine's.
 
     scripts/paper/table3.py --budget laptop          # here: ~20 min on 2 cores
     scripts/paper/table3.py --budget paper --slurm --partition P --time 12:00:00
@@ -18,16 +19,17 @@ PAPER = [["MAPPO", "0.98M (45m)", "1.30M (1h)", "4.34M (3h18m)", "-", "5M (3h49m
 
 def report(ctx):
     sweeps = [f"table3_{ctx.budget}_mat", f"table3_{ctx.budget}_onpolicy"]
-    mp = "2s3z" if ctx.budget == "laptop" else "3s5z"
+    mp = "3m" if ctx.budget == "laptop" else "3s5z"
     body = [f"**Ours, {mp}** (`srsv report` over the runs of both sweeps; the final evaluation is each "
             f"run's best checkpoint on 100 episodes of seed 5000):\n",
             smac_report(ctx, sweeps, "table3"),
             "\n**The paper's Table 3, 3s5z, 4 seeds, 5 M steps** (its machine; SRT (ATT)):\n",
             md_table(["algo", "25%", "50%", "75%", "100%", "total"], PAPER)]
     if ctx.budget == "laptop":
-        body.append("\nThe laptop budget trains 2s3z (5 units a side) instead of 3s5z: a short run does "
-                    "not reach 3s5z's thresholds. Its SRT/ATT are therefore not comparable to the "
-                    "paper's in size, only in ordering.\n")
+        body.append("\nThe laptop budget trains 3m (3 marines a side) instead of 3s5z: a short run "
+                    "reaches none of 3s5z's thresholds (nor 2s3z's: SrSv's greedy win rate stayed at "
+                    "or below 0.12 for 150 k steps there). Its SRT/ATT are therefore not comparable "
+                    "to the paper's in size, only in ordering.\n")
     return "\n".join(body)
 
 
@@ -36,5 +38,5 @@ main(Experiment(
     {b: [f"table3_{b}_mat.toml", f"table3_{b}_onpolicy.toml"] for b in ("laptop", "paper")},
     report,
     paper_budget="3s5z, 4 algorithms x 4 seeds x 1,563 epochs of 3,200 steps (5.0 M), evaluation every 10 epochs",
-    laptop_budget="2s3z (the easier map), 4 algorithms x 2 seeds x 60 epochs of 3,200 steps (192 k), "
+    laptop_budget="3m (the easy map), 4 algorithms x 2 seeds x 60 epochs of 3,200 steps (192 k), "
                   "evaluation every 3 epochs (9.6 k steps)"))

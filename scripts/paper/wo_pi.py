@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The paper's Discussion figure: SrSv against SrSv (w/o pi) (`model.value = "srsv-prefix"`: the
 value of agent i reads the predecessors' actions only, no successor policy) and MAT. The paper
-does not name the figure's task; we run Table 3's (3s5z at the paper budget, 2s3z at the
+does not name the figure's task; we run Table 3's (3s5z at the paper budget, 3m at the
 laptop's), and SrSv's and MAT's runs *are* Table 3's sweep (run here only if not done yet).
 
     scripts/paper/wo_pi.py --budget laptop           # here: ~7 min on 2 cores after Table 3
@@ -22,4 +22,4 @@ main(Experiment(
     {b: [f"table3_{b}_mat.toml", f"wo_pi_{b}.toml"] for b in ("laptop", "paper")},
     report,
     paper_budget="3s5z, SrSv / SrSv (w/o pi) / MAT x 4 seeds x 5.0 M steps (Table 3's budget)",
-    laptop_budget="2s3z, SrSv / SrSv (w/o pi) / MAT x 2 seeds x 60 epochs of 3,200 steps (Table 3's laptop budget)"))
+    laptop_budget="3m, SrSv / SrSv (w/o pi) / MAT x 2 seeds x 60 epochs of 3,200 steps (Table 3's laptop budget)"))
