@@ -2,8 +2,9 @@
 """The paper's Table 3: training efficiency on SMAC 3s5z as SRT (env steps to the first greedy
 evaluation at or above 25 / 50 / 75 / 100% win rate) and ATT (training wall time to it), for
 SrSv / MAT (MAT's hyperparameters) and MAPPO / A2PO (their own code's). The laptop budget runs
-the easy 3m, whose thresholds a short run reaches (2s3z's did not: SrSv's greedy win rate stayed
-at or below 0.12 for 150 k steps); its wall times are this machine's.
+the easy 3m, whose thresholds a short run reaches (3s5z's lowest takes the paper's algorithms
+0.82-1.44 M steps; 2s3z's were not reached either: SrSv's greedy win rate stayed at or below
+0.12 for 150 k steps); its wall times are this machine's.
 
     scripts/paper/table3.py --budget laptop          # here: ~20 min on 2 cores
     scripts/paper/table3.py --budget paper --slurm --partition P --time 12:00:00
@@ -26,10 +27,12 @@ def report(ctx):
             "\n**The paper's Table 3, 3s5z, 4 seeds, 5 M steps** (its machine; SRT (ATT)):\n",
             md_table(["algo", "25%", "50%", "75%", "100%", "total"], PAPER)]
     if ctx.budget == "laptop":
-        body.append("\nThe laptop budget trains 3m (3 marines a side) instead of 3s5z: a short run "
-                    "reaches none of 3s5z's thresholds (nor 2s3z's: SrSv's greedy win rate stayed at "
-                    "or below 0.12 for 150 k steps there). Its SRT/ATT are therefore not comparable "
-                    "to the paper's in size, only in ordering.\n")
+        body.append("\nThe laptop budget trains 3m (3 marines a side) instead of 3s5z, whose lowest "
+                    "threshold the paper's algorithms reach after 0.82-1.44 M steps, out of a short "
+                    "run's reach; 2s3z was tried first and was not enough easier (SrSv's greedy win "
+                    "rate stayed at or below 0.12 for 150 k steps: "
+                    "[the 2s3z attempt](../table3-laptop-2s3z-attempt/README.md)). Its SRT/ATT are "
+                    "therefore not comparable to the paper's in size, only in ordering.\n")
     return "\n".join(body)
 
 
