@@ -151,7 +151,9 @@ def main(exp):
         subprocess.run([os.path.join(ROOT, "scripts", "archive-sweep.sh"), out, dest], check=True,
                        stdout=subprocess.DEVNULL)
     commit = git("rev-parse", "--short", "HEAD")
-    dirty = " (with uncommitted changes)" if git("status", "--porcelain", "--untracked-files=no") else ""
+    # uncommitted changes to anything but the reports and README (which do not change a number)
+    dirty = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!README.md", ":!docs")
+    dirty = " (with uncommitted changes)" if dirty else ""
     cmd = shlex.join(["scripts/paper/" + os.path.basename(sys.argv[0]), "--budget", args.budget])
     wall = sum(train_wall(r) for stem in ctx.sweep_dirs for _, _, r in ctx.runs(stem))
     head = [
