@@ -7,7 +7,7 @@ The laptop budget trains the easy 3m: a short run learns too little on 3s5z to c
 (SrSv won at most 12% of 2s3z's greedy evaluations in 150 k steps:
 docs/results/paper/table3-laptop-2s3z-attempt).
 
-    scripts/paper/arch_ablation.py --budget laptop   # here: ~15 min on 2 cores
+    scripts/paper/arch_ablation.py --budget laptop   # here: 8 min on 2 cores
     scripts/paper/arch_ablation.py --budget paper --slurm --partition P --time 12:00:00
 """
 from common import Experiment, main

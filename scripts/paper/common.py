@@ -205,12 +205,13 @@ def latex_table(header, rows, caption):
     return "\n".join(out)
 
 
-def ordering(means, lower_is_better=False):
+def ordering(means, lower_is_better=False, values=False):
     """'a > b > c' of {name: mean}, best first ('>' reads 'better than'; ties within 0.005
-    written '≈')."""
+    written '≈'); with `values`, each name followed by its mean."""
     sign = -1 if lower_is_better else 1
     items = sorted(means.items(), key=lambda kv: -sign * kv[1])
-    s = items[0][0]
+    label = (lambda n, m: f"{n} {m:.2f}") if values else (lambda n, m: n)
+    s = label(*items[0])
     for (_, prev), (name, m) in zip(items, items[1:]):
-        s += (" ≈ " if abs(prev - m) < 0.005 else " > ") + name
+        s += (" ≈ " if abs(prev - m) < 0.005 else " > ") + label(name, m)
     return s

@@ -41,6 +41,6 @@ def smac_report(ctx, sweeps, stem, srt=True, curves=True):
         md += (f"\n![win rate](curves_{stem}/win_rate.png)\n![dead ratio](curves_{stem}/dead_ratio.png)\n")
     win = final_win_rates(ctx, sweeps)
     dead = last_eval(ctx, sweeps, "dead_ratio")
-    md += (f"\nOrdering (best first), win rate of the best checkpoints' final evaluation: {ordering(win)}; "
-           f"dead ratio of the last periodic evaluation (lower is better): {ordering(dead, True)}\n")
+    md += (f"\nOrdering (best first), win rate of the best checkpoints' final evaluation: {ordering(win, values=True)}; "
+           f"dead ratio of the last periodic evaluation (lower is better): {ordering(dead, True, values=True)}\n")
     return md

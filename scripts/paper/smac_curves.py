@@ -3,7 +3,7 @@
 env steps on the maps the paper names: 3s5z, MMM2 and 8m_vs_9m (its other two maps are not named;
 "MMM3" in its Figure 1 caption is no SMAC map). At the paper budget, 3s5z's runs are Table 3's.
 
-    scripts/paper/smac_curves.py --budget laptop     # here: ~15 min on 2 cores
+    scripts/paper/smac_curves.py --budget laptop     # here: ~30 min on 2 cores (3 maps x 2 sweeps, ~10 min a map)
     scripts/paper/smac_curves.py --budget paper --slurm --partition P --time 24:00:00
 """
 from common import Experiment, main

@@ -6,7 +6,7 @@ Two sweeps: reach ratio with direct actions in the paper's scenario (where reach
 saturated; the paper's metric) and success ratio (reached without a collision) with residual
 actions in our default scenario.
 
-    scripts/paper/table1.py --budget laptop          # here: ~2 x 15 min on 2 cores
+    scripts/paper/table1.py --budget laptop          # here: 24 min on 2 cores (two sweeps, then 16 evaluations)
     scripts/paper/table1.py --budget paper --slurm --partition P --time 8:00:00
 """
 import os

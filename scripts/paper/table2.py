@@ -3,7 +3,7 @@
 policy at the end of training evaluated greedily, zero-shot, with 8 to 1024 cars; reach ratio
 with direct actions in the paper's scenario (as Table 1's reach part), success ratio beside it.
 
-    scripts/paper/table2.py --budget laptop          # here: ~15 min on 2 cores
+    scripts/paper/table2.py --budget laptop          # here: 17 min on 2 cores
     scripts/paper/table2.py --budget paper --slurm --partition P --time 8:00:00
 """
 import os

@@ -6,7 +6,7 @@ the easy 3m, whose thresholds a short run reaches (3s5z's lowest takes the paper
 0.82-1.44 M steps; 2s3z's were not reached either: SrSv's greedy win rate stayed at or below
 0.12 for 150 k steps); its wall times are this machine's.
 
-    scripts/paper/table3.py --budget laptop          # here: ~20 min on 2 cores
+    scripts/paper/table3.py --budget laptop          # here: 10 min on 2 cores
     scripts/paper/table3.py --budget paper --slurm --partition P --time 12:00:00
 """
 from common import Experiment, main, md_table

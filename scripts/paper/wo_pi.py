@@ -4,7 +4,7 @@ value of agent i reads the predecessors' actions only, no successor policy) and 
 does not name the figure's task; we run Table 3's (3s5z at the paper budget, 3m at the
 laptop's), and SrSv's and MAT's runs *are* Table 3's sweep (run here only if not done yet).
 
-    scripts/paper/wo_pi.py --budget laptop           # here: ~7 min on 2 cores after Table 3
+    scripts/paper/wo_pi.py --budget laptop           # here: 3 min on 2 cores after Table 3
     scripts/paper/wo_pi.py --budget paper --slurm --partition P --time 12:00:00
 """
 from common import Experiment, main
