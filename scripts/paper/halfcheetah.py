@@ -5,7 +5,7 @@ code's), and each run's best checkpoint on fresh episodes. Needs a binary built 
 feature:
 
     scripts/setup-mujoco.sh && source target/mujoco/env.sh && cargo build --release --features mujoco
-    scripts/paper/halfcheetah.py --budget laptop     # here: ~15 min on 2 cores
+    scripts/paper/halfcheetah.py --budget laptop     # here: 7 min on 2 cores
     scripts/paper/halfcheetah.py --budget paper --slurm --partition P --time 48:00:00
 """
 import json
@@ -39,7 +39,7 @@ def report(ctx):
                 fe = json.load(open(os.path.join(run, "final_eval.json")))
                 final.setdefault(group, []).append(fe["populations"][0]["metrics"]["avg_step_reward"]["mean"])
         means = {g: sum(v) / len(v) for g, v in final.items()}
-        body.append(f"Ordering (best first), best checkpoints on fresh episodes: {ordering(means)}\n")
+        body.append(f"Ordering (best first), best checkpoints on fresh episodes: {ordering(means, values=True)}\n")
     return "\n".join(body)
 
 
