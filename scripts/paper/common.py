@@ -136,7 +136,8 @@ def main(exp):
             sys.exit(f"error: the sweep {f} did not finish; run the same command again to resume it")
     if args.slurm:
         again = shlex.join([sys.argv[0], "--budget", args.budget, "--sweeps", args.sweeps, "--report-only"])
-        print(f"submitted; once `srsv sweep status` says every point is done: {again}")
+        done = "dry run: nothing submitted" if args.dry_run else "submitted"
+        print(f"{done}; once `srsv sweep status` says every point is done: {again}")
         return
     for stem, out in ctx.sweep_dirs.items():
         status = json.loads(ctx.srsv("sweep", "status", out, "--json"))
