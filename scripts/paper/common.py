@@ -163,10 +163,10 @@ def main(exp):
         f"- command: `{cmd}` (sweeps in `{os.path.relpath(args.sweeps, ROOT)}`; resumable)",
         f"- commit: `{commit}`{dirty}, {datetime.date.today().isoformat()}, on {os.cpu_count()} cores",
         f"- budget: {exp.budgets[args.budget]}",
-        f"- sweep files: " + ", ".join(f"`scripts/paper/sweeps/{os.path.basename(f)}`" for f in files),
+        "- sweep files: " + ", ".join(f"`scripts/paper/sweeps/{os.path.basename(f)}`" for f in files),
         f"- training wall time, summed over runs (`metrics.csv` wall_s): {wall / 60:.0f} min"
         + ("" if args.report_only else f"; this invocation: {(time.time() - started) / 60:.0f} min"),
-        f"- archived sweeps (no checkpoints): `sweeps/`",
+        "- archived sweeps (no checkpoints): `sweeps/`",
         "",
     ]
     with open(os.path.join(args.results, "README.md"), "w") as f:

@@ -37,9 +37,9 @@ def evaluate_checkpoints(ctx, sweep, epoch, agents, episodes, seeds):
 
 def population_table(res, columns, agents, metric, paper=None):
     """Rows = populations, columns = (label, result key, group); the best mean of a row bold;
-    'ours / paper' when the paper has the cell. Returns (header, rows, orderings)."""
+    'ours / paper' when the paper has the cell. Returns (header, rows)."""
     header = ["eval cars"] + [label for label, _, _ in columns]
-    rows, orders = [], []
+    rows = []
     for pop in agents:
         cells = {}
         for label, key, group in columns:

@@ -14,7 +14,7 @@ MAPS = {"3s5z": "3s5z", "MMM2": "mmm2", "8m_vs_9m": "8m_vs_9m"}
 
 def sweeps_of(budget, key):
     if budget == "paper" and key == "3s5z":
-        return [f"table3_paper_mat", f"table3_paper_onpolicy"]
+        return ["table3_paper_mat", "table3_paper_onpolicy"]
     return [f"smac_curves_{budget}_{key}_mat", f"smac_curves_{budget}_{key}_onpolicy"]
 
 
