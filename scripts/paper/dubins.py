@@ -1,5 +1,7 @@
 """DubinsCar population tables (the paper's Tables 1 and 2): numbered checkpoints of every run
 evaluated greedily, zero-shot, at 8..1024 cars; cells pooled over a group's seeds."""
+import hashlib
+import json
 import os
 import sys
 
@@ -18,8 +20,7 @@ def evaluate_checkpoints(ctx, sweep, epoch, agents, episodes, seeds):
         ckpt = os.path.join(run, "checkpoints", f"epoch-{epoch:04d}")
         if not os.path.isdir(ckpt):
             sys.exit(f"error: {ckpt}: no such checkpoint (train.checkpoint_every must divide {epoch})")
-        print(f"   eval {name} epoch {epoch} at {agents}", flush=True)
-        res = ctx.eval_json(ckpt, agents, episodes, seeds, 5000)
+        res = cached_eval(ctx, sweep, name, epoch, ckpt, agents, episodes, seeds)
         per_group.setdefault(group, []).append(res)
     pooled = {}
     for group, results in per_group.items():
@@ -35,21 +36,46 @@ def evaluate_checkpoints(ctx, sweep, epoch, agents, episodes, seeds):
     return pooled
 
 
+def cached_eval(ctx, sweep, name, epoch, ckpt, agents, episodes, seeds):
+    """`srsv eval` of one checkpoint, kept in the report folder (evals/SWEEP/POINT-epoch-NNNN.json:
+    the raw per-population metrics, for checking the tables) and reused when its settings and
+    the checkpoint's weights match, so that --report-only and a run stopped during the
+    evaluations do not evaluate again."""
+    path = os.path.join(ctx.results, "evals", sweep, f"{name}-epoch-{epoch:04d}.json")
+    with open(os.path.join(ckpt, "model.bpk"), "rb") as f:
+        weights = hashlib.sha256(f.read()).hexdigest()  # a retrained run is evaluated again
+    settings = {"checkpoint": os.path.relpath(ckpt, ctx.sweep_dirs[sweep]), "model_sha256": weights,
+                "agents": agents, "episodes": episodes, "seeds": seeds, "seed": 5000, "greedy": True}
+    if os.path.exists(path):
+        kept = json.load(open(path))
+        if kept["settings"] == settings:
+            return {p["agents"]: p["metrics"] for p in kept["populations"]}
+    print(f"   eval {name} epoch {epoch} at {agents}", flush=True)
+    res = ctx.eval_json(ckpt, agents, episodes, seeds, 5000)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path + ".tmp", "w") as f:
+        json.dump({"settings": settings,
+                   "populations": [{"agents": p, "metrics": m} for p, m in res.items()]}, f, indent=1)
+    os.replace(path + ".tmp", path)
+    return res
+
+
 def population_table(res, columns, agents, metric, paper=None):
-    """Rows = populations, columns = (label, result key, group); the best mean of a row bold;
-    'ours / paper' when the paper has the cell. Returns (header, rows)."""
+    """Rows = populations, columns = (label, result key, group); in each row the best mean of
+    each result key's columns bold (as the paper bolds within each budget); 'ours / paper' when
+    the paper has the cell. Returns (header, rows)."""
     header = ["eval cars"] + [label for label, _, _ in columns]
     rows = []
     for pop in agents:
-        cells = {}
+        cells, best = {}, {}
         for label, key, group in columns:
             cells[label] = res[key][group][pop][metric]
-        best = max(m for m, _ in cells.values())
+            best[key] = max(best.get(key, float("-inf")), cells[label][0])
         row = [str(pop)]
         for label, key, group in columns:
             m, s = cells[label]
             cell = f"{m:.3f} ± {s:.3f}"
-            if m == best:
+            if m == best[key]:
                 cell = f"**{cell}**"
             if paper is not None:
                 p = paper.get((key, group), {}).get(pop)
