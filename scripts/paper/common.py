@@ -15,6 +15,7 @@ after a kill) and the report is written; with --slurm they are submitted (`srsv 
 and the report is written by running the script again with --report-only once they are done.
 """
 import argparse
+import csv
 import datetime
 import json
 import os
@@ -40,16 +41,16 @@ class Experiment:
 
 
 class Context:
-    def __init__(self, args, exp):
-        self.args, self.exp, self.budget = args, exp, args.budget
+    def __init__(self, args):
+        self.args, self.budget = args, args.budget
         self.bin = args.bin
         self.results = args.results
         self.sweep_dirs = {}
 
-    def srsv(self, *argv, capture=True):
-        """Runs srsv; a failure stops the script with srsv's own error line."""
+    def srsv(self, *argv):
+        """Runs srsv and returns its stdout; a failure stops the script with srsv's own error line."""
         cmd = [self.bin, *map(str, argv)]
-        out = subprocess.run(cmd, capture_output=capture, text=True)
+        out = subprocess.run(cmd, capture_output=True, text=True)
         if out.returncode != 0:
             err = (out.stderr or "").strip().splitlines()
             sys.exit(f"error: {shlex.join(cmd)} exited {out.returncode}: {err[-1] if err else ''}")
@@ -61,17 +62,28 @@ class Context:
                         "--episodes", episodes, "--seeds", seeds, "--seed", seed, "--greedy", "--json")
         return {p["agents"]: p["metrics"] for p in json.loads(out)["populations"]}
 
+    def _report(self, inputs, argv, output):
+        extra = ["-o", os.path.join(self.results, output)] if output else []
+        return self.srsv("report", *inputs, *argv, *extra)
+
     def report(self, sweep, *argv, output=None):
         """`srsv report SWEEP ...`, into ctx.results/OUTPUT when given."""
-        extra = ["-o", os.path.join(self.results, output)] if output else []
-        return self.srsv("report", self.sweep_dirs[sweep], *argv, *extra)
+        return self._report([self.sweep_dirs[sweep]], argv, output)
 
     def report_runs(self, sweeps, *argv, output=None):
         """`srsv report` over the run folders of several sweeps (runs whose configs differ only in
         the seed form a group), into ctx.results/OUTPUT when given."""
-        runs = [r for s in sweeps for _, _, r in self.runs(s)]
-        extra = ["-o", os.path.join(self.results, output)] if output else []
-        return self.srsv("report", *runs, *argv, *extra)
+        return self._report([r for s in sweeps for _, _, r in self.runs(s)], argv, output)
+
+    def final_means(self, sweeps, metric):
+        """{group: mean over its runs of `metric` in the final evaluation of each best checkpoint
+        (final_eval.json, the training population)}."""
+        groups = {}
+        for s in sweeps:
+            for _, group, run in self.runs(s):
+                fe = json.load(open(os.path.join(run, "final_eval.json")))
+                groups.setdefault(group, []).append(fe["populations"][0]["metrics"][metric]["mean"])
+        return {g: sum(v) / len(v) for g, v in groups.items()}
 
     def runs(self, sweep):
         """(point name, group, run folder) of every point of a finished sweep, in index order."""
@@ -113,7 +125,7 @@ def parse(exp):
 
 def main(exp):
     args = parse(exp)
-    ctx = Context(args, exp)
+    ctx = Context(args)
     files = [os.path.join(SWEEP_FILES, f) for f in exp.sweeps[args.budget]]
     started = time.time()
     for f in files:
@@ -175,7 +187,6 @@ def main(exp):
 
 
 def train_wall(run):
-    import csv
     path = os.path.join(run, "metrics.csv")
     if not os.path.exists(path):
         return 0.0

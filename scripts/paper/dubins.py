@@ -96,7 +96,7 @@ def ordering_lines(res, keys, agents, metric, paper=None):
                 theirs = {PAPER_NAMES[g]: paper[(key, g)][pop] for g in ALGOS if pop in paper.get((key, g), {})}
                 if theirs:
                     line += f"; paper {ordering(theirs)}"
-                    if ordering(ours).split(" ")[0] != ordering(theirs).split(" ")[0]:
+                    if max(ours, key=ours.get) != max(theirs, key=theirs.get):
                         line += " — **the best algorithm differs**"
             lines.append(line)
     return "\n".join(lines) + "\n"

@@ -8,7 +8,6 @@ feature:
     scripts/paper/halfcheetah.py --budget laptop     # here: 7 min on 2 cores
     scripts/paper/halfcheetah.py --budget paper --slurm --partition P --time 48:00:00
 """
-import json
 import os
 
 from common import Experiment, main, ordering
@@ -33,12 +32,7 @@ def report(ctx):
         ctx.report_runs(sweeps, "--metric", "avg_step_reward", "--table", "population", "--curves",
                         os.path.join(ctx.results, f"curves_{stem}"), "--curve-metrics", "avg_step_reward")
         body.append(f"\n![average step reward](curves_{stem}/avg_step_reward.png)\n")
-        final = {}
-        for s in sweeps:
-            for _, group, run in ctx.runs(s):
-                fe = json.load(open(os.path.join(run, "final_eval.json")))
-                final.setdefault(group, []).append(fe["populations"][0]["metrics"]["avg_step_reward"]["mean"])
-        means = {g: sum(v) / len(v) for g, v in final.items()}
+        means = ctx.final_means(sweeps, "avg_step_reward")
         body.append(f"Ordering (best first), best checkpoints on fresh episodes: {ordering(means, values=True)}\n")
     return "\n".join(body)
 

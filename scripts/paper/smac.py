@@ -7,16 +7,6 @@ import os
 from common import ordering
 
 
-def final_win_rates(ctx, sweeps):
-    """{group: mean win rate of the best checkpoints' final evaluations}."""
-    groups = {}
-    for s in sweeps:
-        for _, group, run in ctx.runs(s):
-            fe = json.load(open(os.path.join(run, "final_eval.json")))
-            groups.setdefault(group, []).append(fe["populations"][0]["metrics"]["win_rate"]["mean"])
-    return {g: sum(v) / len(v) for g, v in groups.items()}
-
-
 def last_eval(ctx, sweeps, metric):
     """{group: mean over seeds of the last periodic evaluation's metric}."""
     groups = {}
@@ -39,7 +29,7 @@ def smac_report(ctx, sweeps, stem, srt=True, curves=True):
                         os.path.join(ctx.results, f"curves_{stem}"), "--curve-metrics", "win_rate,dead_ratio",
                         "--band", "std")
         md += (f"\n![win rate](curves_{stem}/win_rate.png)\n![dead ratio](curves_{stem}/dead_ratio.png)\n")
-    win = final_win_rates(ctx, sweeps)
+    win = ctx.final_means(sweeps, "win_rate")
     dead = last_eval(ctx, sweeps, "dead_ratio")
     md += (f"\nOrdering (best first), win rate of the best checkpoints' final evaluation: {ordering(win, values=True)}; "
            f"dead ratio of the last periodic evaluation (lower is better): {ordering(dead, True, values=True)}\n")
