@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use srsv_train::plot::{CurveSource, plot};
+use srsv_lab::plot::{CurveSource, plot};
 
 use super::UsageError;
 

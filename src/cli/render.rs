@@ -14,7 +14,7 @@ pub struct RenderArgs {
 }
 
 pub fn run(a: RenderArgs) -> anyhow::Result<()> {
-    srsv_train::render::render(&a.input, &a.output)?;
+    srsv_lab::render::render(&a.input, &a.output)?;
     println!("wrote {}", a.output.display());
     Ok(())
 }

@@ -3,8 +3,8 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use srsv_train::plot::{Band, CurveSource, plot_groups, primary_metric};
-use srsv_train::report::{Format, load_groups, marl_eval_export, population_table, srt_table, unfinished_points};
+use srsv_lab::plot::{Band, CurveSource, plot_groups, primary_metric};
+use srsv_lab::report::{Format, load_groups, marl_eval_export, population_table, srt_table, unfinished_points};
 use srsv_train::run_dir::write_atomic;
 
 use super::UsageError;

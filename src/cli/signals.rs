@@ -53,7 +53,7 @@ pub fn install() -> std::io::Result<()> {
             });
         }
     });
-    srsv_train::sweep_runner::stop_with_the_runner();
+    srsv_lab::sweep_runner::stop_with_the_runner();
     Ok(())
 }
 

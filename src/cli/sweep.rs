@@ -4,9 +4,9 @@ use std::path::PathBuf;
 
 use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
-use srsv_train::slurm::{SlurmOptions, submit};
-use srsv_train::sweep::{PointState, Sweep, SweepDir, status};
-use srsv_train::sweep_runner::{RunOptions, run as run_sweep, run_task};
+use srsv_lab::slurm::{SlurmOptions, submit};
+use srsv_lab::sweep::{PointState, Sweep, SweepDir, status};
+use srsv_lab::sweep_runner::{RunOptions, run as run_sweep, run_task};
 
 use super::UsageError;
 use super::output::print_table;

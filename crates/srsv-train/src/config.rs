@@ -413,7 +413,9 @@ fn line_col(text: &str, offset: usize) -> (usize, usize) {
     (line, column)
 }
 
-pub(crate) fn toml_error(source: &str, text: &str, e: &toml::de::Error) -> ConfigError {
+/// A TOML parse error of `text` (read from `source`) as a [`ConfigError`] naming the line and
+/// column.
+pub fn toml_error(source: &str, text: &str, e: &toml::de::Error) -> ConfigError {
     let (line, column) = e.span().map_or((1, 1), |s| line_col(text, s.start));
     ConfigError::Parse { path: source.to_string(), line, column, message: e.message().trim().replace('\n', " ") }
 }

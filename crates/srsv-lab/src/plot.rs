@@ -8,10 +8,10 @@ use std::path::{Path, PathBuf};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::config::Experiment;
-use crate::error::{Error, Result};
 use crate::render::{Drawing, draw_to_file};
-use crate::run_dir::{CONFIG_FILE, EVAL_FILE, METRICS_FILE};
+use srsv_train::config::Experiment;
+use srsv_train::error::{Error, Result};
+use srsv_train::run_dir::{CONFIG_FILE, EVAL_FILE, METRICS_FILE};
 
 /// Where the curve comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -152,7 +152,7 @@ fn group_curve(label: &str, curves: &[Curve], band: Band) -> Group {
     for (k, &(x, _)) in first.points.iter().enumerate() {
         let ys: Vec<f64> = curves.iter().filter_map(|c| c.points.get(k).filter(|p| p.0 == x).map(|p| p.1)).collect();
         if ys.len() == curves.len() {
-            let s = crate::stats::Summary::of(&ys);
+            let s = srsv_train::stats::Summary::of(&ys);
             let half = match band {
                 Band::Std => s.std,
                 // Sample std (n - 1) for the interval of the mean.

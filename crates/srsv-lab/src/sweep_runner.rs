@@ -18,9 +18,9 @@ use std::time::{Duration, Instant};
 
 use indicatif::ProgressBar;
 
-use crate::error::{Error, Result};
-use crate::run_dir::{RunDir, write_atomic};
 use crate::sweep::{FINAL_EVAL_FILE, Index, PointState, Sweep, SweepDir, run_progress};
+use srsv_train::error::{Error, Result};
+use srsv_train::run_dir::{RunDir, write_atomic};
 
 /// Set in the environment of the runner's children.
 pub const CHILD_ENV: &str = "SRSV_SWEEP_CHILD";

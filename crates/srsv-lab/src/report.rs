@@ -17,12 +17,12 @@ use std::path::{Path, PathBuf};
 
 use serde_json::{Value, json};
 
-use crate::config::Experiment;
-use crate::error::{Error, Result};
 use crate::plot::steps_label;
-use crate::run_dir::{CONFIG_FILE, EVAL_FILE, METRICS_FILE};
-use crate::stats::Summary;
 use crate::sweep::{FINAL_EVAL_FILE, SweepDir};
+use srsv_train::config::Experiment;
+use srsv_train::error::{Error, Result};
+use srsv_train::run_dir::{CONFIG_FILE, EVAL_FILE, METRICS_FILE};
+use srsv_train::stats::Summary;
 
 /// One periodic evaluation of a run.
 #[derive(Clone, Debug, PartialEq)]

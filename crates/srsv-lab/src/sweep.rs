@@ -45,9 +45,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::config::{Experiment, toml_error};
-use crate::error::{ConfigError, Error, Result};
-use crate::run_dir::{RunDir, STATE_FILE, open_lock_file, write_atomic};
+use srsv_train::config::{Experiment, toml_error};
+use srsv_train::error::{ConfigError, Error, Result};
+use srsv_train::run_dir::{RunDir, STATE_FILE, open_lock_file, write_atomic};
 
 /// Index file of a sweep folder.
 pub const INDEX_FILE: &str = "index.json";
@@ -751,7 +751,7 @@ mod tests {
         let (p, e) = &s.points[7];
         assert_eq!(p.name, "mat_agents-2_seed-2");
         assert_eq!(p.group, "mat_agents-2");
-        assert_eq!(e.model.value, crate::config::ValueMode::Mat);
+        assert_eq!(e.model.value, srsv_train::config::ValueMode::Mat);
         assert_eq!(e.train.epochs, 2);
         assert_eq!(e.train.seed, 2);
         assert_eq!(e.env.agents().unwrap(), 2);

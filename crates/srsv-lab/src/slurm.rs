@@ -13,9 +13,9 @@ use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use crate::error::{Error, Result};
-use crate::run_dir::write_atomic;
 use crate::sweep::{PointState, Sweep, SweepDir};
+use srsv_train::error::{Error, Result};
+use srsv_train::run_dir::write_atomic;
 
 /// What a submission needs.
 #[derive(Clone, Debug)]

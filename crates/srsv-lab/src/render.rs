@@ -10,7 +10,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde::Deserialize;
 
-use crate::error::{Error, Result};
+use srsv_train::error::{Error, Result};
 
 /// The output format, from the file extension.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
