@@ -90,8 +90,8 @@ fn reference(d: &Path, cfg: &Path) -> PathBuf {
     run_in(&runs).unwrap()
 }
 
-/// `best` is the first evaluation with the highest selection metric (DubinsCar: success ratio,
-/// SMAC: win rate).
+/// `best` is the last evaluation with the highest selection metric (DubinsCar: success ratio,
+/// SMAC: win rate): a tie goes to the later checkpoint, trained longer for the same score.
 fn assert_best_is_the_best_evaluation(run: &Path) {
     let evals: Vec<(u64, f64)> = std::fs::read_to_string(run.join("eval.jsonl"))
         .unwrap()
@@ -104,10 +104,10 @@ fn assert_best_is_the_best_evaluation(run: &Path) {
         })
         .collect();
     let top = evals.iter().map(|e| e.1).fold(f64::NEG_INFINITY, f64::max);
-    let first = evals.iter().find(|e| e.1 == top).unwrap().0;
+    let last = evals.iter().rev().find(|e| e.1 == top).unwrap().0;
     let state: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("checkpoints/best/state.json")).unwrap()).unwrap();
-    assert_eq!(state["epoch"].as_u64(), Some(first), "best checkpoint vs {evals:?}");
+    assert_eq!(state["epoch"].as_u64(), Some(last), "best checkpoint vs {evals:?}");
 }
 
 fn assert_same_run(a: &Path, b: &Path) {
@@ -543,4 +543,153 @@ fn resuming_at_epoch_3_is_bit_exact() {
     let o = bin().args(["train", "--resume", part.to_str().unwrap(), "--set", "train.epochs=6"]).output().unwrap();
     assert!(o.status.success());
     assert_eq!(metrics_without_time(&whole), metrics_without_time(&part));
+}
+
+/// Every file of a folder, recursively (for copies of run folders).
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let dst = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &dst);
+        } else {
+            std::fs::copy(e.path(), &dst).unwrap();
+        }
+    }
+}
+
+fn weights(ck: &Path) -> Vec<u32> {
+    srsv_model::checkpoint::load_weights(ck).unwrap().iter().map(|w| w.to_bits()).collect()
+}
+
+/// After a resume fell back to `.latest.prev` (a damaged `latest`), the first saves must not
+/// take the only good checkpoint away: an abort at every write step of that resume leaves a
+/// run that the next resume finishes to the numbers and weights of an undamaged one.
+#[test]
+fn an_abort_at_every_write_step_after_a_fallback_loses_nothing() {
+    let d = scratch("rel_fallback_abort");
+    let damaged = short_run(&d, 4);
+    let weights_file = damaged.join("checkpoints/latest/model.bpk");
+    let bytes = std::fs::read(&weights_file).unwrap();
+    std::fs::write(&weights_file, &bytes[..bytes.len() / 2]).unwrap();
+    let reference = short_run(&scratch("rel_fallback_abort_ref"), 4);
+    let o = srsv(&["train", "--resume", reference.to_str().unwrap(), "--set", "train.epochs=6"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut aborted = 0;
+    for k in 1..=20 {
+        let run = d.join(format!("k{k}"));
+        copy_dir(&damaged, &run);
+        let mut c = bin();
+        c.args(["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=6"])
+            .env("SRSV_FAULT_ABORT_AT", k.to_string());
+        let o = c.output().unwrap();
+        if !o.status.success() {
+            assert!(stderr(&o).contains("aborting at write step"), "k = {k}: {}", stderr(&o));
+            aborted += 1;
+        }
+        let o = srsv(&["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=6"]);
+        assert!(o.status.success(), "k = {k}: the run was left without a usable checkpoint: {}", stderr(&o));
+        assert_eq!(metrics_without_time(&run), metrics_without_time(&reference), "k = {k}");
+        assert_eq!(weights(&run.join("checkpoints/latest")), weights(&reference.join("checkpoints/latest")), "k = {k}");
+        std::fs::remove_dir_all(&run).unwrap();
+    }
+    assert!(aborted >= 16, "only {aborted} of the 20 resumes reached their abort");
+}
+
+/// A kill while a numbered copy (`epoch-NNNN`) is written does not lose it: the resume writes
+/// it again, and every copy holds the weights of the uninterrupted run's.
+#[test]
+fn numbered_copies_survive_an_abort_at_every_write_step() {
+    let d = scratch("rel_numbered");
+    let cfg =
+        config(&d, &RUN.replace("checkpoint_every = 0", "checkpoint_every = 1").replace("epochs = 60", "epochs = 40"));
+    let a = reference(&d, &cfg);
+    let runs = d.join("aborted");
+    for k in 1..=24 {
+        let run = resumable(&runs);
+        let out = start(&cfg, &runs, run.as_deref(), Some(k)).wait_with_output().unwrap();
+        assert!(!out.status.success(), "k = {k}: the process should have aborted");
+    }
+    let run = resumable(&runs);
+    let out = start(&cfg, &runs, run.as_deref(), None).wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let b = run_in(&runs).unwrap();
+    assert_same_run(&a, &b);
+    for epoch in 1..=40 {
+        let ck = format!("checkpoints/epoch-{epoch:04}");
+        assert!(b.join(&ck).join("state.json").is_file(), "{ck} was lost");
+        assert_eq!(weights(&a.join(&ck)), weights(&b.join(&ck)), "{ck}");
+    }
+}
+
+/// A leftover or planted temporary file is removed, never written through: a symbolic link at
+/// `.metrics.csv.tmp` or at a recording's `.tmp` leaves its target as it was.
+#[test]
+fn a_planted_temporary_link_is_removed_not_followed() {
+    let d = scratch("rel_symlink");
+    let run = short_run(&d, 3);
+    let victim = d.join("victim.txt");
+    std::fs::write(&victim, "precious").unwrap();
+    std::os::unix::fs::symlink(&victim, run.join(".metrics.csv.tmp")).unwrap();
+    let o = srsv(&["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=4"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(&victim).unwrap(), "precious");
+    assert_eq!(metrics_without_time(&run).len(), 4);
+    let rec = d.join("ep.jsonl");
+    std::os::unix::fs::symlink(&victim, d.join("ep.jsonl.tmp")).unwrap();
+    let o = srsv(&[
+        "eval",
+        "--env",
+        "dubins",
+        "--policy",
+        "random",
+        "--agents",
+        "2",
+        "--episodes",
+        "1",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(&victim).unwrap(), "precious");
+    assert!(std::fs::symlink_metadata(&rec).unwrap().is_file());
+}
+
+/// `srsv train --resume` on a run killed before its first checkpoint trains it from epoch 0
+/// with its stored config: the numbers of an uninterrupted run.
+#[test]
+fn a_run_killed_before_its_first_checkpoint_resumes_from_epoch_0() {
+    let d = scratch("rel_no_checkpoint");
+    let cfg = config(&d, &RUN.replace("epochs = 60", "epochs = 3"));
+    let whole = d.join("whole");
+    let o = srsv(&["train", "--config", cfg.to_str().unwrap(), "--out", whole.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let part = d.join("part");
+    // Write steps 1-3 are the config, metrics and evaluation files; 4 is the first checkpoint's.
+    let o = bin()
+        .args(["train", "--config", cfg.to_str().unwrap(), "--out", part.to_str().unwrap()])
+        .env("SRSV_FAULT_ABORT_AT", "4")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(part.join("config.toml").is_file() && !part.join("checkpoints/latest").exists());
+    let o = srsv(&["train", "--resume", part.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(metrics_without_time(&whole), metrics_without_time(&part));
+}
+
+/// A resume that would cut a run short or lose its rows is refused before it writes anything.
+#[test]
+fn a_resume_that_would_cut_the_run_or_lose_its_rows_is_refused() {
+    let d = scratch("rel_resume_guard");
+    let run = short_run(&d, 3);
+    let config = std::fs::read(run.join("config.toml")).unwrap();
+    let o = srsv(&["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=1"]);
+    common::assert_one_error_line(&o, &["train.epochs = 1", "trained 3 epochs"]);
+    assert_eq!(std::fs::read(run.join("config.toml")).unwrap(), config, "config.toml rewritten");
+    std::fs::remove_file(run.join("metrics.csv")).unwrap();
+    let o = srsv(&["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=4"]);
+    common::assert_one_error_line(&o, &["metrics.csv", "missing"]);
+    assert_eq!(std::fs::read(run.join("config.toml")).unwrap(), config, "config.toml rewritten");
 }

@@ -2,7 +2,8 @@
 //! these with SRSV_SLURM_TEST set): a sweep submitted as a job array runs, records its points in
 //! the index and writes its report from the dependent job; a task stopped with SIGTERM mid-run
 //! ends interrupted and a resubmission sends only the points that are not done, and finishes
-//! it to the numbers of an uninterrupted run; a dry run writes the scripts only.
+//! it to the numbers of an uninterrupted run; a sweep folder with a hostile path runs as
+//! written; a dry run writes the scripts only.
 
 mod common;
 
@@ -142,6 +143,32 @@ fn a_sigterm_task_is_finished_by_the_resubmission() {
     let o = srsv(&["train", "--config", cfg.to_str().unwrap(), "--out", direct.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(metrics_without_time(&direct), metrics_without_time(&run));
+}
+
+/// A sweep folder whose path holds a space, `#`, `%`, quotes and `$(...)`: sbatch reads the
+/// quoted `#SBATCH --output=` path as written, the task's log lands in that folder, and nothing
+/// embedded in the path runs.
+#[test]
+#[ignore = "needs a Slurm: scripts/slurm-test.sh"]
+fn a_sweep_folder_with_a_hostile_path_runs_as_written() {
+    need_slurm();
+    let d = scratch("slurm_hostile");
+    write(&d, "base.toml", BASE);
+    let file = write(
+        &d,
+        "one.toml",
+        "[sweep]\nconfig = \"base.toml\"\n[[points]]\nlabel = \"a\"\n[axes]\n\"train.seed\" = [1]\n[eval]\nepisodes = 1\n",
+    );
+    let out = d.join("s p#1 %x \"q\" $(touch pwned)");
+    let o = srsv(&["sweep", "slurm", file.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (array, report) = jobs_of(&stdout(&o));
+    wait_gone(&array, 300);
+    wait_gone(&report, 120);
+    assert_eq!(states(&out), ["done"]);
+    assert!(out.join(format!("slurm/logs/1_{array}_0.out")).is_file(), "the task's log is not where the path says");
+    assert!(out.join("report.md").is_file());
+    assert!(!Path::new("pwned").exists() && !d.join("pwned").exists(), "a command in the path ran");
 }
 
 #[test]

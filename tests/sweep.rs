@@ -49,7 +49,7 @@ fn a_sweep_runs_every_point_once_and_reports_it() {
     let out = d.join("out");
     let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--jobs", "2", "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stdout(&o).contains("4 done, 0 failed, 0 interrupted, 0 pending"), "{}", stdout(&o));
+    assert!(stdout(&o).contains("4 done, 0 failed, 0 interrupted, 0 diverged, 0 pending"), "{}", stdout(&o));
     assert_eq!(states(&out), ["done"; 4]);
     for p in POINTS {
         let run = out.join("runs").join(p);
@@ -82,6 +82,15 @@ fn a_sweep_runs_every_point_once_and_reports_it() {
     let md = stdout(&o);
     assert!(md.contains("| agents | srsv | mat |") && md.contains("\n| 2 | ") && md.contains("\n| 4 | "), "{md}");
     assert!(md.contains("| group | reach_ratio >= 0.25 |") && md.contains("2/2"), "{md}");
+    // By default the metric that picks `best` (DubinsCar's success ratio, not the reach ratio
+    // every policy saturates); groups can be labelled.
+    let o = srsv(&["report", dir, "--table", "population", "--label", "srsv=SrSv (K=1)"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("success_ratio by evaluation population"), "{}", stdout(&o));
+    assert!(stdout(&o).contains("| agents | SrSv (K=1) | mat |"), "{}", stdout(&o));
+    assert_one_error_line(&srsv(&["report", dir, "--label", "nope=x"]), &["--label nope=x", "groups: srsv, mat"]);
+    let status = srsv(&["sweep", "status", dir]);
+    assert!(stdout(&status).contains("best success_ratio (epoch)"), "{}", stdout(&status));
     let o = srsv(&["report", dir, "--format", "latex", "--table", "population"]);
     assert!(o.status.success() && stdout(&o).contains("\\toprule"), "{}", stderr(&o));
     let o = srsv(&["report", dir, "--format", "csv", "--table", "srt"]);
@@ -99,7 +108,7 @@ fn a_sweep_runs_every_point_once_and_reports_it() {
         export.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(curves.join("reach_ratio.png").is_file());
+    assert!(curves.join("success_ratio.png").is_file());
     let o = srsv(&[
         "report",
         dir,
@@ -108,10 +117,10 @@ fn a_sweep_runs_every_point_once_and_reports_it() {
         "--curve-format",
         "svg",
         "--curve-metrics",
-        "success_ratio",
+        "reach_ratio",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(std::fs::read_to_string(curves.join("success_ratio.svg")).unwrap().contains("<svg"));
+    assert!(std::fs::read_to_string(curves.join("reach_ratio.svg")).unwrap().contains("<svg"));
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&export).unwrap()).unwrap();
     let task = &v["dubins"]["2_cars"];
     assert_eq!(task["srsv"].as_object().unwrap().len(), 2, "two seeds per algorithm");
@@ -120,6 +129,25 @@ fn a_sweep_runs_every_point_once_and_reports_it() {
     // Bad report input: one line, exit 2.
     assert_one_error_line(&srsv(&["report", dir, "--metric", "nope"]), &["--metric nope"]);
     assert_one_error_line(&srsv(&["report", d.to_str().unwrap()]), &["neither a sweep folder"]);
+    // Runs of two envs: refused, not a table that silently drops one of them.
+    let smac = d.join("smac");
+    let o = srsv(&[
+        "train",
+        "--config",
+        "configs/smac_3m.toml",
+        "--out",
+        smac.to_str().unwrap(),
+        "--set",
+        "train.epochs=1",
+        "--set",
+        "train.envs=1",
+        "--set",
+        "train.steps=16",
+        "--set",
+        "eval.episodes=1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_one_error_line(&srsv(&["report", dir, smac.to_str().unwrap()]), &["2 envs", "dubins", "smac"]);
 }
 
 fn run_sweep_in_background(file: &Path, out: &Path) -> std::process::Child {
@@ -270,6 +298,43 @@ fn failed_points_keep_their_error_and_an_edited_sweep_is_refused() {
     let o = srsv(&["sweep", "run", d.join("bad.toml").to_str().unwrap(), "--out", d.join("bad").to_str().unwrap()]);
     assert_one_error_line(&o, &["bad.toml", "point clip-2.0", "`ppo.clip` = 2"]);
     assert!(!d.join("bad").exists(), "a bad sweep file writes nothing");
+}
+
+/// A point whose training diverges (exit 3) is `diverged`, not `interrupted`: a rerun leaves it
+/// alone (the same seed diverges the same way) unless `--retry-diverged`, and its error says
+/// that no checkpoint exists instead of naming a last good epoch.
+#[test]
+fn a_diverged_point_is_diverged_and_a_rerun_leaves_it_alone() {
+    let d = scratch("sweep_diverged");
+    write(&d, "base.toml", &format!("{BASE}[ppo]\nlr = 1e30\nmax_grad_norm = 1e30\n"));
+    let file =
+        write(&d, "s.toml", "[sweep]\nconfig = \"base.toml\"\n[axes]\n\"train.seed\" = [1]\n[eval]\nepisodes = 1\n");
+    let out = d.join("out");
+    let run = |extra: &[&str]| {
+        let mut args = vec!["sweep", "run", file.to_str().unwrap(), "--out", out.to_str().unwrap()];
+        args.extend(extra);
+        srsv(&args)
+    };
+    let o = run(&[]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stdout(&o).contains("0 done, 0 failed, 0 interrupted, 1 diverged"), "{}", stdout(&o));
+    let point = |out: &Path| status(out)["points"][0].clone();
+    assert_eq!(point(&out)["state"], "diverged");
+    let why = point(&out)["error"].as_str().unwrap().to_string();
+    assert!(why.contains("first epoch, before any checkpoint") && !why.contains("hold epoch 0"), "{why}");
+    let attempts = || -> u64 {
+        let index: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("index.json")).unwrap()).unwrap();
+        index["points"][0]["attempts"].as_u64().unwrap()
+    };
+    assert_eq!(attempts(), 1);
+    let o = run(&[]);
+    assert!(stderr(&o).contains("skip seed-1: it diverged"), "{}", stderr(&o));
+    assert_eq!(attempts(), 1, "a rerun retried the diverged point");
+    let o = run(&["--retry-diverged"]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert_eq!(attempts(), 2);
+    assert_eq!(point(&out)["state"], "diverged");
 }
 
 /// marl-eval's own data check and aggregation accept the export (scripts/marl-eval-test.sh

@@ -68,6 +68,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     if a.seeds == 0 {
         return Err(UsageError("--seeds must be at least 1".into()).into());
     }
+    if let Some(p) = &a.record {
+        srsv_train::run_dir::check_output_file(p)?;
+    }
     let mut sets = a.sets.clone();
     if let Some(m) = &a.map {
         sets.push(format!("env.map=\"{m}\""));

@@ -29,6 +29,7 @@ pub fn run(a: PlotArgs) -> anyhow::Result<()> {
         "eval" => CurveSource::Eval,
         other => return Err(UsageError(format!("--source {other}: expected train or eval")).into()),
     };
+    srsv_train::run_dir::check_output_file(&a.output)?;
     plot(&a.runs, a.metric.as_deref(), source, &a.output)?;
     println!("wrote {}", a.output.display());
     Ok(())

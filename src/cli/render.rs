@@ -14,6 +14,7 @@ pub struct RenderArgs {
 }
 
 pub fn run(a: RenderArgs) -> anyhow::Result<()> {
+    srsv_train::run_dir::check_output_file(&a.output)?;
     srsv_lab::render::render(&a.input, &a.output)?;
     println!("wrote {}", a.output.display());
     Ok(())

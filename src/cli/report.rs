@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use srsv_lab::plot::{Band, CurveSource, plot_groups, primary_metric};
+use srsv_lab::plot::{Band, CurveSource, plot_groups, selection_metric};
 use srsv_lab::report::{Format, load_groups, marl_eval_export, population_table, srt_table, unfinished_points};
 use srsv_train::run_dir::write_atomic;
 
@@ -17,9 +17,14 @@ pub struct ReportArgs {
     /// `md`, `latex` or `csv`.
     #[arg(long, default_value = "md")]
     format: String,
-    /// Metric of the tables (default: the env's primary metric: reach_ratio, win_rate, ...).
+    /// Metric of the tables (default: the env's selection metric, the one that picks `best`:
+    /// success_ratio on DubinsCar, win_rate on SMAC).
     #[arg(long)]
     metric: Option<String>,
+    /// A group's label in the tables and curves, `GROUP=NAME` (repeatable; default: the
+    /// sweep's group names, or the first run folder's name without its seed).
+    #[arg(long = "label", value_name = "GROUP=NAME")]
+    labels: Vec<String>,
     /// The smallest mean is the best of a population row (e.g. for a collision rate).
     #[arg(long)]
     lower_is_better: bool,
@@ -53,6 +58,10 @@ pub struct ReportArgs {
 
 pub fn run(a: ReportArgs) -> anyhow::Result<()> {
     let format: Format = a.format.parse()?;
+    // Output paths are checked before any work, so a typo costs nothing.
+    for p in [&a.output, &a.marl_eval].into_iter().flatten() {
+        srsv_train::run_dir::check_output_file(p)?;
+    }
     let band = match a.band.as_str() {
         "std" => Band::Std,
         "ci95" => Band::Ci95,
@@ -74,11 +83,39 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
         .collect::<Option<Vec<_>>>()
         .filter(|v| !v.is_empty())
         .ok_or_else(|| UsageError(format!("--thresholds {}: expected numbers, e.g. 0.25,0.5,0.75,1", a.thresholds)))?;
-    let groups = load_groups(&a.inputs)?;
+    let mut groups = load_groups(&a.inputs)?;
+    // One env per report: runs of different envs share no metric scale, and a table over them
+    // would silently drop the ones without the metric.
+    let mut envs: Vec<(String, String)> = Vec::new();
+    for g in &groups {
+        let env = g.runs[0].exp.env.name().to_string();
+        if !envs.iter().any(|(e, _)| *e == env) {
+            envs.push((env, g.label.clone()));
+        }
+    }
+    if envs.len() > 1 {
+        let list: Vec<String> = envs.iter().map(|(e, g)| format!("{e} ({g}, ...)")).collect();
+        return Err(UsageError(format!(
+            "the runs are of {} envs: {}; report each env on its own",
+            envs.len(),
+            list.join(", ")
+        ))
+        .into());
+    }
+    for l in &a.labels {
+        let Some((from, to)) = l.split_once('=').filter(|(f, t)| !f.is_empty() && !t.trim().is_empty()) else {
+            return Err(UsageError(format!("--label {l}: expected GROUP=NAME")).into());
+        };
+        let Some(g) = groups.iter_mut().find(|g| g.label == from) else {
+            let names: Vec<&str> = groups.iter().map(|g| g.label.as_str()).collect();
+            return Err(UsageError(format!("--label {l}: no group {from} (groups: {})", names.join(", "))).into());
+        };
+        g.label = to.trim().to_string();
+    }
     let first = &groups[0].runs[0];
     let metric = match &a.metric {
         Some(m) => m.clone(),
-        None => primary_metric(&first.path)?,
+        None => selection_metric(&first.path)?,
     };
     let known = groups.iter().flat_map(|g| &g.runs).any(|r| {
         r.evals.iter().any(|e| e.metrics.contains_key(&metric))

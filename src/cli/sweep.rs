@@ -28,6 +28,10 @@ pub enum SweepCommand {
         /// Accept an edited sweep file that only adds points, and run them.
         #[arg(long)]
         extend: bool,
+        /// Train diverged points again (by default a rerun leaves them alone: the same seed
+        /// diverges the same way).
+        #[arg(long)]
+        retry_diverged: bool,
     },
     /// Send the points that are neither done nor queued to Slurm as one job array (one task
     /// per point), and the report as a job that runs after it (afterany).
@@ -61,6 +65,9 @@ pub enum SweepCommand {
         /// Write the scripts into DIR/slurm/ without submitting them.
         #[arg(long)]
         dry_run: bool,
+        /// Submit diverged points again.
+        #[arg(long)]
+        retry_diverged: bool,
     },
     /// Run one point of a sweep folder (what each Slurm array task runs).
     Task {
@@ -84,7 +91,7 @@ pub enum SweepCommand {
 
 pub fn run(what: SweepCommand) -> anyhow::Result<()> {
     match what {
-        SweepCommand::Run { file, jobs, out, extend } => {
+        SweepCommand::Run { file, jobs, out, extend, retry_diverged } => {
             if jobs == 0 {
                 return Err(UsageError("--jobs must be at least 1".into()).into());
             }
@@ -99,15 +106,17 @@ pub fn run(what: SweepCommand) -> anyhow::Result<()> {
                 .expect("valid template"),
             );
             let exe = std::env::current_exe()?;
-            let o = RunOptions { dir: &dir, sweep: &sweep, jobs, extend, exe, stop, progress: bar.clone() };
+            let o =
+                RunOptions { dir: &dir, sweep: &sweep, jobs, extend, retry_diverged, exe, stop, progress: bar.clone() };
             let outcome = run_sweep(&o)?;
             bar.finish_and_clear();
             println!(
-                "{}: {} done, {} failed, {} interrupted, {} pending (srsv sweep status {})",
+                "{}: {} done, {} failed, {} interrupted, {} diverged, {} pending (srsv sweep status {})",
                 dir.path().display(),
                 outcome.done,
                 outcome.failed,
                 outcome.interrupted,
+                outcome.diverged,
                 outcome.pending,
                 dir.path().display()
             );
@@ -115,11 +124,11 @@ pub fn run(what: SweepCommand) -> anyhow::Result<()> {
                 eprintln!("interrupted by signal {sig}: run the same command again to continue");
                 std::process::exit(128 + sig);
             }
-            if outcome.failed + outcome.interrupted > 0 {
+            let unfinished = outcome.failed + outcome.interrupted + outcome.diverged;
+            if unfinished > 0 {
                 anyhow::bail!(
-                    "{} of {} points did not finish (srsv sweep status {})",
-                    outcome.failed + outcome.interrupted,
-                    outcome.done + outcome.failed + outcome.interrupted + outcome.pending,
+                    "{unfinished} of {} points did not finish (srsv sweep status {})",
+                    unfinished + outcome.done + outcome.pending,
                     dir.path().display()
                 );
             }
@@ -136,6 +145,7 @@ pub fn run(what: SweepCommand) -> anyhow::Result<()> {
             array_limit,
             signal_lead,
             dry_run,
+            retry_diverged,
         } => {
             let sweep = Sweep::load(&file)?;
             let dir = SweepDir::at(&out.unwrap_or_else(|| PathBuf::from("sweeps").join(&sweep.name)));
@@ -147,6 +157,7 @@ pub fn run(what: SweepCommand) -> anyhow::Result<()> {
                 array_limit,
                 signal_lead_s: signal_lead,
                 dry_run,
+                retry_diverged,
                 exe: std::env::current_exe()?,
             };
             let sub = submit(&dir, &sweep, extend, &o)?;
@@ -195,21 +206,32 @@ pub fn run(what: SweepCommand) -> anyhow::Result<()> {
                     eprintln!("{point}: interrupted ({})", row.error.clone().unwrap_or_default());
                     std::process::exit(143);
                 }
+                PointState::Diverged => {
+                    eprintln!("error: {point}: diverged ({})", row.error.clone().unwrap_or_default());
+                    std::process::exit(srsv_train::error::DIVERGED_EXIT_CODE.into());
+                }
                 other => anyhow::bail!("{point}: {} ({})", other.name(), row.error.clone().unwrap_or_default()),
             }
         }
         SweepCommand::Status { dir, json } => {
             let dir = SweepDir::existing(&dir)?;
             let (index, rows) = status(&dir)?;
+            // The metric that picks each run's `best` (the env's selection metric).
+            let selection = index.points.first().and_then(|p| {
+                let exp = srsv_train::config::Experiment::load(&dir.config(&p.point.name), &[]).ok()?;
+                Some(exp.env.build().ok()?.spec().selection_metric.clone())
+            });
             if json {
                 let out = serde_json::json!({
-                    "name": index.name, "file_sha256": index.file_sha256, "eval": index.eval, "points": rows,
+                    "name": index.name, "file_sha256": index.file_sha256, "eval": index.eval,
+                    "selection_metric": selection, "points": rows,
                 });
                 println!("{out}");
                 return Ok(());
             }
+            let best = format!("best {} (epoch)", selection.as_deref().unwrap_or("selection metric"));
             let header: Vec<String> =
-                ["point", "group", "state", "epoch", "env steps", "best (epoch)", "note"].map(String::from).to_vec();
+                ["point", "group", "state", "epoch", "env steps", &best, "note"].map(String::from).to_vec();
             let table: Vec<Vec<String>> = rows
                 .iter()
                 .map(|r| {
@@ -224,7 +246,12 @@ pub fn run(what: SweepCommand) -> anyhow::Result<()> {
                     ]
                 })
                 .collect();
-            println!("{} · {} points · sweep file sha256 {}", index.name, rows.len(), &index.file_sha256[..12]);
+            println!(
+                "{} · {} points · sweep file sha256 {}",
+                index.name,
+                rows.len(),
+                index.file_sha256.get(..12).unwrap_or(&index.file_sha256)
+            );
             print_table(&header, &table);
             Ok(())
         }

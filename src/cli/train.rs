@@ -81,11 +81,20 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
                 ))
                 .into());
             }
-            let run = RunDir::open(dir)?;
+            let run = RunDir::existing(dir)?;
             let lock = run.lock()?;
             let exp = Experiment::load_run(&run.file(CONFIG_FILE), &a.sets)?;
             srsv_train::ppo::named_device(&exp.train.device)?;
-            (run, exp, true, lock)
+            // Killed before its first checkpoint: nothing was trained, so it starts from epoch 0
+            // with its stored config (the same numbers as an uninterrupted run). A checkpoint
+            // that exists but is damaged is not this case: the trainer falls back or refuses.
+            let started = run.has_checkpoints();
+            if !started {
+                exp.env.build()?;
+                srsv_train::trainer::check_memory(&exp)?;
+                tracing::info!("{} has no checkpoint yet: training it from epoch 0", run.path().display());
+            }
+            (run, exp, started, lock)
         }
         _ => unreachable!("clap enforces exactly one of --config and --resume"),
     };
@@ -95,11 +104,16 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         ProgressStyle::with_template("epoch {pos}/{len} [{bar:30}] {msg} | {elapsed_precise} ETA {eta_precise}")
             .expect("valid template"),
     );
+    // Set once the trainer starts writing: a new run folder that fails before that holds
+    // nothing of value and is removed, so the same --out can be used again.
+    let wrote = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let before_writes = {
-        let (run, exp) = (run.clone(), exp.clone());
+        let (run, exp, wrote) = (run.clone(), exp.clone(), wrote.clone());
         Box::new(move || -> srsv_train::Result<()> {
+            wrote.store(true, std::sync::atomic::Ordering::SeqCst);
             if resume {
-                // The extended limits become part of the run's config.
+                // The extended limits become part of the run's config (the trainer has checked
+                // that they only extend it).
                 srsv_train::run_dir::write_atomic(&run.file(CONFIG_FILE), exp.to_toml().as_bytes())?;
             }
             logging::log_to_file(&run.file(LOG_FILE)).map_err(|e| srsv_train::Error::io(run.file(LOG_FILE), e))?;
@@ -107,7 +121,19 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             Ok(())
         })
     };
-    let summary = train(TrainRun { run: &run, exp: &exp, resume, progress: bar, before_writes })?;
+    let created = a.config.is_some();
+    let summary = match train(TrainRun { run: &run, exp: &exp, resume, progress: bar, before_writes }) {
+        Ok(s) => s,
+        Err(e) => {
+            if created && !wrote.load(std::sync::atomic::Ordering::SeqCst) {
+                drop(_lock);
+                if srsv_train::run_dir::unstarted(run.path()).is_ok() {
+                    let _ = std::fs::remove_dir_all(run.path());
+                }
+            }
+            return Err(e.into());
+        }
+    };
     let eval = summary
         .last_eval
         .as_ref()

@@ -6,6 +6,7 @@
 pub mod dubins;
 pub mod env;
 pub mod error;
+pub mod files;
 pub mod grid;
 pub mod mujoco;
 pub mod record;

@@ -25,7 +25,8 @@ impl EpisodeRecorder {
         let mut tmp = path.as_os_str().to_owned();
         tmp.push(".tmp");
         let tmp = PathBuf::from(tmp);
-        let out = BufWriter::new(File::create(&tmp)?);
+        // A leftover `.tmp` (or a planted link) is removed, never followed.
+        let out = BufWriter::new(crate::files::create_exclusive(&tmp)?);
         Ok(EpisodeRecorder { path: path.to_path_buf(), tmp, out: Some(out) })
     }
 

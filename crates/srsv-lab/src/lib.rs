@@ -7,5 +7,6 @@ pub mod plot;
 pub mod render;
 pub mod report;
 pub mod slurm;
+pub mod squeue;
 pub mod sweep;
 pub mod sweep_runner;

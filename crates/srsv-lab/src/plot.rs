@@ -38,6 +38,14 @@ pub fn primary_metric(run: &Path) -> Result<String> {
     Ok(env.spec().primary_metric.clone())
 }
 
+/// The env's selection metric for a run (the one that picks its `best` checkpoint: DubinsCar's
+/// success ratio, SMAC's win rate), what a report shows by default.
+pub fn selection_metric(run: &Path) -> Result<String> {
+    let exp = Experiment::load_run(&run.join(CONFIG_FILE), &[])?;
+    let env = exp.env.build()?;
+    Ok(env.spec().selection_metric.clone())
+}
+
 /// Reads `metric` of a run.
 pub fn read_curve(run: &Path, metric: &str, source: CurveSource) -> Result<Curve> {
     let name = run.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| run.display().to_string());

@@ -58,6 +58,7 @@ pub(crate) trait Drawing {
 /// Draws `drawing` into `out` (SVG or PNG by extension) via a temporary file and a rename.
 pub(crate) fn draw_to_file(out: &Path, size: (u32, u32), drawing: &impl Drawing) -> Result<()> {
     let format = ImageFormat::of(out)?;
+    srsv_train::run_dir::check_output_file(out)?;
     let tmp = temp_sibling(out);
     ensure_font();
     let res = match format {

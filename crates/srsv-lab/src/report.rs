@@ -48,6 +48,25 @@ pub struct RunData {
     pub wall_s: Vec<f64>,
     /// Final evaluation: population -> metric -> summary.
     pub final_eval: Option<BTreeMap<usize, BTreeMap<String, Summary>>>,
+    /// The epoch of its `best` checkpoint (the selection evaluation it was saved at).
+    pub best_epoch: Option<usize>,
+}
+
+impl RunData {
+    /// Is its best checkpoint its first evaluation (every later one scored lower)? Such a
+    /// policy is barely trained, however long the run.
+    pub fn best_is_first_eval(&self) -> bool {
+        matches!((self.best_epoch, self.evals.first()), (Some(b), Some(e)) if b == e.epoch)
+    }
+}
+
+/// The epoch of run `path`'s `best` checkpoint, from its state file.
+fn best_epoch(path: &Path) -> Option<usize> {
+    let run = srsv_train::run_dir::RunDir::existing(path).ok()?;
+    let ck = run.checkpoint_path("best")?;
+    let text = std::fs::read_to_string(ck.join(srsv_train::run_dir::STATE_FILE)).ok()?;
+    let v: Value = serde_json::from_str(&text).ok()?;
+    v["best"][0].as_u64().or_else(|| v["epoch"].as_u64()).map(|e| e as usize)
 }
 
 /// Runs that repeat one experiment.
@@ -110,7 +129,7 @@ pub fn read_run(path: &Path) -> Result<RunData> {
             Some(pops)
         }
     };
-    Ok(RunData { path: path.to_path_buf(), exp, evals, wall_s, final_eval })
+    Ok(RunData { path: path.to_path_buf(), exp, evals, wall_s, final_eval, best_epoch: best_epoch(path) })
 }
 
 /// The groups of a sweep folder (its index's groups, in grid order; points without a run
@@ -277,6 +296,21 @@ pub fn population_table(groups: &[Group], metric: &str, lower_is_better: bool) -
     )];
     if with < runs {
         notes.push(format!("{} of {runs} runs have no final evaluation yet", runs - with));
+    }
+    let first: Vec<String> = groups
+        .iter()
+        .flat_map(|g| g.runs.iter())
+        .filter(|r| r.final_eval.is_some() && r.best_is_first_eval())
+        .map(|r| {
+            let name = r.path.file_name().map_or_else(|| r.path.display().to_string(), |n| n.to_string_lossy().into());
+            format!("{name} (epoch {})", r.best_epoch.unwrap_or_default())
+        })
+        .collect();
+    if !first.is_empty() {
+        notes.push(format!(
+            "best checkpoint = the run's first evaluation (every later one scored lower; barely trained): {}",
+            first.join(", ")
+        ));
     }
     Some(Table { caption: format!("{metric} by evaluation population"), header, rows, notes })
 }
@@ -576,7 +610,21 @@ mod tests {
                 .into_iter()
                 .collect(),
             ),
+            best_epoch: None,
         }
+    }
+
+    #[test]
+    fn a_report_names_the_runs_whose_best_is_their_first_evaluation() {
+        let mut stuck = run(1, &[(100, 0.3), (200, 0.1), (300, 0.2)], &[], 0.3);
+        stuck.best_epoch = Some(1);
+        let mut learned = run(2, &[(100, 0.3), (200, 0.5), (300, 0.5)], &[], 0.5);
+        learned.best_epoch = Some(3);
+        assert!(stuck.best_is_first_eval() && !learned.best_is_first_eval());
+        let t =
+            population_table(&[Group { label: "a".into(), runs: vec![stuck, learned] }], "win_rate", false).unwrap();
+        let note = t.notes.iter().find(|n| n.contains("first evaluation")).expect("a note");
+        assert!(note.contains("r1 (epoch 1)") && !note.contains("r2"), "{note}");
     }
 
     #[test]

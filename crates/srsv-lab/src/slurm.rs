@@ -9,10 +9,10 @@
 //! training at the epoch boundary and ends interrupted; submitting again sends only the points
 //! that are neither done nor queued.
 
-use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use crate::squeue::live_jobs;
 use crate::sweep::{PointState, Sweep, SweepDir};
 use srsv_train::error::{Error, Result};
 use srsv_train::run_dir::write_atomic;
@@ -34,6 +34,8 @@ pub struct SlurmOptions {
     pub signal_lead_s: u32,
     /// Write the scripts only.
     pub dry_run: bool,
+    /// Submit diverged points again.
+    pub retry_diverged: bool,
     /// The `srsv` binary the tasks run (on a cluster: on the shared file system).
     pub exe: PathBuf,
 }
@@ -53,27 +55,85 @@ pub struct Submission {
     pub report_job: Option<String>,
 }
 
-/// Job ids (`JOBID_TASK`, one line per array task) that `squeue` lists as pending or running;
-/// empty when there is no `squeue` here.
-pub fn live_jobs() -> HashSet<String> {
-    let Ok(out) = Command::new("squeue").args(["-h", "-r", "-o", "%i"]).output() else { return HashSet::new() };
-    if !out.status.success() {
-        return HashSet::new();
-    }
-    String::from_utf8_lossy(&out.stdout).lines().map(|l| l.trim().to_string()).filter(|l| !l.is_empty()).collect()
-}
-
-/// `squeue`'s state of each live job (`JOBID_TASK` -> `RUNNING`, `PENDING`, ...).
-pub fn job_states() -> std::collections::HashMap<String, String> {
-    let Ok(out) = Command::new("squeue").args(["-h", "-r", "-o", "%i %T"]).output() else { return Default::default() };
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .filter_map(|l| l.split_once(' ').map(|(a, b)| (a.trim().to_string(), b.trim().to_string())))
-        .collect()
-}
-
+/// `s` as one bash word (single quotes).
 fn quote(s: &str) -> String {
     format!("'{}'", s.replace('\'', "'\\''"))
+}
+
+/// A path as the value of an `#SBATCH` line: sbatch reads these lines itself (quotes group,
+/// a backslash escapes, an unquoted `#` starts a comment) and expands `%` patterns in file
+/// names, so the path is double-quoted with `\` and `"` escaped and `%` doubled.
+fn sbatch_path(s: &str) -> String {
+    let mut out = String::from("\"");
+    for c in s.chars() {
+        match c {
+            '\\' | '"' => {
+                out.push('\\');
+                out.push(c);
+            }
+            '%' => out.push_str("%%"),
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
+}
+
+/// `#SBATCH --output=` of file `pattern` (with Slurm's `%` patterns) in folder `logs`.
+fn sbatch_output(logs: &Path, pattern: &str) -> String {
+    let quoted = sbatch_path(&logs.display().to_string());
+    format!("{}/{pattern}\"", &quoted[..quoted.len() - 1])
+}
+
+/// Refuses a value with a newline or another control character (it could end a script line).
+fn no_control(what: &str, v: &str) -> Result<()> {
+    if v.chars().any(char::is_control) {
+        return Err(Error::input(format!("{what} {:?}: a control character (newline, tab, ...) is not allowed", v)));
+    }
+    Ok(())
+}
+
+/// Checks the values that go into `#SBATCH` lines against Slurm's own syntax.
+fn check_options(o: &SlurmOptions) -> Result<()> {
+    let digits = |s: &str| !s.is_empty() && s.len() <= 12 && s.bytes().all(|b| b.is_ascii_digit());
+    if let Some(p) = &o.partition {
+        no_control("--partition", p)?;
+        let ok = p.split(',').all(|n| {
+            !n.is_empty()
+                && n.len() <= 64
+                && n.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
+        });
+        if !ok {
+            return Err(Error::input(format!(
+                "--partition {p:?}: a partition name (letters, digits, '_', '-', '.'), or several separated by commas"
+            )));
+        }
+    }
+    if let Some(t) = &o.time {
+        no_control("--time", t)?;
+        // minutes, minutes:seconds, hours:minutes:seconds, days-hours, days-hours:minutes,
+        // days-hours:minutes:seconds, or no limit.
+        let (days, clock) = match t.split_once('-') {
+            Some((d, rest)) => (Some(d), rest),
+            None => (None, t.as_str()),
+        };
+        let parts: Vec<&str> = clock.split(':').collect();
+        let ok = ["UNLIMITED", "INFINITE"].contains(&t.to_ascii_uppercase().as_str())
+            || (days.is_none_or(digits) && parts.len() <= 3 && parts.iter().all(|p| digits(p)));
+        if !ok {
+            return Err(Error::input(format!(
+                "--time {t:?}: Slurm's format: MINUTES, MM:SS, HH:MM:SS, D-HH, D-HH:MM or D-HH:MM:SS"
+            )));
+        }
+    }
+    if let Some(m) = &o.mem {
+        no_control("--mem", m)?;
+        let num = m.strip_suffix(['K', 'M', 'G', 'T', 'k', 'm', 'g', 't']).unwrap_or(m);
+        if !digits(num) {
+            return Err(Error::input(format!("--mem {m:?}: a size in Slurm's format, e.g. 8G, 512M or 4096")));
+        }
+    }
+    no_control("the srsv binary's path", &o.exe.display().to_string())
 }
 
 fn sbatch(args: &[&str], script: &Path) -> Result<String> {
@@ -112,6 +172,8 @@ pub fn submit(dir: &SweepDir, sweep: &Sweep, extend: bool, o: &SlurmOptions) -> 
     if o.array_limit == Some(0) {
         return Err(Error::input("--array-limit must be at least 1"));
     }
+    check_options(o)?;
+    no_control("--out", &dir.path().display().to_string())?;
     // Not while a local runner works in the folder.
     let lock = dir.lock()?;
     let index = dir.prepare(sweep, extend)?;
@@ -119,7 +181,7 @@ pub fn submit(dir: &SweepDir, sweep: &Sweep, extend: bool, o: &SlurmOptions) -> 
     let points: Vec<String> = index
         .points
         .iter()
-        .filter(|p| p.state != PointState::Done)
+        .filter(|p| p.state != PointState::Done && (p.state != PointState::Diverged || o.retry_diverged))
         .filter(|p| !p.slurm_job.as_ref().is_some_and(|j| live.contains(j)))
         .map(|p| p.point.name.clone())
         .collect();
@@ -128,6 +190,7 @@ pub fn submit(dir: &SweepDir, sweep: &Sweep, extend: bool, o: &SlurmOptions) -> 
         return Ok(Submission::default());
     }
     let root = std::fs::canonicalize(dir.path()).map_err(|e| Error::io(dir.path(), e))?;
+    no_control("the sweep folder", &root.display().to_string())?;
     let slurm = root.join("slurm");
     let logs = slurm.join("logs");
     std::fs::create_dir_all(&logs).map_err(|e| Error::io(&logs, e))?;
@@ -143,7 +206,7 @@ pub fn submit(dir: &SweepDir, sweep: &Sweep, extend: bool, o: &SlurmOptions) -> 
          #SBATCH --job-name=srsv-{name}\n\
          #SBATCH --array=0-{last}{limit}\n\
          #SBATCH --cpus-per-task={cpus}\n\
-         #SBATCH --output={logs}/{k}_%A_%a.out\n\
+         #SBATCH --output={output}\n\
          # SIGTERM to the task {lead} s before its time limit: it checkpoints and ends interrupted.\n\
          #SBATCH --signal=B:TERM@{lead}\n\
          {common}\
@@ -152,7 +215,7 @@ pub fn submit(dir: &SweepDir, sweep: &Sweep, extend: bool, o: &SlurmOptions) -> 
          exec {exe} sweep task {dir} \"${{POINTS[$SLURM_ARRAY_TASK_ID]}}\" --threads {cpus}\n",
         last = points.len() - 1,
         cpus = o.cpus_per_task,
-        logs = logs.display(),
+        output = sbatch_output(&logs, &format!("{k}_%A_%a.out")),
         lead = o.signal_lead_s,
         common = common_lines(o),
         list = list.join(" "),
@@ -167,11 +230,11 @@ pub fn submit(dir: &SweepDir, sweep: &Sweep, extend: bool, o: &SlurmOptions) -> 
          # srsv sweep slurm, submission {k}: the sweep's state and report once the array has ended (afterany).\n\
          #SBATCH --job-name=srsv-{name}-report\n\
          #SBATCH --cpus-per-task=1\n\
-         #SBATCH --output={logs}/{k}_report_%j.out\n\
+         #SBATCH --output={output}\n\
          {common}\
          {exe} sweep status {dir_q} > {status}\n\
          {exe} report {dir_q} -o {report_md}\n",
-        logs = logs.display(),
+        output = sbatch_output(&logs, &format!("{k}_report_%j.out")),
         common = common_lines(o),
         exe = quote(&exe),
         status = quote(&root.join("status.txt").display().to_string()),

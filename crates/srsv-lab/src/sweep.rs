@@ -47,7 +47,7 @@ use sha2::{Digest, Sha256};
 
 use srsv_train::config::{Experiment, toml_error};
 use srsv_train::error::{ConfigError, Error, Result};
-use srsv_train::run_dir::{RunDir, STATE_FILE, open_lock_file, write_atomic};
+use srsv_train::run_dir::{RunDir, STATE_FILE, check_component, open_lock_file, write_atomic};
 
 /// Index file of a sweep folder.
 pub const INDEX_FILE: &str = "index.json";
@@ -62,6 +62,27 @@ pub const FINAL_EVAL_FILE: &str = "final_eval.json";
 
 /// Seed of the final evaluation when the sweep file names none.
 pub const DEFAULT_FINAL_SEED: u64 = 5000;
+
+/// The most points a sweep may have.
+pub const MAX_POINTS: usize = 100_000;
+
+/// The first 12 characters of a hash (all of it when shorter), for messages.
+fn short(hash: &str) -> &str {
+    hash.char_indices().nth(12).map_or(hash, |(i, _)| &hash[..i])
+}
+
+/// At most the first 60 characters of a value, for messages that quote input.
+fn prefix(s: &str) -> String {
+    match s.char_indices().nth(60) {
+        Some((i, _)) => format!("{}...", &s[..i]),
+        None => s.to_string(),
+    }
+}
+
+/// Is `s` a hex SHA-256 (64 lower-case hex digits)?
+fn is_sha256(s: &str) -> bool {
+    s.len() == 64 && s.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+}
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -159,12 +180,21 @@ fn name_part(v: &toml::Value) -> String {
     raw.chars().map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '+') { c } else { '-' }).collect()
 }
 
-/// The resolved config text of an experiment as the sweep stores and hashes it: the thread
-/// count is the runner's business (it never changes the numbers), so it is left at 0.
+/// The resolved config text of an experiment as the sweep stores it (`configs/POINT.toml`):
+/// the thread count is the runner's business (it never changes the numbers), so it is left at 0.
 fn stored_config(exp: &Experiment) -> String {
     let mut e = exp.clone();
     e.train.threads = 0;
     e.to_toml()
+}
+
+/// The hash of a point's experiment: SHA-256 of its stored config in the widened form
+/// ([`Experiment::to_toml_widened`]), the text every sweep folder hashed before configs
+/// printed their f32 values as written, so existing indexes stay valid.
+pub fn config_sha256(exp: &Experiment) -> String {
+    let mut e = exp.clone();
+    e.train.threads = 0;
+    sha256(e.to_toml_widened().as_bytes())
 }
 
 /// `key = value` assignments, in order.
@@ -259,7 +289,8 @@ impl Sweep {
     /// Reads and resolves a sweep file: every point's experiment is checked like a config
     /// file, and errors name the sweep file, the point and the key.
     pub fn load(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        let bytes = srsv_envs::files::read_capped(path, srsv_envs::files::MAX_INPUT_BYTES)
+            .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
         let text = String::from_utf8_lossy(&bytes).into_owned();
         let file = path.display().to_string();
         let raw: Raw = toml::from_str(&text).map_err(|e| toml_error(&file, &text, &e))?;
@@ -268,16 +299,13 @@ impl Sweep {
             Some(n) => n.clone(),
             None => path.file_stem().map_or("sweep".into(), |s| s.to_string_lossy().into_owned()),
         };
-        if name.is_empty()
-            || name.starts_with('.')
-            || !name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
-        {
-            return Err(bad(format!("`sweep.name` = {name:?}: use letters, digits, '-', '_' and '.' only")));
+        if let Err(why) = check_component(&name) {
+            return Err(bad(format!("`sweep.name` = {:?}: {why}", prefix(&name))));
         }
         let (base_text, base_name) = match &raw.sweep.config {
             Some(c) => {
                 let p = path.parent().unwrap_or(Path::new(".")).join(c);
-                let t = std::fs::read_to_string(&p)
+                let t = srsv_envs::files::read_text(&p)
                     .map_err(|e| bad(format!("`sweep.config` = {:?}: {}: {e}", c.display(), p.display())))?;
                 (t, p.display().to_string())
             }
@@ -290,8 +318,21 @@ impl Sweep {
         let axes = parse_axes(&raw.axes).map_err(&bad)?;
         let listed = parse_points(&raw.points).map_err(&bad)?;
 
-        let combos: usize = axes.iter().map(|a| a.values.len()).product();
-        let mut points: Vec<(Point, Experiment)> = Vec::new();
+        // The grid's size first, in checked arithmetic: a huge grid is refused before any
+        // point is resolved.
+        let combos = axes.iter().try_fold(1usize, |n, a| n.checked_mul(a.values.len()));
+        let total = combos.and_then(|c| c.checked_mul(listed.len())).filter(|&n| n <= MAX_POINTS);
+        let Some(total) = total else {
+            let sizes: Vec<String> = axes.iter().map(|a| a.values.len().to_string()).collect();
+            return Err(bad(format!(
+                "{} listed point(s) x axes of {} values: more than {MAX_POINTS} points",
+                listed.len(),
+                if sizes.is_empty() { "no".to_string() } else { sizes.join(" x ") }
+            )));
+        };
+        let combos = combos.expect("checked above");
+        let mut points: Vec<(Point, Experiment)> = Vec::with_capacity(total);
+        let mut names = std::collections::HashSet::with_capacity(total);
         for listed in &listed {
             for c in 0..combos {
                 // Odometer over the axes, the last axis fastest.
@@ -316,6 +357,13 @@ impl Sweep {
                 }
                 let name = if parts.is_empty() { "run".to_string() } else { parts.join("_") };
                 let group = if group.is_empty() { "run".to_string() } else { group.join("_") };
+                // The name becomes a folder: one plain path component (never `.` or `..`).
+                if let Err(why) = check_component(&name) {
+                    return Err(bad(format!("point name {:?} (from its label and axis values): {why}", prefix(&name))));
+                }
+                if !names.insert(name.clone()) {
+                    return Err(bad(format!("two points are both named {name} (give the points distinct labels)")));
+                }
                 let sets: Vec<String> = values.iter().map(|(k, v)| format!("{k}={v}")).collect();
                 let exp = Experiment::from_toml(&base_text, &base_name, &sets).map_err(|e| {
                     let why = match e {
@@ -325,20 +373,14 @@ impl Sweep {
                     };
                     bad(format!("point {name}: {why}"))
                 })?;
-                if points.iter().any(|(p, _)| p.name == name) {
-                    return Err(bad(format!("two points are both named {name} (give the points distinct labels)")));
-                }
                 let point = Point {
                     name,
                     group,
                     values: values.iter().map(|(k, v)| (k.clone(), v.to_string())).collect(),
-                    config_sha256: sha256(stored_config(&exp).as_bytes()),
+                    config_sha256: config_sha256(&exp),
                 };
                 points.push((point, exp));
             }
-        }
-        if points.len() > 100_000 {
-            return Err(bad(format!("{} points: at most 100000", points.len())));
         }
         let eval = final_eval(&raw.eval, &points).map_err(&bad)?;
         Ok(Sweep { name, points, eval, file_sha256: sha256(&bytes), text })
@@ -357,8 +399,11 @@ pub enum PointState {
     Done,
     /// Ended with an error (its one-line message is kept).
     Failed,
-    /// Stopped by a signal, a kill or a diverged update: resumable.
+    /// Stopped by a signal or a kill: resumable.
     Interrupted,
+    /// Its training diverged (exit code 3): a rerun leaves it alone unless asked to retry it
+    /// (the same seed diverges the same way).
+    Diverged,
 }
 
 impl PointState {
@@ -370,6 +415,7 @@ impl PointState {
             PointState::Done => "done",
             PointState::Failed => "failed",
             PointState::Interrupted => "interrupted",
+            PointState::Diverged => "diverged",
         }
     }
 }
@@ -411,6 +457,57 @@ pub struct Index {
     pub eval: FinalEval,
     /// Every point, in grid order.
     pub points: Vec<PointEntry>,
+}
+
+impl Index {
+    /// Checks what the index says before anything acts on it.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        if self.version != 1 {
+            return Err(format!("`version` = {}: this srsv reads version 1", self.version));
+        }
+        check_component(&self.name).map_err(|why| format!("`name` = {:?}: {why}", prefix(&self.name)))?;
+        if !is_sha256(&self.file_sha256) {
+            return Err(format!("`file_sha256` = {:?}: not a SHA-256", prefix(&self.file_sha256)));
+        }
+        if self.points.len() > MAX_POINTS {
+            return Err(format!("{} points: at most {MAX_POINTS}", self.points.len()));
+        }
+        let mut names = std::collections::HashSet::new();
+        for (i, p) in self.points.iter().enumerate() {
+            let name = &p.point.name;
+            check_component(name).map_err(|why| format!("points[{i}].name = {:?}: {why}", prefix(name)))?;
+            if !names.insert(name.as_str()) {
+                return Err(format!("points[{i}].name = {name:?}: two points have this name"));
+            }
+            if !is_sha256(&p.point.config_sha256) {
+                return Err(format!("points[{i}].config_sha256 = {:?}: not a SHA-256", prefix(&p.point.config_sha256)));
+            }
+            if p.point.group.is_empty() || p.point.group.chars().any(char::is_control) {
+                return Err(format!(
+                    "points[{i}].group = {:?}: a non-empty name without control characters",
+                    prefix(&p.point.group)
+                ));
+            }
+            if let Some(j) = &p.slurm_job
+                && !(j.chars().all(|c| c.is_ascii_digit() || c == '_') && !j.is_empty() && j.len() <= 40)
+            {
+                return Err(format!("points[{i}].slurm_job = {:?}: not a Slurm array task id (JOBID_TASK)", prefix(j)));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The largest index file read (100,000 points take about 60 MB).
+const MAX_INDEX_BYTES: u64 = 256 << 20;
+
+/// Reads a text file of at most `cap` bytes (a larger one, or `/dev/zero`, is refused, not read).
+fn read_capped(path: &Path, cap: u64) -> Result<String> {
+    let bytes = srsv_envs::files::read_capped(path, cap).map_err(|e| match e.kind() {
+        std::io::ErrorKind::InvalidData => Error::input(format!("{}: {e}", path.display())),
+        _ => Error::io(path, e),
+    })?;
+    String::from_utf8(bytes).map_err(|_| Error::input(format!("{}: not UTF-8 text", path.display())))
 }
 
 /// A sweep folder.
@@ -472,11 +569,56 @@ impl SweepDir {
         self.path.join("logs").join(format!("{name}.log"))
     }
 
-    /// Reads the index.
+    /// Checks that point `p`'s stored config (`configs/POINT.toml`) is the experiment the index
+    /// resolved for it: an edited file is refused, never trained.
+    pub fn check_stored_config(&self, p: &Point) -> Result<()> {
+        let path = self.config(&p.name);
+        let bytes = srsv_envs::files::read_capped(&path, srsv_envs::files::MAX_INPUT_BYTES)
+            .map_err(|source| ConfigError::Read { path: path.clone(), source })?;
+        // A folder written before f32 values printed as written hashed the file's own bytes;
+        // a newer one hashes the widened form of the experiment the file reads as.
+        if sha256(&bytes) == p.config_sha256 {
+            return Ok(());
+        }
+        let exp = Experiment::load(&path, &[])?;
+        let got = config_sha256(&exp);
+        if got != p.config_sha256 {
+            return Err(Error::input(format!(
+                "{}: the config of point {} was edited after the sweep resolved it (sha256 {} in {INDEX_FILE}, {} now); start a new sweep folder (--out) to change a point",
+                path.display(),
+                p.name,
+                short(&p.config_sha256),
+                short(&got)
+            )));
+        }
+        Ok(())
+    }
+
+    /// Checks that the copy of the sweep file in the folder is the one the index comes from.
+    pub fn check_sweep_copy(&self, index: &Index) -> Result<()> {
+        let path = self.file(SWEEP_COPY);
+        let bytes =
+            srsv_envs::files::read_capped(&path, srsv_envs::files::MAX_INPUT_BYTES).map_err(|e| Error::io(&path, e))?;
+        let got = sha256(&bytes);
+        if got != index.file_sha256 {
+            return Err(Error::input(format!(
+                "{}: sha256 {} but {INDEX_FILE} says {}: the sweep folder was edited",
+                path.display(),
+                short(&got),
+                short(&index.file_sha256)
+            )));
+        }
+        Ok(())
+    }
+
+    /// Reads the index and checks it: it is input (a person may have edited it), so every
+    /// name that becomes a path is one plain component, names are unique and hashes are hashes.
     pub fn read_index(&self) -> Result<Index> {
         let p = self.file(INDEX_FILE);
-        let text = std::fs::read_to_string(&p).map_err(|e| Error::io(&p, e))?;
-        serde_json::from_str(&text).map_err(|e| Error::input(format!("{}: {e}", p.display())))
+        let text = read_capped(&p, MAX_INDEX_BYTES)?;
+        let index: Index = serde_json::from_str(&text).map_err(|e| Error::input(format!("{}: {e}", p.display())))?;
+        index.check().map_err(|why| Error::input(format!("{}: {why}", p.display())))?;
+        Ok(index)
     }
 
     /// Replaces the index atomically.
@@ -586,8 +728,8 @@ impl SweepDir {
                 if !extend {
                     return Err(Error::input(format!(
                         "{where_}: the sweep file was edited since this sweep ran (sha256 {} -> {}); {} (add --extend to run the new points)",
-                        &old.file_sha256[..12],
-                        &sweep.file_sha256[..12],
+                        short(&old.file_sha256),
+                        short(&sweep.file_sha256),
                         if new.is_empty() {
                             "its points are unchanged".to_string()
                         } else {
@@ -619,7 +761,7 @@ impl SweepDir {
             }
         }
         // Points a Slurm task still runs keep their state.
-        let live = crate::slurm::live_jobs();
+        let live = crate::squeue::live_jobs();
         for o in &mut index.points {
             if o.state == PointState::Running && !o.slurm_job.as_ref().is_some_and(|j| live.contains(j)) {
                 o.state = PointState::Interrupted;
@@ -688,7 +830,7 @@ pub struct StatusRow {
 pub fn status(dir: &SweepDir) -> Result<(Index, Vec<StatusRow>)> {
     let index = dir.read_index()?;
     let alive = dir.is_locked();
-    let queued = crate::slurm::job_states();
+    let queued = crate::squeue::job_states();
     let rows = index
         .points
         .iter()
@@ -715,6 +857,40 @@ pub fn status(dir: &SweepDir) -> Result<(Index, Vec<StatusRow>)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every sweep folder archived under docs/results was hashed by an older srsv (f32 values
+    /// widened in its configs): each point's stored config still hashes to its index entry, so
+    /// those folders resume and extend unchanged.
+    #[test]
+    fn archived_sweep_folders_keep_their_config_hashes() {
+        let docs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/results");
+        fn indexes(dir: &Path, out: &mut Vec<PathBuf>) {
+            for e in std::fs::read_dir(dir).unwrap().map(|e| e.unwrap()) {
+                if e.file_type().unwrap().is_dir() {
+                    if e.path().join(INDEX_FILE).is_file() {
+                        out.push(e.path());
+                    } else {
+                        indexes(&e.path(), out);
+                    }
+                }
+            }
+        }
+        let mut found = Vec::new();
+        indexes(&docs, &mut found);
+        assert!(found.len() >= 20, "{} archived sweep folders", found.len());
+        let mut checked = 0;
+        for path in &found {
+            let dir = SweepDir::existing(path).unwrap();
+            let index = dir.read_index().unwrap();
+            for p in &index.points {
+                if dir.config(&p.point.name).is_file() {
+                    dir.check_stored_config(&p.point).unwrap();
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked >= 40, "{checked} points checked");
+    }
 
     fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
         let p = dir.join(name);

@@ -3,8 +3,8 @@
 //!
 //! Children run in their own process groups with `train.threads` = cores / K, their output in
 //! the point's log. Their exit codes set the point's state: 0 then done; 130/143 (SIGINT,
-//! SIGTERM), a kill or 3 (diverged) interrupted; anything else failed, with the error line of
-//! the log. On a signal the runner sends SIGTERM to every child (each checkpoints its epoch
+//! SIGTERM) or a kill interrupted; 3 diverged (left alone by a rerun unless it retries
+//! diverged points); anything else failed, with the error line of the log. On a signal the runner sends SIGTERM to every child (each checkpoints its epoch
 //! boundary and exits), waits for them, writes the index and returns the signal. Running the
 //! same sweep again skips done points and resumes the others from their `latest` checkpoints.
 //! A runner killed outright takes its children with it ([`stop_with_the_runner`]).
@@ -20,7 +20,7 @@ use indicatif::ProgressBar;
 
 use crate::sweep::{FINAL_EVAL_FILE, Index, PointState, Sweep, SweepDir, run_progress};
 use srsv_train::error::{Error, Result};
-use srsv_train::run_dir::{RunDir, write_atomic};
+use srsv_train::run_dir::{CONFIG_FILE, create_exclusive, write_atomic};
 
 /// Set in the environment of the runner's children.
 pub const CHILD_ENV: &str = "SRSV_SWEEP_CHILD";
@@ -49,6 +49,8 @@ pub struct RunOptions<'a> {
     pub jobs: usize,
     /// Accept an edited sweep file that only adds points.
     pub extend: bool,
+    /// Train diverged points again (from their last checkpoint).
+    pub retry_diverged: bool,
     /// The `srsv` binary the children run.
     pub exe: PathBuf,
     /// Set to the number of a signal the runner received (0: none).
@@ -66,6 +68,8 @@ pub struct Outcome {
     pub failed: usize,
     /// Points interrupted.
     pub interrupted: usize,
+    /// Points diverged.
+    pub diverged: usize,
     /// Points not started.
     pub pending: usize,
     /// The signal that stopped the runner.
@@ -102,7 +106,7 @@ fn classify(status: ExitStatus, log: &Path, from: u64) -> (i32, PointState, Opti
     match code {
         0 => (0, PointState::Done, None),
         130 | 143 => (code, PointState::Interrupted, Some(if code == 130 { "SIGINT" } else { "SIGTERM" }.into())),
-        3 => (code, PointState::Interrupted, Some(error_line(log, from).unwrap_or_else(|| "diverged".into()))),
+        3 => (code, PointState::Diverged, Some(error_line(log, from).unwrap_or_else(|| "diverged".into()))),
         _ => (code, PointState::Failed, Some(error_line(log, from).unwrap_or_else(|| format!("exit code {code}")))),
     }
 }
@@ -144,11 +148,20 @@ impl Runner<'_> {
         let log_from = log.metadata().map(|m| m.len()).unwrap_or(0);
         let stdout = match phase {
             Phase::Train => {
-                if RunDir::existing(&run).ok().and_then(|r| r.checkpoint_path("latest")).is_some() {
+                if run.join(CONFIG_FILE).is_file() {
+                    // A run with its config resumes: from its latest checkpoint, or from epoch
+                    // 0 when it was killed before its first one.
                     cmd.arg("train").arg("--resume").arg(&run).args(["--set", &threads]);
                 } else {
-                    // Started before but killed before its first checkpoint: nothing trained.
-                    if run.exists() {
+                    if std::fs::symlink_metadata(&run).is_ok() {
+                        // Killed before it wrote its config: nothing trained. Removed only when
+                        // it holds nothing but what that training created.
+                        srsv_train::run_dir::unstarted(&run).map_err(|why| {
+                            Error::input(format!(
+                                "{}: not removed, {why}; move it away to run the point",
+                                run.display()
+                            ))
+                        })?;
                         std::fs::remove_dir_all(&run).map_err(|e| Error::io(&run, e))?;
                     }
                     cmd.arg("train").arg("--config").arg(dir.config(&name)).arg("--out").arg(&run);
@@ -167,7 +180,7 @@ impl Runner<'_> {
                 }
                 cmd.env("RAYON_NUM_THREADS", self.threads.to_string());
                 let tmp = run.join(format!("{FINAL_EVAL_FILE}.tmp"));
-                Stdio::from(std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?)
+                Stdio::from(create_exclusive(&tmp).map_err(|e| Error::io(&tmp, e))?)
             }
         };
         {
@@ -201,10 +214,31 @@ impl Runner<'_> {
         Ok(())
     }
 
-    fn start(&mut self, i: usize, phase: Phase) -> Result<Job> {
-        let job = self.spawn(i, phase)?;
-        self.set(i, PointState::Running, None, None)?;
-        Ok(job)
+    /// Starts point i's training or evaluation. A point whose folder or stored config is not
+    /// what the sweep made of it fails alone (bad input: its message says what to do); the
+    /// other points go on.
+    fn start(&mut self, i: usize, phase: Phase) -> Result<Option<Job>> {
+        if phase == Phase::Train {
+            let point = self.index.points[i].point.clone();
+            if let Err(e) = self.dir.check_stored_config(&point) {
+                return self.refuse(i, e);
+            }
+        }
+        match self.spawn(i, phase) {
+            Ok(job) => {
+                self.set(i, PointState::Running, None, None)?;
+                Ok(Some(job))
+            }
+            Err(e @ Error::Config(_)) => self.refuse(i, e),
+            Err(e) => Err(e),
+        }
+    }
+
+    fn refuse(&mut self, i: usize, e: Error) -> Result<Option<Job>> {
+        let name = self.name(i).to_string();
+        self.say(format!("failed {name}: {e}"));
+        self.set(i, PointState::Failed, Some(2), Some(e.to_string()))?;
+        Ok(None)
     }
 
     /// Moves the evaluation's output into place (atomically, after checking it is JSON).
@@ -227,7 +261,7 @@ impl Runner<'_> {
             (Phase::Train, PointState::Done) if stopping => {
                 self.set(i, PointState::Interrupted, Some(code), Some("stopped before its final evaluation".into()))?;
             }
-            (Phase::Train, PointState::Done) => return self.start(i, Phase::Eval).map(Some),
+            (Phase::Train, PointState::Done) => return self.start(i, Phase::Eval),
             (Phase::Eval, PointState::Done) => match self.keep_final_eval(i) {
                 Ok(()) => {
                     self.set(i, PointState::Done, Some(0), None)?;
@@ -290,7 +324,7 @@ impl Runner<'_> {
             while !stopping && running.len() < jobs {
                 let Some(i) = queue.pop_front() else { break };
                 self.say(format!("start {}", self.name(i)));
-                running.push(self.start(i, Phase::Train)?);
+                running.extend(self.start(i, Phase::Train)?);
             }
             let mut k = 0;
             while k < running.len() {
@@ -320,6 +354,7 @@ impl Runner<'_> {
             done: count(PointState::Done),
             failed: count(PointState::Failed),
             interrupted: count(PointState::Interrupted),
+            diverged: count(PointState::Diverged),
             pending: count(PointState::Pending),
             signal: (sig != 0).then_some(sig),
         })
@@ -337,9 +372,16 @@ pub fn run(o: &RunOptions<'_>) -> Result<Outcome> {
     let threads = (cores / o.jobs).max(1);
     let mut r = Runner { dir: o.dir, exe: &o.exe, progress: o.progress.clone(), index, threads };
     // Points that a Slurm task of this sweep still runs are left to it.
-    let live = crate::slurm::live_jobs();
+    let live = crate::squeue::live_jobs();
     let queue = (0..r.index.points.len())
         .filter(|&i| r.index.points[i].state != PointState::Done)
+        .filter(|&i| {
+            let diverged = r.index.points[i].state == PointState::Diverged;
+            if diverged && !o.retry_diverged {
+                r.say(format!("skip {}: it diverged (--retry-diverged trains it again)", r.name(i)));
+            }
+            !diverged || o.retry_diverged
+        })
         .filter(|&i| {
             let queued = r.index.points[i].slurm_job.as_ref().is_some_and(|j| live.contains(j));
             if queued {
@@ -358,10 +400,19 @@ pub fn run(o: &RunOptions<'_>) -> Result<Outcome> {
 /// Runs one point of a prepared sweep folder, as a Slurm array task does (`srsv sweep task`):
 /// training then the final evaluation, with `threads` threads; a done point is left as it is.
 pub fn run_task(dir: &SweepDir, point: &str, threads: usize, exe: &Path, stop: &AtomicI32) -> Result<Outcome> {
+    // The index is input: read_index checks its names and hashes; the sweep file's copy must be
+    // the one it comes from, and the point's stored config is checked before it trains.
     let index = dir.read_index()?;
+    dir.check_sweep_copy(&index)?;
     let Some(i) = index.points.iter().position(|p| p.point.name == point) else {
-        return Err(Error::input(format!("{}: the sweep has no point {point}", dir.path().display())));
+        return Err(Error::input(format!("{}: the sweep has no point {point:?}", dir.path().display())));
     };
+    if index.points[i].state == PointState::Running && dir.is_locked() {
+        return Err(Error::input(format!(
+            "{}: point {point} is running under the `srsv sweep run` that holds this folder",
+            dir.path().display()
+        )));
+    }
     let queue = if index.points[i].state == PointState::Done { VecDeque::new() } else { VecDeque::from([i]) };
     let mut r = Runner { dir, exe, progress: ProgressBar::hidden(), index, threads: threads.max(1) };
     r.drive(queue, 1, stop)

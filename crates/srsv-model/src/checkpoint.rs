@@ -26,10 +26,15 @@ fn io(path: &Path, source: std::io::Error) -> ModelError {
     ModelError::Io { path: path.display().to_string(), source }
 }
 
+/// `path.tmp`, with any leftover there (a file, or a planted link) removed, never followed.
 fn tmp_of(path: &Path) -> PathBuf {
     let mut s = path.as_os_str().to_owned();
     s.push(".tmp");
-    PathBuf::from(s)
+    let tmp = PathBuf::from(s);
+    if std::fs::symlink_metadata(&tmp).is_ok_and(|m| !m.is_dir()) {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    tmp
 }
 
 /// Writes `net` into folder `dir` (created if missing).

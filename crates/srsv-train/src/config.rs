@@ -444,8 +444,29 @@ pub fn apply_set(table: &mut toml::Table, assignment: &str) -> Result<(), Config
             .as_table_mut()
             .ok_or_else(|| bad(&format!("`{}` is a value, not a table", keys[..=depth].join("."))))?;
     }
-    cur.insert(keys[keys.len() - 1].to_string(), parse_set_value(raw.trim()));
+    let last = keys[keys.len() - 1];
+    let value = parse_set_value(raw.trim());
+    // A section is set key by key: an array in its place would fill its fields by position
+    // (serde reads a struct from a sequence), an empty one reset them all.
+    if !value.is_table() && (cur.get(last).is_some_and(toml::Value::is_table) || is_default_section(&keys)) {
+        return Err(bad(&format!("`{}` is a section: set its keys (`{}.KEY=VALUE`)", keys.join("."), keys.join("."))));
+    }
+    cur.insert(last.to_string(), value);
     Ok(())
+}
+
+/// Is dotted path `keys` a table (section) of the default experiment?
+fn is_default_section(keys: &[&str]) -> bool {
+    let defaults = toml::Table::try_from(Experiment::default()).expect("experiment serialises");
+    let mut cur = &defaults;
+    for (i, k) in keys.iter().enumerate() {
+        match cur.get(*k) {
+            Some(toml::Value::Table(_)) if i + 1 == keys.len() => return true,
+            Some(toml::Value::Table(t)) => cur = t,
+            _ => return false,
+        }
+    }
+    false
 }
 
 /// The default options of env `name` with `--set env.key=value` overrides applied and checked.
@@ -458,11 +479,38 @@ pub fn env_with_overrides(name: &str, sets: &[String]) -> Result<EnvConfig, Conf
     Ok(Experiment::from_toml(&exp.to_toml(), "--env", sets)?.env)
 }
 
+/// Replaces every float of `t` by the number at the same place of `j` (the same value
+/// serialised by serde_json, whose f32s are their shortest decimals).
+fn shortest_floats(t: &mut toml::Value, j: &serde_json::Value) {
+    match t {
+        toml::Value::Float(f) => {
+            if let Some(x) = j.as_f64() {
+                *f = x;
+            }
+        }
+        toml::Value::Table(table) => {
+            for (k, v) in table.iter_mut() {
+                if let Some(jv) = j.get(k) {
+                    shortest_floats(v, jv);
+                }
+            }
+        }
+        toml::Value::Array(a) => {
+            for (i, v) in a.iter_mut().enumerate() {
+                if let Some(jv) = j.get(i) {
+                    shortest_floats(v, jv);
+                }
+            }
+        }
+        _ => {}
+    }
+}
+
 impl Experiment {
     /// Reads `path`, applies `sets` in order, deserialises and validates.
     pub fn load(path: &Path, sets: &[String]) -> Result<Self, ConfigError> {
-        let text =
-            std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        let text = srsv_envs::files::read_text(path)
+            .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
         Self::from_toml(&text, &path.display().to_string(), sets)
     }
 
@@ -472,8 +520,8 @@ impl Experiment {
     /// keeps training every branch (`"all"`; the default of new configs is 1), so resuming or
     /// evaluating an old run changes nothing.
     pub fn load_run(path: &Path, sets: &[String]) -> Result<Self, ConfigError> {
-        let text =
-            std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        let text = srsv_envs::files::read_text(path)
+            .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
         let mut table: toml::Table =
             toml::from_str(&text).map_err(|e| toml_error(&path.display().to_string(), &text, &e))?;
         let mut patched = false;
@@ -516,6 +564,15 @@ impl Experiment {
             .try_into()
             .map_err(|e: toml::de::Error| ConfigError::Other(format!("{origin}: {}", e.message().trim())))?;
         exp.provenance = provenance;
+        // A relative map file is resolved against the working folder now, so the run's stored
+        // config names the same file when it is resumed or evaluated from another folder.
+        if let EnvConfig::Smac(c) = &mut exp.env
+            && let Some(p) = &c.map_file
+            && p.is_relative()
+            && let Ok(abs) = std::path::absolute(p)
+        {
+            c.map_file = Some(abs);
+        }
         exp.validate(&origin)?;
         Ok(exp)
     }
@@ -545,14 +602,37 @@ impl Experiment {
         out
     }
 
-    /// The resolved config as TOML (what runs store): MAPPO's configs leave out the `[model]`
-    /// section it does not read.
+    /// The resolved config as TOML (what runs store and `config show` prints), each `f32` as
+    /// written (`gamma = 0.99`, the shortest decimal that reads back to the same `f32`):
+    /// MAPPO's configs leave out the `[model]` section it does not read.
     pub fn to_toml(&self) -> String {
+        let mut table = self.table();
+        // serde_json writes an f32 as its shortest decimal, toml as the f64 it widens to
+        // (0.9900000095367432): take each float from the JSON form, in toml's key order.
+        let json = serde_json::to_string(self).expect("experiment serialises");
+        let json: serde_json::Value = serde_json::from_str(&json).expect("experiment reads back");
+        for (k, v) in table.iter_mut() {
+            if let Some(j) = json.get(k) {
+                shortest_floats(v, j);
+            }
+        }
+        toml::to_string_pretty(&table).expect("experiment serialises")
+    }
+
+    /// The resolved config as TOML with each `f32` widened to the `f64` it equals
+    /// (`gamma = 0.9900000095367432`), as srsv wrote every config before it printed them as
+    /// written. Sweep folders hash this form ([`Experiment::to_toml`] reads back to the same
+    /// experiment), so the hashes in existing sweep indexes stay valid.
+    pub fn to_toml_widened(&self) -> String {
+        toml::to_string_pretty(&self.table()).expect("experiment serialises")
+    }
+
+    fn table(&self) -> toml::Table {
         let mut table = toml::Table::try_from(self).expect("experiment serialises");
         if self.algo.name.is_mappo() {
             table.remove("model");
         }
-        toml::to_string_pretty(&table).expect("experiment serialises")
+        table
     }
 
     /// Checks every value's domain.
@@ -737,6 +817,31 @@ mod tests {
         assert_eq!(e.ppo.gamma, 0.99);
         let again = load(&e.to_toml(), &[]).unwrap();
         assert_eq!(e, again);
+    }
+
+    #[test]
+    fn f32_values_print_as_written_and_read_back_the_same() {
+        let e = load("[ppo]\nlr = 3e-4\nclip = 0.2\n[model]\nstd_init = 0.7\n", &["ppo.gae_lambda=0.95"]).unwrap();
+        let text = e.to_toml();
+        for line in ["gamma = 0.99", "gae_lambda = 0.95", "clip = 0.2", "std_init = 0.7", "lr = 0.0003"] {
+            assert!(text.lines().any(|l| l == line), "{line} not in:\n{text}");
+        }
+        assert!(!text.contains("00000"), "a widened f32 in:\n{text}");
+        assert_eq!(load(&text, &[]).unwrap(), e);
+        // The widened form (what every stored config said before) reads back the same, too.
+        let widened = e.to_toml_widened();
+        assert!(widened.lines().any(|l| l == "gamma = 0.9900000095367432"), "{widened}");
+        assert_eq!(load(&widened, &[]).unwrap(), e);
+        assert_eq!(widened.lines().count(), text.lines().count(), "the same keys in the same order");
+    }
+
+    #[test]
+    fn an_array_where_a_section_is_expected_is_an_error() {
+        for set in ["train=[]", "ppo=[0.7]", "env=1"] {
+            let err = load("", &[set]).unwrap_err().to_string();
+            assert!(err.contains("is a section"), "{set}: {err}");
+        }
+        assert!(load("", &["train.epochs=3"]).is_ok());
     }
 
     #[test]

@@ -411,7 +411,7 @@ impl Learner {
         .map_err(|e| Error::Internal(e.to_string()))?;
         if !out.total.is_finite() {
             return Err(Error::Diverged(format!(
-                "non-finite loss {} (policy {}, value {}, entropy {}); the checkpoints hold the last good epoch (lower ppo.lr or ppo.max_grad_norm)",
+                "non-finite loss {} (policy {}, value {}, entropy {}) (lower ppo.lr or ppo.max_grad_norm)",
                 out.total, out.policy, out.value, out.entropy
             )));
         }
@@ -491,7 +491,7 @@ impl Learner {
         if !total.is_finite() {
             self.net = Some(net);
             return Err(Error::Diverged(format!(
-                "non-finite loss {total} (policy {}, value {}, entropy {}); the checkpoints hold the last good epoch (lower ppo.lr or ppo.max_grad_norm)",
+                "non-finite loss {total} (policy {}, value {}, entropy {}) (lower ppo.lr or ppo.max_grad_norm)",
                 stats.policy_loss, stats.value_loss, stats.entropy
             )));
         }

@@ -11,6 +11,7 @@
 //!   run.lock                  held (flock) by the process training in the folder
 //!   checkpoints/latest/       model.bpk, model.json, optim.bpk, state.json: every epoch
 //!   checkpoints/.latest.prev/ the checkpoint before it, the fallback if `latest` is damaged
+//!   checkpoints/.latest.damaged/ a damaged `latest` set aside by the resume that fell back
 //!   checkpoints/best/         the same, at the best evaluation so far (+ `.best.prev/`)
 //!   checkpoints/epoch-NNNN/   numbered copies every `train.checkpoint_every` epochs
 //! ```
@@ -53,13 +54,51 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = tmp_sibling(path);
     {
         use std::io::Write;
-        let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        let mut f = create_exclusive(&tmp).map_err(|e| Error::io(&tmp, e))?;
         f.write_all(bytes).map_err(|e| Error::io(&tmp, e))?;
         f.sync_all().map_err(|e| Error::io(&tmp, e))?;
     }
     crate::fault::point();
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
     sync_parent(path)
+}
+
+pub use srsv_envs::files::create_exclusive;
+
+/// Checks that `name` can be one plain path component of a folder srsv writes (a run, a
+/// sweep, a sweep point): 1-200 letters, digits, `-`, `_`, `.` or `+`, not starting with a
+/// dot (so never `.` or `..`). Returns why not.
+pub fn check_component(name: &str) -> std::result::Result<(), String> {
+    if name.is_empty() {
+        return Err("an empty name".into());
+    }
+    if name.len() > 200 {
+        return Err(format!("{} characters (at most 200)", name.len()));
+    }
+    if name.starts_with('.') {
+        return Err("a name starting with '.'".into());
+    }
+    if !name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.' | '+')) {
+        return Err("use letters, digits, '-', '_', '.' and '+' only".into());
+    }
+    Ok(())
+}
+
+/// Checks, before any work, that a file can be written at `path`: it is not a folder and its
+/// folder exists. The message names the user's path (bad input, exit code 2).
+pub fn check_output_file(path: &Path) -> Result<()> {
+    if path.as_os_str().is_empty() || path.is_dir() {
+        return Err(Error::input(format!("{}: a folder, not a file name", path.display())));
+    }
+    let parent = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    if !parent.is_dir() {
+        return Err(Error::input(format!(
+            "{}: the folder {} does not exist (create it first)",
+            path.display(),
+            parent.display()
+        )));
+    }
+    Ok(())
 }
 
 /// fsync of a file already written.
@@ -83,6 +122,34 @@ fn sync_parent(path: &Path) -> Result<()> {
 pub fn tmp_sibling(path: &Path) -> PathBuf {
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     path.with_file_name(format!(".{name}.tmp"))
+}
+
+/// Checks that the folder at `run` holds only what `srsv train` creates before it writes the
+/// run's config: an empty `checkpoints/`, `run.lock` and the config's temporary sibling. Only
+/// such a folder may be removed (a training stopped that early trained nothing); returns what
+/// else is in it.
+pub fn unstarted(run: &Path) -> std::result::Result<(), String> {
+    let meta = std::fs::symlink_metadata(run).map_err(|e| e.to_string())?;
+    if !meta.is_dir() {
+        return Err("not a folder".into());
+    }
+    let tmp_config = format!(".{CONFIG_FILE}.tmp");
+    for entry in std::fs::read_dir(run).map_err(|e| e.to_string())? {
+        let entry = entry.map_err(|e| e.to_string())?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let kind = entry.file_type().map_err(|e| e.to_string())?;
+        let ok = match name.as_str() {
+            "checkpoints" => {
+                kind.is_dir() && std::fs::read_dir(entry.path()).map_err(|e| e.to_string())?.next().is_none()
+            }
+            n if n == LOCK_FILE || n == tmp_config => kind.is_file(),
+            _ => false,
+        };
+        if !ok {
+            return Err(format!("it holds {name}, which srsv train does not write before the run's config"));
+        }
+    }
+    Ok(())
 }
 
 /// A run folder.
@@ -215,6 +282,15 @@ impl RunDir {
         [dir, prev].into_iter().filter(|d| d.join(STATE_FILE).is_file()).collect()
     }
 
+    /// Does `checkpoints/` hold anything but the temporary folders of unfinished writes? A run
+    /// without (killed before its first checkpoint) has trained nothing; one with a damaged
+    /// checkpoint still counts as started (its resume falls back or refuses, never restarts).
+    pub fn has_checkpoints(&self) -> bool {
+        let root = self.path.join("checkpoints");
+        let Ok(entries) = std::fs::read_dir(&root) else { return root.exists() };
+        entries.into_iter().any(|e| e.map_or(true, |e| !e.file_name().to_string_lossy().ends_with(".tmp")))
+    }
+
     /// A fresh temporary folder to write checkpoint `which` into.
     pub fn staging_checkpoint(&self, which: &str) -> Result<PathBuf> {
         let tmp = self.path.join("checkpoints").join(format!(".{which}.tmp"));
@@ -250,6 +326,24 @@ impl RunDir {
         }
         crate::fault::point();
         std::fs::rename(staged, &dir).map_err(|e| Error::io(&dir, e))?;
+        sync_dir(&root)
+    }
+
+    /// Moves checkpoint `which`, found damaged, to `.which.damaged` (replacing an older one)
+    /// and syncs the folder: its previous checkpoint, the good one, is then the only candidate,
+    /// and the next commit puts the new checkpoint beside it instead of replacing it.
+    pub fn set_aside_damaged(&self, which: &str) -> Result<()> {
+        let root = self.path.join("checkpoints");
+        let dir = root.join(which);
+        if !dir.exists() {
+            return Ok(());
+        }
+        let aside = root.join(format!(".{which}.damaged"));
+        if aside.exists() {
+            std::fs::remove_dir_all(&aside).map_err(|e| Error::io(&aside, e))?;
+        }
+        crate::fault::point();
+        std::fs::rename(&dir, &aside).map_err(|e| Error::io(&dir, e))?;
         sync_dir(&root)
     }
 

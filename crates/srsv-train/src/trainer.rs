@@ -146,7 +146,7 @@ fn pool(threads: usize) -> Result<rayon::ThreadPool> {
     if threads > 0 {
         b = b.num_threads(threads);
     }
-    b.build().map_err(|e| Error::Internal(format!("thread pool: {e}")))
+    b.build().map_err(|e| Error::input(format!("train.threads = {threads}: cannot start the threads ({e})")))
 }
 
 /// Everything the loop holds.
@@ -189,8 +189,9 @@ impl Session<'_> {
         Ok(res.remove(0))
     }
 
-    /// The pending evaluation of the current epoch: a line in `eval.jsonl`, `best` if it
-    /// improved, then `latest` again with the evaluation no longer pending.
+    /// The pending evaluation of the current epoch: a line in `eval.jsonl`, `best` if it is at
+    /// least as good as the best so far (a tie goes to the later checkpoint: more training, the
+    /// same score), then `latest` again with the evaluation no longer pending.
     fn evaluate_epoch(
         &mut self,
         pool: &rayon::ThreadPool,
@@ -215,7 +216,7 @@ impl Session<'_> {
         info!(epoch, "evaluation: {}", summary.join(", "));
         self.state.pending_eval = false;
         if let Some(p) = res.get(&self.spec.selection_metric)
-            && self.state.best.is_none_or(|(_, b)| p.mean > b)
+            && self.state.best.is_none_or(|(_, b)| p.mean >= b)
         {
             self.state.best = Some((epoch, p.mean));
             self.save_checkpoint("best", &self.state)?;
@@ -290,6 +291,8 @@ pub fn check_memory(exp: &Experiment) -> Result<()> {
 struct Resumed {
     algo: Box<dyn Algorithm>,
     state: TrainState,
+    /// Loaded from the previous checkpoint because `latest` is damaged.
+    fell_back: bool,
 }
 
 /// Loads every file of checkpoint folder `dir` (any failure means the checkpoint is damaged).
@@ -304,7 +307,7 @@ fn load_checkpoint(
     let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
     let state: TrainState =
         serde_json::from_str(&text).map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
-    Ok(Resumed { algo, state })
+    Ok(Resumed { algo, state, fell_back: false })
 }
 
 /// The run's latest checkpoint, or the previous one when the latest is damaged (with a warning
@@ -335,7 +338,7 @@ fn load_latest(
                 if !damage.is_empty() {
                     tracing::warn!("{}; resuming from {} (epoch {})", damage.join("; "), dir.display(), r.state.epoch);
                 }
-                return Ok(r);
+                return Ok(Resumed { fell_back: !damage.is_empty(), ..r });
             }
             Err(e) => damage.push(format!("damaged checkpoint: {e}")),
         }
@@ -403,8 +406,27 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
         )));
     }
     let identity = EnvIdentity::of(&exp.env, spec.obs_dim, spec.n_agents);
+    let mut fell_back = false;
     let (mut algo, state) = if opts.resume {
         let r = load_latest(opts.run, exp, &spec, &device, &identity)?;
+        if t.epochs < r.state.epoch {
+            return Err(Error::input(format!(
+                "train.epochs = {}: {} has trained {} epochs already (a run is extended, never cut)",
+                t.epochs,
+                opts.run.path().display(),
+                r.state.epoch
+            )));
+        }
+        for f in [METRICS_FILE, EVAL_FILE] {
+            let p = opts.run.file(f);
+            if !p.is_file() {
+                return Err(Error::input(format!(
+                    "{}: missing, so the run cannot be resumed (its checkpoint counts its rows)",
+                    p.display()
+                )));
+            }
+        }
+        fell_back = r.fell_back;
         (r.algo, r.state)
     } else {
         let algo = algo::create(exp, &spec, derive_seed(t.seed, "model", 0), &device)?;
@@ -445,6 +467,11 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     }
     // Everything is checked: from here on the run folder may be written.
     (opts.before_writes)()?;
+    if fell_back {
+        // The damaged `latest` is set aside before anything is saved, so the next save cannot
+        // take the only good checkpoint (`.latest.prev`) for the one to replace.
+        opts.run.set_aside_damaged("latest")?;
+    }
     let lr_epochs = state.lr_epochs.unwrap_or(t.epochs);
     let mut s = Session {
         exp,
@@ -491,12 +518,26 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
         // Killed during the last epoch's evaluation: run it now, as the uninterrupted run did.
         last_eval = Some(s.evaluate_epoch(&env_pool, &mut eval_out, &eval_path)?);
     }
+    if opts.resume {
+        // Killed while the last epoch's numbered copy was written: write it now (the state is
+        // the one that copy would have held).
+        let epoch = s.state.epoch;
+        let name = format!("epoch-{epoch:04}");
+        if t.checkpoint_every > 0
+            && epoch > 0
+            && epoch.is_multiple_of(t.checkpoint_every)
+            && s.run.checkpoint_candidates(&name).is_empty()
+        {
+            s.save_checkpoint(&name, &s.state)?;
+        }
+    }
     while s.state.epoch < t.epochs {
         let epoch = s.state.epoch + 1;
         let t_epoch = Instant::now();
         let policy = s.algo.policy();
         // Rollout.
-        let rollout = env_pool.install(|| s.collector.collect(policy.as_ref(), &mut buf))?;
+        let rollout =
+            env_pool.install(|| s.collector.collect(policy.as_ref(), &mut buf)).map_err(diverged_at(epoch))?;
         // Advantages and update.
         let t_update = Instant::now();
         buf.compute_returns(s.algo.value_norm(), exp.ppo.gamma, exp.ppo.gae_lambda);
@@ -504,9 +545,9 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
         buf.normalize_advantages();
         let lr = scheduled_lr(exp.ppo.lr, exp.ppo.lr_decay, epoch, lr_epochs);
         let (algo, rng) = (&mut s.algo, &mut s.trainer_rng);
-        let stats: UpdateStats = learner_pool.install(|| algo.update(&buf, lr, rng))?;
+        let stats: UpdateStats = learner_pool.install(|| algo.update(&buf, lr, rng)).map_err(diverged_at(epoch))?;
         let update_s = t_update.elapsed().as_secs_f64();
-        check_update(&stats, s.algo.as_ref(), epoch)?;
+        check_update(&stats, s.algo.as_ref(), epoch).map_err(diverged_at(epoch))?;
 
         // Bookkeeping.
         let steps = (t.steps * t.envs) as u64;
@@ -577,12 +618,29 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     Ok(TrainSummary { epochs: s.state.epoch, env_steps: s.state.env_steps, last_eval })
 }
 
+/// What the run folder holds when epoch `epoch` diverges: a diverged first epoch has no
+/// checkpoint to point at.
+fn checkpoints_held(epoch: usize) -> String {
+    if epoch > 1 {
+        format!("the checkpoints hold epoch {}", epoch - 1)
+    } else {
+        "it diverged in its first epoch, before any checkpoint".to_string()
+    }
+}
+
+/// A diverged rollout or update says what the checkpoints hold.
+fn diverged_at(epoch: usize) -> impl Fn(Error) -> Error {
+    move |e| match e {
+        Error::Diverged(m) => Error::Diverged(format!("{m}; {}", checkpoints_held(epoch))),
+        other => other,
+    }
+}
+
 /// A diverged update is a training failure (exit 3): nothing of it reaches a checkpoint.
 fn check_update(stats: &UpdateStats, algo: &dyn Algorithm, epoch: usize) -> Result<()> {
     if !algo.weights_finite() {
         return Err(Error::Diverged(format!(
-            "a weight is not finite after the update of epoch {epoch}; the checkpoints hold epoch {} (lower ppo.lr)",
-            epoch - 1
+            "a weight is not finite after the update of epoch {epoch} (lower ppo.lr)"
         )));
     }
     for (name, v) in [
@@ -593,8 +651,7 @@ fn check_update(stats: &UpdateStats, algo: &dyn Algorithm, epoch: usize) -> Resu
     ] {
         if !v.is_finite() {
             return Err(Error::Diverged(format!(
-                "{name} is {v} at epoch {epoch}; the checkpoints hold epoch {} (lower ppo.lr or raise ppo.max_grad_norm)",
-                epoch - 1
+                "{name} is {v} at epoch {epoch} (lower ppo.lr or raise ppo.max_grad_norm)"
             )));
         }
     }

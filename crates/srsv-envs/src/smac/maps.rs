@@ -89,7 +89,7 @@ impl MapSpec {
     /// Reads a map file.
     pub fn from_file(path: &std::path::Path) -> Result<Self, EnvError> {
         let text =
-            std::fs::read_to_string(path).map_err(|e| EnvError::config("map_file", path.display(), e.to_string()))?;
+            crate::files::read_text(path).map_err(|e| EnvError::config("map_file", path.display(), e.to_string()))?;
         Self::parse(&text, &path.display().to_string())
     }
 

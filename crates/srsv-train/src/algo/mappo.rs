@@ -272,15 +272,13 @@ impl Mappo {
         let total = out.policy - f64::from(c.entropy_coef) * out.entropy + f64::from(c.value_coef) * out.value;
         if !total.is_finite() {
             return Err(Error::Diverged(format!(
-                "non-finite loss {total} (policy {}, value {}, entropy {}); the checkpoints hold the last good epoch (lower ppo.lr or ppo.max_grad_norm)",
+                "non-finite loss {total} (policy {}, value {}, entropy {}) (lower ppo.lr or ppo.max_grad_norm)",
                 out.policy, out.value, out.entropy
             )));
         }
         let (norm, critic_norm) = (flat.group_norm(&out.grads, true), flat.group_norm(&out.grads, false));
         if !(norm.is_finite() && critic_norm.is_finite()) {
-            return Err(Error::Diverged(format!(
-                "non-finite gradient norm (actor {norm}, critic {critic_norm}); the checkpoints hold the last good epoch"
-            )));
+            return Err(Error::Diverged(format!("non-finite gradient norm (actor {norm}, critic {critic_norm})")));
         }
         // Each group clipped to its own norm, as MAPPO's two clip_grad_norm_ calls.
         let scale = |n: f32| if n > c.max_grad_norm { c.max_grad_norm / (n + 1e-6) } else { 1.0 };
@@ -373,7 +371,7 @@ impl Mappo {
         if !total_v.is_finite() {
             self.net = Some(net);
             return Err(Error::Diverged(format!(
-                "non-finite loss {total_v} (policy {}, value {}, entropy {}); the checkpoints hold the last good epoch (lower ppo.lr or ppo.max_grad_norm)",
+                "non-finite loss {total_v} (policy {}, value {}, entropy {}) (lower ppo.lr or ppo.max_grad_norm)",
                 stats.policy_loss, stats.value_loss, stats.entropy
             )));
         }
@@ -384,9 +382,7 @@ impl Mappo {
         let critic_norm = clip_global_norm(&net.critic, &mut critic_g, c.max_grad_norm);
         if !(norm.is_finite() && critic_norm.is_finite()) {
             self.net = Some(net);
-            return Err(Error::Diverged(format!(
-                "non-finite gradient norm (actor {norm}, critic {critic_norm}); the checkpoints hold the last good epoch"
-            )));
+            return Err(Error::Diverged(format!("non-finite gradient norm (actor {norm}, critic {critic_norm})")));
         }
         let net = if update_actor { self.actor_optim.step(lr, net, actor_g) } else { net };
         self.net = Some(self.critic_optim.step(critic_lr, net, critic_g));

@@ -1,0 +1,260 @@
+//! Sweeps, indexes, run folders and Slurm scripts that cannot be turned against their own
+//! folders: hostile labels, edited index files and configs, foreign files in a run folder and
+//! hostile Slurm values are refused in one line (exit 2), and nothing outside what a command
+//! created is removed or run.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use common::{assert_one_error_line, scratch, srsv, stderr, stdout};
+
+const BASE: &str = "[env]\nname = \"dubins\"\nagents = 2\n[train]\nepochs = 1\nenvs = 2\nsteps = 8\neval_every = 1\n[eval]\nepisodes = 1\n";
+
+fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// A one-point sweep file (`[[points]]` label `a`, seed 1) beside its base config.
+fn one_point(d: &Path) -> PathBuf {
+    write(d, "base.toml", BASE);
+    write(
+        d,
+        "s.toml",
+        "[sweep]\nname = \"s\"\nconfig = \"base.toml\"\n[[points]]\nlabel = \"a\"\n[axes]\n\"train.seed\" = [1]\n[eval]\nepisodes = 1\n",
+    )
+}
+
+/// Prepares the sweep folder `out` without training anything (a Slurm dry run writes the index,
+/// the stored configs and the scripts).
+fn prepare(file: &Path, out: &Path) {
+    let o = srsv(&["sweep", "slurm", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--dry-run"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+fn edit_index(out: &Path, f: impl FnOnce(&mut serde_json::Value)) {
+    let p = out.join("index.json");
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    f(&mut v);
+    std::fs::write(&p, serde_json::to_vec_pretty(&v).unwrap()).unwrap();
+}
+
+fn listing(d: &Path) -> Vec<String> {
+    let mut v: Vec<String> =
+        std::fs::read_dir(d).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn dot_labels_are_refused_and_nothing_is_removed() {
+    for (k, label) in ["..", ".", ".hidden"].iter().enumerate() {
+        let d = scratch(&format!("ps_label_{k}"));
+        write(&d, "base.toml", BASE);
+        write(&d, "keep.txt", "a file the sweep does not own");
+        let file = write(
+            &d,
+            "s.toml",
+            &format!(
+                "[sweep]\nconfig=\"base.toml\"\n[[points]]\nlabel=\"a\"\n[[points]]\nlabel=\"{label}\"\n[eval]\nepisodes=1\n"
+            ),
+        );
+        let before = listing(&d);
+        // The reproduction: the sweep folder is the folder holding other files.
+        let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--out", d.to_str().unwrap()]);
+        assert_one_error_line(&o, &["s.toml", "point name", "'.'"]);
+        assert_eq!(listing(&d), before, "label {label:?}: the folder changed");
+    }
+}
+
+#[test]
+fn huge_grids_are_refused_before_any_point_is_resolved() {
+    let d = scratch("ps_huge");
+    write(&d, "base.toml", BASE);
+    // 2^64 points overflow a usize: refused in checked arithmetic, not a panic.
+    let axes: String = (0..64).map(|i| format!("\"k{i}\" = [0, 1]\n")).collect();
+    let file = write(&d, "wide.toml", &format!("[sweep]\nconfig = \"base.toml\"\n[axes]\n{axes}"));
+    let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--out", d.join("o").to_str().unwrap()]);
+    assert_one_error_line(&o, &["wide.toml", "more than 100000 points"]);
+    // 100,001 points: refused by their count (the keys are not even valid config keys).
+    let seeds: Vec<String> = (0..100_001).map(|s| s.to_string()).collect();
+    let file = write(
+        &d,
+        "long.toml",
+        &format!("[sweep]\nconfig = \"base.toml\"\n[axes]\n\"no.such_key\" = [{}]\n", seeds.join(",")),
+    );
+    let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--out", d.join("o").to_str().unwrap()]);
+    assert_one_error_line(&o, &["long.toml", "100001", "more than 100000 points"]);
+    assert!(!d.join("o").exists());
+}
+
+#[test]
+fn an_edited_index_is_checked_before_it_is_acted_on() {
+    let d = scratch("ps_index");
+    let file = one_point(&d);
+    let out = d.join("out");
+    prepare(&file, &out);
+    // A point renamed to a path outside the sweep: refused, the victim untouched, no log.
+    let victim = d.join("victim");
+    std::fs::create_dir_all(&victim).unwrap();
+    write(&victim, "data.txt", "precious");
+    let pristine = std::fs::read(out.join("index.json")).unwrap();
+    edit_index(&out, |v| v["points"][0]["name"] = "../../victim".into());
+    let o = srsv(&["sweep", "task", out.to_str().unwrap(), "../../victim", "--threads", "1"]);
+    assert_one_error_line(&o, &["index.json", "points[0].name", "'.'"]);
+    assert_eq!(listing(&victim), ["data.txt"]);
+    assert!(!d.join("victim.log").exists() && !d.join("logs").exists());
+    for args in [
+        vec!["sweep", "status", out.to_str().unwrap()],
+        vec!["sweep", "run", file.to_str().unwrap(), "--out", out.to_str().unwrap()],
+    ] {
+        assert_one_error_line(&srsv(&args), &["index.json", "points[0].name"]);
+    }
+    // A hash that is not a hash: one line, exit 2 (it panicked `sweep status` and `sweep run`).
+    std::fs::write(out.join("index.json"), &pristine).unwrap();
+    edit_index(&out, |v| v["file_sha256"] = "x".into());
+    assert_one_error_line(&srsv(&["sweep", "status", out.to_str().unwrap()]), &["file_sha256", "not a SHA-256"]);
+    assert_one_error_line(
+        &srsv(&["sweep", "run", file.to_str().unwrap(), "--out", out.to_str().unwrap()]),
+        &["file_sha256", "not a SHA-256"],
+    );
+    // A job name that would end the #SBATCH line.
+    std::fs::write(out.join("index.json"), &pristine).unwrap();
+    edit_index(&out, |v| v["name"] = "s\ntouch pwned".into());
+    let o = srsv(&["sweep", "slurm", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--dry-run"]);
+    assert_one_error_line(&o, &["index.json", "`name`"]);
+    // `sweep task` checks the sweep file's copy against the index.
+    std::fs::write(out.join("index.json"), &pristine).unwrap();
+    std::fs::write(out.join("sweep.toml"), "[sweep]\n# edited\n").unwrap();
+    let o = srsv(&["sweep", "task", out.to_str().unwrap(), "a_seed-1", "--threads", "1"]);
+    assert_one_error_line(&o, &["sweep.toml", "the sweep folder was edited"]);
+}
+
+#[test]
+fn an_edited_point_config_is_refused_and_foreign_files_are_left_alone() {
+    let d = scratch("ps_config");
+    let file = one_point(&d);
+    let out = d.join("out");
+    prepare(&file, &out);
+    let cfg = out.join("configs/a_seed-1.toml");
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    std::fs::write(&cfg, text.replace("epochs = 1\n", "epochs = 2\n")).unwrap();
+    let run = || srsv(&["sweep", "run", file.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let o = run();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let st: serde_json::Value =
+        serde_json::from_str(&stdout(&srsv(&["sweep", "status", out.to_str().unwrap(), "--json"]))).unwrap();
+    assert_eq!(st["points"][0]["state"], "failed");
+    assert!(st["points"][0]["error"].as_str().unwrap().contains("was edited"), "{st}");
+    assert!(!out.join("runs/a_seed-1").exists(), "an edited config was trained");
+    // Restored, but the run folder holds a file nobody's training wrote: it is not removed.
+    std::fs::write(&cfg, &text).unwrap();
+    let run_dir = out.join("runs/a_seed-1");
+    std::fs::create_dir_all(run_dir.join("checkpoints")).unwrap();
+    write(&run_dir, "notes.txt", "mine");
+    let o = run();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("not removed") && stderr(&o).contains("notes.txt"), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(run_dir.join("notes.txt")).unwrap(), "mine");
+    // A folder a killed training left before its config (empty checkpoints/, run.lock): it
+    // trained nothing, so it is replaced and the point trains.
+    std::fs::remove_file(run_dir.join("notes.txt")).unwrap();
+    write(&run_dir, "run.lock", "");
+    let o = run();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(run_dir.join("final_eval.json").is_file());
+}
+
+#[test]
+fn hostile_slurm_values_are_refused_and_paths_are_quoted() {
+    let d = scratch("ps_slurm");
+    let file = one_point(&d);
+    let out = d.join("out");
+    for (flag, value) in [
+        ("--partition", "gpu\ntouch pwned"),
+        ("--partition", "gpu;touch pwned"),
+        ("--time", "1:00:00 && touch pwned"),
+        ("--time", "1:00:00\ntouch pwned"),
+        ("--mem", "8G\ntouch pwned"),
+        ("--mem", "$(touch pwned)"),
+    ] {
+        let o =
+            srsv(&["sweep", "slurm", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--dry-run", flag, value]);
+        assert_one_error_line(&o, &[flag]);
+        assert!(!out.join("slurm").exists(), "{flag} {value:?}: a script was written");
+    }
+    let o = srsv(&["sweep", "slurm", file.to_str().unwrap(), "--out", d.join("a\nb").to_str().unwrap(), "--dry-run"]);
+    assert_one_error_line(&o, &["--out", "control character"]);
+    // A sweep folder whose path has a space, quotes, `#`, `%`, `$(...)` and a backtick: the
+    // scripts are valid bash, the #SBATCH lines quote it for sbatch's parser, and running the
+    // report script (what Slurm would run) executes nothing but srsv, in that folder.
+    let hostile = d.join("we ird#1 %j \"q\" 'x' $(touch pwned) `touch pwned2`");
+    let o = srsv(&[
+        "sweep",
+        "slurm",
+        file.to_str().unwrap(),
+        "--out",
+        hostile.to_str().unwrap(),
+        "--dry-run",
+        "--mem",
+        "1G",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for script in ["array-1.sbatch", "report-1.sbatch"] {
+        let path = hostile.join("slurm").join(script);
+        let text = std::fs::read_to_string(&path).unwrap();
+        let out_line = text.lines().find(|l| l.starts_with("#SBATCH --output=")).unwrap();
+        assert!(out_line.starts_with("#SBATCH --output=\"/") && out_line.ends_with(".out\""), "{out_line}");
+        assert!(out_line.contains("#1 %%j \\\"q\\\""), "{out_line}");
+        let syntax = Command::new("bash").arg("-n").arg(&path).output().unwrap();
+        assert!(syntax.status.success(), "{script}: {}", String::from_utf8_lossy(&syntax.stderr));
+    }
+    let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--out", hostile.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let report = Command::new("bash").arg(hostile.join("slurm/report-1.sbatch")).current_dir(&d).output().unwrap();
+    assert!(report.status.success(), "{}", String::from_utf8_lossy(&report.stderr));
+    assert!(hostile.join("status.txt").is_file() && hostile.join("report.md").is_file());
+    assert!(!d.join("pwned").exists() && !d.join("pwned2").exists(), "the report script ran an embedded command");
+}
+
+#[test]
+fn output_paths_and_resources_fail_in_one_line_naming_them() {
+    let d = scratch("ps_paths");
+    let missing = d.join("missing-dir");
+    let cfg = write(&d, "run.toml", BASE);
+    let run = d.join("run");
+    let o = srsv(&["train", "--config", cfg.to_str().unwrap(), "--out", run.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r = run.to_str().unwrap();
+    let png = missing.join("x.png");
+    assert_one_error_line(&srsv(&["plot", r, "-o", png.to_str().unwrap()]), &["missing-dir/x.png", "does not exist"]);
+    let md = missing.join("r.md");
+    assert_one_error_line(&srsv(&["report", r, "-o", md.to_str().unwrap()]), &["missing-dir/r.md", "does not exist"]);
+    let rec = missing.join("sub/ep.jsonl");
+    let o = srsv(&["eval", "--checkpoint", r, "--episodes", "1", "--record", rec.to_str().unwrap()]);
+    assert_one_error_line(&o, &["missing-dir/sub/ep.jsonl", "does not exist"]);
+    // A missing config: its OS error once.
+    let nope = d.join("nope.toml");
+    let o = srsv(&["train", "--config", nope.to_str().unwrap()]);
+    assert_one_error_line(&o, &["nope.toml"]);
+    assert_eq!(stderr(&o).matches("No such file").count(), 1, "{}", stderr(&o));
+    // An endless input file is refused after the size limit, not read forever.
+    assert_one_error_line(&srsv(&["train", "--config", "/dev/zero"]), &["/dev/zero", "MiB"]);
+    // An array where a section is expected.
+    for set in ["train=[]", "ppo=[0.7]"] {
+        let o = srsv(&["config", "show", "--config", cfg.to_str().unwrap(), "--set", set]);
+        assert_one_error_line(&o, &[set, "is a section"]);
+    }
+    // A run that fails before it writes anything leaves no folder, so the same --out works.
+    let bad = d.join("bad");
+    let infeasible = ["--set", "env.agents=64", "--set", "env.area=0.3"];
+    for _ in 0..2 {
+        let mut args = vec!["train", "--config", cfg.to_str().unwrap(), "--out", bad.to_str().unwrap()];
+        args.extend(infeasible);
+        assert_one_error_line(&srsv(&args), &["cannot place 64 cars", "area"]);
+        assert!(!bad.exists(), "a failed start left its folder");
+    }
+}
