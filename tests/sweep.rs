@@ -89,6 +89,19 @@ fn a_sweep_runs_every_point_once_and_reports_it() {
     assert!(stdout(&o).contains("success_ratio by evaluation population"), "{}", stdout(&o));
     assert!(stdout(&o).contains("| agents | SrSv (K=1) | mat |"), "{}", stdout(&o));
     assert_one_error_line(&srsv(&["report", dir, "--label", "nope=x"]), &["--label nope=x", "groups: srsv, mat"]);
+    // The seed-level statistics as tidy CSV: every seed's value and each cell over seeds.
+    let tidy = d.join("tidy");
+    let o = srsv(&["report", dir, "--table", "population", "--tidy", tidy.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let seeds = std::fs::read_to_string(tidy.join("seeds.csv")).unwrap();
+    assert_eq!(seeds.lines().count(), 1 + 2 * 2 * 2, "2 groups x 2 populations x 2 seeds: {seeds}");
+    let cells = std::fs::read_to_string(tidy.join("cells.csv")).unwrap();
+    assert_eq!(cells.lines().next(), Some("table,group,column,mean,ci_low,ci_high,n,std,iqm"));
+    for row in cells.lines().skip(1) {
+        let f: Vec<&str> = row.split(',').collect();
+        assert_eq!(f.len(), 9, "{row}");
+        assert!(f[3..].iter().all(|x| x.parse::<f64>().is_ok()) && f[6] == "2", "{row}");
+    }
     let status = srsv(&["sweep", "status", dir]);
     assert!(stdout(&status).contains("best success_ratio (epoch)"), "{}", stdout(&status));
     let o = srsv(&["report", dir, "--format", "latex", "--table", "population"]);

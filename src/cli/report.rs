@@ -51,6 +51,11 @@ pub struct ReportArgs {
     /// Write the grid in marl-eval's raw JSON layout to this file (scripts/marl_eval.py).
     #[arg(long, value_name = "FILE")]
     marl_eval: Option<PathBuf>,
+    /// Also write the population table over seeds as tidy CSV into this folder: `cells.csv`
+    /// (mean over seeds, 95% bootstrap interval, n, std, IQM from 5 seeds) and `seeds.csv`
+    /// (every seed's value), so anyone can recompute the statistics.
+    #[arg(long, value_name = "DIR")]
+    tidy: Option<PathBuf>,
     /// Write the tables to this file instead of stdout.
     #[arg(short, long, value_name = "FILE")]
     output: Option<PathBuf>,
@@ -155,6 +160,15 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
             println!("wrote {}", p.display());
         }
         None => print!("{out}"),
+    }
+    if let Some(dir) = &a.tidy {
+        std::fs::create_dir_all(dir).map_err(|e| srsv_train::Error::io(dir, e))?;
+        let (cells, seeds) = srsv_lab::report::population_tidy(&groups, &metric);
+        for (name, text) in [("cells.csv", cells), ("seeds.csv", seeds)] {
+            let p = dir.join(name);
+            write_atomic(&p, text.as_bytes())?;
+            println!("wrote {}", p.display());
+        }
     }
     if let Some(dir) = &a.curves {
         std::fs::create_dir_all(dir).map_err(|e| srsv_train::Error::io(dir, e))?;

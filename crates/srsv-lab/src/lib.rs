@@ -6,6 +6,7 @@
 pub mod plot;
 pub mod render;
 pub mod report;
+pub mod seed_stats;
 pub mod slurm;
 pub mod squeue;
 pub mod sweep;

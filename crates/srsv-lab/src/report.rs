@@ -315,6 +315,60 @@ pub fn population_table(groups: &[Group], metric: &str, lower_is_better: bool) -
     Some(Table { caption: format!("{metric} by evaluation population"), header, rows, notes })
 }
 
+/// The population table over seeds, as tidy CSV: `(cells, seeds)`, where `cells` has one row
+/// per (group, population) with the mean over seeds, the 95% bootstrap interval, `n`, the std
+/// over seeds and the IQM (from 5 seeds), and `seeds` one row per (group, population, seed)
+/// with the seed's value (its final evaluation's mean: episodes pooled within the seed), so the
+/// statistics can be recomputed by anyone.
+pub fn population_tidy(groups: &[Group], metric: &str) -> (String, String) {
+    let table = format!("population:{metric}");
+    let mut cells = String::from("table,group,column,mean,ci_low,ci_high,n,std,iqm\n");
+    let mut seeds = String::from("table,group,column,seed,value\n");
+    let quote = |s: &str| {
+        if s.contains([',', '"', '\n']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
+    };
+    let mut pops: Vec<usize> = groups
+        .iter()
+        .flat_map(|g| g.runs.iter())
+        .filter_map(|r| r.final_eval.as_ref())
+        .flat_map(|f| f.keys().copied())
+        .collect();
+    pops.sort_unstable();
+    pops.dedup();
+    for g in groups {
+        for &n in &pops {
+            let per_seed: Vec<(u64, f64)> = g
+                .runs
+                .iter()
+                .filter_map(|r| {
+                    let s = r.final_eval.as_ref()?.get(&n)?.get(metric)?;
+                    Some((r.exp.train.seed, s.mean))
+                })
+                .collect();
+            if per_seed.is_empty() {
+                continue;
+            }
+            for (seed, v) in &per_seed {
+                seeds.push_str(&format!("{},{},{n},{seed},{v}\n", quote(&table), quote(&g.label)));
+            }
+            let values: Vec<f64> = per_seed.iter().map(|(_, v)| *v).collect();
+            let s = crate::seed_stats::cell(&values);
+            cells.push_str(&format!(
+                "{},{},{n},{},{},{},{},{},{}\n",
+                quote(&table),
+                quote(&g.label),
+                s.mean,
+                s.ci_low,
+                s.ci_high,
+                s.n,
+                s.std,
+                s.iqm.unwrap_or(f64::NAN)
+            ));
+        }
+    }
+    (cells, seeds)
+}
+
 /// A run folder's name without a trailing seed (`mat_seed-2` -> `mat`, `smac3m-mat-s2` ->
 /// `smac3m-mat`): the column of the group its seeds pool into.
 fn seedless(name: &str) -> String {
@@ -612,6 +666,27 @@ mod tests {
             ),
             best_epoch: None,
         }
+    }
+
+    #[test]
+    fn the_tidy_population_table_holds_every_seed_and_its_statistics() {
+        let a = Group { label: "a,b".into(), runs: vec![run(1, &[], &[], 0.8), run(2, &[], &[], 0.6)] };
+        let (cells, seeds) = population_tidy(&[a], "win_rate");
+        let rows: Vec<&str> = seeds.lines().collect();
+        assert_eq!(
+            rows,
+            [
+                "table,group,column,seed,value",
+                "population:win_rate,\"a,b\",8,1,0.8",
+                "population:win_rate,\"a,b\",8,2,0.6"
+            ]
+        );
+        let cell: Vec<&str> = cells.lines().nth(1).unwrap().rsplitn(7, ',').collect();
+        // mean, ci_low, ci_high, n, std, iqm (from the right): all parse as floats.
+        let nums: Vec<f64> = cell[..6].iter().rev().map(|x| x.parse().unwrap()).collect();
+        assert!((nums[0] - 0.7).abs() < 1e-12 && nums[3] == 2.0 && (nums[4] - 0.1).abs() < 1e-12, "{cells}");
+        assert!(nums[1] >= 0.6 && nums[2] <= 0.8 && nums[1] < nums[2], "{cells}");
+        assert!(nums[5].is_nan(), "no IQM below 5 seeds");
     }
 
     #[test]

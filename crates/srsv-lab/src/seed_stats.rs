@@ -1,0 +1,273 @@
+//! Statistics over seeds, the unit of evidence: a cell of a table is the mean over its runs'
+//! seeds (each seed's episodes pooled first) with a 95% percentile-bootstrap interval over
+//! seeds, `n`, the standard deviation over seeds and, from 5 seeds up, the interquartile mean;
+//! a comparison of two groups is decided only when the bootstrap interval of their difference
+//! clears the comparison's margin, and is otherwise "undecided" with the seeds that would
+//! decide it at the observed spread.
+//!
+//! The bootstrap follows rliable's stratified bootstrap: runs are resampled with replacement
+//! within each stratum (task), never across, with a fixed bootstrap seed so that a report is
+//! reproducible; [`RESAMPLES`] resamples unless asked otherwise.
+
+use rand::RngExt;
+
+/// Bootstrap resamples of every interval.
+pub const RESAMPLES: usize = 10_000;
+
+/// The bootstrap's seed (fixed: the same values always give the same interval).
+pub const BOOTSTRAP_SEED: u64 = 20_261_220;
+
+/// Seeds from which a cell also shows its interquartile mean.
+pub const IQM_FROM: usize = 5;
+
+/// A cell over seeds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SeedStats {
+    /// Mean over seeds.
+    pub mean: f64,
+    /// Lower end of the 95% bootstrap interval of the mean (NaN below 2 seeds).
+    pub ci_low: f64,
+    /// Upper end of the interval (NaN below 2 seeds).
+    pub ci_high: f64,
+    /// Seeds.
+    pub n: usize,
+    /// Population standard deviation over seeds.
+    pub std: f64,
+    /// Interquartile mean over seeds, from [`IQM_FROM`] seeds.
+    pub iqm: Option<f64>,
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+/// Linear-interpolation quantile `q` in [0, 1] of sorted values (numpy's default).
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let pos = q * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+/// The interquartile mean: the mean of the middle 50% of the values, the quarter at each end
+/// trimmed (as `scipy.stats.trim_mean(x, 0.25)`, rliable's IQM).
+pub fn iqm(values: &[f64]) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let cut = v.len() / 4;
+    mean(&v[cut..v.len() - cut])
+}
+
+/// The 95% percentile-bootstrap interval of `stat` over strata resampled with replacement
+/// within each stratum (rliable's stratified bootstrap). Every stratum needs a value; an
+/// interval needs two values in some stratum (else NaN).
+pub fn stratified_ci(strata: &[&[f64]], stat: impl Fn(&[Vec<f64>]) -> f64, resamples: usize, seed: u64) -> (f64, f64) {
+    if strata.iter().any(|s| s.is_empty()) || strata.iter().all(|s| s.len() < 2) || resamples == 0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let mut rng = srsv_envs::stream_rng(seed, "bootstrap", 0);
+    let mut draws: Vec<Vec<f64>> = strata.iter().map(|s| vec![0.0; s.len()]).collect();
+    let mut stats = Vec::with_capacity(resamples);
+    for _ in 0..resamples {
+        for (s, d) in strata.iter().zip(draws.iter_mut()) {
+            for x in d.iter_mut() {
+                *x = s[rng.random_range(0..s.len())];
+            }
+        }
+        stats.push(stat(&draws));
+    }
+    stats.sort_by(f64::total_cmp);
+    (quantile(&stats, 0.025), quantile(&stats, 0.975))
+}
+
+/// The statistics of one cell: `values` holds one number per seed.
+pub fn cell(values: &[f64]) -> SeedStats {
+    let n = values.len();
+    if n == 0 {
+        return SeedStats { mean: f64::NAN, ci_low: f64::NAN, ci_high: f64::NAN, n, std: f64::NAN, iqm: None };
+    }
+    let m = mean(values);
+    let std = (values.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n as f64).sqrt();
+    let (ci_low, ci_high) = stratified_ci(&[values], |d| mean(&d[0]), RESAMPLES, BOOTSTRAP_SEED);
+    SeedStats { mean: m, ci_low, ci_high, n, std, iqm: (n >= IQM_FROM).then(|| iqm(values)) }
+}
+
+/// How one group must stand to another for a claim to hold.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Relation {
+    /// `A >= B`: mean(A) - mean(B) above `-margin` (default margin 0.05).
+    AtLeast(f64),
+    /// `A > B`: the difference above 0.
+    Greater,
+    /// `A >> B`: the difference above `margin` (default 0.10).
+    MuchGreater(f64),
+}
+
+impl Relation {
+    /// The bound the difference's interval must clear.
+    pub fn threshold(self) -> f64 {
+        match self {
+            Relation::AtLeast(m) => -m,
+            Relation::Greater => 0.0,
+            Relation::MuchGreater(m) => m,
+        }
+    }
+
+    /// `>=`, `>` or `>>`.
+    pub fn symbol(self) -> &'static str {
+        match self {
+            Relation::AtLeast(_) => ">=",
+            Relation::Greater => ">",
+            Relation::MuchGreater(_) => ">>",
+        }
+    }
+}
+
+/// What the seeds say about a claim.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Verdict {
+    /// The whole interval clears the bound.
+    Holds,
+    /// The whole interval lies below the bound.
+    DoesNotHold,
+    /// The interval straddles the bound; `seeds` per group would decide it at the observed
+    /// spread (n x (half-width / distance to the bound)^2, rounded up; `None` when the
+    /// difference sits on the bound).
+    Undecided {
+        /// Seeds per group that would decide it.
+        seeds: Option<usize>,
+    },
+}
+
+/// A comparison of two groups over seeds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Comparison {
+    /// mean(A) - mean(B).
+    pub diff: f64,
+    /// 95% bootstrap interval of the difference (A and B resampled separately).
+    pub ci_low: f64,
+    /// Upper end.
+    pub ci_high: f64,
+    /// Seeds of A and of B.
+    pub n: (usize, usize),
+    /// The verdict.
+    pub verdict: Verdict,
+}
+
+/// Compares groups `a` and `b` (one value per seed each) under `rel`.
+pub fn compare(a: &[f64], b: &[f64], rel: Relation) -> Comparison {
+    let diff = mean(a) - mean(b);
+    let (ci_low, ci_high) = stratified_ci(&[a, b], |d| mean(&d[0]) - mean(&d[1]), RESAMPLES, BOOTSTRAP_SEED);
+    let bound = rel.threshold();
+    let verdict = if ci_low > bound {
+        Verdict::Holds
+    } else if ci_high < bound {
+        Verdict::DoesNotHold
+    } else {
+        let half = (ci_high - ci_low) / 2.0;
+        let distance = (diff - bound).abs();
+        let n = a.len().max(b.len()) as f64;
+        let seeds = (distance > 0.0 && half.is_finite()).then(|| (n * (half / distance).powi(2)).ceil() as usize);
+        Verdict::Undecided { seeds }
+    };
+    Comparison { diff, ci_low, ci_high, n: (a.len(), b.len()), verdict }
+}
+
+impl std::fmt::Display for Comparison {
+    /// `holds (+0.120 [+0.040, +0.200], n = 5/5)`, or `≈ (undecided: ...; about 12 seeds per
+    /// group would decide it)`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let numbers =
+            format!("{:+.3} [{:+.3}, {:+.3}], n = {}/{}", self.diff, self.ci_low, self.ci_high, self.n.0, self.n.1);
+        match self.verdict {
+            Verdict::Holds => write!(f, "holds ({numbers})"),
+            Verdict::DoesNotHold => write!(f, "does not hold ({numbers})"),
+            Verdict::Undecided { seeds: Some(k) } => {
+                write!(f, "≈ (undecided: {numbers}; about {k} seeds per group would decide it)")
+            }
+            Verdict::Undecided { seeds: None } => write!(f, "≈ (undecided: {numbers})"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The exact bootstrap distribution of the mean of 3 values: all 27 equally likely
+    /// resamples.
+    fn exact_ci(v: &[f64; 3]) -> (f64, f64) {
+        let mut means = Vec::new();
+        for i in 0..3 {
+            for j in 0..3 {
+                for k in 0..3 {
+                    means.push((v[i] + v[j] + v[k]) / 3.0);
+                }
+            }
+        }
+        means.sort_by(f64::total_cmp);
+        // The 2.5% and 97.5% points of the discrete distribution (each mean has mass 1/27).
+        let at = |q: f64| means[((q * 27.0).ceil() as usize).clamp(1, 27) - 1];
+        (at(0.025), at(0.975))
+    }
+
+    #[test]
+    fn the_bootstrap_interval_matches_the_exact_bootstrap_distribution() {
+        let v = [0.1, 0.5, 0.9];
+        let s = cell(&v);
+        let (lo, hi) = exact_ci(&v);
+        assert!((s.mean - 0.5).abs() < 1e-12);
+        // Only 10,000 resamples of a 10-point distribution: within one of its steps.
+        assert!((s.ci_low - lo).abs() <= 0.134 && (s.ci_high - hi).abs() <= 0.134, "{s:?} vs ({lo}, {hi})");
+        assert!(s.ci_low < s.mean && s.mean < s.ci_high);
+        assert_eq!(s.n, 3);
+        assert!((s.std - (0.32f64 / 3.0).sqrt()).abs() < 1e-12);
+        assert_eq!(s.iqm, None, "no IQM below 5 seeds");
+        // Reproducible: a fixed bootstrap seed.
+        assert_eq!(cell(&v), s);
+        // One seed: no interval.
+        let one = cell(&[0.7]);
+        assert!(one.ci_low.is_nan() && one.ci_high.is_nan() && one.mean == 0.7);
+    }
+
+    #[test]
+    fn the_stratified_bootstrap_resamples_within_each_stratum() {
+        // Two strata of constant values: any within-stratum resample keeps each stratum's mean,
+        // so the interval of the mean of the two means is a point.
+        let (a, b) = ([1.0, 1.0, 1.0], [3.0, 3.0]);
+        let (lo, hi) = stratified_ci(&[&a, &b], |d| (mean(&d[0]) + mean(&d[1])) / 2.0, 1000, 1);
+        assert_eq!((lo, hi), (2.0, 2.0));
+    }
+
+    #[test]
+    fn the_iqm_trims_a_quarter_at_each_end() {
+        // Sorted 1 2 | 3 4 5 6 | 9 100: the middle four.
+        assert_eq!(iqm(&[9.0, 1.0, 2.0, 3.0, 100.0, 4.0, 5.0, 6.0]), 4.5);
+        let s = cell(&[0.0, 1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(s.iqm, Some(2.0));
+    }
+
+    #[test]
+    fn overlapping_groups_are_undecided_and_separated_ones_are_decided() {
+        let a = [0.80, 0.85, 0.90, 0.82, 0.88];
+        let b = [0.30, 0.35, 0.40, 0.32, 0.38];
+        for rel in [Relation::AtLeast(0.05), Relation::Greater, Relation::MuchGreater(0.10)] {
+            let c = compare(&a, &b, rel);
+            assert_eq!(c.verdict, Verdict::Holds, "{} {c}", rel.symbol());
+            assert_eq!(compare(&b, &a, rel).verdict, Verdict::DoesNotHold, "{}", rel.symbol());
+        }
+        // Overlapping: a difference of 0.02 with a spread of 0.1.
+        let c = [0.70, 0.90, 0.80, 0.60, 1.00];
+        let d = [0.68, 0.88, 0.78, 0.58, 0.98];
+        let cmp = compare(&c, &d, Relation::Greater);
+        let Verdict::Undecided { seeds: Some(k) } = cmp.verdict else { panic!("{cmp}") };
+        let half = (cmp.ci_high - cmp.ci_low) / 2.0;
+        assert_eq!(k, (5.0 * (half / 0.02f64).powi(2)).ceil() as usize);
+        assert!(k > 5, "more seeds than the 5 given: {k}");
+        assert!(cmp.to_string().starts_with("≈ (undecided: +0.020 ["), "{cmp}");
+        // `A >= B` with B a little ahead, within the margin: holds.
+        let e = [0.80, 0.81, 0.79, 0.80, 0.80];
+        let f = [0.81, 0.82, 0.80, 0.81, 0.81];
+        assert_eq!(compare(&e, &f, Relation::AtLeast(0.05)).verdict, Verdict::Holds);
+        assert_eq!(compare(&e, &f, Relation::Greater).verdict, Verdict::DoesNotHold);
+    }
+}
