@@ -236,6 +236,20 @@ fn output_paths_and_resources_fail_in_one_line_naming_them() {
     let rec = missing.join("sub/ep.jsonl");
     let o = srsv(&["eval", "--checkpoint", r, "--episodes", "1", "--record", rec.to_str().unwrap()]);
     assert_one_error_line(&o, &["missing-dir/sub/ep.jsonl", "does not exist"]);
+    // A model.json with absurd sizes is refused before anything is allocated (it aborted on a
+    // 512 TB allocation).
+    let model = run.join("checkpoints/best/model.json");
+    let text = std::fs::read_to_string(&model).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["obs_dim"] = serde_json::json!(1_000_000_000_000u64);
+    std::fs::write(&model, v.to_string()).unwrap();
+    let o = srsv(&["eval", "--checkpoint", r, "--episodes", "1"]);
+    assert_one_error_line(&o, &["model.json", "`obs_dim` = 1000000000000"]);
+    v["obs_dim"] = serde_json::json!(1 << 20);
+    v["n_embd"] = serde_json::json!(4096);
+    std::fs::write(&model, v.to_string()).unwrap();
+    assert_one_error_line(&srsv(&["eval", "--checkpoint", r, "--episodes", "1"]), &["model.json", "weights: at most"]);
+    std::fs::write(&model, &text).unwrap();
     // A missing config: its OS error once.
     let nope = d.join("nope.toml");
     let o = srsv(&["train", "--config", nope.to_str().unwrap()]);

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use burn::module::Module;
 use burn::prelude::*;
 
-use crate::config::SrsvConfig;
+use crate::config::{ActionKind, SrsvConfig};
 use crate::error::ModelError;
 use crate::mappo::MappoConfig;
 use crate::mappo::net::MappoNet;
@@ -130,6 +130,60 @@ pub enum StoredNetwork {
 
 /// Reads which network folder `dir` holds, and its config.
 pub fn read_network(dir: &Path) -> Result<StoredNetwork, ModelError> {
+    let path = dir.join(CONFIG_FILE);
+    let net = parse_network(dir)?;
+    check_sizes(&net).map_err(|why| ModelError::Checkpoint {
+        path: path.display().to_string(),
+        reason: format!("bad model config: {why}"),
+    })?;
+    Ok(net)
+}
+
+/// The most weights a stored network may have (16 GiB of f32): far above any real model, so a
+/// file with absurd sizes is refused before anything is allocated.
+pub const MAX_WEIGHTS: u128 = 1 << 32;
+
+/// Bounds on every size a `model.json` gives (it is input: an edited file must not make an
+/// evaluation allocate terabytes), checked with a weight count estimated from the sizes.
+fn check_sizes(net: &StoredNetwork) -> Result<(), String> {
+    let within = |key: &str, v: usize, lo: usize, hi: usize| {
+        if (lo..=hi).contains(&v) { Ok(()) } else { Err(format!("`{key}` = {v}: must be in {lo}..={hi}")) }
+    };
+    let actions = |a: &ActionKind| match *a {
+        ActionKind::Discrete { n } => within("action.n", n, 1, 1 << 16).map(|_| n),
+        ActionKind::Continuous { dim } => within("action.dim", dim, 1, 1 << 12).map(|_| dim),
+    };
+    let (weights, copies) = match net {
+        StoredNetwork::Srsv(c) => {
+            within("obs_dim", c.obs_dim, 1, 1 << 20)?;
+            within("n_embd", c.n_embd, 1, 4096)?;
+            within("n_block", c.n_block, 1, 64)?;
+            within("n_head", c.n_head, 1, c.n_embd)?;
+            let (d, a) = (c.n_embd as u128, actions(&c.action)? as u128);
+            // Embeddings of observations and actions, ~12 d^2 per encoder and decoder block.
+            (2 * (c.obs_dim as u128 + a + 2) * d + 2 * c.n_block as u128 * 12 * d * d, 1)
+        }
+        StoredNetwork::Mappo(c) | StoredNetwork::MappoAgents(c, _) => {
+            within("obs_dim", c.obs_dim, 1, 1 << 20)?;
+            within("state_dim", c.state_dim, 1, 1 << 20)?;
+            within("hidden", c.hidden, 1, 1 << 14)?;
+            within("layers", c.layers, 1, 64)?;
+            let (h, a) = (c.hidden as u128, actions(&c.action)? as u128);
+            let copies = match net {
+                StoredNetwork::MappoAgents(_, n) => within(AGENTS_KEY, *n, 1, 1 << 16).map(|_| *n as u128)?,
+                _ => 1,
+            };
+            // Actor and critic: input layer, hidden layers, a GRU (3 x 2 h^2), heads.
+            ((c.obs_dim as u128 + c.state_dim as u128 + a + 1) * h + 2 * (c.layers as u128 + 3) * h * h, copies)
+        }
+    };
+    if weights * copies > MAX_WEIGHTS {
+        return Err(format!("about {} weights: at most {MAX_WEIGHTS}", weights * copies));
+    }
+    Ok(())
+}
+
+fn parse_network(dir: &Path) -> Result<StoredNetwork, ModelError> {
     let path = dir.join(CONFIG_FILE);
     let text = std::fs::read_to_string(&path).map_err(|e| io(&path, e))?;
     let bad = |e: serde_json::Error| ModelError::Checkpoint {
