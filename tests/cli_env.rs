@@ -111,3 +111,67 @@ fn bench_env_prints_json_rows_for_both_thread_counts() {
     assert_eq!(rows[0]["threads"], 1);
     assert_eq!(rows[1]["threads"], 2);
 }
+
+/// Every subcommand's help shows an example, `srsv --help` lists the exit codes, `train` shows
+/// `--config` / `--resume` as the required choice and enum-like options list their values.
+#[test]
+fn every_subcommand_helps_with_an_example() {
+    let top = srsv(&["--help"]);
+    assert!(stdout(&top).contains("Exit codes:") && stdout(&top).contains("2    bad input"), "{}", stdout(&top));
+    for sub in [
+        &["train"][..],
+        &["eval"],
+        &["render"],
+        &["plot"],
+        &["report"],
+        &["sweep", "run"],
+        &["sweep", "slurm"],
+        &["sweep", "task"],
+        &["sweep", "status"],
+        &["bench", "env"],
+        &["bench", "decode"],
+        &["bench", "train-step"],
+        &["bench", "train"],
+        &["env", "info"],
+        &["env", "maps"],
+        &["config", "show"],
+    ] {
+        let mut args = sub.to_vec();
+        args.push("--help");
+        let o = srsv(&args);
+        assert!(o.status.success(), "{sub:?}: {}", stderr(&o));
+        assert!(stdout(&o).contains("Example"), "{sub:?} has no example:\n{}", stdout(&o));
+    }
+    let train = stdout(&srsv(&["train", "--help"]));
+    assert!(train.contains("<--config <FILE>|--resume <RUN_DIR>>"), "{train}");
+    let report = stdout(&srsv(&["report", "--help"]));
+    assert!(report.contains("[possible values: md, latex, csv]"), "{report}");
+}
+
+/// `srsv env maps` lists every built-in SMAC map with its sides and size.
+#[test]
+fn env_maps_lists_the_smac_maps_with_their_sizes() {
+    let o = srsv(&["env", "maps"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    for m in ["smac/3m ", "smac/3s5z ", "smac/MMM2 ", "smac/8m_vs_9m ", "smac/27m_vs_30m "] {
+        assert!(text.contains(m), "{m} missing:\n{text}");
+    }
+    assert!(text.contains("3 stalker + 5 zealot") && text.contains("32 x 32"), "{text}");
+    let json = stdout(&srsv(&["env", "maps", "--json"]));
+    assert_eq!(json.lines().count(), 11, "{json}");
+}
+
+/// `srsv bench train` runs outside the repository (its default config is built in).
+#[test]
+fn bench_train_runs_outside_the_repository() {
+    let d = scratch("bench_outside");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_srsv"))
+        .args(["bench", "train", "--epochs", "1", "--algos", "mappo", "--json"])
+        .args(["--set", "train.envs=2", "--set", "train.steps=8", "--set", "ppo.minibatches=1"])
+        .current_dir(&d)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("\"mappo\""), "{}", stdout(&o));
+}

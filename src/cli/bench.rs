@@ -11,20 +11,30 @@ use super::parse_agents;
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
     /// Env stepping throughput (reference policy) with 1 thread and with all threads.
+    #[command(after_help = "Example:\n  srsv bench env --env dubins --agents 8,1024")]
     Env(EnvBenchArgs),
     /// Time of one joint action: KV-cached decode vs MAT's full re-run per agent.
+    #[command(after_help = "Example:\n  srsv bench decode --agents 8,64,1024")]
     Decode(DecodeBenchArgs),
     /// One teacher-forced PPO step (forward, backward, global clip, Adam) per value mode.
+    #[command(after_help = "Example:\n  srsv bench train-step --threads 2")]
     TrainStep(TrainStepBenchArgs),
     /// Training throughput (rollout + update) of a config per value mode, with time shares.
+    #[command(
+        after_help = "Examples:\n  srsv bench train --epochs 2\n  srsv bench train --config configs/smac_3m.toml --algos srsv,mat,mappo"
+    )]
     Train(TrainBenchArgs),
 }
 
+/// `configs/dubins8.toml`, the default of `srsv bench train`.
+const DUBINS8: &str = include_str!("../../configs/dubins8.toml");
+
 #[derive(Debug, Args)]
 pub struct TrainBenchArgs {
-    /// Experiment TOML.
-    #[arg(long, default_value = "configs/dubins8.toml")]
-    config: std::path::PathBuf,
+    /// Experiment TOML (default: `configs/dubins8.toml`, built into the binary, so the
+    /// benchmark runs from any folder).
+    #[arg(long)]
+    config: Option<std::path::PathBuf>,
     /// Epochs timed per mode (after one warm-up epoch).
     #[arg(long, default_value_t = 3)]
     epochs: usize,
@@ -250,7 +260,13 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
         }
         BenchCommand::Train(a) => {
             use srsv_model::Arch;
-            let exp = srsv_train::config::Experiment::load(&a.config, &a.sets)?;
+            let load = |sets: &[String]| match &a.config {
+                Some(path) => srsv_train::config::Experiment::load(path, sets),
+                None => srsv_train::config::Experiment::from_toml(DUBINS8, "configs/dubins8.toml (built in)", sets),
+            };
+            let config_name =
+                a.config.as_ref().map_or("configs/dubins8.toml (built in)".to_string(), |p| p.display().to_string());
+            let exp = load(&a.sets)?;
             let archs: Vec<Arch> = match a.archs.as_deref() {
                 None => vec![exp.model.arch],
                 Some("all") => Arch::ALL.to_vec(),
@@ -318,7 +334,7 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                 // MAPPO's networks read [algo], not [model]: the config resolved again for it.
                 let mut sets = a.sets.clone();
                 sets.push(format!("algo.name=\"{}\"", algo.name()));
-                let e = srsv_train::config::Experiment::load(&a.config, &sets)?;
+                let e = load(&sets)?;
                 variants.push(srsv_train::bench::TrainBenchVariant {
                     arch: "-".into(),
                     mode: algo.name().into(),
@@ -334,11 +350,7 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
             }
             println!(
                 "{}: {} envs x {} steps per epoch, {} PPO epochs x {} minibatches",
-                a.config.display(),
-                exp.train.envs,
-                exp.train.steps,
-                exp.ppo.epochs,
-                exp.ppo.minibatches
+                config_name, exp.train.envs, exp.train.steps, exp.ppo.epochs, exp.ppo.minibatches
             );
             let header: Vec<String> = ["arch", "mode", "env-steps/s", "epoch_s", "env", "decode", "update", "passes"]
                 .map(String::from)

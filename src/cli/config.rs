@@ -8,6 +8,7 @@ use srsv_train::config::Experiment;
 #[derive(Debug, Subcommand)]
 pub enum ConfigCommand {
     /// Print the fully resolved config (defaults filled in, overrides applied).
+    #[command(after_help = "Example:\n  srsv config show --config configs/smac_3m.toml --set ppo.clip=0.1")]
     Show {
         /// Experiment TOML.
         #[arg(long)]

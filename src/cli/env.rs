@@ -1,4 +1,4 @@
-//! `srsv env info`.
+//! `srsv env info` and `srsv env maps`.
 
 use clap::Subcommand;
 use serde_json::json;
@@ -11,6 +11,9 @@ use super::output::print_table;
 #[derive(Debug, Subcommand)]
 pub enum EnvCommand {
     /// Agents, actions, observation and state sizes of an env (per map for SMAC).
+    #[command(
+        after_help = "Examples:\n  srsv env info --env dubins --set agents=1024\n  srsv env info --env smac --map 3m,3s5z,MMM2"
+    )]
     Info {
         /// Env.
         #[arg(long, default_value = "dubins")]
@@ -25,11 +28,28 @@ pub enum EnvCommand {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
     },
+    /// The built-in SMAC maps with their sizes: units per side, actions, observation and state
+    /// widths, episode limit (a map of your own is `env.map_file`).
+    #[command(after_help = "Example:\n  srsv env maps\n  srsv env maps --json")]
+    Maps {
+        /// Print JSON lines.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 pub fn run(what: EnvCommand) -> anyhow::Result<()> {
-    let EnvCommand::Info { env, map, json: as_json, sets } = what;
-    let cfg = env_with_overrides(&env, &sets)?;
+    match what {
+        EnvCommand::Info { env, map, json, sets } => info(&env, map.as_deref(), json, &sets),
+        EnvCommand::Maps { json } => {
+            let all = srsv_envs::smac::maps::built_in_names().join(",");
+            info("smac", Some(&all), json, &[])
+        }
+    }
+}
+
+fn info(env: &str, map: Option<&str>, as_json: bool, sets: &[String]) -> anyhow::Result<()> {
+    let cfg = env_with_overrides(env, sets)?;
     let configs = match (&cfg, &map) {
         (srsv_envs::EnvConfig::Smac(_), Some(m)) => super::with_maps(&cfg, m)?,
         (_, Some(_)) => return Err(super::UsageError("--map applies to --env smac".into()).into()),
@@ -64,6 +84,7 @@ pub fn run(what: EnvCommand) -> anyhow::Result<()> {
                 g.iter().map(|g| format!("{} {}", g.count, g.unit.name())).collect::<Vec<_>>().join(" + ")
             };
             row["allies"] = json!(groups(&m.allies));
+            row["size"] = json!(format!("{} x {}", m.size[0], m.size[1]));
             row["enemies"] = json!(groups(&m.enemies));
         }
         rows.push(row);
@@ -79,7 +100,7 @@ pub fn run(what: EnvCommand) -> anyhow::Result<()> {
         ["env", "n_agents", "n_actions", "obs", "state", "episode_limit"].map(String::from).to_vec();
     if smac {
         header.splice(3..4, ["obs (SMAC)".to_string(), "obs (+agent id)".to_string()]);
-        header.extend(["max_reward".to_string(), "timing".to_string(), "allies".to_string(), "enemies".to_string()]);
+        header.extend(["max_reward", "timing", "allies", "enemies", "size"].map(String::from));
     }
     let body: Vec<Vec<String>> = rows
         .iter()
@@ -96,7 +117,7 @@ pub fn run(what: EnvCommand) -> anyhow::Result<()> {
             }
             row.extend([cell("state"), cell("episode_limit")]);
             if smac {
-                row.extend([cell("max_reward"), cell("timing"), cell("allies"), cell("enemies")]);
+                row.extend([cell("max_reward"), cell("timing"), cell("allies"), cell("enemies"), cell("size")]);
             }
             row
         })

@@ -17,7 +17,7 @@ use srsv_envs::EnvError;
 
 /// SrSv multi-agent reinforcement learning on Burn.
 #[derive(Debug, Parser)]
-#[command(name = "srsv", version, about, long_about = None)]
+#[command(name = "srsv", version, about, long_about = None, after_help = EXIT_CODES)]
 pub struct Cli {
     /// More log output (-v info, -vv debug); RUST_LOG overrides.
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
@@ -26,15 +26,36 @@ pub struct Cli {
     command: Command,
 }
 
+/// What `srsv --help` says about exit codes.
+const EXIT_CODES: &str = "Exit codes:
+  0    success
+  1    an internal failure (a bug, or the file system)
+  2    bad input: a file, key, value or flag (one line names it; nothing is written)
+  3    training diverged (the checkpoints keep the last good epoch)
+  130  stopped by SIGINT, 143 by SIGTERM (a run keeps its last epoch: resume it)";
+
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Train from a TOML experiment config (or resume a run).
+    #[command(after_help = "Examples:
+  srsv train --config configs/quickstart.toml
+  srsv train --config configs/smac_3m.toml --seed 2 --set ppo.lr=3e-4
+  srsv train --resume runs/quickstart-20261220-130000 --set train.epochs=200")]
     Train(train::TrainArgs),
     /// Evaluate a policy at one or more populations (mean ± std over episodes x seeds).
+    #[command(after_help = "Examples:
+  srsv eval --checkpoint runs/RUN --agents 8,64,256,1024 --episodes 20
+  srsv eval --checkpoint runs/RUN --agents 1024 --episodes 1 --record ep.jsonl
+  srsv eval --env smac --map 3m --policy heuristic --episodes 10")]
     Eval(eval::EvalArgs),
     /// Draw a recorded episode (`--record`) as SVG or PNG.
+    #[command(after_help = "Example:
+  srsv eval --checkpoint runs/RUN --episodes 1 --record ep.jsonl && srsv render ep.jsonl -o ep.png")]
     Render(render::RenderArgs),
     /// Draw learning curves of runs.
+    #[command(after_help = "Examples:
+  srsv plot runs/RUN -o curves.png
+  srsv plot runs/A runs/B --metric success_ratio --source eval -o curves.svg")]
     Plot(plot::PlotArgs),
     /// Benchmarks.
     Bench {
@@ -47,6 +68,10 @@ enum Command {
         what: env::EnvCommand,
     },
     /// The paper's tables (population, SRT/ATT), curves and a marl-eval export of a sweep.
+    #[command(after_help = "Examples:
+  srsv report sweeps/NAME
+  srsv report sweeps/NAME --table population --label srsv=SrSv --tidy tidy/ -o report.md
+  srsv report sweeps/NAME --format latex --curves curves/ --marl-eval export.json")]
     Report(report::ReportArgs),
     /// Run a grid of experiments from a sweep file, or show a sweep's state.
     Sweep {

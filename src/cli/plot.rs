@@ -19,7 +19,7 @@ pub struct PlotArgs {
     #[arg(long)]
     metric: Option<String>,
     /// `train` (metrics.csv, every epoch) or `eval` (eval.jsonl, greedy evaluations).
-    #[arg(long, default_value = "train")]
+    #[arg(long, default_value = "train", value_parser = ["train", "eval"])]
     source: String,
 }
 

@@ -15,7 +15,7 @@ pub struct ReportArgs {
     #[arg(required = true)]
     inputs: Vec<PathBuf>,
     /// `md`, `latex` or `csv`.
-    #[arg(long, default_value = "md")]
+    #[arg(long, default_value = "md", value_parser = ["md", "latex", "csv"])]
     format: String,
     /// Metric of the tables (default: the env's selection metric, the one that picks `best`:
     /// success_ratio on DubinsCar, win_rate on SMAC).
@@ -32,7 +32,7 @@ pub struct ReportArgs {
     #[arg(long, default_value = "0.25,0.5,0.75,1")]
     thresholds: String,
     /// Which tables: `all`, `population` or `srt`.
-    #[arg(long, default_value = "all")]
+    #[arg(long, default_value = "all", value_parser = ["all", "population", "srt"])]
     table: String,
     /// Write learning curves (periodic evaluations vs env steps) into this folder, one
     /// `<metric>.png` (or `.svg`) per metric.
@@ -43,10 +43,10 @@ pub struct ReportArgs {
     #[arg(long)]
     curve_metrics: Option<String>,
     /// Image format of the curves: `png` or `svg`.
-    #[arg(long, default_value = "png")]
+    #[arg(long, default_value = "png", value_parser = ["png", "svg"])]
     curve_format: String,
     /// Band of the curves: `std` (over seeds) or `ci95` (95% CI of the mean, Student's t).
-    #[arg(long, default_value = "std")]
+    #[arg(long, default_value = "std", value_parser = ["std", "ci95"])]
     band: String,
     /// Write the grid in marl-eval's raw JSON layout to this file (scripts/marl_eval.py).
     #[arg(long, value_name = "FILE")]

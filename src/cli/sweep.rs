@@ -16,6 +16,7 @@ use crate::logging;
 pub enum SweepCommand {
     /// Run (or continue) every point of a sweep file: done points are skipped, interrupted
     /// ones resumed from their latest checkpoint.
+    #[command(after_help = "Example:\n  srsv sweep run configs/sweeps/dubins8_srsv_mat.toml --jobs 2")]
     Run {
         /// Sweep TOML (see configs/sweeps/).
         file: PathBuf,
@@ -35,6 +36,9 @@ pub enum SweepCommand {
     },
     /// Send the points that are neither done nor queued to Slurm as one job array (one task
     /// per point), and the report as a job that runs after it (afterany).
+    #[command(
+        after_help = "Example:\n  srsv sweep slurm configs/sweeps/smac3m_srsv_mat.toml --out /shared/sweeps/smac3m \\\n      --partition cpu --time 4:00:00 --cpus-per-task 4 --mem 8G --array-limit 16"
+    )]
     Slurm {
         /// Sweep TOML.
         file: PathBuf,
@@ -70,6 +74,7 @@ pub enum SweepCommand {
         retry_diverged: bool,
     },
     /// Run one point of a sweep folder (what each Slurm array task runs).
+    #[command(after_help = "Example:\n  srsv sweep task sweeps/smac3m_srsv_mat mat_seed-2 --threads 4")]
     Task {
         /// Sweep folder.
         dir: PathBuf,
@@ -80,6 +85,7 @@ pub enum SweepCommand {
         threads: Option<usize>,
     },
     /// Every point's state, progress, best evaluation and error.
+    #[command(after_help = "Example:\n  srsv sweep status sweeps/smac3m_srsv_mat")]
     Status {
         /// Sweep folder.
         dir: PathBuf,

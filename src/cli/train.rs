@@ -12,11 +12,12 @@ use super::{UsageError, signals};
 use crate::logging;
 
 #[derive(Debug, Args)]
+#[command(group(clap::ArgGroup::new("start").required(true).args(["config", "resume"])))]
 pub struct TrainArgs {
-    /// Experiment TOML (see configs/).
-    #[arg(long, value_name = "FILE", conflicts_with = "resume", required_unless_present = "resume")]
+    /// Experiment TOML (see configs/): a new run.
+    #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// Continue an interrupted run from its latest checkpoint.
+    /// Continue a run from its latest checkpoint (from epoch 0 if it was killed before one).
     #[arg(long, value_name = "RUN_DIR")]
     resume: Option<PathBuf>,
     /// Override a key, e.g. `--set ppo.lr=3e-4` (repeatable). On resume only `train.epochs`,
