@@ -130,6 +130,38 @@ fn train_writes_a_run_folder_then_eval_and_plot_read_it() {
     assert!(o.status.success(), "{}", stderr(&o));
 }
 
+/// A run shorter than one episode has no training curve: `plot` draws its evaluations, and says
+/// so (README's first `srsv plot` works on a short quickstart run).
+#[test]
+fn plot_falls_back_to_the_evaluations_of_a_short_run() {
+    let d = scratch("plot_short");
+    let run = d.join("run");
+    let o = srsv(&[
+        "train",
+        "--config",
+        "configs/quickstart.toml",
+        "--out",
+        run.to_str().unwrap(),
+        "--set",
+        "train.epochs=1",
+        "--set",
+        "train.envs=2",
+        "--set",
+        "train.steps=16",
+        "--set",
+        "ppo.minibatches=1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let png = d.join("short.png");
+    let o = srsv(&["plot", run.to_str().unwrap(), "-o", png.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("drawing the periodic evaluations"), "{}", stderr(&o));
+    assert!(png.is_file());
+    // Asked for explicitly, the training curve is still refused with its reason.
+    let o = srsv(&["plot", run.to_str().unwrap(), "--source", "train", "-o", png.to_str().unwrap()]);
+    common::assert_one_error_line(&o, &["no values of `reach_ratio` yet"]);
+}
+
 /// Each architecture ablation trains on DubinsCar with 3 cars and its checkpoint runs zero-shot
 /// at 8 to 1024 cars; on SMAC 3m (discrete actions) it trains too.
 #[test]
@@ -380,4 +412,19 @@ fn a2po_separate_policies_act_only_with_their_population() {
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("one policy per agent") && stderr.contains("not 64"), "{stderr}");
     assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+}
+
+/// `--set algo.name=...` works from any config: keys of the file that only another algorithm
+/// reads are set aside with one warning line naming them.
+#[test]
+fn switching_the_algorithm_works_from_any_config() {
+    for name in ["mat", "mappo", "a2po"] {
+        let set = format!("algo.name=\"{name}\"");
+        let o = srsv(&["config", "show", "--config", "configs/quickstart.toml", "--set", &set]);
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        let warn: Vec<String> = stderr(&o).lines().filter(|l| l.contains("set aside")).map(String::from).collect();
+        assert_eq!(warn.len(), 1, "{name}: {}", stderr(&o));
+        assert!(warn[0].contains("model.value = \"srsv-prefix\""), "{}", warn[0]);
+        assert!(stdout(&o).contains(&format!("name = \"{name}\"")), "{}", stdout(&o));
+    }
 }

@@ -430,6 +430,10 @@ fn get<'a>(table: &'a toml::Table, key: &str) -> Option<&'a toml::Value> {
     table.get(sec)?.as_table()?.get(k)
 }
 
+fn get_table<'a>(table: &'a toml::Table, sec: &str) -> Option<&'a toml::Table> {
+    table.get(sec)?.as_table()
+}
+
 fn insert(table: &mut toml::Table, key: &str, value: toml::Value) {
     let (sec, k) = key.split_once('.').expect("dotted key");
     let t = table.entry(sec.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
@@ -501,6 +505,54 @@ pub fn resolve(table: &mut toml::Table, source: &str, set_keys: &[String]) -> Re
         },
         None => Profile::Srsv,
     };
+    // Switching the algorithm on the command line (`--set algo.name=...`) works from any config:
+    // a key of the file that belongs only to another algorithm is set aside (one warning line
+    // names them all); a key typed with `--set` that does not fit is still refused.
+    let switching = set_keys.iter().any(|k| k == "algo.name");
+    let mut set_aside: Vec<String> = Vec::new();
+    let mut aside = |table: &mut toml::Table, key: &str| -> bool {
+        if !switching || set_keys.iter().any(|k| k == key) {
+            return false;
+        }
+        let (sec, k) = key.split_once('.').expect("dotted key");
+        if let Some(t) = table.get_mut(sec).and_then(|t| t.as_table_mut())
+            && let Some(v) = t.remove(k)
+        {
+            set_aside.push(format!("{key} = {v}"));
+        }
+        true
+    };
+    let value_mode = match (algo, value_mode.as_deref()) {
+        (AlgoName::Mat, Some(m)) if m != "mat" && aside(table, "model.value") => None,
+        (AlgoName::Srsv, Some("mat")) if aside(table, "model.value") => None,
+        _ => value_mode,
+    };
+    if algo.is_mappo() {
+        let keys: Vec<String> =
+            get_table(table, "model").map(|t| t.keys().map(|k| format!("model.{k}")).collect()).unwrap_or_default();
+        for k in keys {
+            aside(table, &k);
+        }
+    }
+    let used = algo_keys(algo);
+    let unused: Vec<String> = get_table(table, "algo")
+        .map(|t| {
+            t.keys()
+                .filter(|k| !matches!(k.as_str(), "name" | "profile") && !used.contains(&k.as_str()))
+                .filter(|k| [MAPPO_KEYS, RMAPPO_KEYS, A2PO_KEYS].iter().any(|keys| keys.contains(&k.as_str())))
+                .map(|k| format!("algo.{k}"))
+                .collect()
+        })
+        .unwrap_or_default();
+    for k in unused {
+        aside(table, &k);
+    }
+    if get_table(table, "model").is_some_and(|t| t.is_empty()) {
+        table.remove("model");
+    }
+    if !set_aside.is_empty() {
+        tracing::warn!("{source}: algo.name = \"{}\" does not use {} (set aside)", algo.name(), set_aside.join(", "));
+    }
     // The value head follows the algorithm: `algo.name = "mat"` is `model.value = "mat"`.
     match (algo, value_mode.as_deref()) {
         (AlgoName::Mat, None) => {
@@ -526,7 +578,6 @@ pub fn resolve(table: &mut toml::Table, source: &str, set_keys: &[String]) -> Re
         _ => {}
     }
     // Keys the algorithm does not read.
-    let used = algo_keys(algo);
     if let Some(t) = table.get("algo").and_then(|a| a.as_table()) {
         for k in t.keys() {
             if !matches!(k.as_str(), "name" | "profile") && !used.contains(&k.as_str()) {
@@ -600,6 +651,34 @@ mod tests {
     const SMAC: &str = "[env]\nname = \"smac\"\nmap = \"8m_vs_9m\"\n";
 
     #[test]
+    fn switching_the_algorithm_sets_aside_the_other_algorithms_keys() {
+        let quickstart =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/quickstart.toml")).unwrap();
+        // From the quickstart (model.value = "srsv-prefix") to MAT and to each MAPPO variant.
+        let mat = load(&quickstart, &["algo.name=\"mat\""]).unwrap();
+        assert_eq!((mat.algo.name, mat.model.value), (AlgoName::Mat, crate::config::ValueMode::Mat));
+        for name in ["mappo", "rmappo", "a2po"] {
+            let e = load(&quickstart, &[&format!("algo.name=\"{name}\"")]).unwrap();
+            assert_eq!(e.algo.name.name(), name);
+            assert_eq!(e.ppo.lr, 5e-4, "the rest of the file still applies");
+        }
+        // From a run's stored config (every key written out) and back.
+        let stored = load(&quickstart, &[]).unwrap().to_toml();
+        let mappo = load(&stored, &["algo.name=\"mappo\""]).unwrap();
+        let a2po = load(&mappo.to_toml(), &["algo.name=\"a2po\""]).unwrap();
+        let back = load(&a2po.to_toml(), &["algo.name=\"srsv\""]).unwrap();
+        assert_eq!(back.algo.name, AlgoName::Srsv);
+        // A key typed on the command line that does not fit is still refused.
+        let err = load(&quickstart, &["algo.name=\"mat\"", "model.value=\"srsv\""]).unwrap_err();
+        assert!(err.contains("`model.value`"), "{err}");
+        let err = load(&quickstart, &["algo.name=\"mappo\"", "model.n_embd=32"]).unwrap_err();
+        assert!(err.contains("`model.n_embd`"), "{err}");
+        // Without a switch on the command line, a file that contradicts itself is refused.
+        let err = load("[algo]\nname = \"mappo\"\n[model]\nvalue = \"srsv\"\n", &[]).unwrap_err();
+        assert!(err.contains("`model.value`"), "{err}");
+    }
+
+    #[test]
     fn old_configs_keep_their_algorithm() {
         assert_eq!(load("", &[]).unwrap().algo.name, AlgoName::Srsv);
         let mat = load("[model]\nvalue = \"mat\"\n", &[]).unwrap();
@@ -649,7 +728,10 @@ mod tests {
         assert!(err.contains("`algo.chunk_len`") && err.contains("not used by algorithm \"mappo\""), "{err}");
         let err = load("[algo]\ncritic_lr = 1e-3\n", &[]).unwrap_err();
         assert!(err.contains("`algo.critic_lr`") && err.contains("\"srsv\""), "{err}");
-        let err = load("[model]\nn_embd = 32\n", &["algo.name=\"rmappo\""]).unwrap_err();
+        // Switched on the command line, the file's [model] is set aside (issue 34); typed with
+        // --set, it is refused.
+        assert!(load("[model]\nn_embd = 32\n", &["algo.name=\"rmappo\""]).is_ok());
+        let err = load("", &["algo.name=\"rmappo\"", "model.n_embd=32"]).unwrap_err();
         assert!(err.starts_with("x.toml + --set: `model.n_embd`") && err.contains("\"rmappo\""), "{err}");
         let err = load("[algo]\nname = \"mat\"\n[model]\nvalue = \"srsv\"\n", &[]).unwrap_err();
         assert!(err.contains("`model.value`"), "{err}");
