@@ -262,6 +262,39 @@ fn output_paths_and_resources_fail_in_one_line_naming_them() {
         let o = srsv(&["config", "show", "--config", cfg.to_str().unwrap(), "--set", set]);
         assert_one_error_line(&o, &[set, "is a section"]);
     }
+    // Folders where files belong and files where folders belong: exit 2, one line.
+    let o = srsv(&["train", "--config", cfg.to_str().unwrap(), "--runs", cfg.to_str().unwrap()]);
+    assert_one_error_line(&o, &["--runs", "not a folder"]);
+    std::fs::remove_file(run.join("run.lock")).unwrap();
+    std::fs::create_dir(run.join("run.lock")).unwrap();
+    let o = srsv(&["train", "--resume", r, "--set", "train.epochs=2"]);
+    assert_one_error_line(&o, &["run.lock", "not a file"]);
+    std::fs::remove_dir(run.join("run.lock")).unwrap();
+    // Seeds that would wrap, and a long value quoted at most in part.
+    let o = srsv(&[
+        "eval",
+        "--env",
+        "dubins",
+        "--agents",
+        "2",
+        "--episodes",
+        "1",
+        "--seed",
+        "18446744073709551615",
+        "--seeds",
+        "2",
+    ]);
+    assert_one_error_line(&o, &["--seed 18446744073709551615", "overflows"]);
+    let long = format!("train.device=\"{}\"", "x".repeat(5000));
+    let o = srsv(&["config", "show", "--config", cfg.to_str().unwrap(), "--set", &long]);
+    assert_one_error_line(&o, &["train.device", "(5000 bytes)"]);
+    assert!(stderr(&o).len() < 400, "the whole value was echoed: {} bytes", stderr(&o).len());
+    // A final-evaluation population the env refuses is refused before any point trains.
+    let sweep =
+        write(&d, "agents.toml", "[sweep]\nconfig = \"run.toml\"\n[eval]\nagents = [2, 100000000]\nepisodes = 1\n");
+    let o = srsv(&["sweep", "run", sweep.to_str().unwrap(), "--out", d.join("agents").to_str().unwrap()]);
+    assert_one_error_line(&o, &["agents.toml", "`eval.agents` = 100000000"]);
+    assert!(!d.join("agents").exists());
     // A run that fails before it writes anything leaves no folder, so the same --out works.
     let bad = d.join("bad");
     let infeasible = ["--set", "env.agents=64", "--set", "env.area=0.3"];

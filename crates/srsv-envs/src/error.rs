@@ -6,7 +6,7 @@ use thiserror::Error;
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum EnvError {
     /// A configuration value is out of its domain.
-    #[error("invalid env config: `{key}` = {value}: {reason}")]
+    #[error("invalid env config: `{key}` = {}: {reason}", quote_short(value))]
     InvalidConfig {
         /// Config key (dotted path inside `[env]`).
         key: String,
@@ -40,5 +40,14 @@ impl EnvError {
     /// Shorthand for [`EnvError::InvalidConfig`].
     pub fn config(key: &str, value: impl ToString, reason: impl Into<String>) -> Self {
         EnvError::InvalidConfig { key: key.to_string(), value: value.to_string(), reason: reason.into() }
+    }
+}
+
+/// At most the first 60 characters of a value quoted in a message (a value read from a file
+/// may be anything, a whole file included).
+pub fn quote_short(value: &str) -> String {
+    match value.char_indices().nth(60) {
+        Some((i, _)) => format!("{}... ({} bytes)", &value[..i], value.len()),
+        None => value.to_string(),
     }
 }

@@ -270,8 +270,20 @@ fn final_eval(raw: &EvalRaw, points: &[(Point, Experiment)]) -> std::result::Res
     if eval.agents.contains(&0) {
         return Err("`eval.agents`: every population needs at least one agent".into());
     }
+    // Checked now, not after every point has trained: each population must be one the env
+    // accepts.
+    for &n in &eval.agents {
+        for (p, e) in points {
+            if let Err(why) = e.env.with_agents(n).and_then(|env| env.validate()) {
+                return Err(format!("`eval.agents` = {n}: point {}: {why}", p.name));
+            }
+        }
+    }
+    let Some(hi) = eval.seed.checked_add(eval.seeds as u64) else {
+        return Err(format!("`eval.seed` = {}: eval.seed + eval.seeds overflows a 64-bit seed", eval.seed));
+    };
     for (p, e) in points {
-        let (lo, hi) = (eval.seed, eval.seed + eval.seeds as u64);
+        let lo = eval.seed;
         let (slo, shi) = (e.eval.seed, e.eval.seed + e.eval.seeds as u64);
         if lo < shi && slo < hi {
             return Err(format!(

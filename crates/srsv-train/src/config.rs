@@ -796,6 +796,9 @@ impl Experiment {
         if e.seeds == 0 {
             return Err(bad("eval.seeds", &e.seeds, "must be at least 1"));
         }
+        if e.seed.checked_add(e.seeds as u64).is_none() {
+            return Err(bad("eval.seed", &e.seed, "eval.seed + eval.seeds overflows a 64-bit seed"));
+        }
         Ok(())
     }
 }

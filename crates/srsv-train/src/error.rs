@@ -29,7 +29,7 @@ pub enum ConfigError {
         message: String,
     },
     /// A value outside its domain.
-    #[error("{source_name}: `{key}` = {value}: {reason}")]
+    #[error("{source_name}: `{key}` = {}: {reason}", srsv_envs::error::quote_short(value))]
     Invalid {
         /// Where the value came from (file or `--set`).
         source_name: String,

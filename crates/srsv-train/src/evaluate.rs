@@ -193,6 +193,9 @@ pub fn evaluate(
     if req.episodes == 0 || req.seeds == 0 {
         return Err(Error::input("need at least one episode and one seed"));
     }
+    if req.seed.checked_add(req.seeds as u64).is_none() {
+        return Err(Error::input(format!("--seed {}: seed + seeds overflows a 64-bit seed", req.seed)));
+    }
     let total_steps = req.populations.len() * req.seeds;
     let bar = if req.progress { ProgressBar::new(total_steps as u64) } else { ProgressBar::hidden() };
     bar.set_style(

@@ -173,6 +173,9 @@ fn timestamp() -> String {
 
 /// Opens (creating it if needed, never truncating) a file used only for its lock.
 pub fn open_lock_file(path: &Path) -> Result<std::fs::File> {
+    if std::fs::symlink_metadata(path).is_ok_and(|m| !m.is_file()) {
+        return Err(Error::input(format!("{}: not a file (srsv keeps its lock there; move it away)", path.display())));
+    }
     std::fs::OpenOptions::new().create(true).truncate(false).write(true).open(path).map_err(|e| Error::io(path, e))
 }
 
@@ -190,6 +193,9 @@ impl RunDir {
     /// ever overwritten) and its `checkpoints/` folder.
     pub fn create(root: &Path, name: &str) -> Result<Self> {
         check_name(name)?;
+        if root.exists() && !root.is_dir() {
+            return Err(Error::input(format!("--runs {}: not a folder", root.display())));
+        }
         std::fs::create_dir_all(root).map_err(|e| Error::io(root, e))?;
         let base = format!("{name}-{}", timestamp());
         for k in 1..1000 {
