@@ -305,3 +305,81 @@ fn output_paths_and_resources_fail_in_one_line_naming_them() {
         assert!(!bad.exists(), "a failed start left its folder");
     }
 }
+
+/// Numbers that would make a drawing spin forever are refused in one line: a recording with a
+/// radius of 1e30 or a map of size 0, a curve with values near ±1e308.
+#[test]
+fn absurd_numbers_are_refused_before_drawing() {
+    let d = scratch("ps_draw");
+    let rec = d.join("ep.jsonl");
+    let o = srsv(&[
+        "eval",
+        "--env",
+        "dubins",
+        "--policy",
+        "nominal",
+        "--agents",
+        "2",
+        "--episodes",
+        "1",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&rec).unwrap();
+    let (head, rest) = text.split_once('\n').unwrap();
+    let mut h: serde_json::Value = serde_json::from_str(head).unwrap();
+    h["car_radius"] = serde_json::json!(1e30);
+    let bad = d.join("bad.jsonl");
+    std::fs::write(&bad, format!("{h}\n{rest}")).unwrap();
+    let png = d.join("ep.png");
+    assert_one_error_line(
+        &srsv(&["render", bad.to_str().unwrap(), "-o", png.to_str().unwrap()]),
+        &["bad.jsonl:1", "car_radius"],
+    );
+    let rec = d.join("smac.jsonl");
+    let o = srsv(&[
+        "eval",
+        "--env",
+        "smac",
+        "--map",
+        "3m",
+        "--policy",
+        "heuristic",
+        "--episodes",
+        "1",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&rec).unwrap();
+    let (head, rest) = text.split_once('\n').unwrap();
+    let mut h: serde_json::Value = serde_json::from_str(head).unwrap();
+    h["size"] = serde_json::json!([0.0, 0.0]);
+    std::fs::write(&bad, format!("{h}\n{rest}")).unwrap();
+    assert_one_error_line(
+        &srsv(&["render", bad.to_str().unwrap(), "-o", png.to_str().unwrap()]),
+        &["bad.jsonl:1", "`size` = 0"],
+    );
+    assert!(!png.exists());
+    // A curve near the largest f64.
+    let cfg = write(&d, "run.toml", BASE);
+    let run = d.join("run");
+    let o = srsv(&["train", "--config", cfg.to_str().unwrap(), "--out", run.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let evals = std::fs::read_to_string(run.join("eval.jsonl")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(evals.lines().next().unwrap()).unwrap();
+    v["metrics"]["success_ratio"]["mean"] = serde_json::json!(1e308);
+    std::fs::write(run.join("eval.jsonl"), format!("{v}\n")).unwrap();
+    let o = srsv(&[
+        "plot",
+        run.to_str().unwrap(),
+        "--source",
+        "eval",
+        "--metric",
+        "success_ratio",
+        "-o",
+        png.to_str().unwrap(),
+    ]);
+    assert_one_error_line(&o, &["success_ratio", "too large to draw"]);
+}

@@ -184,6 +184,9 @@ fn group_curve(label: &str, curves: &[Curve], band: Band) -> Group {
     Group { label, points: pts, runs: curves.len() }
 }
 
+/// The largest magnitude a curve may reach (the axes' span must stay a finite number).
+const MAX_DRAWN: f64 = 1e100;
+
 struct Plot {
     metric: String,
     groups: Vec<Group>,
@@ -296,6 +299,16 @@ pub fn plot_groups(
     for (label, runs) in groups.iter().filter(|(_, r)| !r.is_empty()) {
         let curves = runs.iter().map(|r| read_curve(r, &metric, source)).collect::<Result<Vec<_>>>()?;
         drawn.push(group_curve(label, &curves, band));
+    }
+    // Axes span the values: a span that is not a finite number (values near ±1e308) would make
+    // the tick search run forever.
+    let extreme = drawn
+        .iter()
+        .flat_map(|g| g.points.iter())
+        .flat_map(|&(x, m, s)| [x, m - s, m + s])
+        .find(|v| !v.is_finite() || v.abs() > MAX_DRAWN);
+    if let Some(v) = extreme {
+        return Err(Error::input(format!("`{metric}`: a value of {v:e} is too large to draw (at most {MAX_DRAWN:e})")));
     }
     let plot = Plot { metric, groups: drawn };
     draw_to_file(out, (1000, 640), &plot)

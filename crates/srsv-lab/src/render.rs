@@ -203,9 +203,60 @@ fn lengths(lens: &[(&str, usize)], n: usize, header_says: &str) -> std::result::
     }
 }
 
+/// The largest coordinate, size or radius a recording may hold: far beyond any map, small enough
+/// that the drawing's arithmetic stays finite (a radius of 1e30 made the PNG backend spin).
+const MAX_COORD: f32 = 1e6;
+
+/// Checks that `values` are finite numbers of magnitude at most [`MAX_COORD`] (`positive`: and
+/// above 0).
+fn coords(what: &str, values: &[f32], positive: bool) -> std::result::Result<(), String> {
+    match values.iter().find(|v| !v.is_finite() || v.abs() > MAX_COORD || (positive && **v <= 0.0)) {
+        Some(v) => Err(format!(
+            "`{what}` = {v}: expected a finite number{} of magnitude at most {MAX_COORD}",
+            if positive { " above 0" } else { "" }
+        )),
+        None => Ok(()),
+    }
+}
+
+impl DubinsHeader {
+    fn check(&self) -> std::result::Result<(), String> {
+        coords("area", &[self.area], true)?;
+        coords("reach_radius", &[self.reach_radius], false)?;
+        coords("car_radius", &[self.car_radius], false)?;
+        if self.reach_radius < 0.0 || self.car_radius < 0.0 {
+            return Err("a radius below 0".into());
+        }
+        for o in &self.obstacles {
+            coords("obstacles.center", &o.center, false)?;
+            coords("obstacles.size", &o.size, false)?;
+            coords("obstacles.angle", &[o.angle], false)?;
+        }
+        let goals: Vec<f32> = self.goals.iter().flatten().copied().collect();
+        coords("goals", &goals, false)
+    }
+}
+
+impl SmacHeader {
+    fn check(&self) -> std::result::Result<(), String> {
+        coords("size", &self.size, true)?;
+        coords("walkable", &self.walkable, false)?;
+        for u in &self.units {
+            coords("units.radius", &[u.radius], false)?;
+            coords("units.hp", &[u.hp, u.shield], false)?;
+        }
+        Ok(())
+    }
+}
+
+/// The largest recording read (1 GiB: a 1024-car episode of 256 steps is about 15 MB).
+const MAX_RECORDING_BYTES: u64 = 1 << 30;
+
 /// Reads and checks a recording; errors name the file and line.
 pub fn read_recording(path: &Path) -> Result<Recording> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
+    let bytes = srsv_envs::files::read_capped(path, MAX_RECORDING_BYTES)
+        .map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
+    let text = String::from_utf8(bytes).map_err(|_| Error::input(format!("{}: not UTF-8 text", path.display())))?;
     let at = |line: usize, msg: String| Error::input(format!("{}:{line}: {msg}", path.display()));
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
     let (hl, first) = lines.next().ok_or_else(|| at(1, "empty recording".into()))?;
@@ -222,10 +273,13 @@ pub fn read_recording(path: &Path) -> Result<Recording> {
             if header.goals.len() != n {
                 return Err(at(hl + 1, format!("{} goals for {n} cars", header.goals.len())));
             }
+            header.check().map_err(|msg| at(hl + 1, msg))?;
             let (frames, metrics) = read_steps(&lines, hl, &at, |f: &DubinsFrame| {
                 let lens =
                     [("x", f.x.len()), ("y", f.y.len()), ("reached", f.reached.len()), ("collided", f.collided.len())];
-                lengths(&lens, n, &format!("says {n} cars"))
+                lengths(&lens, n, &format!("says {n} cars"))?;
+                coords("x", &f.x, false)?;
+                coords("y", &f.y, false)
             })?;
             Ok(Recording::Dubins(DubinsEpisode { header, frames, metrics }))
         }
@@ -233,7 +287,10 @@ pub fn read_recording(path: &Path) -> Result<Recording> {
             let header: SmacHeader =
                 serde_json::from_value(head).map_err(|e| at(hl + 1, format!("bad smac header: {e}")))?;
             let n = header.units.len();
+            header.check().map_err(|msg| at(hl + 1, msg))?;
             let (frames, metrics) = read_steps(&lines, hl, &at, |f: &SmacFrame| {
+                coords("x", &f.x, false)?;
+                coords("y", &f.y, false)?;
                 let lens = [
                     ("x", f.x.len()),
                     ("y", f.y.len()),
