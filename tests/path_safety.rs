@@ -311,56 +311,30 @@ fn output_paths_and_resources_fail_in_one_line_naming_them() {
 #[test]
 fn absurd_numbers_are_refused_before_drawing() {
     let d = scratch("ps_draw");
-    let rec = d.join("ep.jsonl");
-    let o = srsv(&[
-        "eval",
-        "--env",
-        "dubins",
-        "--policy",
-        "nominal",
-        "--agents",
-        "2",
-        "--episodes",
-        "1",
-        "--record",
-        rec.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let text = std::fs::read_to_string(&rec).unwrap();
-    let (head, rest) = text.split_once('\n').unwrap();
-    let mut h: serde_json::Value = serde_json::from_str(head).unwrap();
-    h["car_radius"] = serde_json::json!(1e30);
     let bad = d.join("bad.jsonl");
-    std::fs::write(&bad, format!("{h}\n{rest}")).unwrap();
     let png = d.join("ep.png");
-    assert_one_error_line(
-        &srsv(&["render", bad.to_str().unwrap(), "-o", png.to_str().unwrap()]),
-        &["bad.jsonl:1", "car_radius"],
-    );
-    let rec = d.join("smac.jsonl");
-    let o = srsv(&[
-        "eval",
-        "--env",
-        "smac",
-        "--map",
-        "3m",
-        "--policy",
-        "heuristic",
-        "--episodes",
-        "1",
-        "--record",
-        rec.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let text = std::fs::read_to_string(&rec).unwrap();
-    let (head, rest) = text.split_once('\n').unwrap();
-    let mut h: serde_json::Value = serde_json::from_str(head).unwrap();
-    h["size"] = serde_json::json!([0.0, 0.0]);
-    std::fs::write(&bad, format!("{h}\n{rest}")).unwrap();
-    assert_one_error_line(
-        &srsv(&["render", bad.to_str().unwrap(), "-o", png.to_str().unwrap()]),
-        &["bad.jsonl:1", "`size` = 0"],
-    );
+    // One recorded episode of `env_args`, its header edited by `edit`, written to `bad`.
+    let recorded_with = |env_args: &[&str], edit: &dyn Fn(&mut serde_json::Value)| {
+        let rec = d.join("ep.jsonl");
+        let mut args = vec!["eval", "--episodes", "1", "--record", rec.to_str().unwrap()];
+        args.extend(env_args);
+        let o = srsv(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let text = std::fs::read_to_string(&rec).unwrap();
+        let (head, rest) = text.split_once('\n').unwrap();
+        let mut h: serde_json::Value = serde_json::from_str(head).unwrap();
+        edit(&mut h);
+        std::fs::write(&bad, format!("{h}\n{rest}")).unwrap();
+        srsv(&["render", bad.to_str().unwrap(), "-o", png.to_str().unwrap()])
+    };
+    let o = recorded_with(&["--env", "dubins", "--policy", "nominal", "--agents", "2"], &|h| {
+        h["car_radius"] = serde_json::json!(1e30)
+    });
+    assert_one_error_line(&o, &["bad.jsonl:1", "car_radius"]);
+    let o = recorded_with(&["--env", "smac", "--map", "3m", "--policy", "heuristic"], &|h| {
+        h["size"] = serde_json::json!([0.0, 0.0])
+    });
+    assert_one_error_line(&o, &["bad.jsonl:1", "`size` = 0"]);
     assert!(!png.exists());
     // A curve near the largest f64.
     let cfg = write(&d, "run.toml", BASE);

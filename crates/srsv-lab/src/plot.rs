@@ -31,19 +31,21 @@ pub struct Curve {
     pub points: Vec<(f64, f64)>,
 }
 
+/// The spec of a run's env.
+fn env_spec(run: &Path) -> Result<srsv_envs::EnvSpec> {
+    let exp = Experiment::load_run(&run.join(CONFIG_FILE), &[])?;
+    Ok(exp.env.build()?.spec().clone())
+}
+
 /// The env's primary metric for a run (what `plot` draws by default).
 pub fn primary_metric(run: &Path) -> Result<String> {
-    let exp = Experiment::load_run(&run.join(CONFIG_FILE), &[])?;
-    let env = exp.env.build()?;
-    Ok(env.spec().primary_metric.clone())
+    Ok(env_spec(run)?.primary_metric)
 }
 
 /// The env's selection metric for a run (the one that picks its `best` checkpoint: DubinsCar's
 /// success ratio, SMAC's win rate), what a report shows by default.
 pub fn selection_metric(run: &Path) -> Result<String> {
-    let exp = Experiment::load_run(&run.join(CONFIG_FILE), &[])?;
-    let env = exp.env.build()?;
-    Ok(env.spec().selection_metric.clone())
+    Ok(env_spec(run)?.selection_metric)
 }
 
 /// Reads `metric` of a run.

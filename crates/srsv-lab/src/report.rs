@@ -238,9 +238,8 @@ fn cell(text: impl Into<String>) -> Cell {
     Cell { text: text.into(), bold: false }
 }
 
-/// The population table of `metric` (see the module doc); `None` when no run has a final
-/// evaluation. `lower_is_better` picks the bold cell.
-pub fn population_table(groups: &[Group], metric: &str, lower_is_better: bool) -> Option<Table> {
+/// The populations of the groups' final evaluations, ascending.
+fn populations(groups: &[Group]) -> Vec<usize> {
     let mut pops: Vec<usize> = groups
         .iter()
         .flat_map(|g| g.runs.iter())
@@ -249,6 +248,13 @@ pub fn population_table(groups: &[Group], metric: &str, lower_is_better: bool) -
         .collect();
     pops.sort_unstable();
     pops.dedup();
+    pops
+}
+
+/// The population table of `metric` (see the module doc); `None` when no run has a final
+/// evaluation. `lower_is_better` picks the bold cell.
+pub fn population_table(groups: &[Group], metric: &str, lower_is_better: bool) -> Option<Table> {
+    let pops = populations(groups);
     if pops.is_empty() {
         return None;
     }
@@ -322,19 +328,12 @@ pub fn population_table(groups: &[Group], metric: &str, lower_is_better: bool) -
 /// statistics can be recomputed by anyone.
 pub fn population_tidy(groups: &[Group], metric: &str) -> (String, String) {
     let table = format!("population:{metric}");
-    let mut cells = String::from("table,group,column,mean,ci_low,ci_high,n,std,iqm\n");
-    let mut seeds = String::from("table,group,column,seed,value\n");
-    let quote = |s: &str| {
-        if s.contains([',', '"', '\n']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
-    };
-    let mut pops: Vec<usize> = groups
-        .iter()
-        .flat_map(|g| g.runs.iter())
-        .filter_map(|r| r.final_eval.as_ref())
-        .flat_map(|f| f.keys().copied())
-        .collect();
-    pops.sort_unstable();
-    pops.dedup();
+    let mut cells = csv::Writer::from_writer(Vec::new());
+    let mut seeds = csv::Writer::from_writer(Vec::new());
+    let written = "writing CSV to memory";
+    cells.write_record(["table", "group", "column", "mean", "ci_low", "ci_high", "n", "std", "iqm"]).expect(written);
+    seeds.write_record(["table", "group", "column", "seed", "value"]).expect(written);
+    let pops = populations(groups);
     for g in groups {
         for &n in &pops {
             let per_seed: Vec<(u64, f64)> = g
@@ -349,24 +348,19 @@ pub fn population_tidy(groups: &[Group], metric: &str) -> (String, String) {
                 continue;
             }
             for (seed, v) in &per_seed {
-                seeds.push_str(&format!("{},{},{n},{seed},{v}\n", quote(&table), quote(&g.label)));
+                seeds
+                    .write_record([&table, &g.label, &n.to_string(), &seed.to_string(), &v.to_string()])
+                    .expect(written);
             }
             let values: Vec<f64> = per_seed.iter().map(|(_, v)| *v).collect();
             let s = crate::seed_stats::cell(&values);
-            cells.push_str(&format!(
-                "{},{},{n},{},{},{},{},{},{}\n",
-                quote(&table),
-                quote(&g.label),
-                s.mean,
-                s.ci_low,
-                s.ci_high,
-                s.n,
-                s.std,
-                s.iqm.unwrap_or(f64::NAN)
-            ));
+            let stats =
+                [s.mean, s.ci_low, s.ci_high, s.n as f64, s.std, s.iqm.unwrap_or(f64::NAN)].map(|x| x.to_string());
+            cells.write_record([table.clone(), g.label.clone(), n.to_string()].iter().chain(&stats)).expect(written);
         }
     }
-    (cells, seeds)
+    let text = |w: csv::Writer<Vec<u8>>| String::from_utf8(w.into_inner().expect(written)).expect("UTF-8 CSV");
+    (text(cells), text(seeds))
 }
 
 /// A run folder's name without a trailing seed (`mat_seed-2` -> `mat`, `smac3m-mat-s2` ->

@@ -45,6 +45,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use srsv_envs::error::quote_short;
 use srsv_train::config::{Experiment, toml_error};
 use srsv_train::error::{ConfigError, Error, Result};
 use srsv_train::run_dir::{RunDir, STATE_FILE, check_component, open_lock_file, write_atomic};
@@ -69,14 +70,6 @@ pub const MAX_POINTS: usize = 100_000;
 /// The first 12 characters of a hash (all of it when shorter), for messages.
 fn short(hash: &str) -> &str {
     hash.char_indices().nth(12).map_or(hash, |(i, _)| &hash[..i])
-}
-
-/// At most the first 60 characters of a value, for messages that quote input.
-fn prefix(s: &str) -> String {
-    match s.char_indices().nth(60) {
-        Some((i, _)) => format!("{}...", &s[..i]),
-        None => s.to_string(),
-    }
 }
 
 /// Is `s` a hex SHA-256 (64 lower-case hex digits)?
@@ -312,7 +305,7 @@ impl Sweep {
             None => path.file_stem().map_or("sweep".into(), |s| s.to_string_lossy().into_owned()),
         };
         if let Err(why) = check_component(&name) {
-            return Err(bad(format!("`sweep.name` = {:?}: {why}", prefix(&name))));
+            return Err(bad(format!("`sweep.name` = {:?}: {why}", quote_short(&name))));
         }
         let (base_text, base_name) = match &raw.sweep.config {
             Some(c) => {
@@ -371,7 +364,10 @@ impl Sweep {
                 let group = if group.is_empty() { "run".to_string() } else { group.join("_") };
                 // The name becomes a folder: one plain path component (never `.` or `..`).
                 if let Err(why) = check_component(&name) {
-                    return Err(bad(format!("point name {:?} (from its label and axis values): {why}", prefix(&name))));
+                    return Err(bad(format!(
+                        "point name {:?} (from its label and axis values): {why}",
+                        quote_short(&name)
+                    )));
                 }
                 if !names.insert(name.clone()) {
                     return Err(bad(format!("two points are both named {name} (give the points distinct labels)")));
@@ -477,9 +473,9 @@ impl Index {
         if self.version != 1 {
             return Err(format!("`version` = {}: this srsv reads version 1", self.version));
         }
-        check_component(&self.name).map_err(|why| format!("`name` = {:?}: {why}", prefix(&self.name)))?;
+        check_component(&self.name).map_err(|why| format!("`name` = {:?}: {why}", quote_short(&self.name)))?;
         if !is_sha256(&self.file_sha256) {
-            return Err(format!("`file_sha256` = {:?}: not a SHA-256", prefix(&self.file_sha256)));
+            return Err(format!("`file_sha256` = {:?}: not a SHA-256", quote_short(&self.file_sha256)));
         }
         if self.points.len() > MAX_POINTS {
             return Err(format!("{} points: at most {MAX_POINTS}", self.points.len()));
@@ -487,23 +483,29 @@ impl Index {
         let mut names = std::collections::HashSet::new();
         for (i, p) in self.points.iter().enumerate() {
             let name = &p.point.name;
-            check_component(name).map_err(|why| format!("points[{i}].name = {:?}: {why}", prefix(name)))?;
+            check_component(name).map_err(|why| format!("points[{i}].name = {:?}: {why}", quote_short(name)))?;
             if !names.insert(name.as_str()) {
                 return Err(format!("points[{i}].name = {name:?}: two points have this name"));
             }
             if !is_sha256(&p.point.config_sha256) {
-                return Err(format!("points[{i}].config_sha256 = {:?}: not a SHA-256", prefix(&p.point.config_sha256)));
+                return Err(format!(
+                    "points[{i}].config_sha256 = {:?}: not a SHA-256",
+                    quote_short(&p.point.config_sha256)
+                ));
             }
             if p.point.group.is_empty() || p.point.group.chars().any(char::is_control) {
                 return Err(format!(
                     "points[{i}].group = {:?}: a non-empty name without control characters",
-                    prefix(&p.point.group)
+                    quote_short(&p.point.group)
                 ));
             }
             if let Some(j) = &p.slurm_job
                 && !(j.chars().all(|c| c.is_ascii_digit() || c == '_') && !j.is_empty() && j.len() <= 40)
             {
-                return Err(format!("points[{i}].slurm_job = {:?}: not a Slurm array task id (JOBID_TASK)", prefix(j)));
+                return Err(format!(
+                    "points[{i}].slurm_job = {:?}: not a Slurm array task id (JOBID_TASK)",
+                    quote_short(j)
+                ));
             }
         }
         Ok(())

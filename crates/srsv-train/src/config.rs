@@ -457,8 +457,9 @@ pub fn apply_set(table: &mut toml::Table, assignment: &str) -> Result<(), Config
 
 /// Is dotted path `keys` a table (section) of the default experiment?
 fn is_default_section(keys: &[&str]) -> bool {
-    let defaults = toml::Table::try_from(Experiment::default()).expect("experiment serialises");
-    let mut cur = &defaults;
+    // Computed once: a sweep resolves every point's `--set`s through here.
+    static DEFAULTS: std::sync::OnceLock<toml::Table> = std::sync::OnceLock::new();
+    let mut cur = DEFAULTS.get_or_init(|| toml::Table::try_from(Experiment::default()).expect("experiment serialises"));
     for (i, k) in keys.iter().enumerate() {
         match cur.get(*k) {
             Some(toml::Value::Table(_)) if i + 1 == keys.len() => return true,

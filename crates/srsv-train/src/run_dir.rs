@@ -181,11 +181,10 @@ pub fn open_lock_file(path: &Path) -> Result<std::fs::File> {
 
 /// Is `name` usable as a folder name component?
 fn check_name(name: &str) -> Result<()> {
-    let ok = !name.is_empty()
-        && name.len() <= 100
-        && name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
-        && !name.starts_with('.');
-    if ok { Ok(()) } else { Err(Error::input(format!("--name `{name}`: use letters, digits, '-', '_' and '.' only"))) }
+    // A time stamp and a counter are appended: at most 100 characters of the name itself.
+    check_component(name)
+        .and_then(|()| if name.len() <= 100 { Ok(()) } else { Err(format!("{} characters (at most 100)", name.len())) })
+        .map_err(|why| Error::input(format!("--name `{}`: {why}", srsv_envs::error::quote_short(name))))
 }
 
 impl RunDir {
