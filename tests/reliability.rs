@@ -494,6 +494,30 @@ fn sizes_that_cannot_fit_in_memory_are_refused_up_front() {
     assert!(run_in(&runs).is_none(), "a run folder was left behind");
 }
 
+/// One estimate (weights and their copies, buffer, update, decode, envs) is checked before a run
+/// or an evaluation allocates: below `--max-memory` or the memory available, or refused in one
+/// line naming the sizes, nothing written. 2^20 agents is an allowed population whose encoder
+/// attention alone would need terabytes (it aborted on the allocation before).
+#[test]
+fn a_memory_estimate_refuses_training_and_evaluation_that_cannot_fit() {
+    let d = scratch("rel_max_memory");
+    let cfg = config(&d, RUN);
+    let runs = d.join("runs");
+    let (c, r) = (cfg.to_str().unwrap(), runs.to_str().unwrap());
+    let o = srsv(&["train", "--config", c, "--runs", r, "--max-memory", "4M"]);
+    common::assert_one_error_line(&o, &["train.envs = 2", "needs about", "--max-memory is 4 MiB"]);
+    assert!(run_in(&runs).is_none(), "a run folder was left behind");
+    let o = srsv(&["train", "--config", c, "--runs", r, "--max-memory", "8X"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let o = srsv(&["train", "--config", c, "--runs", r, "--max-memory", "1G", "--set", "train.epochs=2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let run = run_in(&runs).unwrap();
+    let o = srsv(&["eval", "--checkpoint", run.to_str().unwrap(), "--agents", "8,1048576", "--episodes", "1"]);
+    common::assert_one_error_line(&o, &["--agents 1048576", "the rollout decode", "GiB"]);
+    let o = srsv(&["eval", "--env", "dubins", "--policy", "nominal", "--agents", "64", "--max-memory", "1M"]);
+    common::assert_one_error_line(&o, &["--agents 64, --episodes 10", "--max-memory is 1 MiB"]);
+}
+
 #[test]
 fn an_interrupted_recording_leaves_no_temporary_file() {
     let d = scratch("rel_record");

@@ -8,7 +8,7 @@ use srsv_train::config::{Experiment, env_with_overrides};
 use srsv_train::evaluate::{
     Actor, EvalRequest, PolicyActor, PopulationResult, ReferenceActor, ReferencePolicy, evaluate,
 };
-use srsv_train::trainer::load_for_eval;
+use srsv_train::trainer::{eval_memory, load_for_eval};
 
 use super::output::print_table;
 use super::{UsageError, parse_agents};
@@ -59,6 +59,10 @@ pub struct EvalArgs {
     /// Override an env option, e.g. `--set env.area=10` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
+    /// Refuse a population whose memory estimate is above this (e.g. `8G`); the memory
+    /// available is always a limit.
+    #[arg(long, value_name = "SIZE", value_parser = super::parse_max_memory)]
+    max_memory: Option<u64>,
 }
 
 pub fn run(a: EvalArgs) -> anyhow::Result<()> {
@@ -75,6 +79,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     if let Some(m) = &a.map {
         sets.push(format!("env.map=\"{m}\""));
     }
+    let mut exp_of_model = None;
     let (env, policy_name, actor): (_, String, ActorKind) = match &a.checkpoint {
         Some(dir) => {
             if a.env.is_some() {
@@ -105,6 +110,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             };
             let name =
                 format!("{} epoch {} ({})", dir.display(), state.epoch, if greedy { "greedy" } else { "sampled" });
+            exp_of_model = Some(exp);
             (env, name, ActorKind::Model(model.policy(), greedy))
         }
         None => {
@@ -136,6 +142,24 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         record: a.record.clone(),
         progress: !a.json,
     };
+    let limit = srsv_train::memory::Limit { max: a.max_memory };
+    for &n in &req.populations {
+        let what = format!("--agents {n}, --episodes {}", req.episodes);
+        let est = match &actor {
+            ActorKind::Model(..) => {
+                let mut e = exp_of_model.clone().expect("a model's run config");
+                e.env = req.env.clone();
+                eval_memory(&e, n, req.episodes)?
+            }
+            ActorKind::Reference(_) => {
+                let spec = req.env.with_agents(n)?.build()?.spec().clone();
+                let mut est = srsv_train::memory::Estimate::new();
+                est.add("the env copies", srsv_train::memory::env_bytes(&spec, req.episodes));
+                est
+            }
+        };
+        est.check(&what, limit)?;
+    }
     let results = match actor {
         ActorKind::Reference(p) => {
             evaluate(&req, |_, seed| Ok(Box::new(ReferenceActor::new(p, seed)) as Box<dyn Actor>))?

@@ -140,6 +140,11 @@ pub fn with_maps(env: &srsv_envs::EnvConfig, maps: &str) -> Result<Vec<srsv_envs
 }
 
 /// Parses a comma-separated list of populations, e.g. `8,64,1024`.
+/// `--max-memory SIZE` (clap value parser).
+pub fn parse_max_memory(s: &str) -> Result<u64, String> {
+    srsv_train::memory::parse_size(s)
+}
+
 pub fn parse_agents(s: &str) -> Result<Vec<usize>, UsageError> {
     s.split(',')
         .map(|x| x.trim())

@@ -37,12 +37,17 @@ pub struct TrainArgs {
     /// `srsv sweep` for its fixed run names.
     #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["resume", "name"])]
     out: Option<PathBuf>,
+    /// Refuse a run whose memory estimate is above this (e.g. `8G`, `512M`); the memory
+    /// available is always a limit.
+    #[arg(long, value_name = "SIZE", value_parser = super::parse_max_memory)]
+    max_memory: Option<u64>,
 }
 
 /// Keys that may change when resuming (they do not alter the trajectory of the run).
 const RESUMABLE_KEYS: &[&str] = &["train.epochs", "train.eval_every", "train.checkpoint_every", "train.threads"];
 
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
+    let limit = srsv_train::memory::Limit { max: a.max_memory };
     // Everything is checked before anything is written: a new run folder is created only for
     // a config whose env and device work here; a resumed run's config is rewritten and its log
     // opened only once its checkpoint has loaded (`before_writes`).
@@ -55,7 +60,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             let exp = Experiment::load(cfg, &sets)?;
             exp.env.build()?;
             srsv_train::ppo::named_device(&exp.train.device)?;
-            srsv_train::trainer::check_memory(&exp)?;
+            srsv_train::trainer::check_memory(&exp, limit)?;
             let run = match &a.out {
                 Some(out) => RunDir::create_at(out)?,
                 None => {
@@ -92,7 +97,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             let started = run.has_checkpoints();
             if !started {
                 exp.env.build()?;
-                srsv_train::trainer::check_memory(&exp)?;
+                srsv_train::trainer::check_memory(&exp, limit)?;
                 tracing::info!("{} has no checkpoint yet: training it from epoch 0", run.path().display());
             }
             (run, exp, started, lock)

@@ -106,6 +106,64 @@ impl Network {
     }
 }
 
+/// Weights of `Linear(a -> b)`, with or without a bias.
+fn linear(a: u64, b: u64, bias: bool) -> u64 {
+    a * b + if bias { b } else { 0 }
+}
+
+impl Mixer {
+    /// Weights of this slot at width `d`.
+    fn weights(self, d: u64) -> u64 {
+        match self {
+            Mixer::Attention => 4 * linear(d, d, true),
+            Mixer::Mlp => 2 * linear(d, d, true),
+            Mixer::Mean => linear(d, d, true) + linear(d, d, false),
+        }
+    }
+}
+
+impl Fusion {
+    /// Weights of this slot at width `d`.
+    fn weights(self, d: u64) -> u64 {
+        match self {
+            Fusion::Attention => 4 * linear(d, d, true),
+            Fusion::Mlp => linear(2 * d, d, true) + linear(d, d, true),
+            Fusion::Mean => linear(d, d, true) + linear(d, d, false),
+        }
+    }
+}
+
+impl Network {
+    /// The number of weights of this network for `cfg` (the memory estimate's count: the
+    /// model is not built). Equal to the Burn model's parameter count (tested).
+    pub fn weights(&self, cfg: &crate::SrsvConfig) -> u64 {
+        use crate::{ActionKind, ValueMode};
+        let d = cfg.n_embd as u64;
+        let obs = cfg.obs_dim as u64;
+        let ln = 2 * d;
+        let (out, std) = match cfg.action {
+            ActionKind::Discrete { n } => (n as u64, 0),
+            ActionKind::Continuous { dim } => (dim as u64, dim as u64),
+        };
+        let mlp = 2 * linear(d, d, true);
+        let head = |out| linear(d, d, true) + ln + linear(d, out, true);
+        let encoder =
+            2 * obs + linear(obs, d, true) + ln + self.enc_blocks as u64 * (self.enc_mixer.weights(d) + 2 * ln + mlp);
+        let decoder = self.decoder.map_or(0, |dec| {
+            let embed = match cfg.action {
+                ActionKind::Discrete { n } => linear(n as u64 + 1, d, false),
+                ActionKind::Continuous { dim } => linear(dim as u64, d, true),
+            } + ln;
+            embed + dec.blocks as u64 * (dec.self_mixer.weights(d) + dec.fusion.weights(d) + mlp + 3 * ln)
+        });
+        let value = match cfg.value {
+            ValueMode::Mat => head(1),
+            _ => linear(2 * d, d, true) + ln + linear(d, 1, true),
+        };
+        encoder + decoder + head(out) + value + std
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -122,5 +180,25 @@ mod tests {
         assert_eq!(Network::of(Arch::Dec, 3).enc_blocks, 0);
         assert!(Network::of(Arch::Transformer, 1).attention_weights());
         assert!(!Network::of(Arch::Gnn, 1).attention_weights());
+    }
+
+    #[test]
+    fn the_weight_count_is_the_models() {
+        use burn::module::Module;
+        let device = burn::prelude::Device::flex();
+        for arch in Arch::ALL {
+            for value in [crate::ValueMode::Srsv, crate::ValueMode::SrsvPrefix, crate::ValueMode::Mat] {
+                if arch.check_value(value).is_err() {
+                    continue;
+                }
+                for action in [crate::ActionKind::Discrete { n: 5 }, crate::ActionKind::Continuous { dim: 3 }] {
+                    let mut cfg = crate::SrsvConfig::new(11, action);
+                    (cfg.arch, cfg.value, cfg.n_block, cfg.n_embd, cfg.n_head) = (arch, value, 2, 16, 2);
+                    let net = crate::SrsvNet::new(&cfg, 0, &device).unwrap();
+                    let want = net.num_params() as u64;
+                    assert_eq!(Network::of(arch, 2).weights(&cfg), want, "{arch:?} {value:?} {action:?}");
+                }
+            }
+        }
     }
 }

@@ -76,27 +76,59 @@ impl Init {
 /// A `[rows, cols]` (row-major) matrix with orthonormal rows or columns, times `gain`, as
 /// PyTorch's `orthogonal_`: QR of a Gaussian matrix with the signs of R's diagonal made positive
 /// (here by modified Gram-Schmidt in f64, which yields exactly that factor).
+///
+/// Gram-Schmidt runs right-looking: once column `k` is normalised, every later column loses its
+/// projection on it. Each column sees the same operations in the same order as the textbook
+/// left-looking loop (projections `k = 0, 1, ...`, each dot product summed over rows in order),
+/// so the weights are bit-identical to it, but the later columns sit side by side in a row-major
+/// tall matrix: the inner loops run across columns (vectorised) and split over threads.
 pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut Xoshiro256PlusPlus) -> Vec<f32> {
+    use rayon::prelude::*;
     let (r, c) = if rows >= cols { (rows, cols) } else { (cols, rows) };
-    // Tall r x c Gaussian, column-major for the column sweeps.
-    let mut a: Vec<f64> = (0..r * c).map(|_| StandardNormal.sample(rng)).collect();
+    // Tall r x c Gaussian, drawn column by column, stored row-major: a[i * c + j].
+    let mut a = vec![0.0f64; r * c];
     for j in 0..c {
-        for k in 0..j {
-            let dot: f64 = (0..r).map(|i| a[k * r + i] * a[j * r + i]).sum();
-            for i in 0..r {
-                a[j * r + i] -= dot * a[k * r + i];
-            }
-        }
-        let norm = (0..r).map(|i| a[j * r + i] * a[j * r + i]).sum::<f64>().sqrt().max(1e-300);
         for i in 0..r {
-            a[j * r + i] /= norm;
+            a[i * c + j] = StandardNormal.sample(rng);
         }
+    }
+    // The value `Iterator::sum` starts from, so each dot product equals `(0..r).map(..).sum()`.
+    let start: f64 = std::iter::empty::<f64>().sum();
+    // Columns per task: enough work to be worth a thread, few enough to share it out.
+    const CHUNK: usize = 64;
+    for k in 0..c {
+        let norm = (0..r).map(|i| a[i * c + k] * a[i * c + k]).sum::<f64>().sqrt().max(1e-300);
+        for i in 0..r {
+            a[i * c + k] /= norm;
+        }
+        let rest = c - k - 1;
+        if rest == 0 {
+            break;
+        }
+        let q: Vec<f64> = (0..r).map(|i| a[i * c + k]).collect();
+        let a_ref = &a;
+        // dots[j - k - 1] = <q, a_j>, summed over rows in order.
+        let mut dots = vec![start; rest];
+        dots.par_chunks_mut(CHUNK).enumerate().for_each(|(t, d)| {
+            let j0 = k + 1 + t * CHUNK;
+            for (i, &qi) in q.iter().enumerate() {
+                let row = &a_ref[i * c + j0..i * c + j0 + d.len()];
+                for (s, &x) in d.iter_mut().zip(row) {
+                    *s += qi * x;
+                }
+            }
+        });
+        a.par_chunks_mut(c).zip(q.par_iter()).for_each(|(row, &qi)| {
+            for (x, &dot) in row[k + 1..].iter_mut().zip(&dots) {
+                *x -= dot * qi;
+            }
+        });
     }
     let mut out = vec![0.0f32; rows * cols];
     for row in 0..rows {
         for col in 0..cols {
             // Tall case: out = Q (r = rows); wide case: out = Q^T (r = cols).
-            let v = if rows >= cols { a[col * r + row] } else { a[row * r + col] };
+            let v = if rows >= cols { a[row * c + col] } else { a[col * c + row] };
             out[row * cols + col] = (gain * v) as f32;
         }
     }
@@ -117,6 +149,48 @@ mod tests {
             }
         }
         g
+    }
+
+    /// The textbook left-looking modified Gram-Schmidt `orthogonal` replaced: its weights are
+    /// what every stored config and checkpoint was made with.
+    fn orthogonal_left_looking(rows: usize, cols: usize, gain: f64, rng: &mut Xoshiro256PlusPlus) -> Vec<f32> {
+        let (r, c) = if rows >= cols { (rows, cols) } else { (cols, rows) };
+        let mut a: Vec<f64> = (0..r * c).map(|_| StandardNormal.sample(rng)).collect();
+        for j in 0..c {
+            for k in 0..j {
+                let dot: f64 = (0..r).map(|i| a[k * r + i] * a[j * r + i]).sum();
+                for i in 0..r {
+                    a[j * r + i] -= dot * a[k * r + i];
+                }
+            }
+            let norm = (0..r).map(|i| a[j * r + i] * a[j * r + i]).sum::<f64>().sqrt().max(1e-300);
+            for i in 0..r {
+                a[j * r + i] /= norm;
+            }
+        }
+        let mut out = vec![0.0f32; rows * cols];
+        for row in 0..rows {
+            for col in 0..cols {
+                let v = if rows >= cols { a[col * r + row] } else { a[row * r + col] };
+                out[row * cols + col] = (gain * v) as f32;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn orthogonal_is_bit_identical_to_the_left_looking_loop() {
+        for (seed, (rows, cols)) in
+            [(1, 1), (1, 7), (7, 1), (64, 64), (200, 65), (65, 200), (3, 130), (300, 129)].into_iter().enumerate()
+        {
+            let mut r1 = Xoshiro256PlusPlus::seed_from_u64(seed as u64);
+            let mut r2 = r1.clone();
+            let fast = orthogonal(rows, cols, 0.7, &mut r1);
+            let slow = orthogonal_left_looking(rows, cols, 0.7, &mut r2);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&fast), bits(&slow), "{rows}x{cols}");
+            assert_eq!(r1, r2, "{rows}x{cols}: the generator advanced alike");
+        }
     }
 
     #[test]

@@ -46,18 +46,24 @@ fn configs() -> Vec<SrsvConfig> {
 
 /// A net whose weights are far from MAT's tiny init, so outputs react visibly to inputs.
 fn net(cfg: &SrsvConfig, seed: u64) -> SrsvNet {
-    struct Scale;
+    // Noise from the test's own generator: Burn's global one is shared by the tests running
+    // beside this one, so its draws would depend on their timing.
+    struct Scale(Xoshiro256PlusPlus);
     impl burn::module::ModuleMapper for Scale {
         fn map_float<const D: usize>(&mut self, p: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            let rng = &mut self.0;
             p.map(|t| {
-                let noise = Tensor::<D>::random(t.dims(), burn::tensor::Distribution::Normal(0.0, 0.4), &t.device());
-                t + noise
+                let dims = t.dims();
+                let noise: Vec<f32> = (0..dims.iter().product::<usize>())
+                    .map(|_| 0.4 * rand_distr::Distribution::<f32>::sample(&rand_distr::StandardNormal, rng))
+                    .collect();
+                let device = t.device();
+                t + Tensor::<D>::from_data(burn::tensor::TensorData::new(noise, dims), &device)
             })
         }
     }
     let dev = Device::flex();
-    dev.seed(seed);
-    SrsvNet::new(cfg, seed, &dev).unwrap().map(&mut Scale)
+    SrsvNet::new(cfg, seed, &dev).unwrap().map(&mut Scale(Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x5ca1e)))
 }
 
 fn available(rows: usize, n: usize, na: usize) -> Vec<bool> {

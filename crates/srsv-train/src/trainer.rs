@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
-use srsv_envs::{ActionSpace, EnvRng, EpisodeMetrics, VecEnv, derive_seed, stream_rng};
+use srsv_envs::{EnvRng, EpisodeMetrics, VecEnv, derive_seed, stream_rng};
 use srsv_model::checkpoint;
 use tracing::info;
 
@@ -226,65 +226,53 @@ impl Session<'_> {
     }
 }
 
-/// Bytes of memory available to this process (Linux `MemAvailable`), if known.
-fn available_memory() -> Option<u64> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib * 1024)
-}
-
-fn gib(bytes: f64) -> String {
-    format!("{:.1} GiB", bytes / (1u64 << 30) as f64)
-}
-
-/// Refuses, before anything is allocated or written, a run whose envs, rollout buffer and
-/// update would not fit in the memory available, with the estimate in the message. The
-/// estimate is deliberately rough (env state ~8 KiB per agent, the buffer's floats per agent
-/// step, the update's activations ~24 floats per token, width and block of a minibatch).
-pub fn check_memory(exp: &Experiment) -> Result<()> {
-    let Some(avail) = available_memory() else { return Ok(()) };
-    let t = &exp.train;
-    let n = exp.env.agents()? as f64;
-    let envs_bytes = t.envs as f64 * n * 8192.0;
-    let too_big = |what: &str, bytes: f64| {
-        Err(Error::input(format!(
-            "train.envs = {}, train.steps = {}, {} agents: {what} needs about {}, only {} is available",
-            t.envs,
-            t.steps,
-            n,
-            gib(bytes),
-            gib(avail as f64)
-        )))
-    };
-    if envs_bytes > avail as f64 {
-        return too_big("the env copies alone", envs_bytes);
-    }
+/// The memory estimate of training `exp` ([`crate::memory`]): the process, the env copies and
+/// what the algorithm declares for its weights, buffer, update and rollout decode.
+pub fn training_memory(exp: &Experiment) -> Result<crate::memory::Estimate> {
     let env = exp.env.build()?;
     let spec = env.spec();
-    let cfg = model_config(exp, spec);
-    let width = match spec.action {
-        ActionSpace::Discrete { n } => n,
-        ActionSpace::Continuous { dim } => 2 * dim,
-    };
-    let needs_branches = !exp.algo.name.is_mappo() && cfg.needs_branches();
-    // MAPPO stores each agent's critic input (and rMAPPO two hidden states) per step.
-    let branches = if needs_branches {
-        n + 1.0
-    } else if exp.algo.name.is_mappo() {
-        spec.agent_state_dim as f64 + 2.0 * exp.algo.hidden.unwrap_or(64) as f64
-    } else {
-        0.0
-    };
-    let rows = (t.steps * t.envs) as f64 * n;
-    let buffer = rows * (spec.obs_dim as f64 + width as f64 + 16.0 + branches) * 4.0;
-    let tokens = rows / exp.ppo.minibatches.max(1) as f64 * if needs_branches { 1.0 + n / 2.0 } else { 1.0 };
-    let update = tokens * 24.0 * (exp.model.n_embd * exp.model.n_block.max(1)) as f64 * 4.0;
-    let total = envs_bytes + buffer + update;
-    if total > avail as f64 {
-        return too_big("the envs, the rollout buffer and the update", total);
+    let n = spec.n_agents;
+    let mut est = crate::memory::Estimate::new();
+    est.add("the env copies", crate::memory::env_bytes(spec, exp.train.envs));
+    let at = algo::MemorySizes { agents: n, copies: exp.train.envs, threads: threads_of(exp), training: true };
+    algo::memory(exp, spec, at, &mut est);
+    Ok(est)
+}
+
+/// The memory estimate of evaluating `exp`'s model with `agents` agents and `episodes` env
+/// copies at once.
+pub fn eval_memory(exp: &Experiment, agents: usize, episodes: usize) -> Result<crate::memory::Estimate> {
+    let env = exp.env.with_agents(agents)?.build()?;
+    let spec = env.spec();
+    let mut est = crate::memory::Estimate::new();
+    est.add("the env copies", crate::memory::env_bytes(spec, episodes));
+    let threads = rayon::current_num_threads();
+    algo::memory(exp, spec, algo::MemorySizes { agents, copies: episodes, threads, training: false }, &mut est);
+    Ok(est)
+}
+
+/// Threads a run of `exp` decodes with (`train.threads`, 0: every core).
+fn threads_of(exp: &Experiment) -> usize {
+    match exp.train.threads {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        t => t,
     }
-    Ok(())
+}
+
+/// Refuses, before anything is allocated or written, a run whose estimate
+/// ([`training_memory`]) is above the memory available or `limit`, naming the sizes and the
+/// largest part.
+pub fn check_memory(exp: &Experiment, limit: crate::memory::Limit) -> Result<()> {
+    let est = training_memory(exp)?;
+    let t = &exp.train;
+    let what = format!(
+        "train.envs = {}, train.steps = {}, {} agents, model.n_embd = {}",
+        t.envs,
+        t.steps,
+        exp.env.agents()?,
+        exp.model.n_embd
+    );
+    est.check(&what, limit)
 }
 
 /// A checkpoint loaded for resuming.

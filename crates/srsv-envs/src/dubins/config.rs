@@ -203,6 +203,13 @@ impl Default for DubinsConfig {
 
 /// Speed limit |v| <= 0.8 (GCBF+ state clip).
 pub const V_MAX: f32 = 0.8;
+/// At most this many placement draws per car over every restart (`placement_tries` x
+/// (`placement_restarts` + 1)); the defaults use 17,408.
+pub const MAX_PLACEMENT_DRAWS_PER_CAR: usize = 10_000_000;
+/// At most this many placement draws for one episode's scenario, whatever the population: a
+/// placement that needs more is reported as failed (about a minute of draws; a feasible
+/// placement of 2^20 cars needs a few million).
+pub const MAX_PLACEMENT_DRAWS: usize = 1_000_000_000;
 /// Control limit |u| <= 3 per component (GCBF+ action clip).
 pub const U_MAX: f32 = 3.0;
 
@@ -294,6 +301,19 @@ impl DubinsConfig {
         }
         if self.placement_tries == 0 {
             return Err(EnvError::config("placement_tries", 0, "must be at least 1"));
+        }
+        // An infeasible placement costs placement_tries x (placement_restarts + 1) draws per car
+        // before it is reported: bounded so that it is reported in seconds, not hours.
+        let per_car = self.placement_tries.saturating_mul(self.placement_restarts + 1);
+        if per_car > MAX_PLACEMENT_DRAWS_PER_CAR {
+            return Err(EnvError::config(
+                "placement_tries",
+                self.placement_tries,
+                format!(
+                    "times placement_restarts + 1 ({}) must be at most {MAX_PLACEMENT_DRAWS_PER_CAR}",
+                    self.placement_restarts + 1
+                ),
+            ));
         }
         let w = &self.reward;
         for (k, v) in [

@@ -10,7 +10,7 @@ use parry2d::shape::Cuboid;
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
-use super::config::DubinsConfig;
+use super::config::{DubinsConfig, MAX_PLACEMENT_DRAWS};
 use super::dynamics::Car;
 use super::sensing::ObstacleIndex;
 use crate::error::EnvError;
@@ -175,11 +175,16 @@ fn uniform(rng: &mut EnvRng, lo: f32, hi: f32) -> f32 {
 
 /// Samples obstacles, starts and goals for one episode.
 pub fn sample_scenario(cfg: &DubinsConfig, rng: &mut EnvRng) -> Result<Scenario, EnvError> {
+    sample_scenario_within(cfg, rng, MAX_PLACEMENT_DRAWS)
+}
+
+/// [`sample_scenario`] reporting failure after `max_draws` placement draws in all.
+fn sample_scenario_within(cfg: &DubinsConfig, rng: &mut EnvRng, max_draws: usize) -> Result<Scenario, EnvError> {
     let n = cfg.agents;
     let area = cfg.area_side();
     let md = cfg.min_dist;
     let mut total_tries = 0usize;
-    for _restart in 0..=cfg.placement_restarts {
+    'restarts: for _restart in 0..=cfg.placement_restarts {
         let obstacles = sample_obstacles(cfg, area, cfg.obstacle_count(), rng);
         let index = ObstacleIndex::build(&obstacles, md.max(1e-3));
         let clear = |p: [f32; 2]| index.candidates(p).iter().all(|&k| obstacles[k as usize].distance(p) >= md);
@@ -191,6 +196,9 @@ pub fn sample_scenario(cfg: &DubinsConfig, rng: &mut EnvRng) -> Result<Scenario,
         'agents: for _ in 0..n {
             let mut start = None;
             for _ in 0..cfg.placement_tries {
+                if total_tries == max_draws {
+                    break 'restarts;
+                }
                 total_tries += 1;
                 let p = [rng.random_range(0.0..area), rng.random_range(0.0..area)];
                 if !start_b.any_within(p, md) && clear(p) {
@@ -204,6 +212,9 @@ pub fn sample_scenario(cfg: &DubinsConfig, rng: &mut EnvRng) -> Result<Scenario,
             };
             let mut goal = None;
             for _ in 0..cfg.placement_tries {
+                if total_tries == max_draws {
+                    break 'restarts;
+                }
                 total_tries += 1;
                 let g = match cfg.max_travel {
                     Some(mt) => [s[0] + rng.random_range(-mt..mt), s[1] + rng.random_range(-mt..mt)],
@@ -240,6 +251,27 @@ pub fn sample_scenario(cfg: &DubinsConfig, rng: &mut EnvRng) -> Result<Scenario,
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An infeasible placement stops at the total draw budget however many tries and restarts
+    /// the config allows, and says how many draws it made.
+    #[test]
+    fn an_infeasible_placement_stops_at_the_draw_budget() {
+        let cfg = DubinsConfig {
+            area: Some(0.3),
+            placement_tries: 10_000,
+            placement_restarts: 999,
+            ..DubinsConfig::default()
+        };
+        cfg.validate().unwrap();
+        let err = sample_scenario_within(&cfg, &mut crate::rng::stream_rng(0, "env", 0), 50_000).unwrap_err();
+        match err {
+            EnvError::PlacementFailed { tries, .. } => assert_eq!(tries, 50_000),
+            e => panic!("{e}"),
+        }
+        let too_many = DubinsConfig { placement_tries: 10_000, placement_restarts: 1000, ..DubinsConfig::default() };
+        let e = too_many.validate().unwrap_err().to_string();
+        assert!(e.contains("placement_tries") && e.contains("1001"), "{e}");
+    }
 
     #[test]
     fn obstacle_queries_match_geometry() {

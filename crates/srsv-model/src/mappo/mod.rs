@@ -122,6 +122,22 @@ impl MappoConfig {
         }
     }
 
+    /// Weights of the actor and the critic for this config (the memory estimate's count: the
+    /// model is not built). Equal to the Burn model's parameter count (tested).
+    pub fn weights(&self) -> u64 {
+        let h = self.hidden as u64;
+        let trunk = |d_in: u64| {
+            let mlp = 2 * d_in + (d_in * h + h) + (self.layers as u64 - 1) * (h * h + h) + self.layers as u64 * 2 * h;
+            mlp + if self.recurrent { 2 * (h * 3 * h + 3 * h) + 2 * h } else { 0 }
+        };
+        let out = self.policy_out() as u64;
+        let std = match self.action {
+            ActionKind::Continuous { dim } => dim as u64,
+            ActionKind::Discrete { .. } => 0,
+        };
+        trunk(self.obs_dim as u64) + h * out + out + std + trunk(self.state_dim as u64) + h + 1
+    }
+
     /// Checks sizes.
     pub fn validate(&self) -> Result<(), ModelError> {
         let bad = |m: String| Err(ModelError::Config(m));

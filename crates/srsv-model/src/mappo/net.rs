@@ -308,4 +308,17 @@ mod tests {
         let n = (1.0 + r * 0.4f32).tanh();
         assert!((h - ((1.0 - z) * n + z)).abs() < 1e-6, "{h}");
     }
+
+    #[test]
+    fn the_weight_count_is_the_models() {
+        use burn::module::Module;
+        for recurrent in [false, true] {
+            for action in [ActionKind::Discrete { n: 5 }, ActionKind::Continuous { dim: 3 }] {
+                let mut cfg = MappoConfig::new(7, 13, action);
+                (cfg.recurrent, cfg.hidden, cfg.layers) = (recurrent, 16, 3);
+                let net = MappoNet::new(&cfg, 0, &Device::flex()).unwrap();
+                assert_eq!(cfg.weights(), net.num_params() as u64, "{recurrent} {action:?}");
+            }
+        }
+    }
 }

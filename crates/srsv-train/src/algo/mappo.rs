@@ -59,6 +59,36 @@ pub fn mappo_config(exp: &Experiment, spec: &EnvSpec) -> MappoConfig {
     c
 }
 
+/// MAPPO's, rMAPPO's and A2PO's part of the memory estimate ([`super::memory`]).
+pub fn memory(exp: &Experiment, spec: &EnvSpec, at: super::MemorySizes, est: &mut crate::memory::Estimate) {
+    let cfg = mappo_config(exp, spec);
+    // A2PO without a shared policy holds one network per agent.
+    let nets = if exp.algo.name == AlgoName::A2po && exp.algo.shared_policy == Some(false) { at.agents } else { 1 };
+    let per = if at.training { super::TRAIN_FLOATS_PER_WEIGHT } else { super::EVAL_FLOATS_PER_WEIGHT };
+    est.add("the weights and their copies", cfg.weights() as f64 * nets as f64 * per * 4.0);
+    let (n, h) = (at.agents as f64, cfg.hidden as f64);
+    let layers = (cfg.layers + if cfg.recurrent { 3 } else { 0 }) as f64;
+    // Each agent's actor pass over its row, and while training its critic's over its state.
+    let state = if at.training { spec.agent_state_dim as f64 + 2.0 * h * layers } else { 0.0 };
+    let per_row = spec.obs_dim as f64 + 2.0 * h * layers + state;
+    est.add("the rollout decode", at.copies as f64 * n * per_row * 4.0);
+    if !at.training {
+        return;
+    }
+    let t = &exp.train;
+    let width = match spec.action {
+        srsv_envs::ActionSpace::Discrete { n } => n,
+        srsv_envs::ActionSpace::Continuous { dim } => 2 * dim,
+    } as f64;
+    let rows = (t.steps * t.envs) as f64 * n;
+    // MAPPO stores each agent's critic input, and rMAPPO two hidden states, per step.
+    let stored = spec.obs_dim as f64 + width + 16.0 + spec.agent_state_dim as f64 + 2.0 * h;
+    est.add("the rollout buffer", rows * stored * 4.0);
+    // Actor and critic: activations and their gradients, about 6 floats per layer and unit.
+    let tokens = rows / exp.ppo.minibatches.max(1) as f64;
+    est.add("the update", tokens * 2.0 * 6.0 * h * layers * 4.0);
+}
+
 /// MAPPO / rMAPPO.
 pub struct Mappo {
     net: Option<MappoNet>,

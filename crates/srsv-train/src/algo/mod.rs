@@ -51,6 +51,36 @@ pub trait Algorithm: Send + Sync {
     fn buffer_shape(&self, steps: usize, copies: usize, spec: &EnvSpec) -> BufferShape;
 }
 
+/// Sizes the memory estimate is made for ([`memory`]).
+#[derive(Clone, Copy, Debug)]
+pub struct MemorySizes {
+    /// Agents per env copy.
+    pub agents: usize,
+    /// Env copies decoded together (`train.envs`, or an evaluation's episodes).
+    pub copies: usize,
+    /// Threads decoding chunks of copies at once.
+    pub threads: usize,
+    /// Training (optimiser, rollout buffer, update) or evaluation only.
+    pub training: bool,
+}
+
+/// What algorithm `exp` holds at these sizes, declared by the algorithm's module: its weights
+/// with their copies, and, for training, its rollout buffer and update activations; both add
+/// the decode of a rollout. The env copies and the process are added by the caller.
+pub fn memory(exp: &Experiment, spec: &EnvSpec, at: MemorySizes, est: &mut crate::memory::Estimate) {
+    match exp.algo.name {
+        AlgoName::Srsv | AlgoName::Mat => sequence::memory(exp, spec, at, est),
+        AlgoName::Mappo | AlgoName::Rmappo | AlgoName::A2po => mappo::memory(exp, spec, at, est),
+    }
+}
+
+/// Floats per weight held while training: the weight, its gradient, Adam's two moments, the
+/// fused engine's flat weights and gradients, the rollout copy, and a checkpoint's bytes being
+/// written.
+pub const TRAIN_FLOATS_PER_WEIGHT: f64 = 8.0;
+/// Floats per weight held while evaluating: the loaded weights, the rollout copy, the file read.
+pub const EVAL_FLOATS_PER_WEIGHT: f64 = 3.0;
+
 /// The model's action kind for an env's action space.
 pub fn action_kind(spec: &EnvSpec) -> ActionKind {
     match spec.action {

@@ -36,6 +36,42 @@ pub fn model_config(exp: &Experiment, spec: &EnvSpec) -> SrsvConfig {
     }
 }
 
+/// SrSv's and MAT's part of the memory estimate ([`super::memory`]).
+pub fn memory(exp: &Experiment, spec: &EnvSpec, at: super::MemorySizes, est: &mut crate::memory::Estimate) {
+    let cfg = model_config(exp, spec);
+    let net = srsv_model::arch::Network::of(cfg.arch, cfg.n_block);
+    let weights = net.weights(&cfg) as f64;
+    let per = if at.training { super::TRAIN_FLOATS_PER_WEIGHT } else { super::EVAL_FLOATS_PER_WEIGHT };
+    est.add("the weights and their copies", weights * per * 4.0);
+    let (n, d) = (at.agents as f64, cfg.n_embd as f64);
+    // One decode chunk: the encoder's activations and attention scores (n x n), the decoder's
+    // keys and values per block and slot, the chunk's outputs.
+    let r = at.copies.min(srsv_model::infer::CHUNK_ROWS) as f64;
+    let dec_blocks = net.decoder.map_or(0, |s| s.blocks) as f64;
+    let scores = if net.enc_blocks > 0 && net.enc_mixer == srsv_model::arch::Mixer::Attention { n * n } else { 0.0 };
+    let chunk = r * n * d * (8.0 + 6.0 * dec_blocks) + scores;
+    let chunks = at.copies.div_ceil(srsv_model::infer::CHUNK_ROWS).min(at.threads.max(1)) as f64;
+    // Greedy value branches decode in groups of at most 16 MiB of cache per chunk.
+    let branches = if at.training && cfg.needs_branches() { (16u64 << 20) as f64 } else { 0.0 };
+    est.add("the rollout decode", chunks * (chunk * 4.0 + branches));
+    if !at.training {
+        return;
+    }
+    let t = &exp.train;
+    let width = match spec.action {
+        srsv_envs::ActionSpace::Discrete { n } => n,
+        srsv_envs::ActionSpace::Continuous { dim } => 2 * dim,
+    } as f64;
+    let rows = (t.steps * t.envs) as f64 * n;
+    let branch_floats = if cfg.needs_branches() { n + 1.0 } else { 0.0 };
+    est.add("the rollout buffer", rows * (spec.obs_dim as f64 + width + 16.0 + branch_floats) * 4.0);
+    // A minibatch's tokens (each trained greedy branch re-decodes about half the sequence) and
+    // about 24 floats of activations and their gradients per token, width and block.
+    let k = if cfg.needs_branches() { exp.model.value_branches.per_row(at.agents).unwrap_or(at.agents) } else { 0 };
+    let tokens = rows / exp.ppo.minibatches.max(1) as f64 * (1.0 + k as f64 / 2.0);
+    est.add("the update", tokens * 24.0 * d * cfg.n_block.max(1) as f64 * 4.0);
+}
+
 /// SrSv / MAT.
 pub struct SequencePpo {
     learner: Learner,
