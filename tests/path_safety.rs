@@ -357,3 +357,92 @@ fn absurd_numbers_are_refused_before_drawing() {
     ]);
     assert_one_error_line(&o, &["success_ratio", "too large to draw"]);
 }
+
+/// Every path of every subcommand that takes one (issue 35, item 9): a missing input, a folder
+/// where a file is expected, a file where a folder is expected, a missing output folder and an
+/// output folder nobody may write in (`/proc`, refused even to root) each give one line naming
+/// the user's path, exit 2, before any work, and nothing is written anywhere.
+#[test]
+fn every_subcommand_names_a_bad_path_in_one_line_and_writes_nothing() {
+    let d = scratch("ps_walk");
+    let cfg = write(&d, "base.toml", BASE);
+    let run = d.join("run");
+    let o = srsv(&["train", "--config", cfg.to_str().unwrap(), "--out", run.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rec = d.join("ep.jsonl");
+    let o =
+        srsv(&["eval", "--checkpoint", run.to_str().unwrap(), "--episodes", "1", "--record", rec.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let sweep = one_point(&d);
+    let file = write(&d, "a-file", "x");
+    let before = tree(&d);
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let (cfg, run, rec, sweep, file) = (s(&cfg), s(&run), s(&rec), s(&sweep), s(&file));
+    let missing = s(&d.join("missing"));
+    let in_missing = s(&d.join("missing/x.out"));
+    let in_file = s(&d.join("a-file/x.out"));
+    let dir = s(&d);
+    let png = s(&d.join("x.png"));
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["train", "--config", &missing], &missing),
+        (vec!["train", "--config", &dir], &dir),
+        (vec!["train", "--resume", &missing], &missing),
+        (vec!["train", "--config", &cfg, "--runs", &file], &file),
+        (vec!["train", "--config", &cfg, "--runs", "/proc/srsv-runs"], "/proc/srsv-runs"),
+        (vec!["train", "--config", &cfg, "--out", "/proc/srsv-run"], "/proc/srsv-run"),
+        (vec!["train", "--config", &cfg, "--out", &in_file], "a-file"),
+        (vec!["train", "--config", &cfg, "--runs", &in_missing, "--set", "train.threads=4096"], "train.threads = 4096"),
+        (vec!["config", "show", "--config", &missing], &missing),
+        (vec!["eval", "--checkpoint", &missing], &missing),
+        (vec!["eval", "--checkpoint", &run, "--record", &in_missing], &in_missing),
+        (vec!["eval", "--checkpoint", &run, "--record", "/proc/ep.jsonl"], "/proc/ep.jsonl"),
+        (vec!["eval", "--checkpoint", &run, "--record", &dir], &dir),
+        (vec!["plot", &missing, "-o", &png], &missing),
+        (vec!["plot", &run, "-o", &in_missing], &in_missing),
+        (vec!["plot", &run, "-o", "/proc/curves.png"], "/proc/curves.png"),
+        (vec!["plot", &run, "-o", &dir], &dir),
+        (vec!["render", &missing, "-o", "x.png"], &missing),
+        (vec!["render", &rec, "-o", "/proc/ep.png"], "/proc/ep.png"),
+        (vec!["render", &rec, "-o", &in_file], &in_file),
+        (vec!["report", &missing], &missing),
+        (vec!["report", &run, "-o", "/proc/r.md"], "/proc/r.md"),
+        (vec!["report", &run, "-o", &in_missing], &in_missing),
+        (vec!["report", &run, "--marl-eval", "/proc/m.json"], "/proc/m.json"),
+        (vec!["report", &run, "--tidy", "/proc/tidy"], "/proc/tidy"),
+        (vec!["report", &run, "--tidy", &in_file], &in_file),
+        (vec!["report", &run, "--curves", "/proc/curves"], "/proc/curves"),
+        (vec!["sweep", "run", &missing], &missing),
+        (vec!["sweep", "run", &sweep, "--out", "/proc/sweep"], "/proc/sweep"),
+        (vec!["sweep", "run", &sweep, "--out", &file], &file),
+        (vec!["sweep", "status", &missing], &missing),
+        (vec!["sweep", "slurm", &missing, "--dry-run"], &missing),
+        (vec!["sweep", "slurm", &sweep, "--dry-run", "--out", "/proc/sweep"], "/proc/sweep"),
+        (vec!["sweep", "task", &missing, "a_seed-1"], &missing),
+    ];
+    for (args, needle) in &cases {
+        let o = srsv(args);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+        assert_eq!(lines.len(), 1, "{args:?}: one line, got {err}");
+        assert!(lines[0].starts_with("error: ") && lines[0].contains(needle), "{args:?}: `{needle}` not in {err}");
+        assert_eq!(tree(&d), before, "{args:?} wrote into the scratch folder");
+    }
+}
+
+/// Every path under `d`, sorted.
+fn tree(d: &Path) -> Vec<PathBuf> {
+    fn walk(p: &Path, out: &mut Vec<PathBuf>) {
+        for e in std::fs::read_dir(p).unwrap() {
+            let e = e.unwrap().path();
+            out.push(e.clone());
+            if e.is_dir() && !e.is_symlink() {
+                walk(&e, out);
+            }
+        }
+    }
+    let mut v = Vec::new();
+    walk(d, &mut v);
+    v.sort();
+    v
+}

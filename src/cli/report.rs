@@ -67,6 +67,9 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
     for p in [&a.output, &a.marl_eval].into_iter().flatten() {
         srsv_train::run_dir::check_output_file(p)?;
     }
+    for d in [&a.tidy, &a.curves].into_iter().flatten() {
+        srsv_train::run_dir::check_output_dir(d)?;
+    }
     let band = match a.band.as_str() {
         "std" => Band::Std,
         "ci95" => Band::Ci95,
@@ -162,7 +165,7 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
         None => print!("{out}"),
     }
     if let Some(dir) = &a.tidy {
-        std::fs::create_dir_all(dir).map_err(|e| srsv_train::Error::io(dir, e))?;
+        std::fs::create_dir_all(dir).map_err(|e| srsv_train::run_dir::user_path_error(dir, e))?;
         let (cells, seeds) = srsv_lab::report::population_tidy(&groups, &metric);
         for (name, text) in [("cells.csv", cells), ("seeds.csv", seeds)] {
             let p = dir.join(name);
@@ -171,7 +174,7 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
         }
     }
     if let Some(dir) = &a.curves {
-        std::fs::create_dir_all(dir).map_err(|e| srsv_train::Error::io(dir, e))?;
+        std::fs::create_dir_all(dir).map_err(|e| srsv_train::run_dir::user_path_error(dir, e))?;
         let metrics: Vec<String> = match &a.curve_metrics {
             Some(list) => list.split(',').map(|m| m.trim().to_string()).filter(|m| !m.is_empty()).collect(),
             None => {

@@ -60,6 +60,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             let exp = Experiment::load(cfg, &sets)?;
             exp.env.build()?;
             srsv_train::ppo::named_device(&exp.train.device)?;
+            srsv_train::trainer::check_threads(exp.train.threads)?;
             srsv_train::trainer::check_memory(&exp, limit)?;
             let run = match &a.out {
                 Some(out) => RunDir::create_at(out)?,
@@ -91,6 +92,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             let lock = run.lock()?;
             let exp = Experiment::load_run(&run.file(CONFIG_FILE), &a.sets)?;
             srsv_train::ppo::named_device(&exp.train.device)?;
+            srsv_train::trainer::check_threads(exp.train.threads)?;
             // Killed before its first checkpoint: nothing was trained, so it starts from epoch 0
             // with its stored config (the same numbers as an uninterrupted run). A checkpoint
             // that exists but is damaged is not this case: the trainer falls back or refuses.

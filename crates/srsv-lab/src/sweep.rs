@@ -645,7 +645,7 @@ impl SweepDir {
     /// through it, so a local runner, Slurm array tasks and a submission never lose each
     /// other's updates.
     pub fn with_index_lock<T>(&self, f: impl FnOnce() -> Result<T>) -> Result<T> {
-        std::fs::create_dir_all(&self.path).map_err(|e| Error::io(&self.path, e))?;
+        std::fs::create_dir_all(&self.path).map_err(|e| srsv_train::run_dir::user_path_error(&self.path, e))?;
         let path = self.file(INDEX_LOCK);
         let file = open_lock_file(&path)?;
         file.lock().map_err(|e| Error::io(&path, e))?;
@@ -672,7 +672,7 @@ impl SweepDir {
 
     /// Takes the folder's lock: one sweep runner per folder.
     pub fn lock(&self) -> Result<std::fs::File> {
-        std::fs::create_dir_all(&self.path).map_err(|e| Error::io(&self.path, e))?;
+        std::fs::create_dir_all(&self.path).map_err(|e| srsv_train::run_dir::user_path_error(&self.path, e))?;
         let path = self.file(SWEEP_LOCK);
         let file = open_lock_file(&path)?;
         match file.try_lock() {

@@ -91,6 +91,9 @@ pub fn check_output_file(path: &Path) -> Result<()> {
         return Err(Error::input(format!("{}: a folder, not a file name", path.display())));
     }
     let parent = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    if parent.exists() && !parent.is_dir() {
+        return Err(Error::input(format!("{}: {} is a file, not a folder", path.display(), parent.display())));
+    }
     if !parent.is_dir() {
         return Err(Error::input(format!(
             "{}: the folder {} does not exist (create it first)",
@@ -98,7 +101,53 @@ pub fn check_output_file(path: &Path) -> Result<()> {
             parent.display()
         )));
     }
-    Ok(())
+    check_writable(path, parent)
+}
+
+/// Checks that output folder `dir` (`--tidy`, `--curves`) exists as a folder we can write in,
+/// or can be created: its nearest existing ancestor is a folder we can write in.
+pub fn check_output_dir(dir: &Path) -> Result<()> {
+    if dir.as_os_str().is_empty() {
+        return Err(Error::input("an empty folder name".to_string()));
+    }
+    let mut at = dir;
+    loop {
+        match std::fs::metadata(at) {
+            Ok(m) if m.is_dir() => return check_writable(dir, at),
+            Ok(_) => return Err(Error::input(format!("{}: {} is a file, not a folder", dir.display(), at.display()))),
+            Err(_) => match at.parent() {
+                Some(p) if !p.as_os_str().is_empty() => at = p,
+                _ => return check_writable(dir, Path::new(".")),
+            },
+        }
+    }
+}
+
+/// Whether a file can be created in `folder` (a probe created exclusively and removed), for
+/// output `path`: a folder we may not write in (permissions, a read-only or virtual file
+/// system) is bad input, named before any work.
+fn check_writable(path: &Path, folder: &Path) -> Result<()> {
+    let probe = folder.join(format!(".srsv-write-check-{}", std::process::id()));
+    match srsv_envs::files::create_exclusive(&probe) {
+        Ok(f) => {
+            drop(f);
+            let _ = std::fs::remove_file(&probe);
+            Ok(())
+        }
+        Err(e) => Err(Error::input(format!("{}: cannot write in {} ({e})", path.display(), folder.display()))),
+    }
+}
+
+/// An I/O failure on a path the user named: bad input (exit 2) when the path is the cause
+/// (missing, not a folder, a folder in the way, no permission, a read-only file system), a
+/// failure (exit 1) otherwise (a full disk, a device error).
+pub fn user_path_error(path: &Path, e: std::io::Error) -> Error {
+    use std::io::ErrorKind::*;
+    match e.kind() {
+        NotFound | PermissionDenied | ReadOnlyFilesystem | NotADirectory | IsADirectory | AlreadyExists
+        | InvalidFilename | InvalidInput | DirectoryNotEmpty => Error::input(format!("{}: {e}", path.display())),
+        _ => Error::io(path, e),
+    }
 }
 
 /// fsync of a file already written.
@@ -195,7 +244,7 @@ impl RunDir {
         if root.exists() && !root.is_dir() {
             return Err(Error::input(format!("--runs {}: not a folder", root.display())));
         }
-        std::fs::create_dir_all(root).map_err(|e| Error::io(root, e))?;
+        std::fs::create_dir_all(root).map_err(|e| user_path_error(root, e))?;
         let base = format!("{name}-{}", timestamp());
         for k in 1..1000 {
             let dir = if k == 1 { root.join(&base) } else { root.join(format!("{base}-{k}")) };
@@ -205,7 +254,7 @@ impl RunDir {
                     return Ok(RunDir { path: dir });
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
-                Err(e) => return Err(Error::io(&dir, e)),
+                Err(e) => return Err(user_path_error(&dir, e)),
             }
         }
         Err(Error::input(format!("{}: too many runs named {base}", root.display())))
@@ -218,7 +267,7 @@ impl RunDir {
             check_name(&name.to_string_lossy())?;
         }
         if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+            std::fs::create_dir_all(parent).map_err(|e| user_path_error(parent, e))?;
         }
         match std::fs::create_dir(path) {
             Ok(()) => {
@@ -229,7 +278,7 @@ impl RunDir {
                 "--out {}: the folder exists (resume it with --resume, or pick another)",
                 path.display()
             ))),
-            Err(e) => Err(Error::io(path, e)),
+            Err(e) => Err(user_path_error(path, e)),
         }
     }
 

@@ -141,7 +141,23 @@ fn fmt(x: f64) -> String {
     if x.is_nan() { String::new() } else { format!("{x:.6}") }
 }
 
+/// At most this many threads per core: more only make the cores thrash (the numbers do not
+/// depend on the thread count). 4096 threads on 2 cores took the machine for half an hour.
+pub const MAX_THREADS_PER_CORE: usize = 4;
+
+/// Refuses `train.threads` above [`MAX_THREADS_PER_CORE`] per core of this machine.
+pub fn check_threads(threads: usize) -> Result<()> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if threads > MAX_THREADS_PER_CORE * cores {
+        return Err(Error::input(format!(
+            "train.threads = {threads}: more than {MAX_THREADS_PER_CORE} per core of the {cores} here (0 uses every core; the numbers do not depend on it)"
+        )));
+    }
+    Ok(())
+}
+
 fn pool(threads: usize) -> Result<rayon::ThreadPool> {
+    check_threads(threads)?;
     let mut b = rayon::ThreadPoolBuilder::new();
     if threads > 0 {
         b = b.num_threads(threads);
