@@ -24,4 +24,6 @@ if ! "$venv/bin/python" -c "import marl_eval.utils.diagnose_data_errors, marl_ev
     # needed here: see scripts/requirements-marl-eval.txt.
     "$venv/bin/pip" install -q --no-deps id-marl-eval==0.0.4
 fi
-SRSV_MARL_EVAL_PYTHON="$PWD/$venv/bin/python" cargo test --release --test sweep -- --ignored marl_eval_accepts_the_export
+# `--workspace`: the feature set of README's test command, so its build is reused (without it
+# cargo resolves the root package's features alone and compiles Burn again).
+SRSV_MARL_EVAL_PYTHON="$PWD/$venv/bin/python" cargo test --release --workspace --test sweep -- --ignored marl_eval_accepts_the_export

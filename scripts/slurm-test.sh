@@ -75,5 +75,5 @@ done
 sinfo -h -o %T | grep -q idle || { echo "error: the Slurm node did not come up:" >&2; tail -20 "$work/log/"*.log >&2; exit 1; }
 sinfo
 
-echo "== cargo test --release --test slurm -- --ignored"
-SRSV_SLURM_TEST=1 cargo test --release --test slurm -- --ignored --test-threads 1
+echo "== cargo test --release --workspace --test slurm -- --ignored"
+SRSV_SLURM_TEST=1 cargo test --release --workspace --test slurm -- --ignored --test-threads 1
