@@ -75,14 +75,9 @@ pub fn memory(exp: &Experiment, spec: &EnvSpec, at: super::MemorySizes, est: &mu
     if !at.training {
         return;
     }
-    let t = &exp.train;
-    let width = match spec.action {
-        srsv_envs::ActionSpace::Discrete { n } => n,
-        srsv_envs::ActionSpace::Continuous { dim } => 2 * dim,
-    } as f64;
-    let rows = (t.steps * t.envs) as f64 * n;
+    let (rows, common) = super::buffer_rows(exp, spec, at.agents);
     // MAPPO stores each agent's critic input, and rMAPPO two hidden states, per step.
-    let stored = spec.obs_dim as f64 + width + 16.0 + spec.agent_state_dim as f64 + 2.0 * h;
+    let stored = common + spec.agent_state_dim as f64 + 2.0 * h;
     est.add("the rollout buffer", rows * stored * 4.0);
     // Actor and critic: activations and their gradients, about 6 floats per layer and unit.
     let tokens = rows / exp.ppo.minibatches.max(1) as f64;

@@ -74,6 +74,17 @@ pub fn memory(exp: &Experiment, spec: &EnvSpec, at: MemorySizes, est: &mut crate
     }
 }
 
+/// The agent steps a training rollout buffer of `exp` holds at `agents` agents, and the floats
+/// each stores whatever the algorithm (its observation, its action or the action's mean and
+/// std, and 16 scalars: reward, value, return, advantage, log-probability, flags).
+fn buffer_rows(exp: &Experiment, spec: &EnvSpec, agents: usize) -> (f64, f64) {
+    let width = match spec.action {
+        ActionSpace::Discrete { n } => n,
+        ActionSpace::Continuous { dim } => 2 * dim,
+    };
+    ((exp.train.steps * exp.train.envs * agents) as f64, (spec.obs_dim + width + 16) as f64)
+}
+
 /// Floats per weight held while training: the weight, its gradient, Adam's two moments, the
 /// fused engine's flat weights and gradients, the rollout copy, and a checkpoint's bytes being
 /// written.

@@ -57,14 +57,9 @@ pub fn memory(exp: &Experiment, spec: &EnvSpec, at: super::MemorySizes, est: &mu
     if !at.training {
         return;
     }
-    let t = &exp.train;
-    let width = match spec.action {
-        srsv_envs::ActionSpace::Discrete { n } => n,
-        srsv_envs::ActionSpace::Continuous { dim } => 2 * dim,
-    } as f64;
-    let rows = (t.steps * t.envs) as f64 * n;
+    let (rows, common) = super::buffer_rows(exp, spec, at.agents);
     let branch_floats = if cfg.needs_branches() { n + 1.0 } else { 0.0 };
-    est.add("the rollout buffer", rows * (spec.obs_dim as f64 + width + 16.0 + branch_floats) * 4.0);
+    est.add("the rollout buffer", rows * (common + branch_floats) * 4.0);
     // A minibatch's tokens (each trained greedy branch re-decodes about half the sequence) and
     // about 24 floats of activations and their gradients per token, width and block.
     let k = if cfg.needs_branches() { exp.model.value_branches.per_row(at.agents).unwrap_or(at.agents) } else { 0 };
