@@ -34,6 +34,7 @@ run train-dubins8 bench train --config configs/dubins8.toml --value-branches 1,a
 run train-dubins16 bench train --config configs/dubins8.toml --set env.agents=16 --epochs 2 --algos srsv,mat --value-branches 1,all
 run train-dubins32 bench train --config configs/dubins8.toml --set env.agents=32 --epochs 2 --algos srsv,mat --value-branches 1,all
 run train-smac3m bench train --config configs/smac_3m.toml --epochs 2 --archs all
+run init bench init --threads 2
 
 if [[ -x "$torch" && -f "$yardstick" ]]; then
     echo "== PyTorch yardstick (same machine, same run)"

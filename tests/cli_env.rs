@@ -112,6 +112,37 @@ fn bench_env_prints_json_rows_for_both_thread_counts() {
     assert_eq!(rows[1]["threads"], 2);
 }
 
+/// `srsv bench init` times the orthogonal init against the loop it replaced and finds the same
+/// bits; a bad shape is one line and exit 2.
+#[test]
+fn bench_init_checks_the_bits_against_the_textbook_loop() {
+    let o = srsv(&[
+        "bench",
+        "init",
+        "--shapes",
+        "40x33,33x70",
+        "--networks",
+        "32x1",
+        "--reps",
+        "1",
+        "--threads",
+        "2",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows: Vec<serde_json::Value> = stdout(&o).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(rows.len(), 3, "{}", stdout(&o));
+    for r in &rows[..2] {
+        assert_eq!(r["identical"], true, "{r}");
+        assert!(r["reference_s"].as_f64().unwrap() > 0.0 && r["speedup"].as_f64().unwrap() > 0.0, "{r}");
+    }
+    assert_eq!(rows[2]["what"], "network");
+    let bad = srsv(&["bench", "init", "--shapes", "40x"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert_eq!(stderr(&bad).trim().lines().count(), 1, "{}", stderr(&bad));
+    assert!(stderr(&bad).contains("--shapes"), "{}", stderr(&bad));
+}
+
 /// Every subcommand's help shows an example, `srsv --help` lists the exit codes, `train` shows
 /// `--config` / `--resume` as the required choice and enum-like options list their values.
 #[test]
@@ -132,6 +163,7 @@ fn every_subcommand_helps_with_an_example() {
         &["bench", "decode"],
         &["bench", "train-step"],
         &["bench", "train"],
+        &["bench", "init"],
         &["env", "info"],
         &["env", "maps"],
         &["config", "show"],

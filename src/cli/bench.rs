@@ -24,6 +24,32 @@ pub enum BenchCommand {
         after_help = "Examples:\n  srsv bench train --epochs 2\n  srsv bench train --config configs/smac_3m.toml --algos srsv,mat,mappo"
     )]
     Train(TrainBenchArgs),
+    /// Orthogonal weight init (vs the textbook loop it replaced) and network construction times.
+    #[command(after_help = "Example:\n  srsv bench init --shapes 256x256,1024x1024 --networks 64x1,1024x2")]
+    Init(InitBenchArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct InitBenchArgs {
+    /// Matrix shapes as ROWSxCOLS, comma separated.
+    #[arg(long, default_value = "64x64,256x64,256x256,1024x1024,2048x2048")]
+    shapes: String,
+    /// Networks to build as N_EMBDxN_BLOCK (the yardstick network, obs 64, 5 actions, 1 head),
+    /// comma separated; empty to skip.
+    #[arg(long, default_value = "64x1,256x2,1024x2")]
+    networks: String,
+    /// Largest matrix side timed with the old loop too (it is slow).
+    #[arg(long, default_value_t = 1024)]
+    reference_max: usize,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Timed repetitions (median).
+    #[arg(long, default_value_t = 3)]
+    reps: usize,
+    /// Print JSON lines.
+    #[arg(long)]
+    json: bool,
 }
 
 /// `configs/dubins8.toml`, the default of `srsv bench train`.
@@ -367,6 +393,46 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                         format!("{:.1}%", 100.0 * r.decode_share),
                         format!("{:.1}%", 100.0 * r.update_share),
                         r.passes.to_string(),
+                    ]
+                })
+                .collect();
+            print_table(&header, &body);
+            Ok(())
+        }
+        BenchCommand::Init(a) => {
+            let pairs = |flag: &str, s: &str| -> Result<Vec<(usize, usize)>, super::UsageError> {
+                if s.trim().is_empty() {
+                    return Ok(Vec::new());
+                }
+                parse_shapes(s)
+                    .map_err(|e| super::UsageError(e.0.replace("--shapes", flag).replace("ROWSxAGENTS", "AxB")))
+            };
+            let shapes = pairs("--shapes", &a.shapes)?;
+            let networks = pairs("--networks", &a.networks)?;
+            let threads = a.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            if threads == 0 {
+                return Err(super::UsageError("--threads: must be at least 1".into()).into());
+            }
+            let rows = srsv_train::bench::bench_init(&shapes, &networks, a.reference_max, a.reps, threads)?;
+            if a.json {
+                for r in &rows {
+                    println!("{}", serde_json::to_string(r)?);
+                }
+                return Ok(());
+            }
+            println!("orthogonal init, {threads} threads (s; median of {} runs)", a.reps);
+            let header: Vec<String> =
+                ["what", "shape", "srsv_s", "textbook_s", "speed-up", "same bits"].map(String::from).to_vec();
+            let body: Vec<Vec<String>> = rows
+                .iter()
+                .map(|r| {
+                    vec![
+                        r.what.clone(),
+                        r.shape.clone(),
+                        format!("{:.4}", r.fast_s),
+                        opt(r.reference_s, 1.0, 4),
+                        opt(r.speedup, 1.0, 1),
+                        r.identical.map_or("-".into(), |b| if b { "yes".into() } else { "NO".into() }),
                     ]
                 })
                 .collect();

@@ -73,62 +73,142 @@ impl Init {
     }
 }
 
+/// Columns per block of `orthogonal`'s blocked Gram-Schmidt.
+const BLOCK: usize = 32;
+
 /// A `[rows, cols]` (row-major) matrix with orthonormal rows or columns, times `gain`, as
 /// PyTorch's `orthogonal_`: QR of a Gaussian matrix with the signs of R's diagonal made positive
 /// (here by modified Gram-Schmidt in f64, which yields exactly that factor).
 ///
-/// Gram-Schmidt runs right-looking: once column `k` is normalised, every later column loses its
-/// projection on it. Each column sees the same operations in the same order as the textbook
-/// left-looking loop (projections `k = 0, 1, ...`, each dot product summed over rows in order),
-/// so the weights are bit-identical to it, but the later columns sit side by side in a row-major
-/// tall matrix: the inner loops run across columns (vectorised) and split over threads.
+/// Gram-Schmidt runs blocked and right-looking: the tall `r x c` matrix is stored as blocks of
+/// `BLOCK` columns (each block row-major and contiguous). Block by block, its columns are
+/// normalised and projected out of the block's later columns, then all of the block's
+/// projections are applied to every later block, one block per task, while that block sits in
+/// cache; each pass over a block applies projection `k` and sums the dot products of projection
+/// `k + 1` on the updated values. Every column still sees the textbook left-looking loop's
+/// operations in its order (projections `k = 0, 1, ...`, each dot product summed over rows in
+/// order, no fused multiply-add), so the weights are bit-identical to it
+/// (`orthogonal_left_looking`), whatever the thread count.
 pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut Xoshiro256PlusPlus) -> Vec<f32> {
     use rayon::prelude::*;
     let (r, c) = if rows >= cols { (rows, cols) } else { (cols, rows) };
-    // Tall r x c Gaussian, drawn column by column, stored row-major: a[i * c + j].
-    let mut a = vec![0.0f64; r * c];
-    for j in 0..c {
+    let width = |b: usize| BLOCK.min(c - b * BLOCK);
+    // Block b holds columns b*BLOCK .. b*BLOCK + width(b), element (i, j) at i * width + j.
+    let mut blocks: Vec<Vec<f64>> = (0..c.div_ceil(BLOCK)).map(|b| vec![0.0; r * width(b)]).collect();
+    // The Gaussian is drawn column by column (the generator's order of the old loop).
+    for col in 0..c {
+        let (b, j) = (col / BLOCK, col % BLOCK);
+        let w = width(b);
         for i in 0..r {
-            a[i * c + j] = StandardNormal.sample(rng);
+            blocks[b][i * w + j] = StandardNormal.sample(rng);
         }
     }
     // The value `Iterator::sum` starts from, so each dot product equals `(0..r).map(..).sum()`.
     let start: f64 = std::iter::empty::<f64>().sum();
-    // Columns per task: enough work to be worth a thread, few enough to share it out.
-    const CHUNK: usize = 64;
-    for k in 0..c {
-        let norm = (0..r).map(|i| a[i * c + k] * a[i * c + k]).sum::<f64>().sqrt().max(1e-300);
-        for i in 0..r {
-            a[i * c + k] /= norm;
-        }
-        let rest = c - k - 1;
-        if rest == 0 {
-            break;
-        }
-        let q: Vec<f64> = (0..r).map(|i| a[i * c + k]).collect();
-        let a_ref = &a;
-        // dots[j - k - 1] = <q, a_j>, summed over rows in order.
-        let mut dots = vec![start; rest];
-        dots.par_chunks_mut(CHUNK).enumerate().for_each(|(t, d)| {
-            let j0 = k + 1 + t * CHUNK;
-            for (i, &qi) in q.iter().enumerate() {
-                let row = &a_ref[i * c + j0..i * c + j0 + d.len()];
-                for (s, &x) in d.iter_mut().zip(row) {
-                    *s += qi * x;
+    for p in 0..blocks.len() {
+        let (done, rest) = blocks.split_at_mut(p + 1);
+        let panel = &mut done[p];
+        let wp = width(p);
+        // The panel's own columns, right-looking: normalise k, project it out of k + 1 ...
+        for k in 0..wp {
+            let norm = (0..r).map(|i| panel[i * wp + k] * panel[i * wp + k]).sum::<f64>().sqrt().max(1e-300);
+            for i in 0..r {
+                panel[i * wp + k] /= norm;
+            }
+            let mut dots = vec![start; wp - k - 1];
+            for i in 0..r {
+                let row = &panel[i * wp..(i + 1) * wp];
+                for (d, &x) in dots.iter_mut().zip(&row[k + 1..]) {
+                    *d += row[k] * x;
                 }
             }
-        });
-        a.par_chunks_mut(c).zip(q.par_iter()).for_each(|(row, &qi)| {
-            for (x, &dot) in row[k + 1..].iter_mut().zip(&dots) {
-                *x -= dot * qi;
+            for i in 0..r {
+                let row = &mut panel[i * wp..(i + 1) * wp];
+                let qi = row[k];
+                for (x, &d) in row[k + 1..].iter_mut().zip(&dots) {
+                    *x -= d * qi;
+                }
             }
-        });
+        }
+        // The panel's q vectors, one contiguous column each.
+        let q: Vec<f64> = (0..wp).flat_map(|k| (0..r).map(move |i| (k, i))).map(|(k, i)| panel[i * wp + k]).collect();
+        let q = &q;
+        rest.par_iter_mut().for_each(|blk| project_block(blk, r, q, start));
     }
     let mut out = vec![0.0f32; rows * cols];
     for row in 0..rows {
         for col in 0..cols {
             // Tall case: out = Q (r = rows); wide case: out = Q^T (r = cols).
-            let v = if rows >= cols { a[row * c + col] } else { a[col * c + row] };
+            let (i, j) = if rows >= cols { (row, col) } else { (col, row) };
+            let (b, jj) = (j / BLOCK, j % BLOCK);
+            out[row * cols + col] = (gain * blocks[b][i * width(b) + jj]) as f32;
+        }
+    }
+    out
+}
+
+/// Applies the projections of a panel's `q` vectors (`q.len() / r` of them, each `r` long, in
+/// order) to one block of `blk.len() / r <= BLOCK` columns stored row-major: a pass over the rows
+/// subtracts projection `k` and sums the dot products of projection `k + 1` on the updated
+/// values, every sum in row order from `start`. Compiled for AVX2 / AVX as well, picked at run
+/// time: the operations are the same in every version (independent lanes, no fused multiply-add),
+/// so are the bits.
+#[allow(unsafe_code)] // `multiversion`'s run-time dispatch
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
+fn project_block(blk: &mut [f64], r: usize, q: &[f64], start: f64) {
+    let w = blk.len() / r;
+    let wp = q.len() / r;
+    let mut dots = [start; BLOCK];
+    let dots = &mut dots[..w];
+    for (i, row) in blk.chunks_exact(w).enumerate() {
+        let qi = q[i];
+        for (d, &x) in dots.iter_mut().zip(row) {
+            *d += qi * x;
+        }
+    }
+    for k in 0..wp {
+        let qk = &q[k * r..(k + 1) * r];
+        let next = (k + 1 < wp).then(|| &q[(k + 1) * r..(k + 2) * r]);
+        let mut next_dots = [start; BLOCK];
+        let next_dots = &mut next_dots[..w];
+        for (i, row) in blk.chunks_exact_mut(w).enumerate() {
+            let qi = qk[i];
+            for (x, &d) in row.iter_mut().zip(dots.iter()) {
+                *x -= d * qi;
+            }
+            if let Some(qn) = next {
+                let qn = qn[i];
+                for (s, &x) in next_dots.iter_mut().zip(row.iter()) {
+                    *s += qn * x;
+                }
+            }
+        }
+        dots.copy_from_slice(next_dots);
+    }
+}
+
+/// The textbook left-looking modified Gram-Schmidt that `orthogonal` replaced, column-major and
+/// single-threaded: every stored checkpoint's initial weights were made with it. Kept as the
+/// reference of the bit-identity test and the yardstick of `srsv bench init`.
+pub fn orthogonal_left_looking(rows: usize, cols: usize, gain: f64, rng: &mut Xoshiro256PlusPlus) -> Vec<f32> {
+    let (r, c) = if rows >= cols { (rows, cols) } else { (cols, rows) };
+    let mut a: Vec<f64> = (0..r * c).map(|_| StandardNormal.sample(rng)).collect();
+    for j in 0..c {
+        for k in 0..j {
+            let dot: f64 = (0..r).map(|i| a[k * r + i] * a[j * r + i]).sum();
+            for i in 0..r {
+                a[j * r + i] -= dot * a[k * r + i];
+            }
+        }
+        let norm = (0..r).map(|i| a[j * r + i] * a[j * r + i]).sum::<f64>().sqrt().max(1e-300);
+        for i in 0..r {
+            a[j * r + i] /= norm;
+        }
+    }
+    let mut out = vec![0.0f32; rows * cols];
+    for row in 0..rows {
+        for col in 0..cols {
+            let v = if rows >= cols { a[col * r + row] } else { a[row * r + col] };
             out[row * cols + col] = (gain * v) as f32;
         }
     }
@@ -151,37 +231,12 @@ mod tests {
         g
     }
 
-    /// The textbook left-looking modified Gram-Schmidt `orthogonal` replaced: its weights are
-    /// what every stored config and checkpoint was made with.
-    fn orthogonal_left_looking(rows: usize, cols: usize, gain: f64, rng: &mut Xoshiro256PlusPlus) -> Vec<f32> {
-        let (r, c) = if rows >= cols { (rows, cols) } else { (cols, rows) };
-        let mut a: Vec<f64> = (0..r * c).map(|_| StandardNormal.sample(rng)).collect();
-        for j in 0..c {
-            for k in 0..j {
-                let dot: f64 = (0..r).map(|i| a[k * r + i] * a[j * r + i]).sum();
-                for i in 0..r {
-                    a[j * r + i] -= dot * a[k * r + i];
-                }
-            }
-            let norm = (0..r).map(|i| a[j * r + i] * a[j * r + i]).sum::<f64>().sqrt().max(1e-300);
-            for i in 0..r {
-                a[j * r + i] /= norm;
-            }
-        }
-        let mut out = vec![0.0f32; rows * cols];
-        for row in 0..rows {
-            for col in 0..cols {
-                let v = if rows >= cols { a[col * r + row] } else { a[row * r + col] };
-                out[row * cols + col] = (gain * v) as f32;
-            }
-        }
-        out
-    }
-
     #[test]
     fn orthogonal_is_bit_identical_to_the_left_looking_loop() {
         for (seed, (rows, cols)) in
-            [(1, 1), (1, 7), (7, 1), (64, 64), (200, 65), (65, 200), (3, 130), (300, 129)].into_iter().enumerate()
+            [(1, 1), (1, 7), (7, 1), (32, 32), (33, 33), (64, 64), (200, 65), (65, 200), (3, 130), (300, 129), (97, 96)]
+                .into_iter()
+                .enumerate()
         {
             let mut r1 = Xoshiro256PlusPlus::seed_from_u64(seed as u64);
             let mut r2 = r1.clone();

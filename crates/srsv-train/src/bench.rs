@@ -465,3 +465,91 @@ pub fn bench_train(variants: &[TrainBenchVariant], epochs: usize) -> Result<Vec<
     let _ = std::fs::remove_dir_all(&scratch);
     Ok(rows)
 }
+
+/// One row of `srsv bench init`: one orthogonal matrix, or one whole network.
+#[derive(Clone, Debug, Serialize)]
+pub struct InitBenchRow {
+    /// `matrix` (one `orthogonal` draw) or `network` (an `SrsvNet` built from a seed).
+    pub what: String,
+    /// Matrix shape `ROWSxCOLS`, or the network's `n_embd`/`n_block`.
+    pub shape: String,
+    /// Worker threads.
+    pub threads: usize,
+    /// Median seconds of the project's init (right-looking, vectorised, threaded).
+    pub fast_s: f64,
+    /// Median seconds of the textbook left-looking loop it replaced (matrices up to the
+    /// reference limit only).
+    pub reference_s: Option<f64>,
+    /// `reference_s / fast_s`.
+    pub speedup: Option<f64>,
+    /// Both produced the same bits (matrices timed against the reference only).
+    pub identical: Option<bool>,
+}
+
+/// Times the orthogonal init on each `(rows, cols)` shape against the left-looking loop it
+/// replaced (for shapes of at most `reference_max` columns and rows, as that loop is slow),
+/// checking that both give the same bits, then the construction of the yardstick network
+/// (`yardstick_config`) at each `(n_embd, n_block)`; all in a pool of `threads` threads.
+pub fn bench_init(
+    shapes: &[(usize, usize)],
+    networks: &[(usize, usize)],
+    reference_max: usize,
+    reps: usize,
+    threads: usize,
+) -> Result<Vec<InitBenchRow>> {
+    use rand::SeedableRng;
+    use rand_xoshiro::Xoshiro256PlusPlus;
+    use srsv_model::init::{orthogonal, orthogonal_left_looking};
+    let pool = pool(threads)?;
+    pool.install(|| {
+        let mut rows = Vec::new();
+        for &(r, c) in shapes {
+            let seed = Xoshiro256PlusPlus::seed_from_u64((r * 31 + c) as u64);
+            let fast_s = time_median(reps, || {
+                std::hint::black_box(orthogonal(r, c, 1.0, &mut seed.clone()));
+                Ok(())
+            })?;
+            let (reference_s, identical) = if r.max(c) <= reference_max {
+                let t = time_median(reps.min(3), || {
+                    std::hint::black_box(orthogonal_left_looking(r, c, 1.0, &mut seed.clone()));
+                    Ok(())
+                })?;
+                let a = orthogonal(r, c, 1.0, &mut seed.clone());
+                let b = orthogonal_left_looking(r, c, 1.0, &mut seed.clone());
+                let same = a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits());
+                (Some(t), Some(same))
+            } else {
+                (None, None)
+            };
+            rows.push(InitBenchRow {
+                what: "matrix".into(),
+                shape: format!("{r}x{c}"),
+                threads,
+                fast_s,
+                reference_s,
+                speedup: reference_s.map(|t| t / fast_s),
+                identical,
+            });
+        }
+        let dev = burn::prelude::Device::flex();
+        for &(embd, blocks) in networks {
+            let cfg = yardstick_config(srsv_model::ValueMode::Srsv, srsv_model::Successors::Greedy)
+                .with_sizes(blocks, embd, 1);
+            let fast_s = time_median(reps.min(3), || {
+                let net = srsv_model::SrsvNet::new(&cfg, 1, &dev).map_err(|e| Error::input(e.to_string()))?;
+                std::hint::black_box(net.num_params());
+                Ok(())
+            })?;
+            rows.push(InitBenchRow {
+                what: "network".into(),
+                shape: format!("n_embd {embd}, n_block {blocks}"),
+                threads,
+                fast_s,
+                reference_s: None,
+                speedup: None,
+                identical: None,
+            });
+        }
+        Ok(rows)
+    })
+}
