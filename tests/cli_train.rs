@@ -428,3 +428,89 @@ fn switching_the_algorithm_works_from_any_config() {
         assert!(stdout(&o).contains(&format!("name = \"{name}\"")), "{}", stdout(&o));
     }
 }
+
+/// The records of a TFRecord file (TensorBoard's event-file framing: u64 length, u32 masked
+/// CRC of it, the data, u32 masked CRC of the data).
+fn tfrecords(path: &Path) -> Vec<Vec<u8>> {
+    let bytes = std::fs::read(path).unwrap();
+    let mut out = Vec::new();
+    let mut at = 0;
+    while at < bytes.len() {
+        let len = u64::from_le_bytes(bytes[at..at + 8].try_into().unwrap()) as usize;
+        out.push(bytes[at + 12..at + 12 + len].to_vec());
+        at += 12 + len + 4;
+    }
+    assert_eq!(at, bytes.len(), "{}: a truncated record", path.display());
+    out
+}
+
+/// The scalars a run's event file must hold: each non-empty cell of `metrics.csv` but the
+/// step and epoch, and each evaluation metric's mean and spread.
+fn expected_scalars(run: &Path) -> usize {
+    let metrics = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let mut lines = metrics.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let cells: usize = lines
+        .map(|l| {
+            l.split(',').zip(&header).filter(|(v, c)| !v.is_empty() && **c != "epoch" && **c != "env_steps").count()
+        })
+        .sum();
+    let evals: usize = std::fs::read_to_string(run.join("eval.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| 2 * serde_json::from_str::<serde_json::Value>(l).unwrap()["metrics"].as_object().unwrap().len())
+        .sum();
+    cells + evals
+}
+
+/// Trains the tiny config 2 epochs, plants a symlink where the event file is rebuilt, resumes
+/// to 4 epochs: the run's folder.
+fn tensorboard_run(d: &Path) -> PathBuf {
+    let cfg = write_config(d, "tiny.toml", TINY);
+    let run = train(&cfg, &d.join("runs"), &["--set", "train.epochs=2"]);
+    let victim = d.join("victim.txt");
+    std::fs::write(&victim, "keep").unwrap();
+    std::os::unix::fs::symlink(&victim, run.join("tensorboard/.events.tmp")).unwrap();
+    let o = srsv(&["train", "--resume", run.to_str().unwrap(), "--set", "train.epochs=4"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(&victim).unwrap(), "keep", "the planted link was followed");
+    run
+}
+
+/// Every run writes a TensorBoard event file holding each scalar of `metrics.csv` and
+/// `eval.jsonl` once, also after a resume (the file is rebuilt from them, not appended to
+/// twice); `train.tensorboard = false` writes none, and only that setting enters the stored
+/// config (the configs and hashes of runs made before the key existed stay the same).
+#[test]
+fn tensorboard_events_hold_every_scalar_once_after_a_resume() {
+    let d = scratch("tensorboard");
+    let run = tensorboard_run(&d);
+    let dir = run.join("tensorboard");
+    let names: Vec<String> =
+        std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    assert_eq!(names, ["events.out.tfevents.srsv"], "{names:?}");
+    let records = tfrecords(&dir.join("events.out.tfevents.srsv"));
+    assert!(String::from_utf8_lossy(&records[0]).contains("brain.Event:2"), "the file version record first");
+    assert_eq!(records.len(), 1 + expected_scalars(&run));
+    assert!(!std::fs::read_to_string(run.join("config.toml")).unwrap().contains("tensorboard"));
+
+    let cfg = write_config(&d, "tiny.toml", TINY);
+    let off = train(&cfg, &d.join("off"), &["--set", "train.tensorboard=false", "--set", "train.epochs=1"]);
+    assert!(!off.join("tensorboard").exists());
+    assert!(std::fs::read_to_string(off.join("config.toml")).unwrap().contains("tensorboard = false"));
+}
+
+/// TensorBoard's own reader (`EventAccumulator`) reads a resumed run's event file back equal to
+/// its `metrics.csv` and `eval.jsonl`. Needs a Python with TensorBoard in `SRSV_TB_PYTHON`:
+/// `scripts/tensorboard-test.sh` installs one and runs this.
+#[test]
+#[ignore]
+fn tensorboard_reads_the_run_back() {
+    let python = std::env::var("SRSV_TB_PYTHON").expect("SRSV_TB_PYTHON: a python with tensorboard");
+    let d = scratch("tensorboard_reader");
+    let run = tensorboard_run(&d);
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/tensorboard_check.py");
+    let o = std::process::Command::new(&python).arg(&script).arg(&run).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success() && text.contains("tensorboard check passed"), "{text}");
+}

@@ -346,6 +346,15 @@ pub struct TrainSection {
     /// first GPU backend this srsv was built with (`--features cuda` or `wgpu`). Rollouts and
     /// the fused engine's arithmetic always run on the CPU.
     pub device: String,
+    /// Write TensorBoard event files (`RUN/tensorboard/`) beside `metrics.csv`. Left out of
+    /// the stored config while on (the default), so the configs and hashes of runs and sweeps
+    /// made before the key existed are unchanged.
+    #[serde(skip_serializing_if = "is_true")]
+    pub tensorboard: bool,
+}
+
+fn is_true(b: &bool) -> bool {
+    *b
 }
 
 impl Default for TrainSection {
@@ -360,6 +369,7 @@ impl Default for TrainSection {
             threads: 0,
             shuffle_agents: false,
             device: "cpu".into(),
+            tensorboard: true,
         }
     }
 }

@@ -17,6 +17,7 @@ pub mod profile;
 pub mod rollout;
 pub mod run_dir;
 pub mod stats;
+pub mod tensorboard;
 pub mod trainer;
 pub mod value_norm;
 

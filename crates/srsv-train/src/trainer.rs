@@ -175,6 +175,8 @@ struct Session<'a> {
     collector: Collector,
     trainer_rng: EnvRng,
     state: TrainState,
+    /// The TensorBoard event file (`train.tensorboard`).
+    board: Option<crate::tensorboard::Board>,
 }
 
 impl Session<'_> {
@@ -227,6 +229,9 @@ impl Session<'_> {
             let _guard = WRITE_LOCK.lock().unwrap_or_else(|p| p.into_inner());
             writeln!(out, "{line}").map_err(|e| Error::io(path, e))?;
             out.flush().and_then(|_| out.sync_data()).map_err(|e| Error::io(path, e))?;
+        }
+        if let Some(board) = &mut self.board {
+            board.eval_line(&line)?;
         }
         let summary: Vec<String> = res.metrics.iter().map(|(k, v)| format!("{k} {v:.3}")).collect();
         info!(epoch, "evaluation: {}", summary.join(", "));
@@ -486,6 +491,7 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
         algo,
         collector,
         state,
+        board: None,
     };
     let columns = metric_columns(&s.metric_names);
     let metrics_path = s.run.file(METRICS_FILE);
@@ -503,6 +509,9 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     let eval_path = s.run.file(EVAL_FILE);
     let mut eval_out =
         std::fs::OpenOptions::new().append(true).open(&eval_path).map_err(|e| Error::io(&eval_path, e))?;
+    if t.tensorboard {
+        s.board = Some(crate::tensorboard::Board::open(s.run)?);
+    }
 
     let mut buf = Buffer::new(s.algo.buffer_shape(t.steps, t.envs, &spec));
     let bar = opts.progress;
@@ -588,6 +597,9 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
         // The row is durable before the checkpoint that counts it.
         writeln!(metrics_out, "{}", row.join(",")).map_err(|e| Error::io(&metrics_path, e))?;
         metrics_out.flush().and_then(|_| metrics_out.sync_data()).map_err(|e| Error::io(&metrics_path, e))?;
+        if let Some(board) = &mut s.board {
+            board.metrics_row(&columns, &row)?;
+        }
         let train_selection = mean_of(&rollout.episodes, &selection);
 
         // Checkpoint every epoch, then the evaluation if due (marked pending in the checkpoint).
