@@ -58,6 +58,16 @@ fn record_then_render_svg_and_png() {
         assert!(o.status.success(), "{}", stderr(&o));
         assert!(std::fs::metadata(&img).unwrap().len() > 1000);
     }
+    // Animated: a frame every 5 steps, the last step, and a second (4 frames at 4 fps) on it.
+    let steps = lines.iter().filter(|l| l["type"] == "step").count();
+    let gif = d.join("ep.gif");
+    let args = ["render", rec.to_str().unwrap(), "-o", gif.to_str().unwrap(), "--stride", "5", "--fps", "4"];
+    let o = srsv(&[&args[..], &["--width", "200", "--trail", "10"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let shown = steps.div_ceil(5) + usize::from((steps - 1) % 5 != 0);
+    assert_eq!(common::gif_frames(&gif), (200, 240, shown + 4));
+    let o = srsv(&[&args[..], &["--width", "20"]].concat());
+    assert_one_error_line(&o, &["--width 20"]);
 }
 
 #[test]

@@ -41,6 +41,12 @@ fn heuristic_beats_random_and_a_battle_renders() {
     let o = srsv(&["render", rec.to_str().unwrap(), "-o", png.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(std::fs::metadata(&png).unwrap().len() > 1000);
+    let gif = d.join("battle.gif");
+    let o = srsv(&["render", rec.to_str().unwrap(), "-o", gif.to_str().unwrap(), "--stride", "10", "--width", "300"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (w, h, frames) = common::gif_frames(&gif);
+    assert_eq!((w, h), (300, 200));
+    assert!(frames > 12, "{frames} frames");
 }
 
 #[test]

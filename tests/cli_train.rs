@@ -429,6 +429,31 @@ fn switching_the_algorithm_works_from_any_config() {
     }
 }
 
+/// `--unset KEY` removes a key of the file (it takes its default; with the algorithm switched
+/// no warning is left), a whole section too; a key the file does not set is one line and exit 2,
+/// and resuming cannot unset anything.
+#[test]
+fn unset_removes_a_key_of_the_file() {
+    let show = |extra: &[&str]| srsv(&[&["config", "show", "--config", "configs/quickstart.toml"], extra].concat());
+    let o = show(&["--unset", "model.value", "--set", "algo.name=\"mat\""]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("set aside"), "{}", stderr(&o));
+    assert!(stdout(&o).contains("name = \"mat\""), "{}", stdout(&o));
+    let ppo = |o: &Output| {
+        let text = stdout(o);
+        let start = text.find("[ppo]").unwrap();
+        let len = text[start + 1..].find("\n[").unwrap();
+        text[start..start + 1 + len].to_string()
+    };
+    assert!(ppo(&show(&[])).contains("epochs = 5  # the config file"));
+    let o = show(&["--unset", "ppo"]);
+    assert!(!ppo(&o).contains("the config file"), "{}", ppo(&o));
+    assert_bad_input(&show(&["--unset", "model.valu"]), &["--unset model.valu", "does not set it"]);
+    let d = scratch("unset_resume");
+    let o = srsv(&["train", "--resume", d.to_str().unwrap(), "--unset", "model.value"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+}
+
 /// The records of a TFRecord file (TensorBoard's event-file framing: u64 length, u32 masked
 /// CRC of it, the data, u32 masked CRC of the data).
 fn tfrecords(path: &Path) -> Vec<Vec<u8>> {

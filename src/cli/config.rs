@@ -16,13 +16,16 @@ pub enum ConfigCommand {
         /// Override a key, e.g. `--set ppo.lr=3e-4` (repeatable).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
+        /// Remove a key of the file before the `--set`s (repeatable; a whole section too).
+        #[arg(long, value_name = "KEY")]
+        unset: Vec<String>,
     },
 }
 
 pub fn run(what: ConfigCommand) -> anyhow::Result<()> {
     match what {
-        ConfigCommand::Show { config, sets } => {
-            let exp = Experiment::load(&config, &sets)?;
+        ConfigCommand::Show { config, sets, unset } => {
+            let exp = Experiment::load_unset(&config, &sets, &unset)?;
             print!("{}", exp.to_toml_with_provenance());
             Ok(())
         }

@@ -48,9 +48,10 @@ enum Command {
   srsv eval --checkpoint runs/RUN --agents 1024 --episodes 1 --record ep.jsonl
   srsv eval --env smac --map 3m --policy heuristic --episodes 10")]
     Eval(eval::EvalArgs),
-    /// Draw a recorded episode (`--record`) as SVG or PNG.
-    #[command(after_help = "Example:
-  srsv eval --checkpoint runs/RUN --episodes 1 --record ep.jsonl && srsv render ep.jsonl -o ep.png")]
+    /// Draw a recorded episode (`--record`) as SVG or PNG, or animate it as a GIF.
+    #[command(after_help = "Examples:
+  srsv eval --checkpoint runs/RUN --episodes 1 --record ep.jsonl && srsv render ep.jsonl -o ep.png
+  srsv render ep.jsonl -o ep.gif --stride 4 --trail 30 --width 560")]
     Render(render::RenderArgs),
     /// Draw learning curves of runs.
     #[command(after_help = "Examples:

@@ -24,6 +24,10 @@ pub struct TrainArgs {
     /// `train.eval_every`, `train.checkpoint_every` and `train.threads` may change.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
+    /// Remove a key of the config file before the `--set`s, so it takes its default (or its
+    /// profile's), e.g. `--unset model.value` (repeatable; a whole section too). New runs only.
+    #[arg(long, value_name = "KEY", conflicts_with = "resume")]
+    unset: Vec<String>,
     /// Run name (default: the config file's stem); the folder is `<runs>/<name>-<time>`.
     #[arg(long)]
     name: Option<String>,
@@ -57,7 +61,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             if let Some(s) = a.seed {
                 sets.push(format!("train.seed={s}"));
             }
-            let exp = Experiment::load(cfg, &sets)?;
+            let exp = Experiment::load_unset(cfg, &sets, &a.unset)?;
             exp.env.build()?;
             srsv_train::ppo::named_device(&exp.train.device)?;
             srsv_train::trainer::check_threads(exp.train.threads)?;

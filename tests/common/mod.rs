@@ -56,3 +56,15 @@ pub fn metrics_without_time(run: &Path) -> Vec<Vec<String>> {
         })
         .collect()
 }
+
+/// Width, height and frame count of a GIF, decoding every frame.
+pub fn gif_frames(path: &Path) -> (u16, u16, usize) {
+    let mut opts = gif::DecodeOptions::new();
+    opts.set_color_output(gif::ColorOutput::Indexed);
+    let mut d = opts.read_info(std::fs::File::open(path).unwrap()).unwrap();
+    let mut n = 0;
+    while d.read_next_frame().unwrap().is_some() {
+        n += 1;
+    }
+    (d.width(), d.height(), n)
+}

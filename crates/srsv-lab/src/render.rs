@@ -1,8 +1,12 @@
-//! `srsv render`: draws a recorded episode (JSON lines) as SVG or PNG with plotters.
+//! `srsv render`: draws a recorded episode (JSON lines) as SVG or PNG, or animates it as a GIF,
+//! with plotters.
 //!
 //! DubinsCar: obstacles in grey, each car's path in its own colour from its start (small dot)
 //! to its final position (dot with a black outline), its goal as a ring of the reach radius
-//! (shaded when the car reached it), and a red cross where a collision began.
+//! (shaded when the car reached it), and a red cross where a collision began. A GIF frame draws
+//! the same up to its step, each path cut to its last `trail` steps.
+//!
+//! SMAC: six snapshots of the battle on one image; a GIF shows every `stride`-th step.
 
 use std::path::{Path, PathBuf};
 
@@ -19,6 +23,8 @@ pub enum ImageFormat {
     Svg,
     /// Portable network graphics.
     Png,
+    /// An animated GIF, one frame per `stride` steps.
+    Gif,
 }
 
 impl ImageFormat {
@@ -27,7 +33,8 @@ impl ImageFormat {
         match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
             Some("svg") => Ok(ImageFormat::Svg),
             Some("png") => Ok(ImageFormat::Png),
-            _ => Err(Error::input(format!("{}: output must end in .svg or .png", path.display()))),
+            Some("gif") => Ok(ImageFormat::Gif),
+            _ => Err(Error::input(format!("{}: output must end in .svg, .png or .gif", path.display()))),
         }
     }
 }
@@ -70,11 +77,19 @@ pub(crate) fn draw_to_file(out: &Path, size: (u32, u32), drawing: &impl Drawing)
             let root = BitMapBackend::new(&tmp, size).into_drawing_area();
             drawing.draw(&root).and_then(|_| root.present().map_err(|e| e.to_string()))
         }
+        ImageFormat::Gif => {
+            return Err(Error::input(format!("{}: a still image is .svg or .png", out.display())));
+        }
     };
+    finish(out, &tmp, res)
+}
+
+/// Renames the finished temporary file over `out`, or removes it and reports the drawing error.
+fn finish(out: &Path, tmp: &Path, res: std::result::Result<(), String>) -> Result<()> {
     match res {
-        Ok(()) => std::fs::rename(&tmp, out).map_err(|e| Error::io(out, e)),
+        Ok(()) => std::fs::rename(tmp, out).map_err(|e| Error::io(out, e)),
         Err(msg) => {
-            let _ = std::fs::remove_file(&tmp);
+            let _ = std::fs::remove_file(tmp);
             Err(Error::Internal(format!("drawing {}: {msg}", out.display())))
         }
     }
@@ -310,16 +325,103 @@ pub fn read_recording(path: &Path) -> Result<Recording> {
     }
 }
 
-/// Renders `input` to `out` (`.svg` or `.png`).
-pub fn render(input: &Path, out: &Path) -> Result<()> {
-    ImageFormat::of(out)?;
+/// How `srsv render` draws: the GIF options, and the image width.
+#[derive(Clone, Debug)]
+pub struct RenderOptions {
+    /// Image width in pixels (the height follows the env's layout); `None`: 900 for DubinsCar
+    /// (1400 above 128 cars) and 1500 for SMAC stills, 640 and 960 for GIFs.
+    pub width: Option<u32>,
+    /// A GIF frame every this many recorded steps (the last step is always a frame).
+    pub stride: usize,
+    /// DubinsCar GIFs: each car's path over its last this many steps (`None`: from the start).
+    pub trail: Option<usize>,
+    /// GIF frames per second.
+    pub fps: u32,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        RenderOptions { width: None, stride: 2, trail: Some(24), fps: 12 }
+    }
+}
+
+impl RenderOptions {
+    /// Checks the values' domains.
+    pub fn validate(&self) -> Result<()> {
+        if let Some(w) = self.width
+            && !(64..=4096).contains(&w)
+        {
+            return Err(Error::input(format!("--width {w}: must be 64 to 4096 pixels")));
+        }
+        if self.stride == 0 {
+            return Err(Error::input("--stride 0: must be at least 1"));
+        }
+        if !(1..=100).contains(&self.fps) {
+            return Err(Error::input(format!("--fps {}: must be 1 to 100", self.fps)));
+        }
+        Ok(())
+    }
+}
+
+/// Renders `input` to `out` (`.svg` or `.png`: one image; `.gif`: an animation).
+pub fn render(input: &Path, out: &Path, opts: &RenderOptions) -> Result<()> {
+    opts.validate()?;
+    let format = ImageFormat::of(out)?;
+    let gif = format == ImageFormat::Gif;
     match read_recording(input)? {
         Recording::Dubins(ep) => {
-            let side = if ep.header.n_agents > 128 { 1400 } else { 900 };
-            draw_to_file(out, (side, side + 40), &ep)
+            let still = if ep.header.n_agents > 128 { 1400 } else { 900 };
+            let w = opts.width.unwrap_or(if gif { 640 } else { still });
+            let size = (w, w + 40);
+            if gif {
+                let frames = frame_steps(ep.frames.len(), opts.stride);
+                animate_to_file(out, size, opts.fps, &frames, |root, k| draw_dubins(root, &ep, k, opts.trail))
+            } else {
+                draw_to_file(out, size, &ep)
+            }
         }
-        Recording::Smac(ep) => draw_to_file(out, (1500, 1000), &ep),
+        Recording::Smac(ep) => {
+            let w = opts.width.unwrap_or(if gif { 960 } else { 1500 });
+            if gif {
+                let size = (w, w * 2 / 3);
+                let frames = frame_steps(ep.frames.len(), opts.stride);
+                animate_to_file(out, size, opts.fps, &frames, |root, k| draw_smac_frame(root, &ep, k))
+            } else {
+                draw_to_file(out, (w, w * 2 / 3), &ep)
+            }
+        }
     }
+}
+
+/// The recorded frames a GIF shows: every `stride`-th, and the last.
+fn frame_steps(n: usize, stride: usize) -> Vec<usize> {
+    let mut v: Vec<usize> = (0..n).step_by(stride).collect();
+    if v.last() != Some(&(n - 1)) {
+        v.push(n - 1);
+    }
+    v
+}
+
+/// Animates `frames` (indices into the recording) into the GIF `out`, `fps` frames per second,
+/// via a temporary file and a rename; the last frame holds for a second.
+fn animate_to_file<F>(out: &Path, size: (u32, u32), fps: u32, frames: &[usize], draw: F) -> Result<()>
+where
+    F: Fn(&DrawingArea<BitMapBackend, Shift>, usize) -> std::result::Result<(), String>,
+{
+    srsv_train::run_dir::check_output_file(out)?;
+    let tmp = temp_sibling(out);
+    ensure_font();
+    let res = (|| {
+        let root = BitMapBackend::gif(&tmp, size, 1000 / fps).map_err(|e| e.to_string())?.into_drawing_area();
+        let hold = fps as usize; // one more second of the final frame
+        let last = *frames.last().expect("a recording has frames");
+        for &k in frames.iter().chain(std::iter::repeat_n(&last, hold)) {
+            draw(&root, k)?;
+            root.present().map_err(|e| e.to_string())?;
+        }
+        Ok(())
+    })();
+    finish(out, &tmp, res)
 }
 
 /// Colour of car `i` of `n` (hues spread by the golden ratio).
@@ -344,13 +446,17 @@ fn car_colour(i: usize) -> RGBColor {
 
 impl Drawing for DubinsEpisode {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> std::result::Result<(), String> {
-        draw_dubins(root, self)
+        draw_dubins(root, self, self.frames.len() - 1, None)
     }
 }
 
+/// The episode up to recorded frame `upto`, each path over its last `trail` steps (`None`: the
+/// whole path). The axes cover the whole episode, so every frame of a GIF has the same ones.
 fn draw_dubins<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     ep: &DubinsEpisode,
+    upto: usize,
+    trail: Option<usize>,
 ) -> std::result::Result<(), String> {
     let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
     let h = &ep.header;
@@ -370,23 +476,31 @@ fn draw_dubins<DB: DrawingBackend>(
     let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
     let (x0, x1, y0, y1) = (cx - span / 2.0, cx + span / 2.0, cy - span / 2.0, cy + span / 2.0);
 
-    let last = ep.frames.last().expect("frames are not empty");
+    let shown = &ep.frames[..=upto];
+    let whole = upto + 1 == ep.frames.len();
+    let last = &ep.frames[upto];
     let metric = |k: &str| ep.metrics.iter().find(|(n, _)| n == k).map(|(_, v)| *v);
     let reached = last.reached.iter().filter(|&&r| r).count();
     let mut collided_ever = vec![false; n];
-    for f in &ep.frames {
+    for f in shown {
         for (c, &now) in collided_ever.iter_mut().zip(&f.collided) {
             *c |= now;
         }
     }
     let safe = collided_ever.iter().filter(|&&c| !c).count();
-    let caption = format!(
-        "DubinsCar: {n} cars, {} steps - reached {reached}/{n}, never collided {safe}/{n}{} (rings: goals, x: collisions)",
-        last.t,
-        metric("success_ratio").map_or(String::new(), |s| format!(", success {s:.2}"))
-    );
+    let caption = if whole && trail.is_none() {
+        format!(
+            "DubinsCar: {n} cars, {} steps - reached {reached}/{n}, never collided {safe}/{n}{} (rings: goals, x: collisions)",
+            last.t,
+            metric("success_ratio").map_or(String::new(), |s| format!(", success {s:.2}"))
+        )
+    } else {
+        let total = ep.frames.last().map_or(0, |f| f.t);
+        format!("DubinsCar: {n} cars, step {} of {total} - at goal {reached}/{n}, never collided {safe}/{n}", last.t)
+    };
+    let font = (root.dim_in_pixel().0 / 50).clamp(11, 18);
     let mut chart = ChartBuilder::on(root)
-        .caption(caption, ("sans-serif", 18))
+        .caption(caption, ("sans-serif", font))
         .margin(12)
         .x_label_area_size(30)
         .y_label_area_size(40)
@@ -409,6 +523,7 @@ fn draw_dubins<DB: DrawingBackend>(
         .map_err(e)?;
 
     let width = if n > 64 { 1 } else { 2 };
+    let from = trail.map_or(0, |t| upto.saturating_sub(t));
     for i in 0..n {
         let col = car_colour(i);
         let g = h.goals[i];
@@ -420,10 +535,12 @@ fn draw_dubins<DB: DrawingBackend>(
             chart.draw_series(std::iter::once(ring)).map_err(e)?;
         }
         chart
-            .draw_series(LineSeries::new(ep.frames.iter().map(|f| (f.x[i], f.y[i])), col.stroke_width(width)))
+            .draw_series(LineSeries::new(shown[from..].iter().map(|f| (f.x[i], f.y[i])), col.stroke_width(width)))
             .map_err(e)?;
-        let f0 = &ep.frames[0];
-        chart.draw_series(std::iter::once(Circle::new((f0.x[i], f0.y[i]), 2, col.filled()))).map_err(e)?;
+        if from == 0 {
+            let f0 = &ep.frames[0];
+            chart.draw_series(std::iter::once(Circle::new((f0.x[i], f0.y[i]), 2, col.filled()))).map_err(e)?;
+        }
         chart
             .draw_series([
                 Circle::new((last.x[i], last.y[i]), px(h.car_radius).max(3), col.filled()),
@@ -434,7 +551,7 @@ fn draw_dubins<DB: DrawingBackend>(
     // Collision onsets.
     let mut was = vec![false; n];
     let mut marks = Vec::new();
-    for f in &ep.frames {
+    for f in shown {
         for i in 0..n {
             if f.collided[i] && !was[i] {
                 marks.push((f.x[i], f.y[i]));
@@ -457,72 +574,101 @@ impl Drawing for SmacEpisode {
 fn draw_smac<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, ep: &SmacEpisode) -> std::result::Result<(), String> {
     let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
     root.fill(&WHITE).map_err(e)?;
-    let h = &ep.header;
+    let (top, body) = root.split_vertically(40);
+    top.titled(&smac_title(ep), ("sans-serif", 22)).map_err(e)?;
+    let panels = body.split_evenly((2, 3));
+    let nf = ep.frames.len();
+    let picks: Vec<usize> = (0..panels.len()).map(|k| (k * (nf - 1)) / (panels.len() - 1).max(1)).collect();
+    for (panel, &fi) in panels.iter().zip(&picks) {
+        draw_smac_panel(panel, ep, fi, 16)?;
+    }
+    Ok(())
+}
+
+/// One GIF frame: the battle at recorded frame `fi`.
+fn draw_smac_frame<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    ep: &SmacEpisode,
+    fi: usize,
+) -> std::result::Result<(), String> {
+    let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let font = (root.dim_in_pixel().0 / 60).clamp(11, 20);
+    let (top, body) = root.split_vertically(font * 2);
+    top.titled(&smac_title(ep), ("sans-serif", font)).map_err(e)?;
+    draw_smac_panel(&body, ep, fi, font)
+}
+
+fn smac_title(ep: &SmacEpisode) -> String {
     let won = ep.metrics.iter().find(|(k, _)| k == "win_rate").map(|(_, v)| *v);
-    let title = format!(
+    format!(
         "SMAC-like {}: {} steps{} (blue: allies, red: enemies; lines: attacks)",
-        h.map,
+        ep.header.map,
         ep.frames.last().map_or(0, |f| f.t),
         match won {
             Some(w) if w > 0.5 => ", won",
             Some(_) => ", not won",
             None => "",
         }
-    );
-    let (top, body) = root.split_vertically(40);
-    top.titled(&title, ("sans-serif", 22)).map_err(e)?;
-    let panels = body.split_evenly((2, 3));
-    let nf = ep.frames.len();
-    let picks: Vec<usize> = (0..panels.len()).map(|k| (k * (nf - 1)) / (panels.len() - 1).max(1)).collect();
+    )
+}
+
+/// The battle at recorded frame `fi` on `panel`, captioned with its step.
+fn draw_smac_panel<DB: DrawingBackend>(
+    panel: &DrawingArea<DB, Shift>,
+    ep: &SmacEpisode,
+    fi: usize,
+    font: u32,
+) -> std::result::Result<(), String> {
+    let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
+    let h = &ep.header;
     let [x0, y0, x1, y1] = h.walkable;
-    for (panel, &fi) in panels.iter().zip(&picks) {
-        let f = &ep.frames[fi];
-        let mut chart = ChartBuilder::on(panel)
-            .caption(format!("t = {}", f.t), ("sans-serif", 16))
-            .margin(8)
-            .x_label_area_size(20)
-            .y_label_area_size(28)
-            .build_cartesian_2d(0.0f32..h.size[0], (y0 - 1.0).max(0.0)..(y1 + 1.0).min(h.size[1]))
-            .map_err(e)?;
-        chart.configure_mesh().disable_mesh().draw().map_err(e)?;
-        chart
-            .draw_series(std::iter::once(Rectangle::new([(x0, y0), (x1, y1)], RGBColor(235, 240, 225).filled())))
-            .map_err(e)?;
-        let (px, _) = chart.plotting_area().get_pixel_range();
-        let ppu = (px.end - px.start) as f32 / h.size[0];
-        // Attack lines first, under the units.
-        for (i, &t) in f.attacking.iter().enumerate() {
-            if t >= 0 {
-                let col = if h.units[i].ally { RGBColor(40, 90, 200) } else { RGBColor(200, 40, 40) };
-                let t = t as usize;
-                chart
-                    .draw_series(std::iter::once(PathElement::new(
-                        vec![(f.x[i], f.y[i]), (f.x[t], f.y[t])],
-                        col.mix(0.6).stroke_width(1),
-                    )))
-                    .map_err(e)?;
-            }
-        }
-        for (i, u) in h.units.iter().enumerate() {
-            let p = (f.x[i], f.y[i]);
-            let r = ((u.radius * ppu).round() as i32).max(3);
-            if f.hp[i] <= 0.0 {
-                chart
-                    .draw_series(std::iter::once(Cross::new(p, r.min(5), RGBColor(120, 120, 120).stroke_width(1))))
-                    .map_err(e)?;
-                continue;
-            }
-            let frac = (f.hp[i] + f.shield[i]) / (u.hp + u.shield).max(1.0);
-            let base = if u.ally { RGBColor(40, 90, 200) } else { RGBColor(200, 40, 40) };
+    let f = &ep.frames[fi];
+    let mut chart = ChartBuilder::on(panel)
+        .caption(format!("t = {}", f.t), ("sans-serif", font))
+        .margin(8)
+        .x_label_area_size(20)
+        .y_label_area_size(28)
+        .build_cartesian_2d(0.0f32..h.size[0], (y0 - 1.0).max(0.0)..(y1 + 1.0).min(h.size[1]))
+        .map_err(e)?;
+    chart.configure_mesh().disable_mesh().draw().map_err(e)?;
+    chart
+        .draw_series(std::iter::once(Rectangle::new([(x0, y0), (x1, y1)], RGBColor(235, 240, 225).filled())))
+        .map_err(e)?;
+    let (px, _) = chart.plotting_area().get_pixel_range();
+    let ppu = (px.end - px.start) as f32 / h.size[0];
+    // Attack lines first, under the units.
+    for (i, &t) in f.attacking.iter().enumerate() {
+        if t >= 0 {
+            let col = if h.units[i].ally { RGBColor(40, 90, 200) } else { RGBColor(200, 40, 40) };
+            let t = t as usize;
             chart
-                .draw_series([
-                    Circle::new(p, r, base.mix(0.25 + 0.75 * f64::from(frac.clamp(0.0, 1.0))).filled()),
-                    Circle::new(p, r, base.stroke_width(1)),
-                ])
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(f.x[i], f.y[i]), (f.x[t], f.y[t])],
+                    col.mix(0.6).stroke_width(1),
+                )))
                 .map_err(e)?;
-            if u.ty == "medivac" {
-                chart.draw_series(std::iter::once(Cross::new(p, r / 2, WHITE.stroke_width(2)))).map_err(e)?;
-            }
+        }
+    }
+    for (i, u) in h.units.iter().enumerate() {
+        let p = (f.x[i], f.y[i]);
+        let r = ((u.radius * ppu).round() as i32).max(3);
+        if f.hp[i] <= 0.0 {
+            chart
+                .draw_series(std::iter::once(Cross::new(p, r.min(5), RGBColor(120, 120, 120).stroke_width(1))))
+                .map_err(e)?;
+            continue;
+        }
+        let frac = (f.hp[i] + f.shield[i]) / (u.hp + u.shield).max(1.0);
+        let base = if u.ally { RGBColor(40, 90, 200) } else { RGBColor(200, 40, 40) };
+        chart
+            .draw_series([
+                Circle::new(p, r, base.mix(0.25 + 0.75 * f64::from(frac.clamp(0.0, 1.0))).filled()),
+                Circle::new(p, r, base.stroke_width(1)),
+            ])
+            .map_err(e)?;
+        if u.ty == "medivac" {
+            chart.draw_series(std::iter::once(Cross::new(p, r / 2, WHITE.stroke_width(2)))).map_err(e)?;
         }
     }
     Ok(())
@@ -551,11 +697,12 @@ mod tests {
             ),
         );
         let out = dir.join("bad.svg");
-        let err = render(&bad, &out).unwrap_err().to_string();
+        let o = RenderOptions::default();
+        let err = render(&bad, &out, &o).unwrap_err().to_string();
         assert!(err.contains("bad.jsonl:2:") && err.contains("`x` has 1 values"), "{err}");
         assert!(!out.exists());
         let junk = write(&dir, "junk.jsonl", "hello\n");
-        assert!(render(&junk, &out).unwrap_err().to_string().contains("junk.jsonl:1: not JSON"));
+        assert!(render(&junk, &out, &o).unwrap_err().to_string().contains("junk.jsonl:1: not JSON"));
         let good = write(
             &dir,
             "good.jsonl",
@@ -563,12 +710,17 @@ mod tests {
                 "{header}\n{{\"type\":\"step\",\"t\":0,\"x\":[1,3],\"y\":[1,2],\"reached\":[false,true],\"collided\":[false,true]}}\n"
             ),
         );
-        assert!(render(&good, &dir.join("x.gif")).unwrap_err().to_string().contains(".svg or .png"));
-        render(&good, &out).unwrap();
+        assert!(render(&good, &dir.join("x.jpg"), &o).unwrap_err().to_string().contains(".svg, .png or .gif"));
+        render(&good, &out, &o).unwrap();
         assert!(std::fs::read_to_string(&out).unwrap().starts_with("<svg"));
         let png = dir.join("good.png");
-        render(&good, &png).unwrap();
+        render(&good, &png, &o).unwrap();
         assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+        let gif = dir.join("good.gif");
+        render(&good, &gif, &o).unwrap();
+        assert_eq!(&std::fs::read(&gif).unwrap()[..6], b"GIF89a");
+        let bad_opts = RenderOptions { stride: 0, ..RenderOptions::default() };
+        assert!(render(&good, &gif, &bad_opts).unwrap_err().to_string().contains("--stride 0"));
         let leftovers: Vec<_> = std::fs::read_dir(&dir)
             .unwrap()
             .filter_map(|e| e.ok())

@@ -465,6 +465,22 @@ pub fn apply_set(table: &mut toml::Table, assignment: &str) -> Result<(), Config
     Ok(())
 }
 
+/// Removes dotted `key` (a value or a whole section) from `table`; why not, if it is not there.
+fn unset(table: &mut toml::Table, key: &str) -> Result<(), String> {
+    let keys: Vec<&str> = key.trim().split('.').map(str::trim).collect();
+    if keys.iter().any(|k| k.is_empty()) {
+        return Err("empty key in the dotted path".into());
+    }
+    let mut cur = table;
+    for k in &keys[..keys.len() - 1] {
+        cur = match cur.get_mut(*k) {
+            Some(toml::Value::Table(t)) => t,
+            _ => return Err("the file does not set it".into()),
+        };
+    }
+    cur.remove(keys[keys.len() - 1]).map(|_| ()).ok_or_else(|| "the file does not set it".into())
+}
+
 /// Is dotted path `keys` a table (section) of the default experiment?
 fn is_default_section(keys: &[&str]) -> bool {
     // Computed once: a sweep resolves every point's `--set`s through here.
@@ -523,6 +539,28 @@ impl Experiment {
         let text = srsv_envs::files::read_text(path)
             .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
         Self::from_toml(&text, &path.display().to_string(), sets)
+    }
+
+    /// Reads `path`, removes each key of `unsets` from it (so it takes its default, or its
+    /// profile's), then applies `sets` in order, deserialises and validates. A key the file
+    /// does not hold is an error (a typo would otherwise change nothing silently).
+    pub fn load_unset(path: &Path, sets: &[String], unsets: &[String]) -> Result<Self, ConfigError> {
+        let text = srsv_envs::files::read_text(path)
+            .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        let source = path.display().to_string();
+        if unsets.is_empty() {
+            return Self::from_toml(&text, &source, sets);
+        }
+        let mut table: toml::Table = toml::from_str(&text).map_err(|e| toml_error(&source, &text, &e))?;
+        for key in unsets {
+            unset(&mut table, key).map_err(|reason| ConfigError::BadUnset { key: key.clone(), reason })?;
+            if let Err(e) = table.clone().try_into::<Experiment>() {
+                let reason = format!("{source} without it: {}", e.message().trim().replace('\n', " "));
+                return Err(ConfigError::BadUnset { key: key.clone(), reason });
+            }
+        }
+        let text = toml::to_string_pretty(&table).expect("a parsed table serialises");
+        Self::from_toml(&text, &source, sets)
     }
 
     /// Reads a run folder's stored config: like [`Experiment::load`], except that a SMAC env

@@ -40,6 +40,14 @@ pub enum ConfigError {
         /// What is wrong with it.
         reason: String,
     },
+    /// An `--unset KEY` the file cannot give.
+    #[error("--unset {key}: {reason}")]
+    BadUnset {
+        /// The key as given.
+        key: String,
+        /// What is wrong.
+        reason: String,
+    },
     /// A malformed `--set key=value`.
     #[error("--set {assignment}: {reason}")]
     BadSet {
