@@ -541,12 +541,13 @@ fn draw_dubins<DB: DrawingBackend>(
             let f0 = &ep.frames[0];
             chart.draw_series(std::iter::once(Circle::new((f0.x[i], f0.y[i]), 2, col.filled()))).map_err(e)?;
         }
-        chart
-            .draw_series([
-                Circle::new((last.x[i], last.y[i]), px(h.car_radius).max(3), col.filled()),
-                Circle::new((last.x[i], last.y[i]), px(h.car_radius).max(3), BLACK.stroke_width(1)),
-            ])
-            .map_err(e)?;
+        // Hundreds of cars: smaller dots without outlines, or the swarm is one blot.
+        let dense = n > 256;
+        let dot = px(h.car_radius).max(if dense { 2 } else { 3 });
+        chart.draw_series(std::iter::once(Circle::new((last.x[i], last.y[i]), dot, col.filled()))).map_err(e)?;
+        if !dense {
+            chart.draw_series(std::iter::once(Circle::new((last.x[i], last.y[i]), dot, BLACK.stroke_width(1)))).map_err(e)?;
+        }
     }
     // Collision onsets.
     let mut was = vec![false; n];
@@ -559,7 +560,8 @@ fn draw_dubins<DB: DrawingBackend>(
             was[i] = f.collided[i];
         }
     }
-    chart.draw_series(marks.into_iter().map(|p| Cross::new(p, 5, RED.stroke_width(2)))).map_err(e)?;
+    let (size, stroke) = if n > 256 { (3, 1) } else { (5, 2) };
+    chart.draw_series(marks.into_iter().map(|p| Cross::new(p, size, RED.stroke_width(stroke)))).map_err(e)?;
     Ok(())
 }
 
