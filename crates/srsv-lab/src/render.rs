@@ -546,7 +546,9 @@ fn draw_dubins<DB: DrawingBackend>(
         let dot = px(h.car_radius).max(if dense { 2 } else { 3 });
         chart.draw_series(std::iter::once(Circle::new((last.x[i], last.y[i]), dot, col.filled()))).map_err(e)?;
         if !dense {
-            chart.draw_series(std::iter::once(Circle::new((last.x[i], last.y[i]), dot, BLACK.stroke_width(1)))).map_err(e)?;
+            chart
+                .draw_series(std::iter::once(Circle::new((last.x[i], last.y[i]), dot, BLACK.stroke_width(1))))
+                .map_err(e)?;
         }
     }
     // Collision onsets.
