@@ -239,20 +239,31 @@ pub(crate) fn ln_bwd(w: &[f32], gr: &mut [f32], l: &LnL, d: usize, t: &LnTape, d
     dx
 }
 
+/// `gelu` of every element; compiled for AVX2 as well and picked at run time (the same
+/// operations in every version, element by element, so the same bits).
+#[allow(unsafe_code)] // `multiversion`'s run-time dispatch
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
 pub(crate) fn gelu_fwd(x: &[f32]) -> Vec<f32> {
-    let mut y = x.to_vec();
-    y.iter_mut().for_each(|v| *v = gelu(*v));
-    y
+    x.iter().map(|&v| gelu(v)).collect()
 }
 
 pub(crate) fn gelu_bwd(x: &[f32], dy: &[f32]) -> Vec<f32> {
+    // exp(-x^2 / 2) first, one libm call per element; then the rest, which vectorises once the
+    // call is out of the loop. Each element sees the same operations in the same order.
+    let e: Vec<f32> = x.iter().map(|&v| (-0.5 * v * v).exp()).collect();
     let mut dx = dy.to_vec();
-    for (d, &v) in dx.iter_mut().zip(x) {
+    gelu_bwd_rest(&mut dx, x, &e);
+    dx
+}
+
+#[allow(unsafe_code)] // `multiversion`'s run-time dispatch
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
+fn gelu_bwd_rest(dx: &mut [f32], x: &[f32], e: &[f32]) {
+    for ((d, &v), &ev) in dx.iter_mut().zip(x).zip(e) {
         let cdf = 0.5 * (1.0 + crate::kernels::erf(v * std::f32::consts::FRAC_1_SQRT_2));
-        let pdf = (-0.5 * v * v).exp() * 0.398_942_3;
+        let pdf = ev * 0.398_942_3;
         *d *= cdf + v * pdf;
     }
-    dx
 }
 
 /// Attention tape: softmax weights `[R, H, blocks]` in the layout of the [`KeyBlocks`].
