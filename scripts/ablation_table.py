@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""README's architecture-ablation table from finished run folders (DubinsCar or SMAC-like).
+"""The architecture-ablation table of docs/results.md from finished run folders (DubinsCar or SMAC-like).
 
 For each run: its `model.arch` and `model.value`, the epoch of `best` (chosen on the selection
 episodes of eval.seed during training), `best` on fresh episodes of another seed (`srsv eval

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Every figure of README's performance section, in one run on an idle machine.
+# Every figure of docs/performance.md (and README's performance table), in one run on an idle machine.
 #
 #   scripts/bench.sh [OUT_DIR]        # default: bench-results/
 #

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reference policies on every built-in SMAC-like map at both clocks (`env.timing`): the random
 # policy (uniform over available actions) and SMAC's scripted heuristic, 200 episodes from seed
-# 1000. Prints a Markdown table (README's "SMAC-like reference policies").
+# 1000. Prints a Markdown table (docs/results.md, "SMAC-like reference policies").
 #
 #   scripts/smac_reference.sh [EPISODES] > docs/results/smac_reference.md
 set -euo pipefail

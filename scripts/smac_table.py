@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""README's SMAC learning table from finished run folders.
+"""The SMAC learning table of docs/results.md from finished run folders.
 
 For each run: the first greedy evaluation (eval.jsonl, the selection episodes of eval.seed) whose
 win rate reaches 50% and 90% (env steps and the run's training wall time at that epoch, from

@@ -70,7 +70,7 @@ pub enum Arch {
 }
 
 impl Arch {
-    /// Every architecture, in README order.
+    /// Every architecture, in the order of docs/algorithms.md.
     pub const ALL: [Arch; 5] = [Arch::Transformer, Arch::Enc, Arch::Dec, Arch::Mlp, Arch::Gnn];
 
     /// Config spelling.

@@ -177,7 +177,7 @@ impl Default for ValueBranches {
     }
 }
 
-/// The default `model.value_branches` (chosen by `srsv bench train-step`, README).
+/// The default `model.value_branches` (chosen by `srsv bench train-step`, docs/performance.md).
 pub const DEFAULT_VALUE_BRANCHES: i64 = 1;
 
 impl ValueBranches {

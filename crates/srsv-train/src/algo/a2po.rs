@@ -36,7 +36,7 @@
 //! networks are final by then, so `P_k` is computed once) and the trace's `rho` over those
 //! agents only.
 //!
-//! Other differences from the code (README, Algorithms): agents not yet recomputed keep the
+//! Other differences from the code (docs/algorithms.md): agents not yet recomputed keep the
 //! rollout's raw advantages when all are renormalised (the code re-derives them with the
 //! current ValueNorm); time limits bootstrap from the final observation's value like every
 //! algorithm here; no `reverse_*` / `*_r` orders; `blocks` is clamped to n (the code's empty
