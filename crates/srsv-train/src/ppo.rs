@@ -538,11 +538,19 @@ mod tests {
         }
     }
 
-    struct Noise;
+    /// Gaussian noise (std 0.3) on every weight, from the test's own generator: Burn's global
+    /// one is shared by the tests running beside this one, so its draws would depend on their
+    /// timing.
+    struct Noise(rand_xoshiro::Xoshiro256PlusPlus);
     impl burn::module::ModuleMapper for Noise {
         fn map_float<const D: usize>(&mut self, p: burn::module::Param<Tensor<D>>) -> burn::module::Param<Tensor<D>> {
+            let rng = &mut self.0;
             p.map(|t| {
-                let n = Tensor::<D>::random(t.dims(), burn::tensor::Distribution::Normal(0.0, 0.3), &t.device());
+                let dims = t.dims();
+                let noise: Vec<f32> = (0..dims.iter().product::<usize>())
+                    .map(|_| 0.3 * rand_distr::Distribution::<f32>::sample(&rand_distr::StandardNormal, rng))
+                    .collect();
+                let n = Tensor::<D>::from_data(TensorData::new(noise, dims), &t.device());
                 (t + n).detach().require_grad()
             })
         }
@@ -583,10 +591,11 @@ mod tests {
         dev: &Device,
     ) -> (SrsvNet, crate::buffer::Minibatch, Vec<f32>, PpoSection) {
         use burn::module::Module;
+        use rand::SeedableRng;
         use srsv_model::ActionKind;
         use srsv_model::infer::{DecodeRequest, Inference};
-        dev.seed(3);
-        let net = SrsvNet::new(cfg, 4, dev).unwrap().map(&mut Noise);
+        let net =
+            SrsvNet::new(cfg, 4, dev).unwrap().map(&mut Noise(rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(3)));
         let obs: Vec<f32> = (0..rows * n * 7).map(|k| ((k as f32) * 0.37).sin()).collect();
         let avail: Option<Vec<bool>> = match cfg.action {
             ActionKind::Discrete { n: na } => {
