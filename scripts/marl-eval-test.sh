@@ -7,18 +7,13 @@
 #   scripts/marl-eval-test.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# shellcheck source=lib/venv.sh
+source scripts/lib/venv.sh
 
 venv=.venv-marl-eval
 if ! "$venv/bin/python" -c "import marl_eval.utils.diagnose_data_errors, marl_eval.plotting_tools.plotting" 2>/dev/null; then
     echo "== installing marl-eval into $venv"
-    if ! python3 -m venv "$venv" 2>/dev/null; then
-        # Debian's python3 keeps venv in its own package.
-        if [[ $(id -u) -eq 0 ]]; then sudo=""; else sudo="sudo"; fi
-        $sudo apt-get update -qq
-        DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq python3-venv >/dev/null
-        rm -rf "$venv"
-        python3 -m venv "$venv"
-    fi
+    make_venv "$venv"
     "$venv/bin/pip" install -q -r scripts/requirements-marl-eval.txt
     # Its own pins (pandas==1.4.4, jax, neptune) do not build on Python 3.11 and are not
     # needed here: see scripts/requirements-marl-eval.txt.

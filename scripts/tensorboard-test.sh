@@ -8,18 +8,13 @@
 #   scripts/tensorboard-test.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# shellcheck source=lib/venv.sh
+source scripts/lib/venv.sh
 
 venv=.venv-tensorboard
 if ! "$venv/bin/python" -c "import tensorboard.backend.event_processing.event_accumulator" 2>/dev/null; then
     echo "== installing TensorBoard into $venv"
-    if ! python3 -m venv "$venv" 2>/dev/null; then
-        # Debian's python3 keeps venv in its own package.
-        if [[ $(id -u) -eq 0 ]]; then sudo=""; else sudo="sudo"; fi
-        $sudo apt-get update -qq
-        DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq python3-venv >/dev/null
-        rm -rf "$venv"
-        python3 -m venv "$venv"
-    fi
+    make_venv "$venv"
     "$venv/bin/pip" install -q -r scripts/requirements-tensorboard.txt
 fi
 # `--workspace`: the feature set of README's test command, so its build is reused.

@@ -138,16 +138,15 @@ pub struct TrainStepBenchArgs {
     json: bool,
 }
 
-fn parse_shapes(s: &str) -> Result<Vec<(usize, usize)>, super::UsageError> {
+/// `AxB` pairs, comma separated, for flag `flag` whose pairs read `form` (e.g. `ROWSxAGENTS`).
+fn parse_pairs(flag: &str, form: &str, s: &str) -> Result<Vec<(usize, usize)>, super::UsageError> {
     s.split(',')
         .map(|x| {
-            let (r, n) = x
-                .trim()
-                .split_once('x')
-                .ok_or_else(|| super::UsageError(format!("--shapes: `{x}` is not ROWSxAGENTS")))?;
+            let (r, n) =
+                x.trim().split_once('x').ok_or_else(|| super::UsageError(format!("{flag}: `{x}` is not {form}")))?;
             match (r.parse::<usize>(), n.parse::<usize>()) {
                 (Ok(r), Ok(n)) if r > 0 && n > 0 => Ok((r, n)),
-                _ => Err(super::UsageError(format!("--shapes: `{x}` needs two positive numbers"))),
+                _ => Err(super::UsageError(format!("{flag}: `{x}` needs two positive numbers"))),
             }
         })
         .collect()
@@ -400,15 +399,11 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
             Ok(())
         }
         BenchCommand::Init(a) => {
-            let pairs = |flag: &str, s: &str| -> Result<Vec<(usize, usize)>, super::UsageError> {
-                if s.trim().is_empty() {
-                    return Ok(Vec::new());
-                }
-                parse_shapes(s)
-                    .map_err(|e| super::UsageError(e.0.replace("--shapes", flag).replace("ROWSxAGENTS", "AxB")))
-            };
-            let shapes = pairs("--shapes", &a.shapes)?;
-            let networks = pairs("--networks", &a.networks)?;
+            // An empty list skips that part.
+            let pairs =
+                |flag, form, s: &str| if s.trim().is_empty() { Ok(Vec::new()) } else { parse_pairs(flag, form, s) };
+            let shapes = pairs("--shapes", "ROWSxCOLS", &a.shapes)?;
+            let networks = pairs("--networks", "N_EMBDxN_BLOCK", &a.networks)?;
             let threads = a.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             if threads == 0 {
                 return Err(super::UsageError("--threads: must be at least 1".into()).into());
@@ -440,7 +435,7 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
             Ok(())
         }
         BenchCommand::TrainStep(a) => {
-            let shapes = parse_shapes(&a.shapes)?;
+            let shapes = parse_pairs("--shapes", "ROWSxAGENTS", &a.shapes)?;
             let engines = a
                 .engines
                 .split(',')

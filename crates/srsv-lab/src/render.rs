@@ -382,12 +382,12 @@ pub fn render(input: &Path, out: &Path, opts: &RenderOptions) -> Result<()> {
         }
         Recording::Smac(ep) => {
             let w = opts.width.unwrap_or(if gif { 960 } else { 1500 });
+            let size = (w, w * 2 / 3);
             if gif {
-                let size = (w, w * 2 / 3);
                 let frames = frame_steps(ep.frames.len(), opts.stride);
                 animate_to_file(out, size, opts.fps, &frames, |root, k| draw_smac_frame(root, &ep, k))
             } else {
-                draw_to_file(out, (w, w * 2 / 3), &ep)
+                draw_to_file(out, size, &ep)
             }
         }
     }
