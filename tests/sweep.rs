@@ -399,8 +399,8 @@ fn the_paper_sweep_files_resolve_and_write_their_slurm_scripts() {
         checked += 1;
     }
     // 2 budgets x (Table 1: 2, Table 2: 1, Table 3: 2, w/o pi: 1, ablation: 1, HalfCheetah: 4)
-    // + SMAC curves (laptop 6, paper 4: its 3s5z is Table 3's)
-    assert_eq!(checked, 2 * 11 + 10);
+    // + SMAC curves (laptop 6, paper 4: its 3s5z is Table 3's) + the 3m claims (2, laptop)
+    assert_eq!(checked, 2 * 11 + 10 + 2);
 }
 
 /// A paper driver end to end on tiny sweeps in its place (SRSV_PAPER_SWEEP_FILES): Table 3's
@@ -468,4 +468,124 @@ fn a_paper_driver_runs_its_sweeps_and_writes_the_report_folder() {
     let o = driver(&["--report-only"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(tables(&std::fs::read_to_string(results.join("README.md")).unwrap()), tables(&readme));
+}
+
+/// `srsv paper run|report` on a claim file over a tiny sweep: the sweep trains into
+/// `--sweeps/<sweep file stem>`, the report folder holds the verdicts, every measure over
+/// seeds, tidy CSVs whose cells are recomputable from their per-seed rows, the curves and the
+/// archived sweep; a report before the runs, a typo and an unknown group are one line, exit 2.
+#[test]
+fn a_claim_file_trains_its_sweeps_and_its_report_decides_every_claim() {
+    let d = scratch("paper_claims");
+    let grid = sweep_file(&d, 2, "");
+    // Three seeds per group.
+    let text = std::fs::read_to_string(&grid).unwrap().replace("[1, 2]", "[1, 2, 3]");
+    std::fs::write(&grid, text).unwrap();
+    let claims = write(
+        &d,
+        "toy.toml",
+        r#"title = "Toy claims"
+[budgets.laptop]
+sweeps = ["grid.toml"]
+summary = "2 epochs"
+[measures]
+metric = "reach_ratio"
+thresholds = [0.0, 2.0]
+[[claims]]
+id = "at-least"
+paper = "SrSv is at least as good"
+measure = "final"
+agents = 4
+compare = ["srsv >= mat"]
+[[claims]]
+id = "srt"
+paper = "SrSv is first"
+measure = "srt"
+threshold = 2.0
+compare = ["srsv > mat"]
+[[claims]]
+id = "grows"
+paper = "the gap grows"
+measure = "final"
+gap_grows = { a = "srsv", b = "mat", from = 2, to = 4 }
+"#,
+    );
+    let (sweeps, results) = (d.join("sweeps"), d.join("results"));
+    let (c, s, r) = (claims.to_str().unwrap(), sweeps.to_str().unwrap(), results.to_str().unwrap());
+    assert_one_error_line(
+        &srsv(&["paper", "report", c, "--sweeps", s, "--results", r]),
+        &["no sweep folder yet", "srsv paper run"],
+    );
+    let o = srsv(&["paper", "run", c, "--sweeps", s, "--jobs", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(states(&sweeps.join("grid")), ["done"; 6]);
+    let o = srsv(&["paper", "run", c, "--sweeps", s]);
+    assert!(o.status.success() && !stderr(&o).contains("start "), "a rerun starts nothing: {}", stderr(&o));
+
+    let o = srsv(&["paper", "report", c, "--sweeps", s, "--results", r, "--trained-at", "abc123"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    for id in ["at-least", "srt", "grows"] {
+        let line = out.lines().find(|l| l.starts_with(&format!("{id}: "))).unwrap_or_else(|| panic!("{id}: {out}"));
+        assert!(["holds", "does not hold", "undecided"].iter().any(|v| line.ends_with(v)), "{line}");
+    }
+    let readme = std::fs::read_to_string(results.join("README.md")).unwrap();
+    for needle in [
+        "# Toy claims (laptop budget)",
+        "## Verdicts",
+        "| `at-least` | \"SrSv is at least as good\" |",
+        "runs trained with `abc123`",
+        "n=3",
+        "reach_ratio >= 2",
+        "(3 at the budget)",
+        "![reach_ratio](curves/reach_ratio.png)",
+    ] {
+        assert!(readme.contains(needle), "`{needle}` not in:\n{readme}");
+    }
+    // The SRT to an unreachable 2.0: every seed censored at the budget (2 epochs x 2 envs x 16
+    // steps), the same for both groups, so undecided.
+    assert!(out.contains("srt: undecided"), "{out}");
+    // The cells recomputed from the per-seed rows.
+    let mut seeds: std::collections::BTreeMap<(String, String, String), Vec<f64>> = Default::default();
+    let mut rdr = csv::Reader::from_path(results.join("seeds.csv")).unwrap();
+    for rec in rdr.records() {
+        let rec = rec.unwrap();
+        let v: f64 = rec[4].parse().unwrap();
+        seeds.entry((rec[0].into(), rec[1].into(), rec[2].into())).or_default().push(v);
+    }
+    let mut rdr = csv::Reader::from_path(results.join("cells.csv")).unwrap();
+    let mut cells = 0;
+    for rec in rdr.records() {
+        let rec = rec.unwrap();
+        let v = &seeds[&(rec[0].to_string(), rec[1].to_string(), rec[2].to_string())];
+        let mean: f64 = rec[3].parse().unwrap();
+        assert!((mean - v.iter().sum::<f64>() / v.len() as f64).abs() < 1e-12, "{rec:?}");
+        assert_eq!(rec[6].parse::<usize>().unwrap(), v.len());
+        for k in [4, 5, 7] {
+            assert!(rec[k].parse::<f64>().is_ok(), "{rec:?}");
+        }
+        cells += 1;
+    }
+    // 2 groups x (2 SRT thresholds + window + 2 populations + instability).
+    assert_eq!(cells, 2 * 6);
+    let verdicts = std::fs::read_to_string(results.join("verdicts.csv")).unwrap();
+    assert_eq!(verdicts.lines().count(), 1 + 3, "{verdicts}");
+    assert!(results.join("sweeps/grid/runs/mat_seed-3/eval.jsonl").is_file());
+    assert!(!results.join("sweeps/grid/runs/mat_seed-3/checkpoints").exists());
+    let png = std::fs::read(results.join("curves/reach_ratio.png")).unwrap();
+    assert_eq!(&png[..4], b"\x89PNG");
+
+    // Bad claim files: one line, exit 2, naming the file and the key.
+    let typo = write(&d, "typo.toml", &std::fs::read_to_string(&claims).unwrap().replace("\"srt\"", "\"str\""));
+    assert_one_error_line(&srsv(&["paper", "report", typo.to_str().unwrap()]), &["typo.toml", "`measure` = \"str\""]);
+    let unknown = write(
+        &d,
+        "unknown.toml",
+        &std::fs::read_to_string(&claims).unwrap().replace("\"srsv > mat\"", "\"srsv > mapo\""),
+    );
+    assert_one_error_line(
+        &srsv(&["paper", "run", unknown.to_str().unwrap(), "--sweeps", s]),
+        &["unknown.toml", "group mapo", "groups: srsv, mat"],
+    );
+    assert_one_error_line(&srsv(&["paper", "run", c, "--budget", "paper"]), &["no budget \"paper\" (budgets: laptop)"]);
 }

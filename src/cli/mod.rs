@@ -5,6 +5,7 @@ mod config;
 mod env;
 mod eval;
 mod output;
+mod paper;
 mod plot;
 mod render;
 mod report;
@@ -74,6 +75,12 @@ enum Command {
   srsv report sweeps/NAME --table population --label srsv=SrSv --tidy tidy/ -o report.md
   srsv report sweeps/NAME --format latex --curves curves/ --marl-eval export.json")]
     Report(report::ReportArgs),
+    /// The paper's tables and figures as claim files (configs/paper): train their sweeps and
+    /// decide their claims over seeds.
+    Paper {
+        #[command(subcommand)]
+        what: paper::PaperCommand,
+    },
     /// Run a grid of experiments from a sweep file, or show a sweep's state.
     Sweep {
         #[command(subcommand)]
@@ -96,6 +103,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench { what } => bench::run(what),
         Command::Config { what } => config::run(what),
         Command::Sweep { what } => sweep::run(what),
+        Command::Paper { what } => paper::run(what),
         Command::Report(a) => report::run(a),
         Command::Env { what } => env::run(what),
     }

@@ -1,6 +1,6 @@
 //! `srsv sweep run` and `srsv sweep status`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -98,47 +98,7 @@ pub enum SweepCommand {
 pub fn run(what: SweepCommand) -> anyhow::Result<()> {
     match what {
         SweepCommand::Run { file, jobs, out, extend, retry_diverged } => {
-            if jobs == 0 {
-                return Err(UsageError("--jobs must be at least 1".into()).into());
-            }
-            let sweep = Sweep::load(&file)?;
-            let dir = SweepDir::at(&out.unwrap_or_else(|| PathBuf::from("sweeps").join(&sweep.name)));
-            let stop = super::signals::defer_to_caller();
-            let bar = logging::bars().add(ProgressBar::new(1));
-            bar.set_style(
-                ProgressStyle::with_template(
-                    "sweep [{bar:30}] {human_pos}/{human_len} env steps | {msg} | {elapsed_precise} ETA {eta_precise}",
-                )
-                .expect("valid template"),
-            );
-            let exe = std::env::current_exe()?;
-            let o =
-                RunOptions { dir: &dir, sweep: &sweep, jobs, extend, retry_diverged, exe, stop, progress: bar.clone() };
-            let outcome = run_sweep(&o)?;
-            bar.finish_and_clear();
-            println!(
-                "{}: {} done, {} failed, {} interrupted, {} diverged, {} pending (srsv sweep status {})",
-                dir.path().display(),
-                outcome.done,
-                outcome.failed,
-                outcome.interrupted,
-                outcome.diverged,
-                outcome.pending,
-                dir.path().display()
-            );
-            if let Some(sig) = outcome.signal {
-                eprintln!("interrupted by signal {sig}: run the same command again to continue");
-                std::process::exit(128 + sig);
-            }
-            let unfinished = outcome.failed + outcome.interrupted + outcome.diverged;
-            if unfinished > 0 {
-                anyhow::bail!(
-                    "{unfinished} of {} points did not finish (srsv sweep status {})",
-                    unfinished + outcome.done + outcome.pending,
-                    dir.path().display()
-                );
-            }
-            Ok(())
+            run_file(&file, jobs, out, extend, retry_diverged)
         }
         SweepCommand::Slurm {
             file,
@@ -153,8 +113,6 @@ pub fn run(what: SweepCommand) -> anyhow::Result<()> {
             dry_run,
             retry_diverged,
         } => {
-            let sweep = Sweep::load(&file)?;
-            let dir = SweepDir::at(&out.unwrap_or_else(|| PathBuf::from("sweeps").join(&sweep.name)));
             let o = SlurmOptions {
                 partition,
                 time,
@@ -166,28 +124,7 @@ pub fn run(what: SweepCommand) -> anyhow::Result<()> {
                 retry_diverged,
                 exe: std::env::current_exe()?,
             };
-            let sub = submit(&dir, &sweep, extend, &o)?;
-            if sub.points.is_empty() {
-                println!("{}: nothing to submit (every point is done or queued)", dir.path().display());
-                return Ok(());
-            }
-            let script = sub.script.as_ref().expect("a script for the points");
-            match (&sub.array_job, &sub.report_job) {
-                (Some(a), Some(r)) => println!(
-                    "submitted {} point(s) as job array {a} ({}), report job {r} after it; srsv sweep status {}",
-                    sub.points.len(),
-                    script.display(),
-                    dir.path().display()
-                ),
-                _ => println!(
-                    "dry run: wrote {} and {} for {} point(s); submit with: sbatch {}",
-                    script.display(),
-                    sub.report_script.as_ref().expect("a report script").display(),
-                    sub.points.len(),
-                    script.display()
-                ),
-            }
-            Ok(())
+            slurm_file(&file, out, extend, &o)
         }
         SweepCommand::Task { dir, point, threads } => {
             let dir = SweepDir::existing(&dir)?;
@@ -262,4 +199,83 @@ pub fn run(what: SweepCommand) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// `srsv sweep run FILE`: runs (or continues) every point of a sweep file into `out` (default
+/// `sweeps/<name>`).
+pub fn run_file(
+    file: &Path,
+    jobs: usize,
+    out: Option<PathBuf>,
+    extend: bool,
+    retry_diverged: bool,
+) -> anyhow::Result<()> {
+    if jobs == 0 {
+        return Err(UsageError("--jobs must be at least 1".into()).into());
+    }
+    let sweep = Sweep::load(file)?;
+    let dir = SweepDir::at(&out.unwrap_or_else(|| PathBuf::from("sweeps").join(&sweep.name)));
+    let stop = super::signals::defer_to_caller();
+    let bar = logging::bars().add(ProgressBar::new(1));
+    bar.set_style(
+        ProgressStyle::with_template(
+            "sweep [{bar:30}] {human_pos}/{human_len} env steps | {msg} | {elapsed_precise} ETA {eta_precise}",
+        )
+        .expect("valid template"),
+    );
+    let exe = std::env::current_exe()?;
+    let o = RunOptions { dir: &dir, sweep: &sweep, jobs, extend, retry_diverged, exe, stop, progress: bar.clone() };
+    let outcome = run_sweep(&o)?;
+    bar.finish_and_clear();
+    println!(
+        "{}: {} done, {} failed, {} interrupted, {} diverged, {} pending (srsv sweep status {})",
+        dir.path().display(),
+        outcome.done,
+        outcome.failed,
+        outcome.interrupted,
+        outcome.diverged,
+        outcome.pending,
+        dir.path().display()
+    );
+    if let Some(sig) = outcome.signal {
+        eprintln!("interrupted by signal {sig}: run the same command again to continue");
+        std::process::exit(128 + sig);
+    }
+    let unfinished = outcome.failed + outcome.interrupted + outcome.diverged;
+    if unfinished > 0 {
+        anyhow::bail!(
+            "{unfinished} of {} points did not finish (srsv sweep status {})",
+            unfinished + outcome.done + outcome.pending,
+            dir.path().display()
+        );
+    }
+    Ok(())
+}
+
+/// `srsv sweep slurm FILE`: submits the points that are neither done nor queued.
+pub fn slurm_file(file: &Path, out: Option<PathBuf>, extend: bool, o: &SlurmOptions) -> anyhow::Result<()> {
+    let sweep = Sweep::load(file)?;
+    let dir = SweepDir::at(&out.unwrap_or_else(|| PathBuf::from("sweeps").join(&sweep.name)));
+    let sub = submit(&dir, &sweep, extend, o)?;
+    if sub.points.is_empty() {
+        println!("{}: nothing to submit (every point is done or queued)", dir.path().display());
+        return Ok(());
+    }
+    let script = sub.script.as_ref().expect("a script for the points");
+    match (&sub.array_job, &sub.report_job) {
+        (Some(a), Some(r)) => println!(
+            "submitted {} point(s) as job array {a} ({}), report job {r} after it; srsv sweep status {}",
+            sub.points.len(),
+            script.display(),
+            dir.path().display()
+        ),
+        _ => println!(
+            "dry run: wrote {} and {} for {} point(s); submit with: sbatch {}",
+            script.display(),
+            sub.report_script.as_ref().expect("a report script").display(),
+            sub.points.len(),
+            script.display()
+        ),
+    }
+    Ok(())
 }

@@ -3,6 +3,8 @@
 //! binary; the learner never imports it.
 #![warn(missing_docs)]
 
+pub mod claims;
+pub mod paper;
 pub mod plot;
 pub mod render;
 pub mod report;
@@ -11,3 +13,4 @@ pub mod slurm;
 pub mod squeue;
 pub mod sweep;
 pub mod sweep_runner;
+pub mod verdicts;

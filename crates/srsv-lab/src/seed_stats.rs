@@ -157,6 +157,12 @@ pub struct Comparison {
 pub fn compare(a: &[f64], b: &[f64], rel: Relation) -> Comparison {
     let diff = mean(a) - mean(b);
     let (ci_low, ci_high) = stratified_ci(&[a, b], |d| mean(&d[0]) - mean(&d[1]), RESAMPLES, BOOTSTRAP_SEED);
+    decided(diff, ci_low, ci_high, (a.len(), b.len()), rel)
+}
+
+/// The verdict on a difference `diff` with bootstrap interval `[ci_low, ci_high]` over `n`
+/// seeds under `rel` (see [`Verdict`]).
+pub fn decided(diff: f64, ci_low: f64, ci_high: f64, n: (usize, usize), rel: Relation) -> Comparison {
     let bound = rel.threshold();
     let verdict = if ci_low > bound {
         Verdict::Holds
@@ -165,11 +171,11 @@ pub fn compare(a: &[f64], b: &[f64], rel: Relation) -> Comparison {
     } else {
         let half = (ci_high - ci_low) / 2.0;
         let distance = (diff - bound).abs();
-        let n = a.len().max(b.len()) as f64;
-        let seeds = (distance > 0.0 && half.is_finite()).then(|| (n * (half / distance).powi(2)).ceil() as usize);
+        let k = n.0.max(n.1) as f64;
+        let seeds = (distance > 0.0 && half.is_finite()).then(|| (k * (half / distance).powi(2)).ceil() as usize);
         Verdict::Undecided { seeds }
     };
-    Comparison { diff, ci_low, ci_high, n: (a.len(), b.len()), verdict }
+    Comparison { diff, ci_low, ci_high, n, verdict }
 }
 
 impl std::fmt::Display for Comparison {

@@ -1,0 +1,527 @@
+//! The paper as data: a claim file names one table or figure's sweeps per budget, what each
+//! run is measured by (the step to a threshold, a window mean, a final evaluation) and the
+//! paper's claims about it, each a list of comparisons between groups (`"srsv >= mat"`) or a
+//! gap that grows with the population. `srsv paper run|report NAME` reads it
+//! (`configs/paper/NAME.toml`); `verdicts` decides the claims over seeds.
+//!
+//! ```toml
+//! title = "SrSv, SrSv w/o pi and MAT on 3m"
+//! [budgets.laptop]
+//! sweeps = ["../../scripts/paper/sweeps/smac3m_claims_mat.toml"]   # relative to this file
+//! summary = "3m, 60 epochs of 3,200 env steps (0.19 M), 12 seeds"
+//! [measures]
+//! metric = "win_rate"          # default: the env's selection metric
+//! thresholds = [0.5, 0.75]     # the SRT table's thresholds
+//! window = 0.2                 # the window mean: the last 20% of training's evaluations
+//! [[claims]]
+//! id = "wo-pi-between"
+//! paper = "the paper's own words"
+//! measure = "srt"              # srt (with threshold), window, final (with agents), instability
+//! threshold = 0.5
+//! compare = ["srsv > srsv-wo-pi", "srsv-wo-pi > mat"]
+//! # metric = "dead_ratio"     # a claim's own metric, with
+//! # lower_is_better = true
+//! ```
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use srsv_envs::error::quote_short;
+use srsv_train::config::toml_error;
+use srsv_train::error::{ConfigError, Error, Result};
+
+use crate::seed_stats::Relation;
+
+/// Default margin of `A >= B` (the difference's interval above -0.05).
+pub const AT_LEAST_MARGIN: f64 = 0.05;
+/// Default margin of `A >> B` (the difference's interval above +0.10).
+pub const MUCH_GREATER_MARGIN: f64 = 0.10;
+/// Default window of the window mean: the last 20% of training.
+pub const WINDOW: f64 = 0.2;
+
+/// What one run is measured by: one number per seed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Measure {
+    /// Env steps at the first periodic greedy evaluation at or above `threshold` (SRT); a run
+    /// that never reaches it is censored at its budget. Lower is better.
+    Srt {
+        /// The metric's threshold.
+        threshold: f64,
+    },
+    /// Mean of the periodic evaluations in the last `fraction` of training (by env steps).
+    Window {
+        /// Fraction of the run's env steps, from its end.
+        fraction: f64,
+    },
+    /// The final evaluation of the run's `best` checkpoint at `agents` (none: the first
+    /// population evaluated, the training one).
+    Final {
+        /// Evaluation population.
+        agents: Option<usize>,
+    },
+    /// The largest drop of the greedy curve below its running peak. Lower is better.
+    Instability,
+}
+
+impl Measure {
+    /// Is a smaller value better?
+    pub fn lower_is_better(self, metric_lower: bool) -> bool {
+        match self {
+            Measure::Srt { .. } | Measure::Instability => true,
+            Measure::Window { .. } | Measure::Final { .. } => metric_lower,
+        }
+    }
+
+    /// A short name, also the `column` of the tidy CSVs: `srt@0.5`, `window@0.2`,
+    /// `final@1024`, `final`, `instability`.
+    pub fn key(self) -> String {
+        match self {
+            Measure::Srt { threshold } => format!("srt@{threshold}"),
+            Measure::Window { fraction } => format!("window@{fraction}"),
+            Measure::Final { agents: Some(n) } => format!("final@{n}"),
+            Measure::Final { agents: None } => "final".into(),
+            Measure::Instability => "instability".into(),
+        }
+    }
+
+    /// What it is, in words.
+    pub fn describe(self, metric: &str) -> String {
+        match self {
+            Measure::Srt { threshold } => format!("env steps to {metric} >= {threshold} (SRT)"),
+            Measure::Window { fraction } => {
+                format!("{metric}, mean of the evaluations in the last {:.0}% of training", fraction * 100.0)
+            }
+            Measure::Final { agents: Some(n) } => format!("{metric} of the best checkpoint at {n} agents"),
+            Measure::Final { agents: None } => format!("{metric} of the best checkpoint"),
+            Measure::Instability => format!("{metric}'s largest drop below its running peak"),
+        }
+    }
+}
+
+/// One comparison of a claim: `a RELATION b`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Compare {
+    /// Left group.
+    pub a: String,
+    /// The relation, with its margin.
+    pub relation: Relation,
+    /// Right group.
+    pub b: String,
+}
+
+impl std::fmt::Display for Compare {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} {} {}", self.a, self.relation.symbol(), self.b)
+    }
+}
+
+/// What a claim says.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ClaimKind {
+    /// Every comparison holds ("better" in the measure's direction).
+    All(Vec<Compare>),
+    /// `a`'s lead over `b` is larger at `to` agents than at `from` (the interval of
+    /// gap(to) - gap(from) above 0), on the final evaluations.
+    GapGrows {
+        /// The group ahead.
+        a: String,
+        /// The group behind.
+        b: String,
+        /// Smaller population.
+        from: usize,
+        /// Larger population.
+        to: usize,
+    },
+}
+
+/// One claim of the paper.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Claim {
+    /// A short name (one path component).
+    pub id: String,
+    /// The paper's words.
+    pub paper: String,
+    /// The paper's evidence for it (seeds, budget, numbers), as the paper gives them.
+    pub evidence: Option<String>,
+    /// What each run is measured by.
+    pub measure: Measure,
+    /// What is claimed.
+    pub kind: ClaimKind,
+    /// A note printed with the verdict.
+    pub note: Option<String>,
+    /// The metric, when not the file's (`measures.metric`).
+    pub metric: Option<String>,
+    /// A smaller value of `metric` is better (with `metric`).
+    pub lower_is_better: Option<bool>,
+}
+
+/// One budget's sweeps.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Budget {
+    /// Sweep files, resolved against the claim file's folder.
+    pub sweeps: Vec<PathBuf>,
+    /// The budget in words.
+    pub summary: String,
+}
+
+/// A claim file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ClaimFile {
+    /// Its name (the file stem).
+    pub name: String,
+    /// Where it was read.
+    pub path: PathBuf,
+    /// The table or figure.
+    pub title: String,
+    /// A paragraph under the title.
+    pub about: Option<String>,
+    /// Budgets by name (`laptop`, `paper`).
+    pub budgets: BTreeMap<String, Budget>,
+    /// The metric (none: the env's selection metric).
+    pub metric: Option<String>,
+    /// A smaller metric is better.
+    pub lower_is_better: bool,
+    /// The SRT table's thresholds.
+    pub thresholds: Vec<f64>,
+    /// The window of the window-mean table.
+    pub window: f64,
+    /// Populations of the final-evaluation table (empty: every one evaluated).
+    pub populations: Vec<usize>,
+    /// The claims.
+    pub claims: Vec<Claim>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawBudget {
+    sweeps: Vec<PathBuf>,
+    summary: String,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct RawMeasures {
+    metric: Option<String>,
+    lower_is_better: bool,
+    thresholds: Option<Vec<f64>>,
+    window: Option<f64>,
+    populations: Vec<usize>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawGap {
+    a: String,
+    b: String,
+    from: usize,
+    to: usize,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawClaim {
+    id: String,
+    paper: String,
+    evidence: Option<String>,
+    measure: String,
+    threshold: Option<f64>,
+    window: Option<f64>,
+    agents: Option<usize>,
+    compare: Option<Vec<String>>,
+    gap_grows: Option<RawGap>,
+    margin: Option<f64>,
+    note: Option<String>,
+    metric: Option<String>,
+    lower_is_better: Option<bool>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Raw {
+    title: String,
+    about: Option<String>,
+    budgets: BTreeMap<String, RawBudget>,
+    #[serde(default)]
+    measures: RawMeasures,
+    claims: Vec<RawClaim>,
+}
+
+/// Parses `"a >= b"`, `"a > b"` or `"a >> b"` (the margin of `>=` and `>>` from `margin` or
+/// the defaults).
+pub fn parse_compare(s: &str, margin: Option<f64>) -> std::result::Result<Compare, String> {
+    let parts: Vec<&str> = s.split_whitespace().collect();
+    let [a, rel, b] = parts[..] else {
+        return Err("expected `GROUP RELATION GROUP`, e.g. \"srsv >= mat\"".into());
+    };
+    let relation = match rel {
+        ">=" => Relation::AtLeast(margin.unwrap_or(AT_LEAST_MARGIN)),
+        ">" if margin.is_some() => return Err("`>` has no margin (use `>=` or `>>`)".into()),
+        ">" => Relation::Greater,
+        ">>" => Relation::MuchGreater(margin.unwrap_or(MUCH_GREATER_MARGIN)),
+        other => return Err(format!("relation {:?}: expected >=, > or >>", quote_short(other))),
+    };
+    if a == b {
+        return Err(format!("compares {a} with itself"));
+    }
+    Ok(Compare { a: a.to_string(), relation, b: b.to_string() })
+}
+
+impl ClaimFile {
+    /// Finds `name`: a path (with a `/` or ending `.toml`), or `configs/paper/NAME.toml`.
+    pub fn resolve(name: &str) -> PathBuf {
+        if name.contains('/') || name.ends_with(".toml") {
+            PathBuf::from(name)
+        } else {
+            Path::new("configs").join("paper").join(format!("{name}.toml"))
+        }
+    }
+
+    /// Reads and checks a claim file; every error is one line naming the file and the key.
+    pub fn load(path: &Path) -> Result<Self> {
+        let bytes = srsv_envs::files::read_capped(path, srsv_envs::files::MAX_INPUT_BYTES)
+            .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        let text = String::from_utf8_lossy(&bytes).into_owned();
+        let file = path.display().to_string();
+        let raw: Raw = toml::from_str(&text).map_err(|e| toml_error(&file, &text, &e))?;
+        let bad = |what: String| Error::Config(ConfigError::Other(format!("{file}: {what}")));
+        let name = path.file_stem().map_or("claims".into(), |s| s.to_string_lossy().into_owned());
+        srsv_train::run_dir::check_component(&name).map_err(|why| bad(format!("the file name: {why}")))?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let mut budgets = BTreeMap::new();
+        if raw.budgets.is_empty() {
+            return Err(bad("`budgets`: give at least one budget (`[budgets.laptop]`)".into()));
+        }
+        for (b, rb) in raw.budgets {
+            srsv_train::run_dir::check_component(&b)
+                .map_err(|why| bad(format!("`budgets.{}`: {why}", quote_short(&b))))?;
+            if rb.sweeps.is_empty() {
+                return Err(bad(format!("`budgets.{b}.sweeps`: no sweep file")));
+            }
+            let sweeps: Vec<PathBuf> = rb.sweeps.iter().map(|s| dir.join(s)).collect();
+            for (s, p) in rb.sweeps.iter().zip(&sweeps) {
+                if !p.is_file() {
+                    return Err(bad(format!(
+                        "`budgets.{b}.sweeps`: {:?}: no such file ({})",
+                        s.display(),
+                        p.display()
+                    )));
+                }
+            }
+            let mut stems: Vec<String> =
+                sweeps.iter().map(|p| p.file_stem().unwrap_or_default().to_string_lossy().into_owned()).collect();
+            stems.sort();
+            if let Some(w) = stems.windows(2).find(|w| w[0] == w[1]) {
+                return Err(bad(format!("`budgets.{b}.sweeps`: two sweep files named {}", w[0])));
+            }
+            budgets.insert(b, Budget { sweeps, summary: rb.summary });
+        }
+        let m = raw.measures;
+        let thresholds = m.thresholds.unwrap_or_else(|| vec![0.25, 0.5, 0.75, 1.0]);
+        if let Some(x) = thresholds.iter().find(|x| !x.is_finite()) {
+            return Err(bad(format!("`measures.thresholds`: {x} is not a number")));
+        }
+        let window = m.window.unwrap_or(WINDOW);
+        let check_window = |w: f64, key: &str| {
+            if w > 0.0 && w <= 1.0 { Ok(w) } else { Err(bad(format!("`{key}` = {w}: expected a fraction in (0, 1]"))) }
+        };
+        let window = check_window(window, "measures.window")?;
+        if raw.claims.is_empty() {
+            return Err(bad("`claims`: no claim".into()));
+        }
+        let mut claims = Vec::new();
+        for (k, c) in raw.claims.into_iter().enumerate() {
+            let at = format!("claims[{k}] ({})", quote_short(&c.id));
+            srsv_train::run_dir::check_component(&c.id).map_err(|why| bad(format!("{at}: `id`: {why}")))?;
+            if claims.iter().any(|d: &Claim| d.id == c.id) {
+                return Err(bad(format!("{at}: `id` used twice")));
+            }
+            let measure = match c.measure.as_str() {
+                "srt" => {
+                    let Some(threshold) = c.threshold.filter(|t| t.is_finite()) else {
+                        return Err(bad(format!("{at}: `measure` = \"srt\" needs a `threshold`")));
+                    };
+                    Measure::Srt { threshold }
+                }
+                "window" => Measure::Window { fraction: check_window(c.window.unwrap_or(window), "window")? },
+                "final" => Measure::Final { agents: c.agents },
+                "instability" => Measure::Instability,
+                other => {
+                    return Err(bad(format!(
+                        "{at}: `measure` = {:?}: expected srt, window, final or instability",
+                        quote_short(other)
+                    )));
+                }
+            };
+            let unused = |key: &str, set: bool| {
+                if set { Err(bad(format!("{at}: `{key}` does not apply to measure {:?}", c.measure))) } else { Ok(()) }
+            };
+            unused("threshold", c.threshold.is_some() && !matches!(measure, Measure::Srt { .. }))?;
+            unused("window", c.window.is_some() && !matches!(measure, Measure::Window { .. }))?;
+            unused("agents", c.agents.is_some() && !matches!(measure, Measure::Final { .. }))?;
+            if let Some(m) = c.margin.filter(|m| !(m.is_finite() && *m >= 0.0)) {
+                return Err(bad(format!("{at}: `margin` = {m}: expected a number >= 0")));
+            }
+            let kind = match (c.compare, c.gap_grows) {
+                (Some(list), None) if !list.is_empty() => {
+                    let parsed: std::result::Result<Vec<Compare>, String> =
+                        list.iter().map(|s| parse_compare(s, c.margin)).collect();
+                    ClaimKind::All(parsed.map_err(|why| bad(format!("{at}: `compare`: {why}")))?)
+                }
+                (None, Some(g)) => {
+                    if !matches!(measure, Measure::Final { agents: None }) {
+                        return Err(bad(format!("{at}: `gap_grows` needs measure = \"final\" without `agents`")));
+                    }
+                    if g.from >= g.to || g.a == g.b {
+                        return Err(bad(format!("{at}: `gap_grows`: expected two groups and from < to")));
+                    }
+                    if c.margin.is_some() {
+                        return Err(bad(format!("{at}: `margin` does not apply to `gap_grows`")));
+                    }
+                    ClaimKind::GapGrows { a: g.a, b: g.b, from: g.from, to: g.to }
+                }
+                _ => return Err(bad(format!("{at}: give either `compare` (a list) or `gap_grows`"))),
+            };
+            if c.lower_is_better.is_some() && c.metric.is_none() {
+                return Err(bad(format!("{at}: `lower_is_better` needs the claim's own `metric`")));
+            }
+            claims.push(Claim {
+                id: c.id,
+                paper: c.paper,
+                evidence: c.evidence,
+                measure,
+                kind,
+                note: c.note,
+                metric: c.metric,
+                lower_is_better: c.lower_is_better,
+            });
+        }
+        Ok(ClaimFile {
+            name,
+            path: path.to_path_buf(),
+            title: raw.title,
+            about: raw.about,
+            budgets,
+            metric: m.metric,
+            lower_is_better: m.lower_is_better,
+            thresholds,
+            window,
+            populations: m.populations,
+            claims,
+        })
+    }
+
+    /// The budget `name`, or an error listing the file's budgets.
+    pub fn budget(&self, name: &str) -> Result<&Budget> {
+        self.budgets.get(name).ok_or_else(|| {
+            let names: Vec<&str> = self.budgets.keys().map(String::as_str).collect();
+            Error::input(format!(
+                "{}: no budget {:?} (budgets: {})",
+                self.path.display(),
+                quote_short(name),
+                names.join(", ")
+            ))
+        })
+    }
+
+    /// Every group a claim names, in order of first mention.
+    pub fn groups_named(&self) -> Vec<&str> {
+        let mut out: Vec<&str> = Vec::new();
+        for c in &self.claims {
+            let names: Vec<&str> = match &c.kind {
+                ClaimKind::All(list) => list.iter().flat_map(|p| [p.a.as_str(), p.b.as_str()]).collect(),
+                ClaimKind::GapGrows { a, b, .. } => vec![a, b],
+            };
+            for n in names {
+                if !out.contains(&n) {
+                    out.push(n);
+                }
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("srsv-claims-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    const GOOD: &str = r#"
+title = "t"
+[budgets.laptop]
+sweeps = ["s.toml"]
+summary = "short"
+[measures]
+thresholds = [0.5, 1]
+[[claims]]
+id = "between"
+paper = "w/o pi lies between"
+measure = "srt"
+threshold = 0.5
+compare = ["srsv > wo", "wo > mat"]
+[[claims]]
+id = "grows"
+paper = "the gap grows"
+measure = "final"
+gap_grows = { a = "srsv", b = "mat", from = 8, to = 1024 }
+[[claims]]
+id = "ge"
+paper = "at least"
+measure = "window"
+margin = 0.02
+compare = ["srsv >= mat", "mat >> mappo"]
+"#;
+
+    #[test]
+    fn a_claim_file_reads_into_measures_and_comparisons() {
+        let dir = scratch("read");
+        write(&dir, "s.toml", "");
+        let f = ClaimFile::load(&write(&dir, "c.toml", GOOD)).unwrap();
+        assert_eq!(f.name, "c");
+        assert_eq!(f.thresholds, vec![0.5, 1.0]);
+        assert_eq!(f.window, WINDOW);
+        assert_eq!(f.claims[0].measure, Measure::Srt { threshold: 0.5 });
+        let ClaimKind::All(cmp) = &f.claims[0].kind else { panic!() };
+        assert_eq!(cmp[1], Compare { a: "wo".into(), relation: Relation::Greater, b: "mat".into() });
+        assert!(matches!(f.claims[1].kind, ClaimKind::GapGrows { from: 8, to: 1024, .. }));
+        let ClaimKind::All(cmp) = &f.claims[2].kind else { panic!() };
+        assert_eq!(cmp[0].relation, Relation::AtLeast(0.02));
+        assert_eq!(cmp[1].relation, Relation::MuchGreater(0.02));
+        assert_eq!(f.groups_named(), vec!["srsv", "wo", "mat", "mappo"]);
+        assert!(f.budget("paper").unwrap_err().to_string().contains("no budget \"paper\" (budgets: laptop)"));
+    }
+
+    #[test]
+    fn a_typo_in_a_claim_file_is_one_line_naming_the_file_and_key() {
+        let dir = scratch("typo");
+        write(&dir, "s.toml", "");
+        for (from, to, want) in [
+            ("measure = \"srt\"", "measure = \"str\"", "claims[0] (between): `measure` = \"str\": expected srt"),
+            ("\"srsv > wo\"", "\"srsv => wo\"", "relation \"=>\": expected >=, > or >>"),
+            ("thresholds", "threshold", "unknown field `threshold`"),
+            ("[\"s.toml\"]", "[\"nope.toml\"]", "`budgets.laptop.sweeps`: \"nope.toml\": no such file"),
+            ("id = \"ge\"", "id = \"between\"", "claims[2] (between): `id` used twice"),
+            ("id = \"ge\"", "id = \"../x\"", "claims[2] (../x): `id`:"),
+            ("measure = \"window\"", "measure = \"window\"\nthreshold = 3", "`threshold` does not apply"),
+        ] {
+            assert!(GOOD.contains(from), "{from}");
+            let p = write(&dir, "bad.toml", &GOOD.replacen(from, to, 1));
+            let msg = ClaimFile::load(&p).unwrap_err().to_string();
+            assert!(msg.contains("bad.toml") && msg.contains(want), "{to}: {msg}");
+            assert!(!msg.contains('\n'), "one line: {msg}");
+        }
+    }
+}

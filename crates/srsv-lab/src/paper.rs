@@ -1,0 +1,480 @@
+//! `srsv paper report`: a claim file's report folder from its finished sweeps — the verdicts,
+//! every measure's table over seeds, the tidy CSVs (`cells.csv`, `seeds.csv`,
+//! `verdicts.csv`) from which anyone can recompute them, and the learning curves.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use crate::claims::{Claim, ClaimFile, ClaimKind, Measure};
+use crate::plot::steps_label;
+use crate::report::Group;
+use crate::seed_stats::{self, Verdict};
+use crate::sweep::Sweep;
+use crate::verdicts::{ClaimResult, MeasureCell, budget_steps, decide, group_values, measure_cell};
+use srsv_train::error::{Error, Result};
+
+/// Where a budget's sweeps train: `root/<sweep file stem>`, one folder per sweep file.
+pub fn sweep_dirs(file: &ClaimFile, budget: &str, root: &Path) -> Result<Vec<(PathBuf, PathBuf)>> {
+    let b = file.budget(budget)?;
+    Ok(b.sweeps
+        .iter()
+        .map(|s| (s.clone(), root.join(s.file_stem().expect("a sweep file name").to_string_lossy().as_ref())))
+        .collect())
+}
+
+/// Checks the budget's sweep files (each is loaded, so a bad one is named before any run) and
+/// that every group a claim names is a group of exactly one of them.
+pub fn check_groups(file: &ClaimFile, budget: &str) -> Result<Vec<Sweep>> {
+    let b = file.budget(budget)?;
+    let sweeps = b.sweeps.iter().map(|p| Sweep::load(p)).collect::<Result<Vec<_>>>()?;
+    let mut owner: Vec<(String, usize)> = Vec::new();
+    for (k, s) in sweeps.iter().enumerate() {
+        for (p, _) in &s.points {
+            match owner.iter().find(|(g, _)| *g == p.group) {
+                Some((_, j)) if *j != k => {
+                    return Err(Error::input(format!(
+                        "{}: group {} is in two of its sweeps ({} and {}); give the points distinct labels",
+                        file.path.display(),
+                        p.group,
+                        b.sweeps[*j].display(),
+                        b.sweeps[k].display()
+                    )));
+                }
+                Some(_) => {}
+                None => owner.push((p.group.clone(), k)),
+            }
+        }
+    }
+    for g in file.groups_named() {
+        if !owner.iter().any(|(o, _)| o == g) {
+            let names: Vec<&str> = owner.iter().map(|(o, _)| o.as_str()).collect();
+            return Err(Error::input(format!(
+                "{}: a claim names group {g}, which no sweep of budget {budget} has (groups: {})",
+                file.path.display(),
+                names.join(", ")
+            )));
+        }
+    }
+    Ok(sweeps)
+}
+
+/// What the report says about the run (its header).
+#[derive(Clone, Debug, Default)]
+pub struct Provenance {
+    /// The commands that give the report.
+    pub commands: Vec<String>,
+    /// The commit the binary was built at, and the date.
+    pub commit: String,
+    /// Cores of the machine.
+    pub cores: usize,
+    /// Points of the sweeps not done (a partial report lists them).
+    pub unfinished: Vec<String>,
+}
+
+/// A written report: its Markdown and tidy CSVs (the caller writes them and the curves).
+#[derive(Clone, Debug)]
+pub struct PaperReport {
+    /// README.md.
+    pub markdown: String,
+    /// One row per (table, group, column): mean, ci_low, ci_high, n, std, iqm, censored.
+    pub cells_csv: String,
+    /// One row per (table, group, column, seed): value, censored.
+    pub seeds_csv: String,
+    /// One row per claim part: claim, comparison, diff, ci_low, ci_high, bound, n_a, n_b, verdict.
+    pub verdicts_csv: String,
+    /// The verdict of each claim, in the file's order (`None`: a group had no value).
+    pub verdicts: Vec<(String, Option<Verdict>)>,
+}
+
+/// `holds`, `does not hold`, `undecided`.
+pub fn verdict_word(v: Verdict) -> &'static str {
+    match v {
+        Verdict::Holds => "holds",
+        Verdict::DoesNotHold => "does not hold",
+        Verdict::Undecided { .. } => "undecided",
+    }
+}
+
+fn verdict_text(v: Verdict) -> String {
+    match v {
+        Verdict::Undecided { seeds: Some(k) } => format!("undecided (≈; about {k} seeds per group would decide it)"),
+        Verdict::Undecided { seeds: None } => "undecided (≈)".into(),
+        other => verdict_word(other).into(),
+    }
+}
+
+fn is_steps(m: Measure) -> bool {
+    matches!(m, Measure::Srt { .. })
+}
+
+fn num(m: Measure, x: f64) -> String {
+    if !x.is_finite() {
+        "-".into()
+    } else if is_steps(m) {
+        steps_label(x)
+    } else {
+        format!("{x:.3}")
+    }
+}
+
+fn signed(m: Measure, x: f64) -> String {
+    if is_steps(m) {
+        let s = steps_label(x.abs());
+        if x < 0.0 { format!("-{s}") } else { format!("+{s}") }
+    } else {
+        format!("{x:+.3}")
+    }
+}
+
+/// `0.812 [0.770, 0.850] n=12, IQM 0.820`, `>= 150k [...] n=12 (3 at the budget)`.
+fn cell_text(m: Measure, c: &MeasureCell) -> String {
+    let s = &c.stats;
+    let lb = if c.censored > 0 { ">= " } else { "" };
+    let mut t = format!("{lb}{}", num(m, s.mean));
+    if s.ci_low.is_finite() {
+        let _ = write!(t, " [{}, {}]", num(m, s.ci_low), num(m, s.ci_high));
+    }
+    let _ = write!(t, " n={}", s.n);
+    if let Some(q) = s.iqm {
+        let _ = write!(t, ", IQM {}", num(m, q));
+    }
+    if c.censored > 0 {
+        let _ = write!(t, " ({} at the budget)", c.censored);
+    }
+    t
+}
+
+fn md_table(out: &mut String, header: &[String], rows: &[Vec<String>]) {
+    let _ = writeln!(out, "| {} |", header.join(" | "));
+    let _ = writeln!(out, "|{}", header.iter().map(|_| "---|").collect::<String>());
+    for r in rows {
+        let _ = writeln!(out, "| {} |", r.join(" | "));
+    }
+    out.push('\n');
+}
+
+/// The measures of the report's tables: each threshold's SRT, the window mean, each final
+/// population, the instability, and any other a claim uses.
+fn measures(file: &ClaimFile, groups: &[Group]) -> Vec<Measure> {
+    let mut out: Vec<Measure> = file.thresholds.iter().map(|&t| Measure::Srt { threshold: t }).collect();
+    out.push(Measure::Window { fraction: file.window });
+    let mut pops: Vec<usize> = groups
+        .iter()
+        .flat_map(|g| g.runs.iter())
+        .filter_map(|r| r.final_eval.as_ref())
+        .flat_map(|f| f.keys().copied())
+        .filter(|n| file.populations.is_empty() || file.populations.contains(n))
+        .collect();
+    pops.sort_unstable();
+    pops.dedup();
+    out.extend(pops.into_iter().map(|n| Measure::Final { agents: Some(n) }));
+    out.push(Measure::Instability);
+    for c in &file.claims {
+        if !out.contains(&c.measure) && !matches!(c.kind, ClaimKind::GapGrows { .. }) {
+            out.push(c.measure);
+        }
+    }
+    out
+}
+
+fn kind_name(m: Measure) -> &'static str {
+    match m {
+        Measure::Srt { .. } => "srt",
+        Measure::Window { .. } => "window",
+        Measure::Final { .. } => "final",
+        Measure::Instability => "instability",
+    }
+}
+
+/// Builds the report of `file` at `budget` over `groups` (the runs of its sweeps, by group).
+pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, prov: &Provenance) -> Result<PaperReport> {
+    let b = file.budget(budget)?;
+    let written = "writing CSV to memory";
+    let mut cells = csv::Writer::from_writer(Vec::new());
+    let mut seeds = csv::Writer::from_writer(Vec::new());
+    let mut verd = csv::Writer::from_writer(Vec::new());
+    cells
+        .write_record(["table", "group", "column", "mean", "ci_low", "ci_high", "n", "std", "iqm", "censored"])
+        .expect(written);
+    seeds.write_record(["table", "group", "column", "seed", "value", "censored"]).expect(written);
+    verd.write_record(["claim", "comparison", "diff", "ci_low", "ci_high", "bound", "n_a", "n_b", "verdict"])
+        .expect(written);
+
+    let mut md = String::new();
+    let _ = writeln!(md, "# {} ({budget} budget)\n", file.title);
+    if let Some(a) = &file.about {
+        let _ = writeln!(md, "{}\n", a.trim());
+    }
+    for c in &prov.commands {
+        let _ = writeln!(md, "- command: `{c}`");
+    }
+    let _ = writeln!(md, "- commit: {}, on {} cores", prov.commit, prov.cores);
+    let _ = writeln!(md, "- budget: {}", b.summary);
+    let files: Vec<String> = b.sweeps.iter().map(|p| format!("`{}`", lexical(p).display())).collect();
+    let _ = writeln!(md, "- sweep files: {}", files.join(", "));
+    let mut cpu_s = 0.0;
+    let mut speed = Vec::new();
+    for g in groups {
+        let wall: Vec<f64> = g.runs.iter().filter_map(|r| r.wall_s.last().copied()).filter(|w| w.is_finite()).collect();
+        let steps: f64 = g.runs.iter().map(|r| r.evals.last().map_or(0.0, |e| e.env_steps as f64)).sum();
+        let total: f64 = wall.iter().sum();
+        cpu_s += total;
+        let threads = g.runs.first().map_or(0, |r| r.exp.train.threads);
+        if total > 0.0 {
+            speed.push(format!(
+                "{} {:.0} ({} seeds, {} thread(s) each)",
+                g.label,
+                steps / total,
+                g.runs.len(),
+                threads
+            ));
+        }
+    }
+    let _ = writeln!(
+        md,
+        "- training wall time summed over runs (`metrics.csv` wall_s; evaluations excluded): {:.2} h",
+        cpu_s / 3600.0
+    );
+    let _ = writeln!(md, "- env steps per second of training wall time: {}", speed.join("; "));
+    let _ = writeln!(
+        md,
+        "- statistics: the seed is the unit; a cell is the mean over seeds, its 95% stratified-bootstrap interval ({} resamples, seed {}), n, and the IQM from {} seeds; per-seed values in `seeds.csv`, cells in `cells.csv`, comparisons in `verdicts.csv`",
+        thousands(seed_stats::RESAMPLES),
+        seed_stats::BOOTSTRAP_SEED,
+        seed_stats::IQM_FROM
+    );
+    if !prov.unfinished.is_empty() {
+        let shown: Vec<&str> = prov.unfinished.iter().take(6).map(String::as_str).collect();
+        let more = prov.unfinished.len() - shown.len();
+        let more = if more > 0 { format!("; and {more} more") } else { String::new() };
+        let _ = writeln!(
+            md,
+            "- **partial**: {} points not done, left out (their seeds are missing from every cell): {}{more}",
+            prov.unfinished.len(),
+            shown.join("; ")
+        );
+    }
+    md.push('\n');
+
+    // The verdicts.
+    let _ = writeln!(md, "## Verdicts\n");
+    let _ = writeln!(
+        md,
+        "A comparison `A >= B` holds when the 95% interval of the difference (\"A better\" positive) lies above -margin, `A > B` above 0, `A >> B` above +margin; it does not hold when the interval lies wholly below that bound; otherwise it is undecided (≈), with the seeds per group that would decide it at the observed spread (n x (half-width / distance to the bound)^2). For the SRT, better is fewer steps, margins are fractions of the budget and a seed that never reaches the threshold counts as the budget. A claim holds when all its comparisons hold, does not hold when any does not.\n"
+    );
+    let mut verdicts = Vec::new();
+    let mut rows = Vec::new();
+    let mut details = String::new();
+    for claim in &file.claims {
+        let res = decide(claim, groups, metric, file.lower_is_better);
+        let (verdict_cell, ours) = match &res {
+            Ok(r) => {
+                for p in &r.parts {
+                    let n = p.cmp.n;
+                    verd.write_record([
+                        claim.id.clone(),
+                        p.what.clone(),
+                        p.cmp.diff.to_string(),
+                        p.cmp.ci_low.to_string(),
+                        p.cmp.ci_high.to_string(),
+                        p.bound.to_string(),
+                        n.0.to_string(),
+                        n.1.to_string(),
+                        verdict_word(p.cmp.verdict).to_string(),
+                    ])
+                    .expect(written);
+                }
+                (verdict_text(r.verdict), parts_text(claim, r))
+            }
+            Err(m) => (format!("not measured ({} has no value)", m.0), String::new()),
+        };
+        verdicts.push((claim.id.clone(), res.as_ref().ok().map(|r| r.verdict)));
+        rows.push(vec![
+            format!("`{}`", claim.id),
+            format!("\"{}\"", claim.paper.trim()),
+            claim.measure.describe(claim.metric.as_deref().unwrap_or(metric)),
+            ours,
+            format!("**{verdict_cell}**"),
+        ]);
+        if let Some(e) = &claim.evidence {
+            let _ = writeln!(details, "- `{}`: the paper's evidence: {}", claim.id, e.trim());
+        }
+        if let Some(n) = &claim.note {
+            let _ = writeln!(details, "- `{}`: {}", claim.id, n.trim());
+        }
+    }
+    let header: Vec<String> =
+        ["claim", "the paper", "measure", "ours: difference [95% CI] (bound)", "verdict"].map(String::from).to_vec();
+    md_table(&mut md, &header, &rows);
+    if !details.is_empty() {
+        md.push_str(&details);
+        md.push('\n');
+    }
+
+    // Every measure, every group.
+    let _ = writeln!(md, "## Measures over seeds\n");
+    let all = measures(file, groups);
+    let mut by_kind: Vec<(&'static str, Vec<Measure>)> = Vec::new();
+    for m in &all {
+        match by_kind.iter_mut().find(|(k, _)| *k == kind_name(*m)) {
+            Some((_, v)) => v.push(*m),
+            None => by_kind.push((kind_name(*m), vec![*m])),
+        }
+    }
+    for (kind, ms) in &by_kind {
+        let caption = match *kind {
+            "srt" => format!(
+                "env steps to the first greedy evaluation with {metric} at or above the threshold (SRT; lower is better)"
+            ),
+            "window" => ms[0].describe(metric),
+            "final" => format!(
+                "{metric} of each run's best checkpoint in its final evaluation, by population (a best-checkpoint number: the paper's tables report these)"
+            ),
+            _ => format!(
+                "instability: {metric}'s largest drop below its running peak over the periodic evaluations (lower is steadier), every algorithm alike"
+            ),
+        };
+        let _ = writeln!(md, "**{caption}**\n");
+        let mut header = vec!["group".to_string()];
+        header.extend(ms.iter().map(|m| match m {
+            Measure::Srt { threshold } => format!("{metric} >= {threshold}"),
+            Measure::Final { agents: Some(n) } => format!("{n} agents"),
+            other => other.key(),
+        }));
+        let mut rows = Vec::new();
+        for g in groups {
+            let mut row = vec![g.label.clone()];
+            for &m in ms {
+                let values = group_values(g, m, metric);
+                if values.is_empty() {
+                    row.push("-".into());
+                    continue;
+                }
+                let c = measure_cell(&values);
+                row.push(cell_text(m, &c));
+                for v in &values {
+                    seeds
+                        .write_record([
+                            kind.to_string(),
+                            g.label.clone(),
+                            m.key(),
+                            v.seed.to_string(),
+                            v.value.to_string(),
+                            u8::from(v.censored).to_string(),
+                        ])
+                        .expect(written);
+                }
+                let s = c.stats;
+                let stats =
+                    [s.mean, s.ci_low, s.ci_high, s.n as f64, s.std, s.iqm.unwrap_or(f64::NAN)].map(|x| x.to_string());
+                let mut rec = vec![kind.to_string(), g.label.clone(), m.key()];
+                rec.extend(stats);
+                rec.push(c.censored.to_string());
+                cells.write_record(&rec).expect(written);
+            }
+            rows.push(row);
+        }
+        md_table(&mut md, &header, &rows);
+    }
+    if let Some(r) = groups.iter().flat_map(|g| g.runs.first()).next() {
+        let t = &r.exp.train;
+        let _ = writeln!(
+            md,
+            "- evaluation: greedy, every {} epochs ({} env steps), {} episodes x {} seed(s); budget {} env steps per run",
+            t.eval_every,
+            steps_label((t.eval_every * t.envs * t.steps) as f64),
+            r.exp.eval.episodes,
+            r.exp.eval.seeds,
+            steps_label(budget_steps(r))
+        );
+    }
+    let text = |w: csv::Writer<Vec<u8>>| String::from_utf8(w.into_inner().expect(written)).expect("UTF-8 CSV");
+    Ok(PaperReport { markdown: md, cells_csv: text(cells), seeds_csv: text(seeds), verdicts_csv: text(verd), verdicts })
+}
+
+/// `10000` -> `10,000`.
+fn thousands(n: usize) -> String {
+    let s = n.to_string();
+    let mut out = String::new();
+    for (i, c) in s.chars().enumerate() {
+        if i > 0 && (s.len() - i).is_multiple_of(3) {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    out
+}
+
+/// `a/b/../c` -> `a/c`, without touching the file system.
+pub fn lexical(p: &Path) -> PathBuf {
+    let mut out = PathBuf::new();
+    for c in p.components() {
+        match c {
+            std::path::Component::CurDir => {}
+            std::path::Component::ParentDir
+                if matches!(out.components().next_back(), Some(std::path::Component::Normal(_))) =>
+            {
+                out.pop();
+            }
+            other => out.push(other),
+        }
+    }
+    out
+}
+
+/// Copies a sweep folder without its checkpoints and lock files into `dest` (what
+/// `srsv report` and `srsv sweep status` read: the index, the sweep file, configs, logs, each
+/// run's config, metrics, evaluations and final evaluation), small enough to commit.
+pub fn archive_sweep(src: &Path, dest: &Path) -> Result<()> {
+    let io = |p: &Path, e: std::io::Error| Error::input(format!("{}: {e}", p.display()));
+    let copy = |from: PathBuf, to: PathBuf| -> Result<()> {
+        if from.is_file() {
+            std::fs::copy(&from, &to).map_err(|e| io(&to, e))?;
+        }
+        Ok(())
+    };
+    std::fs::create_dir_all(dest).map_err(|e| io(dest, e))?;
+    for f in ["index.json", "sweep.toml"] {
+        copy(src.join(f), dest.join(f))?;
+    }
+    for sub in ["configs", "logs"] {
+        let Ok(entries) = std::fs::read_dir(src.join(sub)) else { continue };
+        std::fs::create_dir_all(dest.join(sub)).map_err(|e| io(&dest.join(sub), e))?;
+        for e in entries.flatten() {
+            if e.file_type().is_ok_and(|t| t.is_file()) {
+                copy(e.path(), dest.join(sub).join(e.file_name()))?;
+            }
+        }
+    }
+    let Ok(runs) = std::fs::read_dir(src.join("runs")) else { return Ok(()) };
+    for run in runs.flatten().filter(|e| e.file_type().is_ok_and(|t| t.is_dir())) {
+        let to = dest.join("runs").join(run.file_name());
+        std::fs::create_dir_all(&to).map_err(|e| io(&to, e))?;
+        for f in ["config.toml", "metrics.csv", "eval.jsonl", "final_eval.json", "train.log"] {
+            copy(run.path().join(f), to.join(f))?;
+        }
+    }
+    Ok(())
+}
+
+fn parts_text(claim: &Claim, r: &ClaimResult) -> String {
+    let m = claim.measure;
+    let m = if matches!(claim.kind, ClaimKind::GapGrows { .. }) { Measure::Final { agents: None } } else { m };
+    r.parts
+        .iter()
+        .map(|p| {
+            format!(
+                "{}: {} [{}, {}] (bound {}; n = {}/{}; {})",
+                p.what,
+                signed(m, p.cmp.diff),
+                signed(m, p.cmp.ci_low),
+                signed(m, p.cmp.ci_high),
+                signed(m, p.bound),
+                p.cmp.n.0,
+                p.cmp.n.1,
+                verdict_word(p.cmp.verdict)
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("<br>")
+}

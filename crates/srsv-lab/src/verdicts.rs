@@ -1,0 +1,368 @@
+//! A claim file's measures per seed and its claims decided over seeds.
+//!
+//! Each run gives one number per measure (its episodes already pooled in each evaluation):
+//! the SRT (censored at the run's budget when it never reaches the threshold: the budget
+//! stands in for the unknown step, so a mean with censored seeds is a lower bound, shown
+//! `>=`), a window mean, a final evaluation or its instability. A cell is the mean over
+//! seeds with its 95% stratified-bootstrap interval ([`crate::seed_stats`]); a comparison is
+//! decided on the interval of the difference, oriented so that "better" is positive (for the
+//! SRT: fewer steps), with `>=` and `>>` margins for the SRT taken as fractions of the budget.
+
+use std::collections::BTreeMap;
+
+use crate::claims::{Claim, ClaimKind, Compare, Measure};
+use crate::report::{Group, RunData, first_reach};
+use crate::seed_stats::{self, Comparison, Relation, SeedStats, Verdict};
+
+/// One seed's value of a measure.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SeedValue {
+    /// The run's seed.
+    pub seed: u64,
+    /// Its value (an SRT that was never reached: the budget).
+    pub value: f64,
+    /// Never reached the threshold: `value` is the budget, a lower bound.
+    pub censored: bool,
+}
+
+/// The env steps of `run`'s whole budget.
+pub fn budget_steps(run: &RunData) -> f64 {
+    let t = &run.exp.train;
+    (t.epochs * t.envs * t.steps) as f64
+}
+
+/// `run`'s value of `measure` on `metric`; `None` when the run has nothing to measure (no
+/// evaluation of the metric, no final evaluation at that population).
+pub fn measure_run(run: &RunData, measure: Measure, metric: &str) -> Option<SeedValue> {
+    let seed = run.exp.train.seed;
+    let curve: Vec<(u64, f64)> =
+        run.evals.iter().filter_map(|e| e.metrics.get(metric).map(|&y| (e.env_steps, y))).collect();
+    let (value, censored) = match measure {
+        Measure::Srt { threshold } => {
+            if curve.is_empty() {
+                return None;
+            }
+            match first_reach(run, metric, threshold) {
+                Some((steps, _)) => (steps as f64, false),
+                None => (budget_steps(run), true),
+            }
+        }
+        Measure::Window { fraction } => {
+            let end = curve.last()?.0 as f64;
+            let from = end * (1.0 - fraction);
+            let inside: Vec<f64> = curve.iter().filter(|(s, _)| *s as f64 >= from - 1e-9).map(|(_, y)| *y).collect();
+            (inside.iter().sum::<f64>() / inside.len() as f64, false)
+        }
+        Measure::Final { agents } => {
+            let fe = run.final_eval.as_ref()?;
+            let pop = match agents {
+                Some(n) => fe.get(&n)?,
+                None => fe.values().next()?,
+            };
+            (pop.get(metric)?.mean, false)
+        }
+        Measure::Instability => {
+            if curve.is_empty() {
+                return None;
+            }
+            (instability(&curve.iter().map(|(_, y)| *y).collect::<Vec<_>>()), false)
+        }
+    };
+    Some(SeedValue { seed, value, censored })
+}
+
+/// The largest drop of a curve below its running peak (0 for a curve that never falls).
+pub fn instability(ys: &[f64]) -> f64 {
+    let mut peak = f64::NEG_INFINITY;
+    let mut drop: f64 = 0.0;
+    for &y in ys {
+        peak = peak.max(y);
+        drop = drop.max(peak - y);
+    }
+    drop
+}
+
+/// A group's values of a measure, one per seed, in seed order.
+pub fn group_values(g: &Group, measure: Measure, metric: &str) -> Vec<SeedValue> {
+    let mut v: Vec<SeedValue> = g.runs.iter().filter_map(|r| measure_run(r, measure, metric)).collect();
+    v.sort_by_key(|s| s.seed);
+    v
+}
+
+/// A table cell: the statistics over seeds and how many seeds are censored.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MeasureCell {
+    /// Over seeds.
+    pub stats: SeedStats,
+    /// Seeds censored at the budget.
+    pub censored: usize,
+}
+
+/// The cell of values.
+pub fn measure_cell(values: &[SeedValue]) -> MeasureCell {
+    let v: Vec<f64> = values.iter().map(|s| s.value).collect();
+    MeasureCell { stats: seed_stats::cell(&v), censored: values.iter().filter(|s| s.censored).count() }
+}
+
+/// One comparison of a claim, decided.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Decided {
+    /// What was compared.
+    pub what: String,
+    /// The statistics of the difference ("better" positive) and its verdict.
+    pub cmp: Comparison,
+    /// The bound the interval had to clear, in the measure's units.
+    pub bound: f64,
+}
+
+/// A claim decided.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ClaimResult {
+    /// Its comparisons.
+    pub parts: Vec<Decided>,
+    /// Every part holds: holds; any does not: does not hold; else undecided (the most seeds
+    /// any part needs).
+    pub verdict: Verdict,
+}
+
+/// A claim cannot be decided: a group it names has no value.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Missing(pub String);
+
+fn scale(measure: Measure, groups: &[&Group]) -> f64 {
+    match measure {
+        // SRT margins are fractions of the budget.
+        Measure::Srt { .. } => groups.iter().flat_map(|g| g.runs.iter()).map(budget_steps).fold(0.0, f64::max).max(1.0),
+        _ => 1.0,
+    }
+}
+
+fn combine(parts: &[Decided]) -> Verdict {
+    if parts.iter().all(|p| p.cmp.verdict == Verdict::Holds) {
+        Verdict::Holds
+    } else if parts.iter().any(|p| p.cmp.verdict == Verdict::DoesNotHold) {
+        Verdict::DoesNotHold
+    } else {
+        let seeds = parts
+            .iter()
+            .filter_map(|p| match p.cmp.verdict {
+                Verdict::Undecided { seeds } => Some(seeds),
+                _ => None,
+            })
+            .try_fold(0usize, |m, s| s.map(|s| m.max(s)));
+        Verdict::Undecided { seeds }
+    }
+}
+
+/// Decides `claim` over `groups` by their labels.
+pub fn decide(claim: &Claim, groups: &[Group], metric: &str, metric_lower: bool) -> Result<ClaimResult, Missing> {
+    let metric = claim.metric.as_deref().unwrap_or(metric);
+    let metric_lower = claim.lower_is_better.unwrap_or(if claim.metric.is_some() { false } else { metric_lower });
+    let find = |name: &str| groups.iter().find(|g| g.label == name).ok_or_else(|| Missing(name.to_string()));
+    let lower = claim.measure.lower_is_better(metric_lower);
+    let sign = if lower { -1.0 } else { 1.0 };
+    let parts = match &claim.kind {
+        ClaimKind::All(list) => {
+            let mut parts = Vec::new();
+            for Compare { a, relation, b } in list {
+                let (ga, gb) = (find(a)?, find(b)?);
+                // SRT margins are fractions of the budget: the relation in steps.
+                let s = scale(claim.measure, &[ga, gb]);
+                let rel = match *relation {
+                    Relation::AtLeast(m) => Relation::AtLeast(m * s),
+                    Relation::MuchGreater(m) => Relation::MuchGreater(m * s),
+                    Relation::Greater => Relation::Greater,
+                };
+                let va: Vec<f64> = group_values(ga, claim.measure, metric).iter().map(|v| sign * v.value).collect();
+                let vb: Vec<f64> = group_values(gb, claim.measure, metric).iter().map(|v| sign * v.value).collect();
+                if va.is_empty() {
+                    return Err(Missing(a.clone()));
+                }
+                if vb.is_empty() {
+                    return Err(Missing(b.clone()));
+                }
+                let cmp = seed_stats::compare(&va, &vb, rel);
+                parts.push(Decided { what: format!("{a} {} {b}", relation.symbol()), cmp, bound: rel.threshold() });
+            }
+            parts
+        }
+        ClaimKind::GapGrows { a, b, from, to } => {
+            let (ga, gb) = (find(a)?, find(b)?);
+            let at = |g: &Group, n: usize| -> BTreeMap<u64, f64> {
+                group_values(g, Measure::Final { agents: Some(n) }, metric)
+                    .into_iter()
+                    .map(|v| (v.seed, sign * v.value))
+                    .collect()
+            };
+            // Seeds with both populations evaluated: each seed carries its pair.
+            let pairs = |g: &Group| -> Vec<(f64, f64)> {
+                let (f, t) = (at(g, *from), at(g, *to));
+                f.iter().filter_map(|(s, x)| t.get(s).map(|y| (*x, *y))).collect()
+            };
+            let (pa, pb) = (pairs(ga), pairs(gb));
+            if pa.is_empty() {
+                return Err(Missing(format!("{a} at {from} and {to} agents")));
+            }
+            if pb.is_empty() {
+                return Err(Missing(format!("{b} at {from} and {to} agents")));
+            }
+            let cmp = gap_growth(&pa, &pb);
+            vec![Decided { what: format!("gap({a} - {b}) at {to} > at {from}"), cmp, bound: 0.0 }]
+        }
+    };
+    let verdict = combine(&parts);
+    Ok(ClaimResult { parts, verdict })
+}
+
+fn mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    s / n as f64
+}
+
+/// The growth of the gap between two groups from one population to another,
+/// `(mean_a(to) - mean_b(to)) - (mean_a(from) - mean_b(from))`, with its stratified-bootstrap
+/// interval: seeds resampled within each group, each seed keeping both its populations.
+/// Holds when the interval lies above 0.
+pub fn gap_growth(a: &[(f64, f64)], b: &[(f64, f64)]) -> Comparison {
+    let growth = |a: &[(f64, f64)], b: &[(f64, f64)]| {
+        (mean(a.iter().map(|p| p.1)) - mean(b.iter().map(|p| p.1)))
+            - (mean(a.iter().map(|p| p.0)) - mean(b.iter().map(|p| p.0)))
+    };
+    let diff = growth(a, b);
+    // Resample seed indices; each index picks its seed's pair.
+    let ia: Vec<f64> = (0..a.len()).map(|i| i as f64).collect();
+    let ib: Vec<f64> = (0..b.len()).map(|i| i as f64).collect();
+    let (ci_low, ci_high) = seed_stats::stratified_ci(
+        &[&ia, &ib],
+        |d| {
+            let ra: Vec<(f64, f64)> = d[0].iter().map(|&i| a[i as usize]).collect();
+            let rb: Vec<(f64, f64)> = d[1].iter().map(|&i| b[i as usize]).collect();
+            growth(&ra, &rb)
+        },
+        seed_stats::RESAMPLES,
+        seed_stats::BOOTSTRAP_SEED,
+    );
+    seed_stats::decided(diff, ci_low, ci_high, (a.len(), b.len()), Relation::Greater)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::EvalPoint;
+    use srsv_train::config::Experiment;
+    use srsv_train::stats::Summary;
+
+    /// A run of `seed` trained 10 epochs of 100 steps, evaluated every other epoch.
+    fn run(seed: u64, curve: &[f64], final_mean: f64) -> RunData {
+        let mut exp = Experiment::default();
+        exp.train.seed = seed;
+        exp.train.epochs = 10;
+        exp.train.envs = 1;
+        exp.train.steps = 100;
+        let evals = curve
+            .iter()
+            .enumerate()
+            .map(|(k, &y)| EvalPoint {
+                epoch: 2 * (k + 1),
+                env_steps: 200 * (k as u64 + 1),
+                metrics: [("win_rate".to_string(), y)].into(),
+            })
+            .collect();
+        let fin = [("win_rate".to_string(), Summary { mean: final_mean, std: 0.0, n: 10 })].into();
+        RunData {
+            path: format!("run-{seed}").into(),
+            exp,
+            evals,
+            wall_s: vec![1.0; 10],
+            final_eval: Some([(3usize, fin)].into()),
+            best_epoch: None,
+        }
+    }
+
+    #[test]
+    fn a_seed_that_never_reaches_a_threshold_is_censored_at_its_budget() {
+        let r = run(1, &[0.1, 0.4, 0.6, 0.3, 0.7], 0.6);
+        let at = |t| measure_run(&r, Measure::Srt { threshold: t }, "win_rate").unwrap();
+        assert_eq!(at(0.5), SeedValue { seed: 1, value: 600.0, censored: false });
+        assert_eq!(at(0.8), SeedValue { seed: 1, value: 1000.0, censored: true }, "the budget: 10 x 100 steps");
+        // Censored seeds stay in the mean (as the budget), counted in the cell.
+        let g = Group { label: "a".into(), runs: vec![r.clone(), run(2, &[0.9; 5], 0.9)] };
+        let c = measure_cell(&group_values(&g, Measure::Srt { threshold: 0.8 }, "win_rate"));
+        assert_eq!((c.stats.mean, c.stats.n, c.censored), ((1000.0 + 200.0) / 2.0, 2, 1));
+        // No evaluation of the metric: nothing to measure.
+        assert_eq!(measure_run(&r, Measure::Srt { threshold: 0.5 }, "nope"), None);
+    }
+
+    #[test]
+    fn the_window_mean_averages_the_evaluations_of_the_last_part_of_training() {
+        // Evaluations at 200 .. 1000 steps: the last 40% (>= 600 steps) are 0.6, 0.3, 0.7.
+        let r = run(1, &[0.1, 0.4, 0.6, 0.3, 0.7], 0.6);
+        let w = measure_run(&r, Measure::Window { fraction: 0.4 }, "win_rate").unwrap();
+        assert!((w.value - (0.6 + 0.3 + 0.7) / 3.0).abs() < 1e-12, "{w:?}");
+        let last = measure_run(&r, Measure::Window { fraction: 0.01 }, "win_rate").unwrap();
+        assert_eq!(last.value, 0.7);
+        let fin = measure_run(&r, Measure::Final { agents: Some(3) }, "win_rate").unwrap();
+        assert_eq!(fin.value, 0.6);
+        assert_eq!(measure_run(&r, Measure::Final { agents: Some(8) }, "win_rate"), None);
+        assert_eq!(measure_run(&r, Measure::Instability, "win_rate").unwrap().value, 0.6 - 0.3);
+    }
+
+    #[test]
+    fn an_srt_claim_is_decided_in_steps_with_fewer_steps_better() {
+        let fast: Vec<RunData> = (1..=6).map(|s| run(s, &[0.2, 0.6, 0.9, 0.9, 0.9], 0.9)).collect();
+        let slow: Vec<RunData> = (1..=6).map(|s| run(s, &[0.1, 0.2, 0.3, 0.6, 0.9], 0.9)).collect();
+        let never: Vec<RunData> = (1..=6).map(|s| run(s, &[0.0; 5], 0.0)).collect();
+        let groups = vec![
+            Group { label: "fast".into(), runs: fast },
+            Group { label: "slow".into(), runs: slow },
+            Group { label: "never".into(), runs: never },
+        ];
+        let claim = |compare: &[&str]| Claim {
+            id: "c".into(),
+            paper: "p".into(),
+            evidence: None,
+            measure: Measure::Srt { threshold: 0.5 },
+            kind: ClaimKind::All(compare.iter().map(|c| crate::claims::parse_compare(c, None).unwrap()).collect()),
+            note: None,
+            metric: None,
+            lower_is_better: None,
+        };
+        let r = decide(&claim(&["fast > slow"]), &groups, "win_rate", false).unwrap();
+        assert_eq!(r.verdict, Verdict::Holds);
+        assert_eq!(r.parts[0].cmp.diff, 800.0 - 400.0, "steps saved, positive");
+        let r = decide(&claim(&["slow > fast"]), &groups, "win_rate", false).unwrap();
+        assert_eq!(r.verdict, Verdict::DoesNotHold);
+        // Against a group that never reaches it (every seed at the budget, 1000 steps).
+        let r = decide(&claim(&["slow > never", "fast > slow"]), &groups, "win_rate", false).unwrap();
+        assert_eq!(r.verdict, Verdict::Holds);
+        // Two groups at the budget on every seed: nothing separates them.
+        let both = vec![groups[2].clone(), Group { label: "never2".into(), runs: groups[2].runs.clone() }];
+        let r = decide(&claim(&["never > never2"]), &both, "win_rate", false).unwrap();
+        assert!(matches!(r.verdict, Verdict::Undecided { .. }), "{r:?}");
+        // `>=` margins are fractions of the budget: 5% of 1000 steps.
+        let r = decide(&claim(&["slow >= fast"]), &groups, "win_rate", false).unwrap();
+        assert_eq!(r.parts[0].bound, -50.0);
+        assert_eq!(r.verdict, Verdict::DoesNotHold);
+        assert_eq!(decide(&claim(&["fast > nope"]), &groups, "win_rate", false).unwrap_err(), Missing("nope".into()));
+    }
+
+    #[test]
+    fn instability_is_the_largest_fall_below_the_running_peak() {
+        assert_eq!(instability(&[0.1, 0.5, 0.3, 0.9, 0.2, 0.8]), 0.9 - 0.2);
+        assert_eq!(instability(&[0.1, 0.2, 0.3]), 0.0);
+        assert_eq!(instability(&[]), 0.0);
+    }
+
+    #[test]
+    fn a_growing_gap_is_decided_on_paired_seeds() {
+        // a leads b by 0.1 at 8 agents and by 0.5 at 1024, on every seed.
+        let a = [(0.9, 0.8), (0.85, 0.75), (0.95, 0.85), (0.9, 0.82), (0.88, 0.8)];
+        let b: Vec<(f64, f64)> = a.iter().map(|(x, y)| (x - 0.1 - 0.01, y - 0.5 + 0.01)).collect();
+        let c = gap_growth(&a, &b);
+        assert!((c.diff - 0.38).abs() < 1e-9, "{c}");
+        assert_eq!(c.verdict, Verdict::Holds, "{c}");
+        // The same gap at both populations: never "holds".
+        let same: Vec<(f64, f64)> = a.iter().map(|(x, y)| (x - 0.1, y - 0.1)).collect();
+        assert_ne!(gap_growth(&a, &same).verdict, Verdict::Holds);
+    }
+}

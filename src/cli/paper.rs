@@ -1,0 +1,272 @@
+//! `srsv paper run|report|list`: the paper's tables and figures as claim files
+//! (`configs/paper/NAME.toml`).
+
+use std::path::PathBuf;
+
+use clap::Subcommand;
+use srsv_lab::claims::ClaimFile;
+use srsv_lab::paper::{Provenance, build, check_groups, sweep_dirs, verdict_word};
+use srsv_lab::plot::{Band, CurveSource, plot_groups, selection_metric};
+use srsv_lab::report::{load_groups, unfinished_points};
+use srsv_lab::slurm::SlurmOptions;
+use srsv_train::run_dir::{check_output_dir, write_atomic};
+
+use super::UsageError;
+
+#[derive(Debug, Subcommand)]
+pub enum PaperCommand {
+    /// Train a claim file's sweeps at a budget, here or on Slurm (resumable: run it again).
+    #[command(after_help = "Examples:
+  srsv paper run smac3m --budget laptop --jobs 2
+  srsv paper run table1 --budget paper --slurm --partition cpu --time 8:00:00")]
+    Run {
+        /// A claim file: NAME (configs/paper/NAME.toml) or a path.
+        name: String,
+        /// Which of its budgets (`laptop`, `paper`).
+        #[arg(long, default_value = "laptop")]
+        budget: String,
+        /// Runs at a time here (sweep run --jobs).
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Where the sweep folders go, one per sweep file.
+        #[arg(long, value_name = "DIR", default_value = "sweeps/paper")]
+        sweeps: PathBuf,
+        /// Submit the sweeps with `srsv sweep slurm` instead.
+        #[arg(long)]
+        slurm: bool,
+        /// Slurm partition.
+        #[arg(long, requires = "slurm")]
+        partition: Option<String>,
+        /// Slurm time limit per task.
+        #[arg(long, requires = "slurm")]
+        time: Option<String>,
+        /// CPUs per Slurm task.
+        #[arg(long, default_value_t = 1)]
+        cpus_per_task: usize,
+        /// Memory per Slurm task.
+        #[arg(long, requires = "slurm")]
+        mem: Option<String>,
+        /// Tasks of an array running at once.
+        #[arg(long, requires = "slurm")]
+        array_limit: Option<usize>,
+        /// With --slurm: write the scripts, submit nothing.
+        #[arg(long, requires = "slurm")]
+        dry_run: bool,
+    },
+    /// Write a claim file's report folder from its sweeps: the verdicts, every measure over
+    /// seeds, tidy CSVs and curves.
+    #[command(after_help = "Examples:
+  srsv paper report smac3m --budget laptop
+  srsv paper report smac3m --budget laptop --partial --results /tmp/smac3m")]
+    Report {
+        /// A claim file: NAME (configs/paper/NAME.toml) or a path.
+        name: String,
+        /// Which of its budgets.
+        #[arg(long, default_value = "laptop")]
+        budget: String,
+        /// Where its sweep folders are.
+        #[arg(long, value_name = "DIR", default_value = "sweeps/paper")]
+        sweeps: PathBuf,
+        /// The report folder (default: docs/results/paper/NAME-BUDGET).
+        #[arg(long, value_name = "DIR")]
+        results: Option<PathBuf>,
+        /// Report the points that are done while others are not (said in the report).
+        #[arg(long)]
+        partial: bool,
+        /// The commit the runs trained with, for the report's header (default: unsaid).
+        #[arg(long, value_name = "COMMIT")]
+        trained_at: Option<String>,
+    },
+    /// The claim files in configs/paper and their budgets.
+    List,
+}
+
+fn git_commit() -> String {
+    let out = |args: &[&str]| {
+        std::process::Command::new("git")
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    match out(&["rev-parse", "--short", "HEAD"]) {
+        Some(c) => {
+            let dirty = out(&["status", "--porcelain", "--untracked-files=no", "--", ".", ":!README.md", ":!docs"])
+                .is_some_and(|s| !s.is_empty());
+            format!("`{c}`{}", if dirty { " (with uncommitted changes)" } else { "" })
+        }
+        None => "unknown (not a git checkout)".into(),
+    }
+}
+
+pub fn run(what: PaperCommand) -> anyhow::Result<()> {
+    match what {
+        PaperCommand::List => {
+            let dir = std::path::Path::new("configs/paper");
+            let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+                .map_err(|e| srsv_train::run_dir::user_path_error(dir, e))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+                .collect();
+            files.sort();
+            for p in files {
+                let f = ClaimFile::load(&p)?;
+                let budgets: Vec<String> = f.budgets.iter().map(|(k, b)| format!("{k}: {}", b.summary)).collect();
+                println!("{}  {} ({} claims)\n    {}", f.name, f.title, f.claims.len(), budgets.join("\n    "));
+            }
+            Ok(())
+        }
+        PaperCommand::Run {
+            name,
+            budget,
+            jobs,
+            sweeps,
+            slurm,
+            partition,
+            time,
+            cpus_per_task,
+            mem,
+            array_limit,
+            dry_run,
+        } => {
+            if jobs == 0 {
+                return Err(UsageError("--jobs must be at least 1".into()).into());
+            }
+            let file = ClaimFile::load(&ClaimFile::resolve(&name))?;
+            check_groups(&file, &budget)?;
+            check_output_dir(&sweeps)?;
+            let dirs = sweep_dirs(&file, &budget, &sweeps)?;
+            for (f, out) in &dirs {
+                println!("== {} -> {}", f.display(), out.display());
+                if slurm {
+                    let o = SlurmOptions {
+                        partition: partition.clone(),
+                        time: time.clone(),
+                        cpus_per_task,
+                        mem: mem.clone(),
+                        array_limit,
+                        signal_lead_s: 120,
+                        dry_run,
+                        retry_diverged: false,
+                        exe: std::env::current_exe()?,
+                    };
+                    super::sweep::slurm_file(f, Some(out.clone()), false, &o)?;
+                } else {
+                    super::sweep::run_file(f, jobs, Some(out.clone()), false, false)?;
+                }
+            }
+            let report = format!("srsv paper report {name} --budget {budget} --sweeps {}", sweeps.display());
+            if slurm {
+                println!("once `srsv sweep status` says every point is done: {report}");
+            } else {
+                println!("every sweep is done: {report}");
+            }
+            Ok(())
+        }
+        PaperCommand::Report { name, budget, sweeps, results, partial, trained_at } => {
+            let file = ClaimFile::load(&ClaimFile::resolve(&name))?;
+            check_groups(&file, &budget)?;
+            let results =
+                results.unwrap_or_else(|| PathBuf::from("docs/results/paper").join(format!("{}-{budget}", file.name)));
+            check_output_dir(&results)?;
+            let dirs: Vec<PathBuf> = sweep_dirs(&file, &budget, &sweeps)?.into_iter().map(|(_, d)| d).collect();
+            let (dirs, missing): (Vec<PathBuf>, Vec<PathBuf>) =
+                dirs.into_iter().partition(|d| d.join("index.json").is_file());
+            if let Some(d) = missing.first().filter(|_| !partial) {
+                return Err(UsageError(format!(
+                    "{}: no sweep folder yet (srsv paper run {name} --budget {budget}), or pass --partial",
+                    d.display()
+                ))
+                .into());
+            }
+            if dirs.is_empty() {
+                return Err(UsageError("no sweep folder yet".into()).into());
+            }
+            let mut unfinished: Vec<String> = missing.iter().map(|d| format!("{}: not started", d.display())).collect();
+            unfinished.extend(unfinished_points(&dirs)?);
+            if !unfinished.is_empty() && !partial {
+                return Err(UsageError(format!(
+                    "{} points are not done ({}...); finish them (srsv paper run {name} --budget {budget}) or pass --partial",
+                    unfinished.len(),
+                    unfinished[0]
+                ))
+                .into());
+            }
+            let all = load_groups(&dirs)?;
+            // Points not done are left out of every cell.
+            let groups: Vec<_> = all
+                .into_iter()
+                .map(|mut g| {
+                    g.runs.retain(|r| r.final_eval.is_some());
+                    g
+                })
+                .filter(|g| !g.runs.is_empty())
+                .collect();
+            if groups.is_empty() {
+                return Err(UsageError("no point is done yet".into()).into());
+            }
+            let metric = match &file.metric {
+                Some(m) => m.clone(),
+                None => selection_metric(&groups[0].runs[0].path)?,
+            };
+            let prov = Provenance {
+                commands: vec![
+                    format!("srsv paper run {name} --budget {budget} --jobs 2"),
+                    format!(
+                        "srsv paper report {name} --budget {budget}{}{}",
+                        if partial { " --partial" } else { "" },
+                        trained_at.as_ref().map_or(String::new(), |c| format!(" --trained-at {c}"))
+                    ),
+                ],
+                commit: format!(
+                    "{}report written at {}, {}",
+                    trained_at.as_ref().map_or(String::new(), |c| format!("runs trained with `{c}`; ")),
+                    git_commit(),
+                    today()
+                ),
+                cores: std::thread::available_parallelism().map_or(1, |c| c.get()),
+                unfinished,
+            };
+            let rep = build(&file, &budget, &groups, &metric, &prov)?;
+            std::fs::create_dir_all(&results).map_err(|e| srsv_train::run_dir::user_path_error(&results, e))?;
+            let curves = results.join("curves");
+            std::fs::create_dir_all(&curves).map_err(|e| srsv_train::run_dir::user_path_error(&curves, e))?;
+            let runs: Vec<(String, Vec<PathBuf>)> =
+                groups.iter().map(|g| (g.label.clone(), g.runs.iter().map(|r| r.path.clone()).collect())).collect();
+            let mut md = rep.markdown.clone();
+            md.push_str("\n## Curves (mean and 95% interval over seeds, Student's t)\n\n");
+            let mut metrics = vec![metric.clone()];
+            if groups[0].runs[0].evals.iter().any(|e| e.metrics.contains_key("dead_ratio")) && metric != "dead_ratio" {
+                metrics.push("dead_ratio".into());
+            }
+            for m in &metrics {
+                let p = curves.join(format!("{m}.png"));
+                plot_groups(&runs, Some(m), CurveSource::Eval, Band::Ci95, &p)?;
+                md.push_str(&format!("![{m}](curves/{m}.png)\n"));
+            }
+            for (f, text) in [
+                ("README.md", md.as_str()),
+                ("cells.csv", rep.cells_csv.as_str()),
+                ("seeds.csv", rep.seeds_csv.as_str()),
+                ("verdicts.csv", rep.verdicts_csv.as_str()),
+            ] {
+                write_atomic(&results.join(f), text.as_bytes())?;
+            }
+            for d in &dirs {
+                let dest = results.join("sweeps").join(d.file_name().expect("a sweep folder name"));
+                srsv_lab::paper::archive_sweep(d, &dest)?;
+            }
+            for (id, v) in &rep.verdicts {
+                println!("{id}: {}", v.map_or("not measured", verdict_word));
+            }
+            println!("wrote {}", results.join("README.md").display());
+            Ok(())
+        }
+    }
+}
+
+/// Today's date (UTC), `YYYY-MM-DD`.
+fn today() -> String {
+    humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string()[..10].to_string()
+}
