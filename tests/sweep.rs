@@ -491,6 +491,17 @@ summary = "2 epochs"
 [measures]
 metric = "reach_ratio"
 thresholds = [0.0, 2.0]
+[evaluate]
+checkpoint = "latest"
+agents = [2, 3]
+episodes = 2
+seed = 7
+[[claims]]
+id = "latest"
+paper = "the last epoch's policy scales"
+measure = "checkpoint"
+agents = 3
+compare = ["srsv >= mat"]
 [[claims]]
 id = "at-least"
 paper = "SrSv is at least as good"
@@ -519,13 +530,15 @@ gap_grows = { a = "srsv", b = "mat", from = 2, to = 4 }
     let o = srsv(&["paper", "run", c, "--sweeps", s, "--jobs", "2"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(states(&sweeps.join("grid")), ["done"; 6]);
+    assert!(stdout(&o).contains("6 evaluated, 0 cached (RUN/evals/latest.json)"), "{}", stdout(&o));
     let o = srsv(&["paper", "run", c, "--sweeps", s]);
     assert!(o.status.success() && !stderr(&o).contains("start "), "a rerun starts nothing: {}", stderr(&o));
+    assert!(stdout(&o).contains("0 evaluated, 6 cached"), "a rerun evaluates nothing: {}", stdout(&o));
 
     let o = srsv(&["paper", "report", c, "--sweeps", s, "--results", r, "--trained-at", "abc123"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);
-    for id in ["at-least", "srt", "grows"] {
+    for id in ["latest", "at-least", "srt", "grows"] {
         let line = out.lines().find(|l| l.starts_with(&format!("{id}: "))).unwrap_or_else(|| panic!("{id}: {out}"));
         assert!(["holds", "does not hold", "undecided"].iter().any(|v| line.ends_with(v)), "{line}");
     }
@@ -539,6 +552,7 @@ gap_grows = { a = "srsv", b = "mat", from = 2, to = 4 }
         "reach_ratio >= 2",
         "(3 at the budget)",
         "![reach_ratio](curves/reach_ratio.png)",
+        "of each run's checkpoint latest (cached evaluation: 2 episodes x 1 seed(s) from seed 7, greedy)",
     ] {
         assert!(readme.contains(needle), "`{needle}` not in:\n{readme}");
     }
@@ -566,10 +580,21 @@ gap_grows = { a = "srsv", b = "mat", from = 2, to = 4 }
         }
         cells += 1;
     }
-    // 2 groups x (2 SRT thresholds + window + 2 populations + instability).
-    assert_eq!(cells, 2 * 6);
+    // 2 groups x (2 SRT thresholds + window + 2 final populations + 2 of latest + instability).
+    assert_eq!(cells, 2 * 8);
     let verdicts = std::fs::read_to_string(results.join("verdicts.csv")).unwrap();
-    assert_eq!(verdicts.lines().count(), 1 + 3, "{verdicts}");
+    assert_eq!(verdicts.lines().count(), 1 + 4, "{verdicts}");
+    assert!(results.join("sweeps/grid/runs/mat_seed-3/evals/latest.json").is_file());
+    // Other [evaluate] settings than the caches': refused until `paper run` evaluates again.
+    let other = write(&d, "other.toml", &std::fs::read_to_string(&claims).unwrap().replace("seed = 7", "seed = 8"));
+    let (o2, r2) = (other.to_str().unwrap(), d.join("results2"));
+    assert_one_error_line(
+        &srsv(&["paper", "report", o2, "--sweeps", s, "--results", r2.to_str().unwrap()]),
+        &["other settings than [evaluate]", "srsv paper run"],
+    );
+    let o = srsv(&["paper", "run", o2, "--sweeps", s]);
+    assert!(stdout(&o).contains("6 evaluated, 0 cached"), "{}", stdout(&o));
+    assert!(srsv(&["paper", "report", o2, "--sweeps", s, "--results", r2.to_str().unwrap()]).status.success());
     assert!(results.join("sweeps/grid/runs/mat_seed-3/eval.jsonl").is_file());
     assert!(!results.join("sweeps/grid/runs/mat_seed-3/checkpoints").exists());
     let png = std::fs::read(results.join("curves/reach_ratio.png")).unwrap();

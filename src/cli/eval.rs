@@ -13,59 +13,78 @@ use srsv_train::trainer::{eval_memory, load_for_eval};
 use super::output::print_table;
 use super::{UsageError, parse_agents};
 
-#[derive(Debug, Args)]
+#[derive(Clone, Debug, Args)]
 pub struct EvalArgs {
-    /// A trained model: a run folder (its best checkpoint, else the latest) or a checkpoint folder.
+    /// A trained model: a run folder (its best checkpoint, else the latest) or a checkpoint
+    /// folder; with `--sweep`, a checkpoint name of every run: `latest`, `best` or `epoch-N`.
     #[arg(long, value_name = "RUN_DIR", conflicts_with = "policy")]
-    checkpoint: Option<PathBuf>,
+    pub checkpoint: Option<PathBuf>,
+    /// Evaluate checkpoint `--checkpoint NAME` of every run of this sweep folder, each cached
+    /// in `RUN/evals/NAME.json` and evaluated again only when its weights or these settings
+    /// change.
+    #[arg(long, value_name = "DIR", requires = "checkpoint", conflicts_with_all = ["record", "env", "policy"])]
+    pub sweep: Option<PathBuf>,
     /// Env to evaluate a reference policy on (with a checkpoint: the run's env).
     #[arg(long)]
-    env: Option<String>,
+    pub env: Option<String>,
     /// SMAC map (same as `--set env.map="M"`).
     #[arg(long)]
-    map: Option<String>,
+    pub map: Option<String>,
     /// Reference policy: `nominal`/`heuristic` (the env's scripted policy: DubinsCar's zero
     /// residual, u = u_ref; SMAC's attack-the-closest heuristic) or `random`.
     #[arg(long)]
-    policy: Option<String>,
+    pub policy: Option<String>,
     /// Populations, comma separated (e.g. 8,64,256,512,1024); default: the run's or 8.
     #[arg(long)]
-    agents: Option<String>,
+    pub agents: Option<String>,
     /// Greedy actions (argmax / mean); the default is the run's `eval.greedy`.
     #[arg(long, conflicts_with = "sample")]
-    greedy: bool,
+    pub greedy: bool,
     /// Sampled actions.
     #[arg(long)]
-    sample: bool,
+    pub sample: bool,
     /// Episodes per seed.
     #[arg(long, default_value_t = 10)]
-    episodes: usize,
+    pub episodes: usize,
     /// First seed.
     #[arg(long, default_value_t = 0)]
-    seed: u64,
+    pub seed: u64,
     /// Number of consecutive seeds.
     #[arg(long, default_value_t = 1)]
-    seeds: usize,
+    pub seeds: usize,
     /// Print one JSON object on stdout instead of a table.
     #[arg(long)]
-    json: bool,
+    pub json: bool,
     /// Record episode 0 of the first seed to this JSONL file (see `srsv render`).
     #[arg(long, value_name = "FILE")]
-    record: Option<PathBuf>,
+    pub record: Option<PathBuf>,
     /// Evaluate a SMAC checkpoint on another clock than the one it was trained on (with
     /// `--set env.timing=...`); without it a mismatch is an error.
     #[arg(long)]
-    cross_timing: bool,
+    pub cross_timing: bool,
     /// Override an env option, e.g. `--set env.area=10` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
-    sets: Vec<String>,
+    pub sets: Vec<String>,
     /// Refuse a population whose memory estimate is above this (e.g. `8G`); the memory
     /// available is always a limit.
     #[arg(long, value_name = "SIZE", value_parser = super::parse_max_memory)]
-    max_memory: Option<u64>,
+    pub max_memory: Option<u64>,
 }
 
 pub fn run(a: EvalArgs) -> anyhow::Result<()> {
+    if let Some(dir) = &a.sweep {
+        return eval_sweep(dir, &a);
+    }
+    let (req, policy_name, results, _) = evaluate_args(&a, !a.json)?;
+    report(&req, &policy_name, &results, a.json);
+    Ok(())
+}
+
+/// Evaluates what `a` names: `(request, policy name, results, greedy of a model)`.
+fn evaluate_args(
+    a: &EvalArgs,
+    progress: bool,
+) -> anyhow::Result<(EvalRequest, String, Vec<PopulationResult>, Option<bool>)> {
     if a.episodes == 0 {
         return Err(UsageError("--episodes must be at least 1".into()).into());
     }
@@ -80,6 +99,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         sets.push(format!("env.map=\"{m}\""));
     }
     let mut exp_of_model = None;
+    let mut model_greedy = None;
     let (env, policy_name, actor): (_, String, ActorKind) = match &a.checkpoint {
         Some(dir) => {
             if a.env.is_some() {
@@ -111,6 +131,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             let name =
                 format!("{} epoch {} ({})", dir.display(), state.epoch, if greedy { "greedy" } else { "sampled" });
             exp_of_model = Some(exp);
+            model_greedy = Some(greedy);
             (env, name, ActorKind::Model(model.policy(), greedy))
         }
         None => {
@@ -140,7 +161,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         seed: a.seed,
         seeds: a.seeds,
         record: a.record.clone(),
-        progress: !a.json,
+        progress,
     };
     let limit = srsv_train::memory::Limit { max: a.max_memory };
     for &n in &req.populations {
@@ -168,8 +189,124 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             Ok(Box::new(PolicyActor::new(policy.clone(), spec, seed, greedy)?) as Box<dyn Actor>)
         })?,
     };
-    report(&req, &policy_name, &results, a.json);
+    Ok((req, policy_name, results, model_greedy))
+}
+
+/// `srsv eval --sweep DIR --checkpoint NAME`: every run's checkpoint NAME evaluated once (see
+/// [`srsv_lab::eval_cache`]); prints one line per run, or a JSON list with `--json`.
+pub fn eval_sweep(dir: &std::path::Path, a: &EvalArgs) -> anyhow::Result<()> {
+    use srsv_lab::eval_cache::{EvalKey, cache_path, cached, checkpoint_folder, store, weights_sha256};
+    let name = a.checkpoint.as_ref().expect("clap: --sweep requires --checkpoint").to_string_lossy().into_owned();
+    let folder = checkpoint_folder(&name)?;
+    let sweep = srsv_lab::sweep::SweepDir::existing(dir)?;
+    let index = sweep.read_index()?;
+    let mut out = Vec::new();
+    let (mut fresh, mut reused, mut missing) = (0, 0, Vec::new());
+    for p in &index.points {
+        let run = sweep.run(&p.point.name);
+        let ckpt = run.join("checkpoints").join(&folder);
+        if !ckpt.join(srsv_train::run_dir::STATE_FILE).is_file() {
+            missing.push(p.point.name.clone());
+            continue;
+        }
+        let mut one = a.clone();
+        one.sweep = None;
+        one.checkpoint = Some(ckpt.clone());
+        one.record = None;
+        let (exp, _, state) = srsv_train::trainer::load_for_eval(&ckpt)?;
+        let env = if a.sets.is_empty() && a.map.is_none() {
+            exp.env.clone()
+        } else {
+            let mut sets = a.sets.clone();
+            if let Some(m) = &a.map {
+                sets.push(format!("env.map=\"{m}\""));
+            }
+            env_overrides(&exp, &sets)?
+        };
+        let agents = match &a.agents {
+            Some(s) => parse_agents(s)?,
+            None => vec![env.agents()?],
+        };
+        let greedy = if a.greedy {
+            true
+        } else if a.sample {
+            false
+        } else {
+            exp.eval.greedy
+        };
+        let env_toml = toml::to_string(&env).map_err(|e| anyhow::anyhow!("the env config as TOML: {e}"))?;
+        let key = EvalKey {
+            checkpoint: folder.clone(),
+            weights_sha256: weights_sha256(&ckpt)?,
+            epoch: state.epoch,
+            env: env_toml,
+            agents,
+            episodes: a.episodes,
+            seed: a.seed,
+            seeds: a.seeds,
+            greedy,
+        };
+        let result = match cached(&run, &key) {
+            Some(r) => {
+                reused += 1;
+                r
+            }
+            None => {
+                let (req, policy, results, _) = evaluate_args(&one, false)?;
+                let r = results_json(&req, &policy, &results);
+                store(&run, &key, &r)?;
+                fresh += 1;
+                r
+            }
+        };
+        if !a.json {
+            let first = &result["populations"][0];
+            let metrics: Vec<String> = first["metrics"]
+                .as_object()
+                .into_iter()
+                .flatten()
+                .filter_map(|(k, v)| v["mean"].as_f64().map(|m| format!("{k} {m:.3}")))
+                .collect();
+            println!("{} epoch {} at {} agents: {}", p.point.name, state.epoch, first["agents"], metrics.join(", "));
+        }
+        out.push(
+            json!({"point": p.point.name, "epoch": state.epoch, "cache": cache_path(&run, &folder)?, "result": result}),
+        );
+    }
+    if out.is_empty() {
+        return Err(UsageError(format!("{}: no run has a checkpoint {name}", dir.display())).into());
+    }
+    if a.json {
+        println!("{}", serde_json::Value::Array(out));
+    } else {
+        let skipped =
+            if missing.is_empty() { String::new() } else { format!("; without {name}: {}", missing.join(", ")) };
+        println!("{fresh} evaluated, {reused} cached (RUN/evals/{folder}.json){skipped}");
+    }
     Ok(())
+}
+
+/// The arguments of `srsv eval --sweep DIR --checkpoint NAME` for a claim file's `[evaluate]`.
+pub fn sweep_args(dir: &std::path::Path, e: &srsv_lab::claims::EvaluateSpec) -> EvalArgs {
+    let agents: Vec<String> = e.agents.iter().map(|n| n.to_string()).collect();
+    EvalArgs {
+        checkpoint: Some(PathBuf::from(e.checkpoint.name())),
+        sweep: Some(dir.to_path_buf()),
+        env: None,
+        map: None,
+        policy: None,
+        agents: Some(agents.join(",")),
+        greedy: e.greedy,
+        sample: !e.greedy,
+        episodes: e.episodes,
+        seed: e.seed,
+        seeds: e.seeds,
+        json: false,
+        record: None,
+        cross_timing: false,
+        sets: Vec::new(),
+        max_memory: None,
+    }
 }
 
 enum ActorKind {
@@ -188,26 +325,7 @@ fn env_overrides(exp: &Experiment, sets: &[String]) -> anyhow::Result<srsv_envs:
 /// Prints results as a table (rows = populations) or one JSON object.
 pub fn report(req: &EvalRequest, policy: &str, results: &[PopulationResult], as_json: bool) {
     if as_json {
-        let pops: Vec<_> = results
-            .iter()
-            .map(|r| {
-                let m: serde_json::Map<String, serde_json::Value> = r
-                    .metrics
-                    .iter()
-                    .map(|(k, s)| (k.clone(), json!({"mean": s.mean, "std": s.std, "n": s.n})))
-                    .collect();
-                json!({"agents": r.agents, "episodes": r.episodes, "wall_s": r.wall_s, "metrics": m})
-            })
-            .collect();
-        let seeds: Vec<u64> = (0..req.seeds as u64).map(|k| req.seed + k).collect();
-        let out = json!({
-            "env": req.env.name(),
-            "policy": policy,
-            "episodes_per_seed": req.episodes,
-            "seeds": seeds,
-            "populations": pops,
-        });
-        println!("{out}");
+        println!("{}", results_json(req, policy, results));
         return;
     }
     println!(
@@ -239,4 +357,25 @@ pub fn report(req: &EvalRequest, policy: &str, results: &[PopulationResult], as_
     if let Some(p) = &req.record {
         println!("recorded episode 0 of seed {} to {}", req.seed, p.display());
     }
+}
+
+/// The JSON of `srsv eval --json` (also what a sweep's `final_eval.json` and the evaluation
+/// cache hold).
+pub fn results_json(req: &EvalRequest, policy: &str, results: &[PopulationResult]) -> serde_json::Value {
+    let pops: Vec<_> = results
+        .iter()
+        .map(|r| {
+            let m: serde_json::Map<String, serde_json::Value> =
+                r.metrics.iter().map(|(k, s)| (k.clone(), json!({"mean": s.mean, "std": s.std, "n": s.n}))).collect();
+            json!({"agents": r.agents, "episodes": r.episodes, "wall_s": r.wall_s, "metrics": m})
+        })
+        .collect();
+    let seeds: Vec<u64> = (0..req.seeds as u64).map(|k| req.seed + k).collect();
+    json!({
+        "env": req.env.name(),
+        "policy": policy,
+        "episodes_per_seed": req.episodes,
+        "seeds": seeds,
+        "populations": pops,
+    })
 }

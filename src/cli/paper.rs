@@ -81,6 +81,29 @@ pub enum PaperCommand {
     List,
 }
 
+/// Why run `r`'s cached evaluation of `e.checkpoint` is not current (none: it is).
+fn stale(r: &srsv_lab::report::RunData, e: &srsv_lab::claims::EvaluateSpec) -> Option<String> {
+    let folder = e.checkpoint.folder();
+    let Some((key, _)) = r.checkpoint_evals.get(&folder) else {
+        return Some(format!("no evaluation of checkpoint {} yet", e.checkpoint.name()));
+    };
+    if key.agents != e.agents
+        || key.episodes != e.episodes
+        || key.seed != e.seed
+        || key.seeds != e.seeds
+        || key.greedy != e.greedy
+    {
+        return Some(format!("its evaluation of {} has other settings than [evaluate]", e.checkpoint.name()));
+    }
+    let ckpt = r.path.join("checkpoints").join(&folder);
+    // An archived sweep has no checkpoints: its caches are what there is.
+    if ckpt.is_dir() && srsv_lab::eval_cache::weights_sha256(&ckpt).ok().as_deref() != Some(key.weights_sha256.as_str())
+    {
+        return Some(format!("checkpoint {} changed since it was evaluated", e.checkpoint.name()));
+    }
+    None
+}
+
 fn git_commit() -> String {
     let out = |args: &[&str]| {
         std::process::Command::new("git")
@@ -154,11 +177,23 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
                     super::sweep::slurm_file(f, Some(out.clone()), false, &o)?;
                 } else {
                     super::sweep::run_file(f, jobs, Some(out.clone()), false, false)?;
+                    if let Some(e) = &file.evaluate {
+                        println!("== evaluating every run's {} checkpoint", e.checkpoint.name());
+                        super::eval::eval_sweep(out, &super::eval::sweep_args(out, e))?;
+                    }
                 }
             }
             let report = format!("srsv paper report {name} --budget {budget} --sweeps {}", sweeps.display());
             if slurm {
-                println!("once `srsv sweep status` says every point is done: {report}");
+                let evaluate = if file.evaluate.is_some() {
+                    format!(
+                        "srsv paper run {name} --budget {budget} --sweeps {} (here: the evaluations), then ",
+                        sweeps.display()
+                    )
+                } else {
+                    String::new()
+                };
+                println!("once `srsv sweep status` says every point is done: {evaluate}{report}");
             } else {
                 println!("every sweep is done: {report}");
             }
@@ -205,6 +240,31 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
                 .collect();
             if groups.is_empty() {
                 return Err(UsageError("no point is done yet".into()).into());
+            }
+            // The cached checkpoint evaluations must be of these settings and these weights.
+            let mut groups = groups;
+            if let Some(e) = &file.evaluate {
+                for g in &mut groups {
+                    let mut kept = Vec::new();
+                    for r in std::mem::take(&mut g.runs) {
+                        match stale(&r, e) {
+                            None => kept.push(r),
+                            Some(why) if partial => unfinished.push(format!("{}: {why}", r.path.display())),
+                            Some(why) => {
+                                return Err(UsageError(format!(
+                                    "{}: {why} (srsv paper run {name} --budget {budget} evaluates it)",
+                                    r.path.display()
+                                ))
+                                .into());
+                            }
+                        }
+                    }
+                    g.runs = kept;
+                }
+                groups.retain(|g| !g.runs.is_empty());
+                if groups.is_empty() {
+                    return Err(UsageError("no run has a current evaluation yet".into()).into());
+                }
             }
             let metric = match &file.metric {
                 Some(m) => m.clone(),

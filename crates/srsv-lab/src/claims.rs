@@ -60,8 +60,73 @@ pub enum Measure {
         /// Evaluation population.
         agents: Option<usize>,
     },
+    /// The cached evaluation of checkpoint `at` at `agents` (none: the first population), as
+    /// the file's `[evaluate]` settings wrote it (`srsv eval --sweep DIR --checkpoint NAME`).
+    Checkpoint {
+        /// Evaluation population.
+        agents: Option<usize>,
+        /// Which checkpoint.
+        at: Ckpt,
+    },
     /// The largest drop of the greedy curve below its running peak. Lower is better.
     Instability,
+}
+
+/// A checkpoint of every run: `latest`, `best` or `epoch-N`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Ckpt {
+    /// The last epoch's.
+    Latest,
+    /// The selection's best.
+    Best,
+    /// A numbered copy (`train.checkpoint_every`).
+    Epoch(usize),
+}
+
+impl Ckpt {
+    /// Parses `latest`, `best` or `epoch-N`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "latest" => Some(Ckpt::Latest),
+            "best" => Some(Ckpt::Best),
+            _ => s.strip_prefix("epoch-")?.parse().ok().map(Ckpt::Epoch),
+        }
+    }
+
+    /// Its folder under `checkpoints/` (and its cache's file stem under `evals/`).
+    pub fn folder(self) -> String {
+        match self {
+            Ckpt::Latest => "latest".into(),
+            Ckpt::Best => "best".into(),
+            Ckpt::Epoch(n) => format!("epoch-{n:04}"),
+        }
+    }
+
+    /// As written: `latest`, `best`, `epoch-N`.
+    pub fn name(self) -> String {
+        match self {
+            Ckpt::Epoch(n) => format!("epoch-{n}"),
+            other => other.folder(),
+        }
+    }
+}
+
+/// `[evaluate]`: the evaluation of one checkpoint of every run that `srsv paper run` adds
+/// after training (cached in each run folder), for `measure = "checkpoint"`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EvaluateSpec {
+    /// Which checkpoint.
+    pub checkpoint: Ckpt,
+    /// Populations.
+    pub agents: Vec<usize>,
+    /// Episodes per seed.
+    pub episodes: usize,
+    /// First seed.
+    pub seed: u64,
+    /// Seeds.
+    pub seeds: usize,
+    /// Greedy actions.
+    pub greedy: bool,
 }
 
 impl Measure {
@@ -69,7 +134,7 @@ impl Measure {
     pub fn lower_is_better(self, metric_lower: bool) -> bool {
         match self {
             Measure::Srt { .. } | Measure::Instability => true,
-            Measure::Window { .. } | Measure::Final { .. } => metric_lower,
+            Measure::Window { .. } | Measure::Final { .. } | Measure::Checkpoint { .. } => metric_lower,
         }
     }
 
@@ -81,6 +146,8 @@ impl Measure {
             Measure::Window { fraction } => format!("window@{fraction}"),
             Measure::Final { agents: Some(n) } => format!("final@{n}"),
             Measure::Final { agents: None } => "final".into(),
+            Measure::Checkpoint { agents: Some(n), at } => format!("{}@{n}", at.name()),
+            Measure::Checkpoint { agents: None, at } => at.name(),
             Measure::Instability => "instability".into(),
         }
     }
@@ -94,6 +161,10 @@ impl Measure {
             }
             Measure::Final { agents: Some(n) } => format!("{metric} of the best checkpoint at {n} agents"),
             Measure::Final { agents: None } => format!("{metric} of the best checkpoint"),
+            Measure::Checkpoint { agents: Some(n), at } => {
+                format!("{metric} of checkpoint {} at {n} agents", at.name())
+            }
+            Measure::Checkpoint { agents: None, at } => format!("{metric} of checkpoint {}", at.name()),
             Measure::Instability => format!("{metric}'s largest drop below its running peak"),
         }
     }
@@ -122,7 +193,7 @@ pub enum ClaimKind {
     /// Every comparison holds ("better" in the measure's direction).
     All(Vec<Compare>),
     /// `a`'s lead over `b` is larger at `to` agents than at `from` (the interval of
-    /// gap(to) - gap(from) above 0), on the final evaluations.
+    /// gap(to) - gap(from) above 0), on the final evaluations or a checkpoint's.
     GapGrows {
         /// The group ahead.
         a: String,
@@ -188,6 +259,8 @@ pub struct ClaimFile {
     pub window: f64,
     /// Populations of the final-evaluation table (empty: every one evaluated).
     pub populations: Vec<usize>,
+    /// The evaluation `srsv paper run` adds after training.
+    pub evaluate: Option<EvaluateSpec>,
     /// The claims.
     pub claims: Vec<Claim>,
 }
@@ -211,6 +284,31 @@ struct RawMeasures {
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
+struct RawEvaluate {
+    checkpoint: String,
+    agents: Vec<usize>,
+    #[serde(default = "ten")]
+    episodes: usize,
+    #[serde(default)]
+    seed: u64,
+    #[serde(default = "one")]
+    seeds: usize,
+    #[serde(default = "yes")]
+    greedy: bool,
+}
+
+fn ten() -> usize {
+    10
+}
+fn one() -> usize {
+    1
+}
+fn yes() -> bool {
+    true
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
 struct RawGap {
     a: String,
     b: String,
@@ -228,6 +326,7 @@ struct RawClaim {
     threshold: Option<f64>,
     window: Option<f64>,
     agents: Option<usize>,
+    checkpoint: Option<String>,
     compare: Option<Vec<String>>,
     gap_grows: Option<RawGap>,
     margin: Option<f64>,
@@ -244,6 +343,7 @@ struct Raw {
     budgets: BTreeMap<String, RawBudget>,
     #[serde(default)]
     measures: RawMeasures,
+    evaluate: Option<RawEvaluate>,
     claims: Vec<RawClaim>,
 }
 
@@ -326,6 +426,31 @@ impl ClaimFile {
             if w > 0.0 && w <= 1.0 { Ok(w) } else { Err(bad(format!("`{key}` = {w}: expected a fraction in (0, 1]"))) }
         };
         let window = check_window(window, "measures.window")?;
+        let evaluate = match raw.evaluate {
+            None => None,
+            Some(e) => {
+                let Some(checkpoint) = Ckpt::parse(&e.checkpoint) else {
+                    return Err(bad(format!(
+                        "`evaluate.checkpoint` = {:?}: expected latest, best or epoch-N",
+                        quote_short(&e.checkpoint)
+                    )));
+                };
+                if e.agents.is_empty() || e.agents.contains(&0) {
+                    return Err(bad("`evaluate.agents`: give populations of at least one agent".into()));
+                }
+                if e.episodes == 0 || e.seeds == 0 {
+                    return Err(bad("`evaluate`: `episodes` and `seeds` must be at least 1".into()));
+                }
+                Some(EvaluateSpec {
+                    checkpoint,
+                    agents: e.agents,
+                    episodes: e.episodes,
+                    seed: e.seed,
+                    seeds: e.seeds,
+                    greedy: e.greedy,
+                })
+            }
+        };
         if raw.claims.is_empty() {
             return Err(bad("`claims`: no claim".into()));
         }
@@ -346,9 +471,27 @@ impl ClaimFile {
                 "window" => Measure::Window { fraction: check_window(c.window.unwrap_or(window), "window")? },
                 "final" => Measure::Final { agents: c.agents },
                 "instability" => Measure::Instability,
+                "checkpoint" => {
+                    let Some(e) = &evaluate else {
+                        return Err(bad(format!("{at}: `measure` = \"checkpoint\" needs the file's `[evaluate]`")));
+                    };
+                    if let Some(c) = &c.checkpoint
+                        && Ckpt::parse(c) != Some(e.checkpoint)
+                    {
+                        return Err(bad(format!(
+                            "{at}: `checkpoint` = {:?}: `[evaluate]` evaluates {}",
+                            quote_short(c),
+                            e.checkpoint.name()
+                        )));
+                    }
+                    if let Some(n) = c.agents.filter(|n| !e.agents.contains(n)) {
+                        return Err(bad(format!("{at}: `agents` = {n}: not in `evaluate.agents`")));
+                    }
+                    Measure::Checkpoint { agents: c.agents, at: e.checkpoint }
+                }
                 other => {
                     return Err(bad(format!(
-                        "{at}: `measure` = {:?}: expected srt, window, final or instability",
+                        "{at}: `measure` = {:?}: expected srt, window, final, checkpoint or instability",
                         quote_short(other)
                     )));
                 }
@@ -358,7 +501,11 @@ impl ClaimFile {
             };
             unused("threshold", c.threshold.is_some() && !matches!(measure, Measure::Srt { .. }))?;
             unused("window", c.window.is_some() && !matches!(measure, Measure::Window { .. }))?;
-            unused("agents", c.agents.is_some() && !matches!(measure, Measure::Final { .. }))?;
+            unused(
+                "agents",
+                c.agents.is_some() && !matches!(measure, Measure::Final { .. } | Measure::Checkpoint { .. }),
+            )?;
+            unused("checkpoint", c.checkpoint.is_some() && !matches!(measure, Measure::Checkpoint { .. }))?;
             if let Some(m) = c.margin.filter(|m| !(m.is_finite() && *m >= 0.0)) {
                 return Err(bad(format!("{at}: `margin` = {m}: expected a number >= 0")));
             }
@@ -369,8 +516,10 @@ impl ClaimFile {
                     ClaimKind::All(parsed.map_err(|why| bad(format!("{at}: `compare`: {why}")))?)
                 }
                 (None, Some(g)) => {
-                    if !matches!(measure, Measure::Final { agents: None }) {
-                        return Err(bad(format!("{at}: `gap_grows` needs measure = \"final\" without `agents`")));
+                    if !matches!(measure, Measure::Final { agents: None } | Measure::Checkpoint { agents: None, .. }) {
+                        return Err(bad(format!(
+                            "{at}: `gap_grows` needs measure = \"final\" or \"checkpoint\" without `agents`"
+                        )));
                     }
                     if g.from >= g.to || g.a == g.b {
                         return Err(bad(format!("{at}: `gap_grows`: expected two groups and from < to")));
@@ -407,6 +556,7 @@ impl ClaimFile {
             thresholds,
             window,
             populations: m.populations,
+            evaluate,
             claims,
         })
     }

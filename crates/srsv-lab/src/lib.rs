@@ -4,6 +4,7 @@
 #![warn(missing_docs)]
 
 pub mod claims;
+pub mod eval_cache;
 pub mod paper;
 pub mod plot;
 pub mod render;

@@ -168,6 +168,9 @@ fn measures(file: &ClaimFile, groups: &[Group]) -> Vec<Measure> {
     pops.sort_unstable();
     pops.dedup();
     out.extend(pops.into_iter().map(|n| Measure::Final { agents: Some(n) }));
+    if let Some(e) = &file.evaluate {
+        out.extend(e.agents.iter().map(|&n| Measure::Checkpoint { agents: Some(n), at: e.checkpoint }));
+    }
     out.push(Measure::Instability);
     for c in &file.claims {
         if !out.contains(&c.measure) && !matches!(c.kind, ClaimKind::GapGrows { .. }) {
@@ -182,6 +185,7 @@ fn kind_name(m: Measure) -> &'static str {
         Measure::Srt { .. } => "srt",
         Measure::Window { .. } => "window",
         Measure::Final { .. } => "final",
+        Measure::Checkpoint { .. } => "checkpoint",
         Measure::Instability => "instability",
     }
 }
@@ -327,6 +331,17 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
                 "env steps to the first greedy evaluation with {metric} at or above the threshold (SRT; lower is better)"
             ),
             "window" => ms[0].describe(metric),
+            "checkpoint" => {
+                let e = file.evaluate.as_ref().expect("checkpoint measures come from [evaluate]");
+                format!(
+                    "{metric} of each run's checkpoint {} (cached evaluation: {} episodes x {} seed(s) from seed {}, {})",
+                    e.checkpoint.name(),
+                    e.episodes,
+                    e.seeds,
+                    e.seed,
+                    if e.greedy { "greedy" } else { "sampled" }
+                )
+            }
             "final" => format!(
                 "{metric} of each run's best checkpoint in its final evaluation, by population (a best-checkpoint number: the paper's tables report these)"
             ),
@@ -338,7 +353,7 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
         let mut header = vec!["group".to_string()];
         header.extend(ms.iter().map(|m| match m {
             Measure::Srt { threshold } => format!("{metric} >= {threshold}"),
-            Measure::Final { agents: Some(n) } => format!("{n} agents"),
+            Measure::Final { agents: Some(n) } | Measure::Checkpoint { agents: Some(n), .. } => format!("{n} agents"),
             other => other.key(),
         }));
         let mut rows = Vec::new();
@@ -453,13 +468,20 @@ pub fn archive_sweep(src: &Path, dest: &Path) -> Result<()> {
         for f in ["config.toml", "metrics.csv", "eval.jsonl", "final_eval.json", "train.log"] {
             copy(run.path().join(f), to.join(f))?;
         }
+        if let Ok(evals) = std::fs::read_dir(run.path().join(crate::eval_cache::EVALS_DIR)) {
+            let dir = to.join(crate::eval_cache::EVALS_DIR);
+            std::fs::create_dir_all(&dir).map_err(|e| io(&dir, e))?;
+            for e in evals.flatten().filter(|e| e.file_type().is_ok_and(|t| t.is_file())) {
+                copy(e.path(), dir.join(e.file_name()))?;
+            }
+        }
     }
     Ok(())
 }
 
 fn parts_text(claim: &Claim, r: &ClaimResult) -> String {
     let m = claim.measure;
-    let m = if matches!(claim.kind, ClaimKind::GapGrows { .. }) { Measure::Final { agents: None } } else { m };
+    let m = if matches!(claim.kind, ClaimKind::GapGrows { .. }) { Measure::Window { fraction: 1.0 } } else { m };
     r.parts
         .iter()
         .map(|p| {

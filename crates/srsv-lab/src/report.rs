@@ -35,6 +35,9 @@ pub struct EvalPoint {
     pub metrics: BTreeMap<String, f64>,
 }
 
+/// An evaluation's result: population -> metric -> summary.
+pub type Populations = BTreeMap<usize, BTreeMap<String, Summary>>;
+
 /// What a report reads of one run folder.
 #[derive(Clone, Debug)]
 pub struct RunData {
@@ -47,7 +50,10 @@ pub struct RunData {
     /// Training wall seconds at the end of each epoch (index = epoch - 1).
     pub wall_s: Vec<f64>,
     /// Final evaluation: population -> metric -> summary.
-    pub final_eval: Option<BTreeMap<usize, BTreeMap<String, Summary>>>,
+    pub final_eval: Option<Populations>,
+    /// Cached evaluations of checkpoints (`RUN/evals/NAME.json`): folder name -> (what was
+    /// evaluated, the result).
+    pub checkpoint_evals: BTreeMap<String, (crate::eval_cache::EvalKey, Populations)>,
     /// The epoch of its `best` checkpoint (the selection evaluation it was saved at).
     pub best_epoch: Option<usize>,
 }
@@ -115,21 +121,39 @@ pub fn read_run(path: &Path) -> Result<RunData> {
         Err(_) => None,
         Ok(text) => {
             let v: Value = serde_json::from_str(&text).map_err(|e| bad(&fe_path, e))?;
-            let mut pops = BTreeMap::new();
-            for p in v["populations"].as_array().ok_or_else(|| bad(&fe_path, "no populations"))? {
-                let agents = p["agents"].as_u64().ok_or_else(|| bad(&fe_path, "a population without agents"))?;
-                let mut m = BTreeMap::new();
-                for (k, s) in p["metrics"].as_object().into_iter().flatten() {
-                    if let (Some(mean), Some(std), Some(n)) = (s["mean"].as_f64(), s["std"].as_f64(), s["n"].as_u64()) {
-                        m.insert(k.clone(), Summary { mean, std, n: n as usize });
-                    }
-                }
-                pops.insert(agents as usize, m);
-            }
-            Some(pops)
+            Some(parse_populations(&v, &fe_path)?)
         }
     };
-    Ok(RunData { path: path.to_path_buf(), exp, evals, wall_s, final_eval, best_epoch: best_epoch(path) })
+    let mut checkpoint_evals = BTreeMap::new();
+    for (name, key, result) in crate::eval_cache::read_all(path) {
+        let p = path.join(crate::eval_cache::EVALS_DIR).join(format!("{name}.json"));
+        checkpoint_evals.insert(name, (key, parse_populations(&result, &p)?));
+    }
+    Ok(RunData {
+        path: path.to_path_buf(),
+        exp,
+        evals,
+        wall_s,
+        final_eval,
+        best_epoch: best_epoch(path),
+        checkpoint_evals,
+    })
+}
+
+/// Population -> metric -> summary of an evaluation's JSON (`srsv eval --json`).
+fn parse_populations(v: &Value, path: &Path) -> Result<Populations> {
+    let mut pops = BTreeMap::new();
+    for p in v["populations"].as_array().ok_or_else(|| bad(path, "no populations"))? {
+        let agents = p["agents"].as_u64().ok_or_else(|| bad(path, "a population without agents"))?;
+        let mut m = BTreeMap::new();
+        for (k, s) in p["metrics"].as_object().into_iter().flatten() {
+            if let (Some(mean), Some(std), Some(n)) = (s["mean"].as_f64(), s["std"].as_f64(), s["n"].as_u64()) {
+                m.insert(k.clone(), Summary { mean, std, n: n as usize });
+            }
+        }
+        pops.insert(agents as usize, m);
+    }
+    Ok(pops)
 }
 
 /// The groups of a sweep folder (its index's groups, in grid order; points without a run
@@ -659,6 +683,7 @@ mod tests {
                 .collect(),
             ),
             best_epoch: None,
+            checkpoint_evals: BTreeMap::new(),
         }
     }
 

@@ -61,6 +61,14 @@ pub fn measure_run(run: &RunData, measure: Measure, metric: &str) -> Option<Seed
             };
             (pop.get(metric)?.mean, false)
         }
+        Measure::Checkpoint { agents, at } => {
+            let (_, pops) = run.checkpoint_evals.get(&at.folder())?;
+            let pop = match agents {
+                Some(n) => pops.get(&n)?,
+                None => pops.values().next()?,
+            };
+            (pop.get(metric)?.mean, false)
+        }
         Measure::Instability => {
             if curve.is_empty() {
                 return None;
@@ -189,10 +197,11 @@ pub fn decide(claim: &Claim, groups: &[Group], metric: &str, metric_lower: bool)
         ClaimKind::GapGrows { a, b, from, to } => {
             let (ga, gb) = (find(a)?, find(b)?);
             let at = |g: &Group, n: usize| -> BTreeMap<u64, f64> {
-                group_values(g, Measure::Final { agents: Some(n) }, metric)
-                    .into_iter()
-                    .map(|v| (v.seed, sign * v.value))
-                    .collect()
+                let m = match claim.measure {
+                    Measure::Checkpoint { at, .. } => Measure::Checkpoint { agents: Some(n), at },
+                    _ => Measure::Final { agents: Some(n) },
+                };
+                group_values(g, m, metric).into_iter().map(|v| (v.seed, sign * v.value)).collect()
             };
             // Seeds with both populations evaluated: each seed carries its pair.
             let pairs = |g: &Group| -> Vec<(f64, f64)> {
@@ -276,6 +285,7 @@ mod tests {
             wall_s: vec![1.0; 10],
             final_eval: Some([(3usize, fin)].into()),
             best_epoch: None,
+            checkpoint_evals: Default::default(),
         }
     }
 
