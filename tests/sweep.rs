@@ -399,8 +399,9 @@ fn the_paper_sweep_files_resolve_and_write_their_slurm_scripts() {
         checked += 1;
     }
     // 2 budgets x (Table 1: 2, Table 2: 1, Table 3: 2, w/o pi: 1, ablation: 1, HalfCheetah: 4)
-    // + SMAC curves (laptop 6, paper 4: its 3s5z is Table 3's) + the 3m claims (2, laptop)
-    assert_eq!(checked, 2 * 11 + 10 + 2);
+    // + SMAC curves (laptop 6, paper 4: its 3s5z is Table 3's) + the claim files' (3m: 2,
+    // Table 1: 2; laptop)
+    assert_eq!(checked, 2 * 11 + 10 + 2 + 2);
 }
 
 /// A paper driver end to end on tiny sweeps in its place (SRSV_PAPER_SWEEP_FILES): Table 3's
@@ -613,4 +614,37 @@ gap_grows = { a = "srsv", b = "mat", from = 2, to = 4 }
         &["unknown.toml", "group mapo", "groups: srsv, mat"],
     );
     assert_one_error_line(&srsv(&["paper", "run", c, "--budget", "paper"]), &["no budget \"paper\" (budgets: laptop)"]);
+}
+
+/// Every claim file of configs/paper loads, names only groups of its sweeps, and each budget's
+/// sweeps write their Slurm scripts (`srsv paper run --slurm --dry-run`).
+#[test]
+fn every_claim_file_loads_and_its_budgets_resolve() {
+    let d = scratch("paper_claim_files");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let o = Command::new(env!("CARGO_BIN_EXE_srsv")).args(["paper", "list"]).current_dir(root).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut checked = 0;
+    for entry in std::fs::read_dir(root.join("configs/paper")).unwrap() {
+        let file = entry.unwrap().path();
+        let text = std::fs::read_to_string(&file).unwrap();
+        let budgets: toml::Table = toml::from_str::<toml::Table>(&text).unwrap()["budgets"].as_table().unwrap().clone();
+        for b in budgets.keys() {
+            let out = d.join(format!("{}-{b}", file.file_stem().unwrap().to_string_lossy()));
+            let o = srsv(&[
+                "paper",
+                "run",
+                file.to_str().unwrap(),
+                "--budget",
+                b,
+                "--sweeps",
+                out.to_str().unwrap(),
+                "--slurm",
+                "--dry-run",
+            ]);
+            assert!(o.status.success(), "{} {b}: {}", file.display(), stderr(&o));
+            checked += 1;
+        }
+    }
+    assert!(checked >= 2, "{checked}");
 }

@@ -161,7 +161,7 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
             check_output_dir(&sweeps)?;
             let dirs = sweep_dirs(&file, &budget, &sweeps)?;
             for (f, out) in &dirs {
-                println!("== {} -> {}", f.display(), out.display());
+                println!("== {} -> {}", srsv_lab::paper::lexical(f).display(), out.display());
                 if slurm {
                     let o = SlurmOptions {
                         partition: partition.clone(),
