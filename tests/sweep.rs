@@ -600,6 +600,17 @@ gap_grows = { a = "srsv", b = "mat", from = 2, to = 4 }
     assert!(!results.join("sweeps/grid/runs/mat_seed-3/checkpoints").exists());
     let png = std::fs::read(results.join("curves/reach_ratio.png")).unwrap();
     assert_eq!(&png[..4], b"\x89PNG");
+    // The verdict table over report folders: one row per claim, linked to its report.
+    let o = srsv(&["paper", "summary", "--results", d.to_str().unwrap(), "--link-base", d.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = stdout(&o);
+    let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| `")).collect();
+    assert_eq!(rows.len(), 2 * 4, "two report folders: {table}");
+    assert!(
+        rows[0].contains("([results](results/README.md))") && rows[0].contains("\"the last epoch's policy scales\""),
+        "{}",
+        rows[0]
+    );
 
     // Bad claim files: one line, exit 2, naming the file and the key.
     let typo = write(&d, "typo.toml", &std::fs::read_to_string(&claims).unwrap().replace("\"srt\"", "\"str\""));

@@ -79,6 +79,19 @@ pub enum PaperCommand {
     },
     /// The claim files in configs/paper and their budgets.
     List,
+    /// The verdict table over every report folder (README's results table).
+    #[command(after_help = "Example:\n  srsv paper summary -o /tmp/verdicts.md")]
+    Summary {
+        /// Where the report folders are.
+        #[arg(long, value_name = "DIR", default_value = "docs/results/paper")]
+        results: PathBuf,
+        /// Links relative to this folder (README's).
+        #[arg(long, value_name = "DIR", default_value = ".")]
+        link_base: PathBuf,
+        /// Write the table to this file instead of stdout.
+        #[arg(short, long, value_name = "FILE")]
+        output: Option<PathBuf>,
+    },
 }
 
 /// Why run `r`'s cached evaluation of `e.checkpoint` is not current (none: it is).
@@ -125,6 +138,20 @@ fn git_commit() -> String {
 
 pub fn run(what: PaperCommand) -> anyhow::Result<()> {
     match what {
+        PaperCommand::Summary { results, link_base, output } => {
+            if let Some(p) = &output {
+                srsv_train::run_dir::check_output_file(p)?;
+            }
+            let table = srsv_lab::paper::summary_table(&results, &link_base)?;
+            match output {
+                Some(p) => {
+                    write_atomic(&p, table.as_bytes())?;
+                    println!("wrote {}", p.display());
+                }
+                None => print!("{table}"),
+            }
+            Ok(())
+        }
         PaperCommand::List => {
             let dir = std::path::Path::new("configs/paper");
             let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
@@ -310,6 +337,7 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
                 ("cells.csv", rep.cells_csv.as_str()),
                 ("seeds.csv", rep.seeds_csv.as_str()),
                 ("verdicts.csv", rep.verdicts_csv.as_str()),
+                ("claims.json", &serde_json::to_string_pretty(&rep.summary).expect("JSON")),
             ] {
                 write_atomic(&results.join(f), text.as_bytes())?;
             }

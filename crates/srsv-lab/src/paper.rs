@@ -84,6 +84,9 @@ pub struct PaperReport {
     pub verdicts_csv: String,
     /// The verdict of each claim, in the file's order (`None`: a group had no value).
     pub verdicts: Vec<(String, Option<Verdict>)>,
+    /// `claims.json`: each claim with the paper's words and evidence, ours and the verdict
+    /// (what `srsv paper summary` tabulates over every report folder).
+    pub summary: serde_json::Value,
 }
 
 /// `holds`, `does not hold`, `undecided`.
@@ -269,6 +272,7 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
     let mut verdicts = Vec::new();
     let mut rows = Vec::new();
     let mut details = String::new();
+    let mut summary = Vec::new();
     for claim in &file.claims {
         let res = decide(claim, groups, metric, file.lower_is_better);
         let (verdict_cell, ours) = match &res {
@@ -293,6 +297,14 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
             Err(m) => (format!("not measured ({} has no value)", m.0), String::new()),
         };
         verdicts.push((claim.id.clone(), res.as_ref().ok().map(|r| r.verdict)));
+        summary.push(serde_json::json!({
+            "id": claim.id,
+            "paper": claim.paper.trim(),
+            "evidence": claim.evidence.as_deref().map(str::trim),
+            "measure": claim.measure.describe(claim.metric.as_deref().unwrap_or(metric)),
+            "ours": ours.replace("<br>", "; "),
+            "verdict": verdict_cell,
+        }));
         rows.push(vec![
             format!("`{}`", claim.id),
             format!("\"{}\"", claim.paper.trim()),
@@ -404,7 +416,21 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
         );
     }
     let text = |w: csv::Writer<Vec<u8>>| String::from_utf8(w.into_inner().expect(written)).expect("UTF-8 CSV");
-    Ok(PaperReport { markdown: md, cells_csv: text(cells), seeds_csv: text(seeds), verdicts_csv: text(verd), verdicts })
+    Ok(PaperReport {
+        markdown: md,
+        cells_csv: text(cells),
+        seeds_csv: text(seeds),
+        verdicts_csv: text(verd),
+        verdicts,
+        summary: serde_json::json!({
+            "name": file.name,
+            "title": file.title,
+            "budget": budget,
+            "budget_summary": b.summary,
+            "partial": !prov.unfinished.is_empty(),
+            "claims": summary,
+        }),
+    })
 }
 
 /// `10000` -> `10,000`.
@@ -499,4 +525,61 @@ fn parts_text(claim: &Claim, r: &ClaimResult) -> String {
         })
         .collect::<Vec<_>>()
         .join("<br>")
+}
+
+/// The verdict table over report folders (each `DIR/*/claims.json`, in name order): claim |
+/// the paper | ours | verdict, each row linked to its report (links relative to `link_base`).
+pub fn summary_table(reports: &Path, link_base: &Path) -> Result<String> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(reports)
+        .map_err(|e| Error::input(format!("{}: {e}", reports.display())))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("claims.json").is_file())
+        .collect();
+    dirs.sort();
+    if dirs.is_empty() {
+        return Err(Error::input(format!("{}: no report folder with a claims.json", reports.display())));
+    }
+    let mut out = String::new();
+    out.push_str("| claim | the paper | ours | verdict |\n|---|---|---|---|\n");
+    for d in dirs {
+        let p = d.join("claims.json");
+        let text = std::fs::read_to_string(&p).map_err(|e| Error::io(&p, e))?;
+        let v: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| Error::input(format!("{}: {e}", p.display())))?;
+        let link = pathdiff(&d.join("README.md"), link_base);
+        let partial = if v["partial"].as_bool() == Some(true) { ", partial" } else { "" };
+        for c in v["claims"].as_array().into_iter().flatten() {
+            let s = |k: &str| c[k].as_str().unwrap_or("").replace('|', "\\|");
+            let evidence = c["evidence"].as_str().map_or(String::new(), |e| format!(" ({})", e.replace('|', "\\|")));
+            let _ = writeln!(
+                out,
+                "| `{}`: {} | \"{}\"{evidence} | {} ([{}{partial}]({})) | {} |",
+                s("id"),
+                s("measure"),
+                s("paper"),
+                s("ours"),
+                d.file_name().unwrap_or_default().to_string_lossy(),
+                link.display(),
+                s("verdict")
+            );
+        }
+    }
+    Ok(out)
+}
+
+/// `target` relative to the folder `base` (both relative to the working folder, or both
+/// absolute), lexically.
+fn pathdiff(target: &Path, base: &Path) -> PathBuf {
+    let (t, b) = (lexical(target), lexical(base));
+    let tc: Vec<_> = t.components().collect();
+    let bc: Vec<_> = b.components().collect();
+    let common = tc.iter().zip(&bc).take_while(|(x, y)| x == y).count();
+    let mut out = PathBuf::new();
+    for _ in common..bc.len() {
+        out.push("..");
+    }
+    for c in &tc[common..] {
+        out.push(c);
+    }
+    out
 }
