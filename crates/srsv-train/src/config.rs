@@ -608,7 +608,8 @@ impl Experiment {
         let origin = if sets.is_empty() { source.to_string() } else { format!("{source} + --set") };
         let set_keys: Vec<String> =
             sets.iter().filter_map(|s| s.split_once('=').map(|(k, _)| k.trim().to_string())).collect();
-        let provenance = crate::profile::resolve(&mut table, &origin, &set_keys)?;
+        let defaults = crate::profile::Defaults { lr: PpoSection::default().lr, steps: TrainSection::default().steps };
+        let provenance = crate::profile::resolve(&mut table, &origin, &set_keys, defaults)?;
         let mut exp: Experiment = table
             .try_into()
             .map_err(|e: toml::de::Error| ConfigError::Other(format!("{origin}: {}", e.message().trim())))?;

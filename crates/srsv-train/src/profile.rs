@@ -355,14 +355,23 @@ fn on_policy_common(
     v.push(("ppo.bootstrap_truncation", b(bootstrap_truncation), format!("{why} (use_proper_time_limits {limits})")));
 }
 
+/// The global defaults that some profile values follow (the config's `Default`s, passed in so
+/// this module needs nothing of the config's).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Defaults {
+    /// `ppo.lr`'s default.
+    pub lr: f64,
+    /// `train.steps`'s default.
+    pub steps: usize,
+}
+
 /// The network defaults of an algorithm's `[algo]` keys (the same under both profiles).
-fn algo_defaults(algo: AlgoName, table: &toml::Table) -> Vec<ProfileEntry> {
+fn algo_defaults(algo: AlgoName, table: &toml::Table, defaults: Defaults) -> Vec<ProfileEntry> {
     let mut v: Vec<ProfileEntry> = Vec::new();
     if algo.is_mappo() {
         let why = || format!("{} network default (on-policy config.py)", algo.name());
         // The shared recipe: the critic learns at the actor's rate.
-        let lr =
-            table.get("ppo").and_then(|p| p.get("lr")).cloned().unwrap_or(f(crate::config::PpoSection::default().lr));
+        let lr = table.get("ppo").and_then(|p| p.get("lr")).cloned().unwrap_or(f(defaults.lr));
         v.push(("algo.critic_lr", lr, "the shared recipe: ppo.lr".into()));
         v.push(("algo.hidden", i(64), why()));
         v.push(("algo.layers", i(2), why()));
@@ -406,7 +415,7 @@ fn algo_defaults(algo: AlgoName, table: &toml::Table) -> Vec<ProfileEntry> {
                 format!("{}: a GRU trains with Burn's autodiff (no fused GRU backward)", algo.name()),
             ));
             // After the profile's values are in the table: the chunk tiles its train.steps.
-            let (len, fit) = chunk_len(table);
+            let (len, fit) = chunk_len(table, defaults.steps);
             v.push(("algo.chunk_len", i(len), format!("on-policy config.py data_chunk_length{fit}")));
         }
     }
@@ -415,11 +424,8 @@ fn algo_defaults(algo: AlgoName, table: &toml::Table) -> Vec<ProfileEntry> {
 
 /// MAPPO's chunk of 10 steps, or the largest divisor of `train.steps` below 10 when 10 does not
 /// divide it (chunks tile the rollout), with a note saying so.
-fn chunk_len(table: &toml::Table) -> (i64, String) {
-    let steps = get(table, "train.steps")
-        .and_then(|v| v.as_integer())
-        .unwrap_or(crate::config::TrainSection::default().steps as i64)
-        .max(1);
+fn chunk_len(table: &toml::Table, default_steps: usize) -> (i64, String) {
+    let steps = get(table, "train.steps").and_then(|v| v.as_integer()).unwrap_or(default_steps as i64).max(1);
     let len = (1..=10).rev().find(|d| steps % d == 0).unwrap_or(1);
     let why = if len == 10 { String::new() } else { format!(" (10 does not divide train.steps = {steps}: {len})") };
     (len, why)
@@ -473,7 +479,12 @@ fn env_scenario(table: &mut toml::Table, prov: &mut Provenance) {
 /// Resolves the algorithm of `table` (a config file with its `--set`s applied), refuses keys
 /// it does not use, and fills in its profile's values where the table is silent. `set_keys`
 /// are the dotted keys given by `--set` (for the provenance).
-pub fn resolve(table: &mut toml::Table, source: &str, set_keys: &[String]) -> Result<Provenance, ConfigError> {
+pub fn resolve(
+    table: &mut toml::Table,
+    source: &str,
+    set_keys: &[String],
+    defaults: Defaults,
+) -> Result<Provenance, ConfigError> {
     let mut prov = Provenance::default();
     for (sec, t) in table.iter() {
         if let Some(t) = t.as_table() {
@@ -614,7 +625,7 @@ pub fn resolve(table: &mut toml::Table, source: &str, set_keys: &[String]) -> Re
             }
         }
     }
-    for (key, value, why) in algo_defaults(algo, table) {
+    for (key, value, why) in algo_defaults(algo, table, defaults) {
         if get(table, key).is_none() {
             insert(table, key, value);
             prov.0.insert(key.into(), why);

@@ -32,6 +32,9 @@ use crate::error::{Error, Result};
 pub const CONFIG_FILE: &str = "config.toml";
 /// Per-epoch metrics file name.
 pub const METRICS_FILE: &str = "metrics.csv";
+
+/// Time columns of `metrics.csv` (everything else is reproducible from the seed).
+pub const TIME_COLUMNS: &[&str] = &["wall_s", "env_steps_per_s", "env_s", "decode_s", "update_s"];
 /// Periodic evaluation file name.
 pub const EVAL_FILE: &str = "eval.jsonl";
 /// Log file name.

@@ -18,8 +18,8 @@ use std::path::{Path, PathBuf};
 use syntaxdot_summary::SummaryWriter;
 
 use crate::error::{Error, Result};
+use crate::run_dir::TIME_COLUMNS;
 use crate::run_dir::{EVAL_FILE, METRICS_FILE, RunDir, create_exclusive};
-use crate::trainer::TIME_COLUMNS;
 
 /// The run's TensorBoard folder.
 pub const TB_DIR: &str = "tensorboard";

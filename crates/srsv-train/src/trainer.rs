@@ -99,8 +99,7 @@ pub struct TrainRun<'a> {
     pub before_writes: Box<dyn FnOnce() -> Result<()> + 'a>,
 }
 
-/// Time columns of `metrics.csv` (everything else is reproducible from the seed).
-pub const TIME_COLUMNS: &[&str] = &["wall_s", "env_steps_per_s", "env_s", "decode_s", "update_s"];
+pub use crate::run_dir::TIME_COLUMNS;
 
 fn metric_columns(env_metrics: &[String]) -> Vec<String> {
     let mut h: Vec<String> =
