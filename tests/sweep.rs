@@ -400,8 +400,8 @@ fn the_paper_sweep_files_resolve_and_write_their_slurm_scripts() {
     }
     // 2 budgets x (Table 1: 2, Table 2: 1, Table 3: 2, w/o pi: 1, ablation: 1, HalfCheetah: 4)
     // + SMAC curves (laptop 6, paper 4: its 3s5z is Table 3's) + the claim files' (3m: 2,
-    // Table 1: 2, architectures: 1; laptop)
-    assert_eq!(checked, 2 * 11 + 10 + 2 + 2 + 1);
+    // Table 1: 2 laptop + 1 paper, architectures: 1)
+    assert_eq!(checked, 2 * 11 + 10 + 2 + 3 + 1);
 }
 
 /// A paper driver end to end on tiny sweeps in its place (SRSV_PAPER_SWEEP_FILES): Table 3's

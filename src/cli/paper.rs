@@ -204,7 +204,7 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
                     super::sweep::slurm_file(f, Some(out.clone()), false, &o)?;
                 } else {
                     super::sweep::run_file(f, jobs, Some(out.clone()), false, false)?;
-                    if let Some(e) = &file.evaluate {
+                    for e in &file.budget(&budget)?.evaluate {
                         println!("== evaluating every run's {} checkpoint", e.checkpoint.name());
                         super::eval::eval_sweep(out, &super::eval::sweep_args(out, e))?;
                     }
@@ -212,7 +212,7 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
             }
             let report = format!("srsv paper report {name} --budget {budget} --sweeps {}", sweeps.display());
             if slurm {
-                let evaluate = if file.evaluate.is_some() {
+                let evaluate = if !file.budget(&budget)?.evaluate.is_empty() {
                     format!(
                         "srsv paper run {name} --budget {budget} --sweeps {} (here: the evaluations), then ",
                         sweeps.display()
@@ -270,11 +270,12 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
             }
             // The cached checkpoint evaluations must be of these settings and these weights.
             let mut groups = groups;
-            if let Some(e) = &file.evaluate {
+            let evaluations = &file.budget(&budget)?.evaluate;
+            if !evaluations.is_empty() {
                 for g in &mut groups {
                     let mut kept = Vec::new();
                     for r in std::mem::take(&mut g.runs) {
-                        match stale(&r, e) {
+                        match evaluations.iter().find_map(|e| stale(&r, e)) {
                             None => kept.push(r),
                             Some(why) if partial => unfinished.push(format!("{}: {why}", r.path.display())),
                             Some(why) => {

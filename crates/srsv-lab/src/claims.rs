@@ -234,6 +234,9 @@ pub struct Budget {
     pub sweeps: Vec<PathBuf>,
     /// The budget in words.
     pub summary: String,
+    /// The checkpoint evaluations `srsv paper run` adds after training (the budget's own
+    /// `evaluate`, else the file's).
+    pub evaluate: Vec<EvaluateSpec>,
 }
 
 /// A claim file.
@@ -259,8 +262,6 @@ pub struct ClaimFile {
     pub window: f64,
     /// Populations of the final-evaluation table (empty: every one evaluated).
     pub populations: Vec<usize>,
-    /// The evaluation `srsv paper run` adds after training.
-    pub evaluate: Option<EvaluateSpec>,
     /// The claims.
     pub claims: Vec<Claim>,
 }
@@ -270,6 +271,24 @@ pub struct ClaimFile {
 struct RawBudget {
     sweeps: Vec<PathBuf>,
     summary: String,
+    evaluate: Option<OneOrMany>,
+}
+
+/// `[evaluate]` or `[[evaluate]]`.
+#[derive(Debug, Deserialize)]
+#[serde(untagged)]
+enum OneOrMany {
+    One(RawEvaluate),
+    Many(Vec<RawEvaluate>),
+}
+
+impl OneOrMany {
+    fn into_vec(self) -> Vec<RawEvaluate> {
+        match self {
+            OneOrMany::One(e) => vec![e],
+            OneOrMany::Many(v) => v,
+        }
+    }
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -343,7 +362,7 @@ struct Raw {
     budgets: BTreeMap<String, RawBudget>,
     #[serde(default)]
     measures: RawMeasures,
-    evaluate: Option<RawEvaluate>,
+    evaluate: Option<OneOrMany>,
     claims: Vec<RawClaim>,
 }
 
@@ -388,7 +407,7 @@ impl ClaimFile {
         let name = path.file_stem().map_or("claims".into(), |s| s.to_string_lossy().into_owned());
         srsv_train::run_dir::check_component(&name).map_err(|why| bad(format!("the file name: {why}")))?;
         let dir = path.parent().unwrap_or(Path::new("."));
-        let mut budgets = BTreeMap::new();
+        let mut raw_budgets = Vec::new();
         if raw.budgets.is_empty() {
             return Err(bad("`budgets`: give at least one budget (`[budgets.laptop]`)".into()));
         }
@@ -414,7 +433,7 @@ impl ClaimFile {
             if let Some(w) = stems.windows(2).find(|w| w[0] == w[1]) {
                 return Err(bad(format!("`budgets.{b}.sweeps`: two sweep files named {}", w[0])));
             }
-            budgets.insert(b, Budget { sweeps, summary: rb.summary });
+            raw_budgets.push((b, RawBudget { sweeps, summary: rb.summary, evaluate: rb.evaluate }));
         }
         let m = raw.measures;
         let thresholds = m.thresholds.unwrap_or_else(|| vec![0.25, 0.5, 0.75, 1.0]);
@@ -426,31 +445,43 @@ impl ClaimFile {
             if w > 0.0 && w <= 1.0 { Ok(w) } else { Err(bad(format!("`{key}` = {w}: expected a fraction in (0, 1]"))) }
         };
         let window = check_window(window, "measures.window")?;
-        let evaluate = match raw.evaluate {
-            None => None,
-            Some(e) => {
+        let evaluations = |raw: Option<OneOrMany>, key: &str| -> Result<Vec<EvaluateSpec>> {
+            let mut out: Vec<EvaluateSpec> = Vec::new();
+            for e in raw.map(OneOrMany::into_vec).unwrap_or_default() {
                 let Some(checkpoint) = Ckpt::parse(&e.checkpoint) else {
                     return Err(bad(format!(
-                        "`evaluate.checkpoint` = {:?}: expected latest, best or epoch-N",
+                        "`{key}.checkpoint` = {:?}: expected latest, best or epoch-N",
                         quote_short(&e.checkpoint)
                     )));
                 };
                 if e.agents.is_empty() || e.agents.contains(&0) {
-                    return Err(bad("`evaluate.agents`: give populations of at least one agent".into()));
+                    return Err(bad(format!("`{key}.agents`: give populations of at least one agent")));
                 }
                 if e.episodes == 0 || e.seeds == 0 {
-                    return Err(bad("`evaluate`: `episodes` and `seeds` must be at least 1".into()));
+                    return Err(bad(format!("`{key}`: `episodes` and `seeds` must be at least 1")));
                 }
-                Some(EvaluateSpec {
+                if out.iter().any(|o| o.checkpoint == checkpoint) {
+                    return Err(bad(format!("`{key}`: checkpoint {} evaluated twice", checkpoint.name())));
+                }
+                out.push(EvaluateSpec {
                     checkpoint,
                     agents: e.agents,
                     episodes: e.episodes,
                     seed: e.seed,
                     seeds: e.seeds,
                     greedy: e.greedy,
-                })
+                });
             }
+            Ok(out)
         };
+        let default_evaluate = evaluations(raw.evaluate, "evaluate")?;
+        let mut budgets = BTreeMap::new();
+        for (b, rb) in raw_budgets {
+            let own = evaluations(rb.evaluate, &format!("budgets.{b}.evaluate"))?;
+            let evaluate = if own.is_empty() { default_evaluate.clone() } else { own };
+            budgets.insert(b, Budget { sweeps: rb.sweeps, summary: rb.summary, evaluate });
+        }
+        let every: Vec<&EvaluateSpec> = budgets.values().flat_map(|b: &Budget| b.evaluate.iter()).collect();
         if raw.claims.is_empty() {
             return Err(bad("`claims`: no claim".into()));
         }
@@ -472,22 +503,36 @@ impl ClaimFile {
                 "final" => Measure::Final { agents: c.agents },
                 "instability" => Measure::Instability,
                 "checkpoint" => {
-                    let Some(e) = &evaluate else {
-                        return Err(bad(format!("{at}: `measure` = \"checkpoint\" needs the file's `[evaluate]`")));
+                    let named = match &c.checkpoint {
+                        Some(n) => Some(Ckpt::parse(n).ok_or_else(|| {
+                            bad(format!("{at}: `checkpoint` = {:?}: expected latest, best or epoch-N", quote_short(n)))
+                        })?),
+                        None => None,
                     };
-                    if let Some(c) = &c.checkpoint
-                        && Ckpt::parse(c) != Some(e.checkpoint)
+                    let mut kinds: Vec<Ckpt> = every.iter().map(|e| e.checkpoint).collect();
+                    kinds.dedup();
+                    let ck = match (named, kinds.as_slice()) {
+                        (_, []) => {
+                            return Err(bad(format!("{at}: `measure` = \"checkpoint\" needs an `[evaluate]`")));
+                        }
+                        (Some(n), _) if kinds.contains(&n) => n,
+                        (Some(n), _) => {
+                            return Err(bad(format!(
+                                "{at}: `checkpoint` = {:?}: no `[evaluate]` evaluates it",
+                                n.name()
+                            )));
+                        }
+                        (None, [one]) => *one,
+                        (None, _) => {
+                            return Err(bad(format!("{at}: `checkpoint`: say which evaluated checkpoint")));
+                        }
+                    };
+                    if let Some(n) =
+                        c.agents.filter(|n| !every.iter().any(|e| e.checkpoint == ck && e.agents.contains(n)))
                     {
-                        return Err(bad(format!(
-                            "{at}: `checkpoint` = {:?}: `[evaluate]` evaluates {}",
-                            quote_short(c),
-                            e.checkpoint.name()
-                        )));
+                        return Err(bad(format!("{at}: `agents` = {n}: no `[evaluate]` of {} has it", ck.name())));
                     }
-                    if let Some(n) = c.agents.filter(|n| !e.agents.contains(n)) {
-                        return Err(bad(format!("{at}: `agents` = {n}: not in `evaluate.agents`")));
-                    }
-                    Measure::Checkpoint { agents: c.agents, at: e.checkpoint }
+                    Measure::Checkpoint { agents: c.agents, at: ck }
                 }
                 other => {
                     return Err(bad(format!(
@@ -556,7 +601,6 @@ impl ClaimFile {
             thresholds,
             window,
             populations: m.populations,
-            evaluate,
             claims,
         })
     }
@@ -652,6 +696,62 @@ compare = ["srsv >= mat", "mat >> mappo"]
         assert_eq!(cmp[1].relation, Relation::MuchGreater(0.02));
         assert_eq!(f.groups_named(), vec!["srsv", "wo", "mat", "mappo"]);
         assert!(f.budget("paper").unwrap_err().to_string().contains("no budget \"paper\" (budgets: laptop)"));
+    }
+
+    #[test]
+    fn each_budget_evaluates_its_own_checkpoints_or_the_files() {
+        let dir = scratch("evaluate");
+        write(&dir, "s.toml", "");
+        let text = r#"
+title = "t"
+[evaluate]
+checkpoint = "latest"
+agents = [8]
+[budgets.laptop]
+sweeps = ["s.toml"]
+summary = "short"
+[budgets.paper]
+sweeps = ["s.toml"]
+summary = "long"
+[[budgets.paper.evaluate]]
+checkpoint = "epoch-100"
+agents = [8, 1024]
+[[budgets.paper.evaluate]]
+checkpoint = "epoch-300"
+agents = [8, 1024]
+episodes = 20
+[[claims]]
+id = "late"
+paper = "p"
+measure = "checkpoint"
+checkpoint = "epoch-300"
+agents = 1024
+compare = ["a >= b"]
+"#;
+        let f = ClaimFile::load(&write(&dir, "e.toml", text)).unwrap();
+        let laptop = &f.budget("laptop").unwrap().evaluate;
+        assert_eq!(
+            (laptop.len(), laptop[0].checkpoint, laptop[0].episodes, laptop[0].greedy),
+            (1, Ckpt::Latest, 10, true)
+        );
+        let paper = &f.budget("paper").unwrap().evaluate;
+        assert_eq!(paper.iter().map(|e| e.checkpoint.folder()).collect::<Vec<_>>(), ["epoch-0100", "epoch-0300"]);
+        assert_eq!(paper[1].episodes, 20);
+        assert_eq!(f.claims[0].measure, Measure::Checkpoint { agents: Some(1024), at: Ckpt::Epoch(300) });
+        // Several evaluated checkpoints: a claim must say which; one nobody evaluates is refused.
+        for (from, to, want) in [
+            ("checkpoint = \"epoch-300\"\nagents = 1024", "agents = 8", "`checkpoint`: say which evaluated checkpoint"),
+            (
+                "checkpoint = \"epoch-300\"\nagents = 1024",
+                "checkpoint = \"epoch-200\"\nagents = 1024",
+                "\"epoch-200\": no `[evaluate]` evaluates it",
+            ),
+            ("agents = 1024\ncompare", "agents = 64\ncompare", "`agents` = 64: no `[evaluate]` of epoch-300 has it"),
+        ] {
+            assert!(text.contains(from), "{from}");
+            let msg = ClaimFile::load(&write(&dir, "bad.toml", &text.replacen(from, to, 1))).unwrap_err().to_string();
+            assert!(msg.contains(want), "{msg}");
+        }
     }
 
     #[test]

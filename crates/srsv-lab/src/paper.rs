@@ -158,7 +158,7 @@ fn md_table(out: &mut String, header: &[String], rows: &[Vec<String>]) {
 
 /// The measures of the report's tables: each threshold's SRT, the window mean, each final
 /// population, the instability, and any other a claim uses.
-fn measures(file: &ClaimFile, groups: &[Group]) -> Vec<Measure> {
+fn measures(file: &ClaimFile, budget: &crate::claims::Budget, groups: &[Group]) -> Vec<Measure> {
     let mut out: Vec<Measure> = file.thresholds.iter().map(|&t| Measure::Srt { threshold: t }).collect();
     out.push(Measure::Window { fraction: file.window });
     let mut pops: Vec<usize> = groups
@@ -171,7 +171,7 @@ fn measures(file: &ClaimFile, groups: &[Group]) -> Vec<Measure> {
     pops.sort_unstable();
     pops.dedup();
     out.extend(pops.into_iter().map(|n| Measure::Final { agents: Some(n) }));
-    if let Some(e) = &file.evaluate {
+    for e in &budget.evaluate {
         out.extend(e.agents.iter().map(|&n| Measure::Checkpoint { agents: Some(n), at: e.checkpoint }));
     }
     out.push(Measure::Instability);
@@ -183,13 +183,13 @@ fn measures(file: &ClaimFile, groups: &[Group]) -> Vec<Measure> {
     out
 }
 
-fn kind_name(m: Measure) -> &'static str {
+fn kind_name(m: Measure) -> String {
     match m {
-        Measure::Srt { .. } => "srt",
-        Measure::Window { .. } => "window",
-        Measure::Final { .. } => "final",
-        Measure::Checkpoint { .. } => "checkpoint",
-        Measure::Instability => "instability",
+        Measure::Srt { .. } => "srt".into(),
+        Measure::Window { .. } => "window".into(),
+        Measure::Final { .. } => "final".into(),
+        Measure::Checkpoint { at, .. } => format!("checkpoint:{}", at.name()),
+        Measure::Instability => "instability".into(),
     }
 }
 
@@ -294,6 +294,11 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
                 }
                 (verdict_text(r.verdict), parts_text(claim, r))
             }
+            Err(_) if matches!(claim.measure, Measure::Checkpoint { at, .. } if !b.evaluate.iter().any(|e| e.checkpoint == at)) =>
+            {
+                let Measure::Checkpoint { at, .. } = claim.measure else { unreachable!() };
+                (format!("not measured (budget {budget} does not evaluate checkpoint {})", at.name()), String::new())
+            }
             Err(m) => (format!("not measured ({} has no value)", m.0), String::new()),
         };
         verdicts.push((claim.id.clone(), res.as_ref().ok().map(|r| r.verdict)));
@@ -329,8 +334,8 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
 
     // Every measure, every group.
     let _ = writeln!(md, "## Measures over seeds\n");
-    let all = measures(file, groups);
-    let mut by_kind: Vec<(&'static str, Vec<Measure>)> = Vec::new();
+    let all = measures(file, b, groups);
+    let mut by_kind: Vec<(String, Vec<Measure>)> = Vec::new();
     for m in &all {
         match by_kind.iter_mut().find(|(k, _)| *k == kind_name(*m)) {
             Some((_, v)) => v.push(*m),
@@ -338,13 +343,15 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
         }
     }
     for (kind, ms) in &by_kind {
-        let caption = match *kind {
+        let caption = match kind.as_str() {
             "srt" => format!(
                 "env steps to the first greedy evaluation with {metric} at or above the threshold (SRT; lower is better)"
             ),
             "window" => ms[0].describe(metric),
-            "checkpoint" => {
-                let e = file.evaluate.as_ref().expect("checkpoint measures come from [evaluate]");
+            k if k.starts_with("checkpoint:") => {
+                let Measure::Checkpoint { at, .. } = ms[0] else { unreachable!("a checkpoint kind") };
+                let e =
+                    b.evaluate.iter().find(|e| e.checkpoint == at).expect("checkpoint measures come from [evaluate]");
                 format!(
                     "{metric} of each run's checkpoint {} (cached evaluation: {} episodes x {} seed(s) from seed {}, {})",
                     e.checkpoint.name(),
