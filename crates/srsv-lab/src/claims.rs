@@ -16,7 +16,9 @@
 //! [[claims]]
 //! id = "wo-pi-between"
 //! paper = "the paper's own words"
-//! measure = "srt"              # srt (with threshold), window, final (with agents), instability
+//! measure = "srt"              # srt (with threshold), window (last `window` of training, or
+//!                              # window_epochs = [N, w]: epochs N-w..N+w), final (with agents),
+//!                              # checkpoint (an [evaluate]'s), instability
 //! threshold = 0.5
 //! compare = ["srsv > srsv-wo-pi", "srsv-wo-pi > mat"]
 //! # metric = "dead_ratio"     # a claim's own metric, with
@@ -53,6 +55,15 @@ pub enum Measure {
     Window {
         /// Fraction of the run's env steps, from its end.
         fraction: f64,
+    },
+    /// Mean of the periodic evaluations at epochs `epoch - half ..= epoch + half` (a window
+    /// around one point of training, where a table reads "after N epochs" off a curve that
+    /// oscillates).
+    WindowAt {
+        /// The centre epoch.
+        epoch: usize,
+        /// Epochs either side.
+        half: usize,
     },
     /// The final evaluation of the run's `best` checkpoint at `agents` (none: the first
     /// population evaluated, the training one).
@@ -134,7 +145,9 @@ impl Measure {
     pub fn lower_is_better(self, metric_lower: bool) -> bool {
         match self {
             Measure::Srt { .. } | Measure::Instability => true,
-            Measure::Window { .. } | Measure::Final { .. } | Measure::Checkpoint { .. } => metric_lower,
+            Measure::Window { .. } | Measure::WindowAt { .. } | Measure::Final { .. } | Measure::Checkpoint { .. } => {
+                metric_lower
+            }
         }
     }
 
@@ -144,6 +157,7 @@ impl Measure {
         match self {
             Measure::Srt { threshold } => format!("srt@{threshold}"),
             Measure::Window { fraction } => format!("window@{fraction}"),
+            Measure::WindowAt { epoch, half } => format!("epoch@{epoch}+-{half}"),
             Measure::Final { agents: Some(n) } => format!("final@{n}"),
             Measure::Final { agents: None } => "final".into(),
             Measure::Checkpoint { agents: Some(n), at } => format!("{}@{n}", at.name()),
@@ -156,6 +170,9 @@ impl Measure {
     pub fn describe(self, metric: &str) -> String {
         match self {
             Measure::Srt { threshold } => format!("env steps to {metric} >= {threshold} (SRT)"),
+            Measure::WindowAt { epoch, half } => {
+                format!("{metric}, mean of the evaluations at epochs {}-{}", epoch.saturating_sub(half), epoch + half)
+            }
             Measure::Window { fraction } => {
                 format!("{metric}, mean of the evaluations in the last {:.0}% of training", fraction * 100.0)
             }
@@ -344,6 +361,7 @@ struct RawClaim {
     measure: String,
     threshold: Option<f64>,
     window: Option<f64>,
+    window_epochs: Option<[usize; 2]>,
     agents: Option<usize>,
     checkpoint: Option<String>,
     compare: Option<Vec<String>>,
@@ -499,7 +517,11 @@ impl ClaimFile {
                     };
                     Measure::Srt { threshold }
                 }
-                "window" => Measure::Window { fraction: check_window(c.window.unwrap_or(window), "window")? },
+                "window" => match c.window_epochs {
+                    Some([epoch, half]) if c.window.is_none() => Measure::WindowAt { epoch, half },
+                    Some(_) => return Err(bad(format!("{at}: give `window` or `window_epochs`, not both"))),
+                    None => Measure::Window { fraction: check_window(c.window.unwrap_or(window), "window")? },
+                },
                 "final" => Measure::Final { agents: c.agents },
                 "instability" => Measure::Instability,
                 "checkpoint" => {
@@ -546,6 +568,7 @@ impl ClaimFile {
             };
             unused("threshold", c.threshold.is_some() && !matches!(measure, Measure::Srt { .. }))?;
             unused("window", c.window.is_some() && !matches!(measure, Measure::Window { .. }))?;
+            unused("window_epochs", c.window_epochs.is_some() && !matches!(measure, Measure::WindowAt { .. }))?;
             unused(
                 "agents",
                 c.agents.is_some() && !matches!(measure, Measure::Final { .. } | Measure::Checkpoint { .. }),

@@ -186,7 +186,7 @@ fn measures(file: &ClaimFile, budget: &crate::claims::Budget, groups: &[Group]) 
 fn kind_name(m: Measure) -> String {
     match m {
         Measure::Srt { .. } => "srt".into(),
-        Measure::Window { .. } => "window".into(),
+        Measure::Window { .. } | Measure::WindowAt { .. } => "window".into(),
         Measure::Final { .. } => "final".into(),
         Measure::Checkpoint { at, .. } => format!("checkpoint:{}", at.name()),
         Measure::Instability => "instability".into(),
@@ -347,7 +347,10 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
             "srt" => format!(
                 "env steps to the first greedy evaluation with {metric} at or above the threshold (SRT; lower is better)"
             ),
-            "window" => ms[0].describe(metric),
+            "window" if ms.len() == 1 => ms[0].describe(metric),
+            "window" => format!(
+                "{metric}, mean of a window of periodic evaluations (window@F: the last fraction F of training; epoch@N+-w: epochs N-w to N+w)"
+            ),
             k if k.starts_with("checkpoint:") => {
                 let Measure::Checkpoint { at, .. } = ms[0] else { unreachable!("a checkpoint kind") };
                 let e =

@@ -53,6 +53,18 @@ pub fn measure_run(run: &RunData, measure: Measure, metric: &str) -> Option<Seed
             let inside: Vec<f64> = curve.iter().filter(|(s, _)| *s as f64 >= from - 1e-9).map(|(_, y)| *y).collect();
             (inside.iter().sum::<f64>() / inside.len() as f64, false)
         }
+        Measure::WindowAt { epoch, half } => {
+            let inside: Vec<f64> = run
+                .evals
+                .iter()
+                .filter(|e| e.epoch + half >= epoch && e.epoch <= epoch + half)
+                .filter_map(|e| e.metrics.get(metric).copied())
+                .collect();
+            if inside.is_empty() {
+                return None;
+            }
+            (inside.iter().sum::<f64>() / inside.len() as f64, false)
+        }
         Measure::Final { agents } => {
             let fe = run.final_eval.as_ref()?;
             let pop = match agents {
@@ -309,6 +321,10 @@ mod tests {
         let r = run(1, &[0.1, 0.4, 0.6, 0.3, 0.7], 0.6);
         let w = measure_run(&r, Measure::Window { fraction: 0.4 }, "win_rate").unwrap();
         assert!((w.value - (0.6 + 0.3 + 0.7) / 3.0).abs() < 1e-12, "{w:?}");
+        // Around epoch 6 (evaluations at epochs 2, 4, .., 10): epochs 4-8 hold 0.4, 0.6, 0.3.
+        let at = measure_run(&r, Measure::WindowAt { epoch: 6, half: 2 }, "win_rate").unwrap();
+        assert!((at.value - (0.4 + 0.6 + 0.3) / 3.0).abs() < 1e-12, "{at:?}");
+        assert_eq!(measure_run(&r, Measure::WindowAt { epoch: 50, half: 2 }, "win_rate"), None);
         let last = measure_run(&r, Measure::Window { fraction: 0.01 }, "win_rate").unwrap();
         assert_eq!(last.value, 0.7);
         let fin = measure_run(&r, Measure::Final { agents: Some(3) }, "win_rate").unwrap();
