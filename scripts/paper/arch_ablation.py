@@ -28,5 +28,5 @@ main(Experiment(
     "arch_ablation", "Architecture ablation on SMAC",
     {b: [f"arch_ablation_{b}.toml"] for b in ("laptop", "paper")},
     report,
-    paper_budget="3s5z, 5 architectures x 4 seeds x 937 epochs of 3,200 steps (3.0 M, MAT's 3s5z budget)",
+    paper_budget="3s5z, 5 architectures x 5 seeds x 937 epochs of 3,200 steps (3.0 M, MAT's 3s5z budget)",
     laptop_budget="3m (the easy map), 5 architectures x 2 seeds x 40 epochs of 3,200 steps (128 k), evaluation every 4 epochs"))

@@ -17,7 +17,7 @@ use super::UsageError;
 pub enum PaperCommand {
     /// Train a claim file's sweeps at a budget, here or on Slurm (resumable: run it again).
     #[command(after_help = "Examples:
-  srsv paper run smac3m --budget laptop --jobs 2
+  srsv paper run table3 --budget laptop --jobs 2
   srsv paper run table1 --budget paper --slurm --partition cpu --time 8:00:00")]
     Run {
         /// A claim file: NAME (configs/paper/NAME.toml) or a path.
@@ -56,8 +56,8 @@ pub enum PaperCommand {
     /// Write a claim file's report folder from its sweeps: the verdicts, every measure over
     /// seeds, tidy CSVs and curves.
     #[command(after_help = "Examples:
-  srsv paper report smac3m --budget laptop
-  srsv paper report smac3m --budget laptop --partial --results /tmp/smac3m")]
+  srsv paper report table3 --budget laptop
+  srsv paper report table3 --budget laptop --partial --results /tmp/table3")]
     Report {
         /// A claim file: NAME (configs/paper/NAME.toml) or a path.
         name: String,
