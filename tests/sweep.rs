@@ -398,17 +398,18 @@ fn the_paper_sweep_files_resolve_and_write_their_slurm_scripts() {
         assert!(out.join("slurm/array-1.sbatch").is_file(), "{}", file.display());
         checked += 1;
     }
-    // 2 budgets x (Table 1: 2, Table 2: 1, Table 3: 2, w/o pi: 1, ablation: 1, HalfCheetah: 4)
-    // + SMAC curves (laptop 6, paper 4: its 3s5z is Table 3's) + the claim files' (3m: 2,
-    // Table 1: 2 laptop + 1 paper, architectures: 1)
-    assert_eq!(checked, 2 * 11 + 10 + 2 + 3 + 1);
+    // Table 1 (2 per budget), Table 2 (1 per budget), Table 3 and w/o pi (paper: 3; the laptop
+    // budget is the claim files'), the ablation (1 per budget), HalfCheetah (4 per budget), SMAC
+    // curves (laptop 6, paper 4: its 3s5z is Table 3's), the claim files' (3m: 2, Table 1: 2
+    // laptop + 1 paper, architectures: 1)
+    assert_eq!(checked, 4 + 2 + 3 + 2 + 8 + 10 + 6);
 }
 
-/// A paper driver end to end on tiny sweeps in its place (SRSV_PAPER_SWEEP_FILES): Table 3's
-/// runs both of its sweeps, reports them together (the four algorithms, the paper's numbers
-/// beside), writes the LaTeX table, the win-rate and dead-ratio curves and the archived sweeps
-/// (no checkpoints), and says the command and the commit; `--report-only` writes the same tables
-/// again from the finished sweeps.
+/// A paper driver end to end on a tiny sweep in its place (SRSV_PAPER_SWEEP_FILES): the
+/// architecture ablation's runs its sweep, reports it (every architecture, the ordering line),
+/// writes the LaTeX table, the win-rate and dead-ratio curves and the archived sweep (no
+/// checkpoints), and says the command and the commit; `--report-only` writes the same tables
+/// again from the finished sweep.
 #[test]
 fn a_paper_driver_runs_its_sweeps_and_writes_the_report_folder() {
     let d = scratch("paper_driver");
@@ -416,18 +417,15 @@ fn a_paper_driver_runs_its_sweeps_and_writes_the_report_folder() {
     std::fs::create_dir_all(&files).unwrap();
     let env = "[env]\nname = \"smac\"\nmap = \"3m\"\nobs_agent_id = true\n";
     write(&files, "mat.toml", &format!("{env}[train]\nepochs = 2\nenvs = 2\nsteps = 30\n[eval]\nepisodes = 2\n"));
-    write(&files, "onpolicy.toml", &format!("{env}[algo]\nprofile = \"original\"\n"));
-    let grid = |base: &str, a: &str, b: &str| {
-        format!(
-            "[sweep]\nconfig = \"{base}\"\n[set]\n\"train.epochs\" = 2\n\"train.envs\" = 2\n\"train.steps\" = 30\n\"train.eval_every\" = 1\n\"eval.episodes\" = 2\n[[points]]\nlabel = \"{a}\"\n\"algo.name\" = \"{a}\"\n[[points]]\nlabel = \"{b}\"\n\"algo.name\" = \"{b}\"\n[axes]\n\"train.seed\" = [1]\n[eval]\nepisodes = 2\n"
-        )
-    };
-    write(&files, "table3_laptop_mat.toml", &grid("mat.toml", "srsv", "mat"));
-    write(&files, "table3_laptop_onpolicy.toml", &grid("onpolicy.toml", "mappo", "a2po"));
+    write(
+        &files,
+        "arch_ablation_laptop.toml",
+        "[sweep]\nconfig = \"mat.toml\"\n[set]\n\"train.epochs\" = 2\n\"train.eval_every\" = 1\n[[points]]\nlabel = \"srsv\"\n[[points]]\nlabel = \"mlp\"\n\"model.arch\" = \"mlp\"\n[axes]\n\"train.seed\" = [1]\n[eval]\nepisodes = 2\n",
+    );
     let (sweeps, results) = (d.join("sweeps"), d.join("results"));
     let driver = |extra: &[&str]| {
         Command::new("python3")
-            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/paper/table3.py"))
+            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/paper/arch_ablation.py"))
             .args(["--budget", "laptop", "--bin", env!("CARGO_BIN_EXE_srsv"), "--jobs", "2"])
             .args(["--sweeps", sweeps.to_str().unwrap(), "--results", results.to_str().unwrap()])
             .args(extra)
@@ -439,31 +437,28 @@ fn a_paper_driver_runs_its_sweeps_and_writes_the_report_folder() {
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
     let readme = std::fs::read_to_string(results.join("README.md")).unwrap();
     for needle in [
-        "# Table 3: SRT / ATT on SMAC (laptop budget)",
-        "command: `scripts/paper/table3.py --budget laptop`",
+        "# Architecture ablation on SMAC (laptop budget)",
+        "command: `scripts/paper/arch_ablation.py --budget laptop`",
         "- commit: `",
         "| srsv |",
-        "| mat |",
-        "| mappo |",
-        "| a2po |",
-        "| SrSv | 0.96M (50m) |",
+        "| mlp |",
         "Ordering (best first)",
-        "instead of 3s5z",
+        "The laptop budget trains 3m, not 3s5z",
     ] {
         assert!(readme.contains(needle), "`{needle}` not in:\n{readme}");
     }
-    let tex = std::fs::read_to_string(results.join("table3.tex")).unwrap();
-    assert!(tex.contains("\\toprule") && tex.contains("a2po"), "{tex}");
+    let tex = std::fs::read_to_string(results.join("arch_ablation.tex")).unwrap();
+    assert!(tex.contains("\\toprule") && tex.contains("mlp"), "{tex}");
     for png in ["win_rate.png", "dead_ratio.png"] {
-        let bytes = std::fs::read(results.join("curves_table3").join(png)).unwrap();
+        let bytes = std::fs::read(results.join("curves_arch_ablation").join(png)).unwrap();
         assert_eq!(&bytes[..4], b"\x89PNG", "{png}");
     }
-    let archived = results.join("sweeps/table3_laptop_onpolicy");
+    let archived = results.join("sweeps/arch_ablation_laptop");
     assert!(archived.join("index.json").is_file());
-    assert!(archived.join("runs/a2po_seed-1/metrics.csv").is_file());
-    assert!(!archived.join("runs/a2po_seed-1/checkpoints").exists(), "checkpoints are not archived");
+    assert!(archived.join("runs/mlp_seed-1/metrics.csv").is_file());
+    assert!(!archived.join("runs/mlp_seed-1/checkpoints").exists(), "checkpoints are not archived");
 
-    // The tables again from the finished sweeps: the same lines (only the wall-time line and
+    // The tables again from the finished sweep: the same lines (only the wall-time line and
     // the curves' files are rewritten).
     let tables = |text: &str| text.lines().filter(|l| l.starts_with('|')).map(String::from).collect::<Vec<_>>();
     let o = driver(&["--report-only"]);

@@ -161,8 +161,7 @@ def main(exp):
     for stem, out in ctx.sweep_dirs.items():
         dest = os.path.join(args.results, "sweeps", stem)
         shutil.rmtree(dest, ignore_errors=True)
-        subprocess.run([os.path.join(ROOT, "scripts", "archive-sweep.sh"), out, dest], check=True,
-                       stdout=subprocess.DEVNULL)
+        ctx.srsv("sweep", "archive", out, dest)
     commit = git("rev-parse", "--short", "HEAD")
     # uncommitted changes to anything but the reports and README (which do not change a number)
     dirty = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!README.md", ":!docs")

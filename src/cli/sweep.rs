@@ -85,6 +85,16 @@ pub enum SweepCommand {
         threads: Option<usize>,
     },
     /// Every point's state, progress, best evaluation and error.
+    /// Copy a sweep folder without its checkpoints and lock files (what `srsv report`, `srsv
+    /// paper report` and `srsv sweep status` read), small enough to commit or to bring back
+    /// from a cluster.
+    #[command(after_help = "Example:\n  srsv sweep archive /shared/sweeps/smac3m docs/results/sweeps/smac3m")]
+    Archive {
+        /// The sweep folder.
+        dir: PathBuf,
+        /// Where the copy goes (created; files there are overwritten).
+        dest: PathBuf,
+    },
     #[command(after_help = "Example:\n  srsv sweep status sweeps/smac3m_srsv_mat")]
     Status {
         /// Sweep folder.
@@ -155,6 +165,13 @@ pub fn run(what: SweepCommand) -> anyhow::Result<()> {
                 }
                 other => anyhow::bail!("{point}: {} ({})", other.name(), row.error.clone().unwrap_or_default()),
             }
+        }
+        SweepCommand::Archive { dir, dest } => {
+            let dir = SweepDir::existing(&dir)?;
+            srsv_train::run_dir::check_output_dir(&dest)?;
+            srsv_lab::paper::archive_sweep(dir.path(), &dest)?;
+            println!("archived {} -> {}", dir.path().display(), dest.display());
+            Ok(())
         }
         SweepCommand::Status { dir, json } => {
             let dir = SweepDir::existing(&dir)?;
