@@ -88,6 +88,9 @@ pub enum PaperCommand {
         /// Links relative to this folder (README's).
         #[arg(long, value_name = "DIR", default_value = ".")]
         link_base: PathBuf,
+        /// Leave out the paper's evidence (its numbers and seeds) beside each quote.
+        #[arg(long)]
+        brief: bool,
         /// Write the table to this file instead of stdout.
         #[arg(short, long, value_name = "FILE")]
         output: Option<PathBuf>,
@@ -138,11 +141,11 @@ fn git_commit() -> String {
 
 pub fn run(what: PaperCommand) -> anyhow::Result<()> {
     match what {
-        PaperCommand::Summary { results, link_base, output } => {
+        PaperCommand::Summary { results, link_base, brief, output } => {
             if let Some(p) = &output {
                 srsv_train::run_dir::check_output_file(p)?;
             }
-            let table = srsv_lab::paper::summary_table(&results, &link_base)?;
+            let table = srsv_lab::paper::summary_table(&results, &link_base, brief)?;
             match output {
                 Some(p) => {
                     write_atomic(&p, table.as_bytes())?;

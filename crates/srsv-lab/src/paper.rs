@@ -538,8 +538,9 @@ fn parts_text(claim: &Claim, r: &ClaimResult) -> String {
 }
 
 /// The verdict table over report folders (each `DIR/*/claims.json`, in name order): claim |
-/// the paper | ours | verdict, each row linked to its report (links relative to `link_base`).
-pub fn summary_table(reports: &Path, link_base: &Path) -> Result<String> {
+/// the paper | ours | verdict, each row linked to its report (links relative to `link_base`);
+/// `brief` leaves out the paper's evidence.
+pub fn summary_table(reports: &Path, link_base: &Path, brief: bool) -> Result<String> {
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(reports)
         .map_err(|e| Error::input(format!("{}: {e}", reports.display())))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -560,7 +561,10 @@ pub fn summary_table(reports: &Path, link_base: &Path) -> Result<String> {
         let partial = if v["partial"].as_bool() == Some(true) { ", partial" } else { "" };
         for c in v["claims"].as_array().into_iter().flatten() {
             let s = |k: &str| c[k].as_str().unwrap_or("").replace('|', "\\|");
-            let evidence = c["evidence"].as_str().map_or(String::new(), |e| format!(" ({})", e.replace('|', "\\|")));
+            let evidence = match c["evidence"].as_str() {
+                Some(e) if !brief => format!(" ({})", e.replace('|', "\\|")),
+                _ => String::new(),
+            };
             let _ = writeln!(
                 out,
                 "| `{}`: {} | \"{}\"{evidence} | {} ([{}{partial}]({})) | {} |",
