@@ -592,6 +592,9 @@ gap_grows = { a = "srsv", b = "mat", from = 2, to = 4 }
     assert!(stdout(&o).contains("6 evaluated, 0 cached"), "{}", stdout(&o));
     assert!(srsv(&["paper", "report", o2, "--sweeps", s, "--results", r2.to_str().unwrap()]).status.success());
     assert!(results.join("sweeps/grid/runs/mat_seed-3/eval.jsonl").is_file());
+    let export: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(results.join("marl_eval.json")).unwrap()).unwrap();
+    assert!(export.is_object(), "marl-eval's layout");
     assert!(!results.join("sweeps/grid/runs/mat_seed-3/checkpoints").exists());
     let png = std::fs::read(results.join("curves/reach_ratio.png")).unwrap();
     assert_eq!(&png[..4], b"\x89PNG");

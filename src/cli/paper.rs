@@ -342,6 +342,8 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
                 ("seeds.csv", rep.seeds_csv.as_str()),
                 ("verdicts.csv", rep.verdicts_csv.as_str()),
                 ("claims.json", &serde_json::to_string_pretty(&rep.summary).expect("JSON")),
+                // marl-eval's cross-check (scripts/marl_eval.py): the Rust bootstrap decides.
+                ("marl_eval.json", &serde_json::to_string_pretty(&srsv_lab::report::marl_eval_export(&groups)?)?),
             ] {
                 write_atomic(&results.join(f), text.as_bytes())?;
             }
