@@ -597,3 +597,26 @@ fn pathdiff(target: &Path, base: &Path) -> PathBuf {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paths_are_normalised_and_made_relative_without_the_file_system() {
+        assert_eq!(lexical(Path::new("configs/paper/../../scripts/x.toml")), PathBuf::from("scripts/x.toml"));
+        assert_eq!(lexical(Path::new("./a/./b")), PathBuf::from("a/b"));
+        assert_eq!(lexical(Path::new("../a")), PathBuf::from("../a"), "a leading .. stays");
+        assert_eq!(
+            pathdiff(Path::new("docs/results/paper/t-laptop/README.md"), Path::new(".")),
+            PathBuf::from("docs/results/paper/t-laptop/README.md")
+        );
+        assert_eq!(
+            pathdiff(Path::new("docs/results/x/README.md"), Path::new("docs")),
+            PathBuf::from("results/x/README.md")
+        );
+        assert_eq!(pathdiff(Path::new("a/x.md"), Path::new("b/c")), PathBuf::from("../../a/x.md"));
+        assert_eq!(thousands(10_000), "10,000");
+        assert_eq!(thousands(999), "999");
+    }
+}
