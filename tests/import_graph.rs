@@ -1,15 +1,10 @@
 //! No import circle between the modules of a crate: each crate's `crate::x` references (outside
 //! comments and `#[cfg(test)] mod tests`) form a graph of its top-level modules (a folder
 //! module and its files are one node), and its strongly connected components are single
-//! modules. srsv-model's fused engine and its blocks still form one (the block-library issue
-//! splits it); the test names it, so a new circle fails here and so does the old one's removal
-//! until this list is updated.
+//! modules, in every crate of the workspace and the binary.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
-
-/// The circles known today, by crate (sorted module names).
-const KNOWN: &[(&str, &[&str])] = &[("srsv-model", &["blocks", "decoder", "encoder", "flat", "fused", "net"])];
 
 fn rs_files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
     for e in std::fs::read_dir(dir).unwrap() {
@@ -107,7 +102,7 @@ fn circles(graph: &BTreeMap<String, BTreeSet<String>>) -> Vec<Vec<String>> {
 }
 
 #[test]
-fn no_crate_has_an_import_circle_but_the_known_one() {
+fn no_crate_has_an_import_circle() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut crates: Vec<std::path::PathBuf> =
         std::fs::read_dir(root.join("crates")).unwrap().map(|e| e.unwrap().path().join("src")).collect();
@@ -134,9 +129,7 @@ fn no_crate_has_an_import_circle_but_the_known_one() {
             found.push((name.clone(), c));
         }
     }
-    let known: Vec<(String, Vec<String>)> =
-        KNOWN.iter().map(|(c, m)| (c.to_string(), m.iter().map(|s| s.to_string()).collect())).collect();
-    assert_eq!(found, known, "import circles (crate, modules)");
+    assert_eq!(found, Vec::<(String, Vec<String>)>::new(), "import circles (crate, modules)");
 }
 
 #[test]

@@ -30,27 +30,7 @@ pub struct Slot {
     pub range: Range<usize>,
 }
 
-/// A linear layer's slots: weight `[d_in, d_out]` (row-major, y = x W + b) and bias.
-#[derive(Clone, Debug)]
-pub struct LinL {
-    /// Weight.
-    pub w: Range<usize>,
-    /// Bias.
-    pub b: Option<Range<usize>>,
-    /// Input width.
-    pub d_in: usize,
-    /// Output width.
-    pub d_out: usize,
-}
-
-/// A LayerNorm's slots.
-#[derive(Clone, Debug)]
-pub struct LnL {
-    /// Gain.
-    pub g: Range<usize>,
-    /// Bias.
-    pub b: Range<usize>,
-}
+pub use crate::prim::{LinL, LnL};
 
 /// Attention slots.
 #[derive(Clone, Debug)]

@@ -17,15 +17,15 @@ use crate::blocks::mean_agg::{self, Neighbours};
 use crate::blocks::token_mlp::{self, TokenMlpTape};
 use crate::config::{ActionKind, ValueMode, branch_len};
 use crate::error::ModelError;
-use crate::flat::{AttnL, FlatParams, FuseL, HeadL, LinL, LnL, MixL};
+use crate::flat::{AttnL, FlatParams, FuseL, HeadL, MixL};
 use crate::heads::UNAVAILABLE_LOGIT;
-use crate::kernels::{View, gelu, matmul};
+use crate::kernels::{View, matmul};
 use crate::net::{HostActions, TrainBatch};
+use crate::prim::{LnTape, add_into, gelu_bwd, gelu_fwd, lin_bwd, lin_bwd_into, lin_fwd, ln_bwd, ln_fwd};
 use crate::tree::{ActionSource, KeyBlocks, TokenTree};
 
 /// Rows per parallel chunk (a constant, so results never depend on the thread count).
 pub const CHUNK_ROWS: usize = 64;
-const LN_EPS: f32 = 1e-5;
 const HALF_LN_2PI: f32 = 0.918_938_5;
 
 /// PPO loss settings.
@@ -86,184 +86,6 @@ pub struct FusedOutput {
     pub approx_kl: f64,
     /// Fraction of clipped ratios.
     pub clip_fraction: f64,
-}
-
-// ---------------------------------------------------------------------------------------------
-// Primitive layers (forward and backward on row-major buffers).
-
-pub(crate) fn lin_fwd(w: &[f32], l: &LinL, m: usize, x: &[f32]) -> Vec<f32> {
-    // Start from the bias rows and accumulate the product: no separate zeroing or bias pass.
-    let (mut y, acc) = match &l.b {
-        Some(b) => (w[b.clone()].repeat(m), true),
-        None => (vec![0.0; m * l.d_out], false),
-    };
-    matmul(m, l.d_in, l.d_out, View::rows(x, l.d_in), View::rows(&w[l.w.clone()], l.d_out), &mut y, l.d_out, acc);
-    y
-}
-
-/// Accumulates dW, db of `y = x W + b` into `g` and `dx = dy W^T` into `dx_acc`.
-pub(crate) fn lin_bwd_into(w: &[f32], g: &mut [f32], l: &LinL, m: usize, x: &[f32], dy: &[f32], dx_acc: &mut [f32]) {
-    lin_bwd(w, g, l, m, x, dy, false);
-    matmul(
-        m,
-        l.d_out,
-        l.d_in,
-        View::rows(dy, l.d_out),
-        View::transposed(&w[l.w.clone()], l.d_out),
-        dx_acc,
-        l.d_in,
-        true,
-    );
-}
-
-/// Accumulates dW, db of `y = x W + b` into `g`; returns dx when `want_dx`.
-pub(crate) fn lin_bwd(
-    w: &[f32],
-    g: &mut [f32],
-    l: &LinL,
-    m: usize,
-    x: &[f32],
-    dy: &[f32],
-    want_dx: bool,
-) -> Option<Vec<f32>> {
-    matmul(
-        l.d_in,
-        m,
-        l.d_out,
-        View::transposed(x, l.d_in),
-        View::rows(dy, l.d_out),
-        &mut g[l.w.clone()],
-        l.d_out,
-        true,
-    );
-    if let Some(b) = &l.b {
-        let gb = &mut g[b.clone()];
-        for row in dy.chunks(l.d_out) {
-            gb.iter_mut().zip(row).for_each(|(g, d)| *g += d);
-        }
-    }
-    want_dx.then(|| {
-        let mut dx = vec![0.0; m * l.d_in];
-        matmul(
-            m,
-            l.d_out,
-            l.d_in,
-            View::rows(dy, l.d_out),
-            View::transposed(&w[l.w.clone()], l.d_out),
-            &mut dx,
-            l.d_in,
-            false,
-        );
-        dx
-    })
-}
-
-pub(crate) fn add_into(acc: &mut [f32], x: &[f32]) {
-    acc.iter_mut().zip(x).for_each(|(a, b)| *a += b);
-}
-
-/// LayerNorm tape: normalised input and inverse std per row.
-pub(crate) struct LnTape {
-    xhat: Vec<f32>,
-    inv: Vec<f32>,
-}
-
-/// Sum in eight interleaved lanes so the loop vectorises; the order is fixed, so the result is
-/// the same on every run and thread count.
-#[inline]
-fn lane_sum(a: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let chunks = a.chunks_exact(8);
-    let rest = chunks.remainder().iter().sum::<f32>();
-    for c in chunks {
-        for (s, v) in acc.iter_mut().zip(c) {
-            *s += v;
-        }
-    }
-    acc.iter().sum::<f32>() + rest
-}
-
-/// Dot product in eight interleaved lanes (see [`lane_sum`]).
-#[inline]
-fn lane_dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let rest = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum::<f32>();
-    for (x, y) in ca.zip(cb) {
-        for ((s, u), v) in acc.iter_mut().zip(x).zip(y) {
-            *s += u * v;
-        }
-    }
-    acc.iter().sum::<f32>() + rest
-}
-
-pub(crate) fn ln_fwd(w: &[f32], l: &LnL, d: usize, x: &[f32]) -> (Vec<f32>, LnTape) {
-    let rows = x.len() / d;
-    let (g, b) = (&w[l.g.clone()], &w[l.b.clone()]);
-    // Built by extension, not zero-filled then overwritten: these buffers are large.
-    let mut y = Vec::with_capacity(x.len());
-    let mut xhat = Vec::with_capacity(x.len());
-    let mut inv = Vec::with_capacity(rows);
-    for xr in x.chunks_exact(d) {
-        let mean = lane_sum(xr) / d as f32;
-        let at = xhat.len();
-        xhat.extend(xr.iter().map(|v| v - mean));
-        let xh = &mut xhat[at..];
-        let iv = 1.0 / (lane_dot(xh, xh) / d as f32 + LN_EPS).sqrt();
-        xh.iter_mut().for_each(|h| *h *= iv);
-        inv.push(iv);
-        y.extend(xh.iter().zip(g).zip(b).map(|((h, g), b)| h * g + b));
-    }
-    (y, LnTape { xhat, inv })
-}
-
-pub(crate) fn ln_bwd(w: &[f32], gr: &mut [f32], l: &LnL, d: usize, t: &LnTape, dy: &[f32]) -> Vec<f32> {
-    let g = &w[l.g.clone()];
-    let mut dx = Vec::with_capacity(dy.len());
-    let mut dg = vec![0.0f32; d];
-    let mut db = vec![0.0f32; d];
-    let mut dxh = vec![0.0f32; d];
-    for ((dyr, xh), &iv) in dy.chunks_exact(d).zip(t.xhat.chunks_exact(d)).zip(&t.inv) {
-        for (((o, &u), &h), (gj, bj)) in dxh.iter_mut().zip(dyr).zip(xh).zip(dg.iter_mut().zip(db.iter_mut())) {
-            *gj += u * h;
-            *bj += u;
-            *o = u;
-        }
-        dxh.iter_mut().zip(g).for_each(|(o, gj)| *o *= gj);
-        let m1 = lane_sum(&dxh) / d as f32;
-        let m2 = lane_dot(&dxh, xh) / d as f32;
-        dx.extend(dxh.iter().zip(xh).map(|(u, h)| iv * (u - m1 - h * m2)));
-    }
-    add_into(&mut gr[l.g.clone()], &dg);
-    add_into(&mut gr[l.b.clone()], &db);
-    dx
-}
-
-/// `gelu` of every element; compiled for AVX2 as well and picked at run time (the same
-/// operations in every version, element by element, so the same bits).
-#[allow(unsafe_code)] // `multiversion`'s run-time dispatch
-#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
-pub(crate) fn gelu_fwd(x: &[f32]) -> Vec<f32> {
-    x.iter().map(|&v| gelu(v)).collect()
-}
-
-pub(crate) fn gelu_bwd(x: &[f32], dy: &[f32]) -> Vec<f32> {
-    // exp(-x^2 / 2) first, one libm call per element; then the rest, which vectorises once the
-    // call is out of the loop. Each element sees the same operations in the same order.
-    let e: Vec<f32> = x.iter().map(|&v| (-0.5 * v * v).exp()).collect();
-    let mut dx = dy.to_vec();
-    gelu_bwd_rest(&mut dx, x, &e);
-    dx
-}
-
-#[allow(unsafe_code)] // `multiversion`'s run-time dispatch
-#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
-fn gelu_bwd_rest(dx: &mut [f32], x: &[f32], e: &[f32]) {
-    for ((d, &v), &ev) in dx.iter_mut().zip(x).zip(e) {
-        let cdf = 0.5 * (1.0 + crate::kernels::erf(v * std::f32::consts::FRAC_1_SQRT_2));
-        let pdf = ev * 0.398_942_3;
-        *d *= cdf + v * pdf;
-    }
 }
 
 /// Attention tape: softmax weights `[R, H, blocks]` in the layout of the [`KeyBlocks`].

@@ -9,10 +9,10 @@ use burn::nn::Linear;
 use burn::prelude::*;
 use burn::tensor::activation::gelu;
 
-use crate::flat::LinL;
-use crate::fused::{gelu_bwd, gelu_fwd, lin_bwd, lin_bwd_into, lin_fwd};
 use crate::init::{GAIN_ACT, GAIN_DEFAULT, Init};
 use crate::layers::lin3;
+use crate::prim::LinL;
+use crate::prim::{gelu_bwd, gelu_fwd, lin_bwd, lin_bwd_into, lin_fwd};
 
 /// The fusion MLP.
 #[derive(Module, Debug)]
@@ -63,7 +63,7 @@ pub struct FusionMlpTape {
 /// `x` `[m * d]` and the gathered ô halves `qg` `[m * d]` -> `[m * d]`.
 pub fn fused_fwd(w: &[f32], l: &FusionMlpL, m: usize, x: &[f32], qg: &[f32]) -> (Vec<f32>, FusionMlpTape) {
     let mut z = lin_fwd(w, &l.fc_x, m, x);
-    crate::fused::add_into(&mut z, qg);
+    crate::prim::add_into(&mut z, qg);
     let g = gelu_fwd(&z);
     (lin_fwd(w, &l.fc2, m, &g), FusionMlpTape { z, g })
 }
@@ -132,7 +132,7 @@ mod tests {
         let mut dx = vec![0.0; m * d];
         let dqg = fused_bwd(&data, &mut g, &lay, m, &x, &tape, &dout, &mut dx);
         let mut drep = vec![0.0; m * d];
-        crate::fused::lin_bwd_into(&data, &mut g, &lay.fc_q, m, &rep, &dqg, &mut drep);
+        crate::prim::lin_bwd_into(&data, &mut g, &lay.fc_q, m, &rep, &dqg, &mut drep);
         assert!(max_diff(&dx, &gx) < 1e-3, "dx");
         assert!(max_diff(&drep, &gr) < 1e-3, "d ô");
         for (name, p, l) in [("fc_x", &f.fc_x, &lay.fc_x), ("fc_q", &f.fc_q, &lay.fc_q), ("fc2", &f.fc2, &lay.fc2)] {

@@ -17,10 +17,10 @@ use burn::nn::Linear;
 use burn::prelude::*;
 use burn::tensor::TensorData;
 
-use crate::flat::LinL;
-use crate::fused::{add_into, lin_bwd, lin_fwd};
 use crate::init::{GAIN_DEFAULT, Init};
 use crate::layers::lin3;
+use crate::prim::LinL;
+use crate::prim::{add_into, lin_bwd, lin_fwd};
 
 /// `W_s` (with the bias) and `W_n` (without).
 #[derive(Module, Debug)]

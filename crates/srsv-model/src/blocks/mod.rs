@@ -16,7 +16,7 @@ pub(crate) mod test_util {
     use burn::nn::Linear;
     use burn::prelude::*;
 
-    use crate::flat::LinL;
+    use crate::prim::LinL;
 
     /// Appends `l`'s weight (and bias) to `data`; returns its slots.
     pub fn lin_l(l: &Linear, data: &mut Vec<f32>) -> LinL {

@@ -4,9 +4,9 @@
 //!
 //! The fused forward/backward here are for the slot; the decode step is two linears.
 
-use crate::flat::LinL;
-use crate::fused::{gelu_bwd, gelu_fwd, lin_bwd, lin_bwd_into, lin_fwd};
 pub use crate::layers::Mlp as TokenMlp;
+use crate::prim::LinL;
+use crate::prim::{gelu_bwd, gelu_fwd, lin_bwd, lin_bwd_into, lin_fwd};
 
 /// Flat slots of a [`TokenMlp`].
 #[derive(Clone, Debug)]

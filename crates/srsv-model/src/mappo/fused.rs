@@ -17,10 +17,11 @@ use super::net::{MappoNet, Trunk};
 use super::{Activation, MappoConfig};
 use crate::config::ActionKind;
 use crate::error::ModelError;
-use crate::flat::{Builder, LinL, LnL, Slot};
-use crate::fused::{LnTape, add_into, huber, lin_bwd, lin_fwd, ln_bwd, ln_fwd, surrogate};
+use crate::flat::{Builder, Slot};
+use crate::fused::{huber, surrogate};
 use crate::heads::UNAVAILABLE_LOGIT;
 use crate::net::HostActions;
+use crate::prim::{LinL, LnL, LnTape, add_into, lin_bwd, lin_fwd, ln_bwd, ln_fwd};
 
 /// Rows per parallel chunk (fixed: the summation order never depends on the thread count).
 const CHUNK_ROWS: usize = 256;
