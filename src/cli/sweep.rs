@@ -84,7 +84,6 @@ pub enum SweepCommand {
         #[arg(long)]
         threads: Option<usize>,
     },
-    /// Every point's state, progress, best evaluation and error.
     /// Copy a sweep folder without its checkpoints and lock files (what `srsv report`, `srsv
     /// paper report` and `srsv sweep status` read), small enough to commit or to bring back
     /// from a cluster.
@@ -95,6 +94,7 @@ pub enum SweepCommand {
         /// Where the copy goes (created; files there are overwritten).
         dest: PathBuf,
     },
+    /// Every point's state, progress, best evaluation and error.
     #[command(after_help = "Example:\n  srsv sweep status sweeps/smac3m_srsv_mat")]
     Status {
         /// Sweep folder.
