@@ -47,6 +47,7 @@ enum Command {
     #[command(after_help = "Examples:
   srsv eval --checkpoint runs/RUN --agents 8,64,256,1024 --episodes 20
   srsv eval --checkpoint runs/RUN --agents 1024 --episodes 1 --record ep.jsonl
+  srsv eval --sweep sweeps/paper/table1_claims_laptop --checkpoint epoch-100 --agents 8,1024
   srsv eval --env smac --map 3m --policy heuristic --episodes 10")]
     Eval(eval::EvalArgs),
     /// Draw a recorded episode (`--record`) as SVG or PNG, or animate it as a GIF.

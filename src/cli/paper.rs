@@ -78,6 +78,7 @@ pub enum PaperCommand {
         trained_at: Option<String>,
     },
     /// The claim files in configs/paper and their budgets.
+    #[command(after_help = "Example:\n  srsv paper list")]
     List,
     /// The verdict table over every report folder (README's results table).
     #[command(after_help = "Example:\n  srsv paper summary -o /tmp/verdicts.md")]
