@@ -511,6 +511,12 @@ measure = "srt"
 threshold = 2.0
 compare = ["srsv > mat"]
 [[claims]]
+id = "safer"
+paper = "SrSv is safer"
+measure = "window"
+metric = "safe_ratio"
+compare = ["srsv >= mat"]
+[[claims]]
 id = "grows"
 paper = "the gap grows"
 measure = "final"
@@ -534,7 +540,7 @@ gap_grows = { a = "srsv", b = "mat", from = 2, to = 4 }
     let o = srsv(&["paper", "report", c, "--sweeps", s, "--results", r, "--trained-at", "abc123"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);
-    for id in ["latest", "at-least", "srt", "grows"] {
+    for id in ["latest", "at-least", "srt", "safer", "grows"] {
         let line = out.lines().find(|l| l.starts_with(&format!("{id}: "))).unwrap_or_else(|| panic!("{id}: {out}"));
         assert!(["holds", "does not hold", "undecided"].iter().any(|v| line.ends_with(v)), "{line}");
     }
@@ -576,10 +582,18 @@ gap_grows = { a = "srsv", b = "mat", from = 2, to = 4 }
         }
         cells += 1;
     }
-    // 2 groups x (2 SRT thresholds + window + 2 final populations + 2 of latest + instability).
-    assert_eq!(cells, 2 * 8);
+    // 2 groups x (2 SRT thresholds + window + 2 final populations + 2 of latest + instability
+    // + the safe_ratio claim's own metric).
+    assert_eq!(cells, 2 * 9);
+    assert!(std::fs::read_to_string(results.join("cells.csv")).unwrap().contains(",srsv,safe_ratio:window@0.2,"));
+    assert!(
+        readme.contains(
+            "safe_ratio, mean of the evaluations in the last 20% of training (higher is better; claim `safer`)"
+        ),
+        "{readme}"
+    );
     let verdicts = std::fs::read_to_string(results.join("verdicts.csv")).unwrap();
-    assert_eq!(verdicts.lines().count(), 1 + 4, "{verdicts}");
+    assert_eq!(verdicts.lines().count(), 1 + 5, "{verdicts}");
     assert!(results.join("sweeps/grid/runs/mat_seed-3/evals/latest.json").is_file());
     // Other [evaluate] settings than the caches': refused until `paper run` evaluates again.
     let other = write(&d, "other.toml", &std::fs::read_to_string(&claims).unwrap().replace("seed = 7", "seed = 8"));
@@ -603,7 +617,7 @@ gap_grows = { a = "srsv", b = "mat", from = 2, to = 4 }
     assert!(o.status.success(), "{}", stderr(&o));
     let table = stdout(&o);
     let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| `")).collect();
-    assert_eq!(rows.len(), 2 * 4, "two report folders: {table}");
+    assert_eq!(rows.len(), 2 * 5, "two report folders: {table}");
     assert!(
         rows[0].contains("([results](results/README.md))") && rows[0].contains("\"the last epoch's policy scales\""),
         "{}",

@@ -413,6 +413,57 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
         }
         md_table(&mut md, &header, &rows);
     }
+    // Claims on another metric than the file's: their measure of that metric, for every group.
+    let mut shown: Vec<(String, Measure)> = Vec::new();
+    for claim in &file.claims {
+        let Some(m2) = claim.metric.as_deref().filter(|m2| *m2 != metric) else { continue };
+        if shown.iter().any(|(m, x)| m == m2 && *x == claim.measure) || matches!(claim.kind, ClaimKind::GapGrows { .. })
+        {
+            continue;
+        }
+        shown.push((m2.to_string(), claim.measure));
+        let lower = claim.measure.lower_is_better(claim.lower_is_better.unwrap_or(false));
+        let _ = writeln!(
+            md,
+            "**{} ({}; claim `{}`)**\n",
+            claim.measure.describe(m2),
+            if lower { "lower is better" } else { "higher is better" },
+            claim.id
+        );
+        let column = format!("{m2}:{}", claim.measure.key());
+        let mut rows = Vec::new();
+        for g in groups {
+            let values = group_values(g, claim.measure, m2);
+            if values.is_empty() {
+                rows.push(vec![g.label.clone(), "-".into()]);
+                continue;
+            }
+            let c = measure_cell(&values);
+            rows.push(vec![g.label.clone(), cell_text(claim.measure, &c)]);
+            let kind = kind_name(claim.measure);
+            for v in &values {
+                seeds
+                    .write_record([
+                        kind.clone(),
+                        g.label.clone(),
+                        column.clone(),
+                        v.seed.to_string(),
+                        v.value.to_string(),
+                        u8::from(v.censored).to_string(),
+                    ])
+                    .expect(written);
+            }
+            let st = c.stats;
+            let mut rec = vec![kind, g.label.clone(), column.clone()];
+            rec.extend(
+                [st.mean, st.ci_low, st.ci_high, st.n as f64, st.std, st.iqm.unwrap_or(f64::NAN)]
+                    .map(|x| x.to_string()),
+            );
+            rec.push(c.censored.to_string());
+            cells.write_record(&rec).expect(written);
+        }
+        md_table(&mut md, &["group".to_string(), column.clone()], &rows);
+    }
     if let Some(r) = groups.iter().flat_map(|g| g.runs.first()).next() {
         let t = &r.exp.train;
         let _ = writeln!(
