@@ -121,13 +121,7 @@ fn evaluate_args(
                 ))
                 .into());
             }
-            let greedy = if a.greedy {
-                true
-            } else if a.sample {
-                false
-            } else {
-                exp.eval.greedy
-            };
+            let greedy = greedy_of(a, &exp);
             let name =
                 format!("{} epoch {} ({})", dir.display(), state.epoch, if greedy { "greedy" } else { "sampled" });
             exp_of_model = Some(exp);
@@ -227,13 +221,7 @@ pub fn eval_sweep(dir: &std::path::Path, a: &EvalArgs) -> anyhow::Result<()> {
             Some(s) => parse_agents(s)?,
             None => vec![env.agents()?],
         };
-        let greedy = if a.greedy {
-            true
-        } else if a.sample {
-            false
-        } else {
-            exp.eval.greedy
-        };
+        let greedy = greedy_of(a, &exp);
         let env_toml = toml::to_string(&env).map_err(|e| anyhow::anyhow!("the env config as TOML: {e}"))?;
         let key = EvalKey {
             checkpoint: folder.clone(),
@@ -307,6 +295,11 @@ pub fn sweep_args(dir: &std::path::Path, e: &srsv_lab::claims::EvaluateSpec) -> 
         sets: Vec::new(),
         max_memory: None,
     }
+}
+
+/// `--greedy`, `--sample`, or the run's `eval.greedy`.
+fn greedy_of(a: &EvalArgs, exp: &Experiment) -> bool {
+    a.greedy || (!a.sample && exp.eval.greedy)
 }
 
 enum ActorKind {

@@ -156,6 +156,26 @@ fn md_table(out: &mut String, header: &[String], rows: &[Vec<String>]) {
     out.push('\n');
 }
 
+/// One cell's rows of the tidy CSVs: every seed's value in `seeds`, the statistics in `cells`;
+/// `key` is (table, group, column).
+fn tidy_rows(
+    cells: &mut csv::Writer<Vec<u8>>,
+    seeds: &mut csv::Writer<Vec<u8>>,
+    key: [&str; 3],
+    values: &[crate::verdicts::SeedValue],
+    c: &MeasureCell,
+) {
+    let written = "writing CSV to memory";
+    for v in values {
+        let rec = [v.seed.to_string(), v.value.to_string(), u8::from(v.censored).to_string()];
+        seeds.write_record(key.iter().map(|k| k.to_string()).chain(rec)).expect(written);
+    }
+    let s = c.stats;
+    let stats = [s.mean, s.ci_low, s.ci_high, s.n as f64, s.std, s.iqm.unwrap_or(f64::NAN)].map(|x| x.to_string());
+    let rec = key.iter().map(|k| k.to_string()).chain(stats).chain([c.censored.to_string()]);
+    cells.write_record(rec).expect(written);
+}
+
 /// The measures of the report's tables: each threshold's SRT, the window mean, each final
 /// population, the instability, and any other a claim uses.
 fn measures(file: &ClaimFile, budget: &crate::claims::Budget, groups: &[Group]) -> Vec<Measure> {
@@ -389,25 +409,7 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
                 }
                 let c = measure_cell(&values);
                 row.push(cell_text(m, &c));
-                for v in &values {
-                    seeds
-                        .write_record([
-                            kind.to_string(),
-                            g.label.clone(),
-                            m.key(),
-                            v.seed.to_string(),
-                            v.value.to_string(),
-                            u8::from(v.censored).to_string(),
-                        ])
-                        .expect(written);
-                }
-                let s = c.stats;
-                let stats =
-                    [s.mean, s.ci_low, s.ci_high, s.n as f64, s.std, s.iqm.unwrap_or(f64::NAN)].map(|x| x.to_string());
-                let mut rec = vec![kind.to_string(), g.label.clone(), m.key()];
-                rec.extend(stats);
-                rec.push(c.censored.to_string());
-                cells.write_record(&rec).expect(written);
+                tidy_rows(&mut cells, &mut seeds, [kind, &g.label, &m.key()], &values, &c);
             }
             rows.push(row);
         }
@@ -440,27 +442,7 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
             }
             let c = measure_cell(&values);
             rows.push(vec![g.label.clone(), cell_text(claim.measure, &c)]);
-            let kind = kind_name(claim.measure);
-            for v in &values {
-                seeds
-                    .write_record([
-                        kind.clone(),
-                        g.label.clone(),
-                        column.clone(),
-                        v.seed.to_string(),
-                        v.value.to_string(),
-                        u8::from(v.censored).to_string(),
-                    ])
-                    .expect(written);
-            }
-            let st = c.stats;
-            let mut rec = vec![kind, g.label.clone(), column.clone()];
-            rec.extend(
-                [st.mean, st.ci_low, st.ci_high, st.n as f64, st.std, st.iqm.unwrap_or(f64::NAN)]
-                    .map(|x| x.to_string()),
-            );
-            rec.push(c.censored.to_string());
-            cells.write_record(&rec).expect(written);
+            tidy_rows(&mut cells, &mut seeds, [&kind_name(claim.measure), &g.label, &column], &values, &c);
         }
         md_table(&mut md, &["group".to_string(), column.clone()], &rows);
     }
