@@ -298,13 +298,22 @@ fn failed_points_keep_their_error_and_an_edited_sweep_is_refused() {
         "{table}"
     );
 
-    // An edited sweep file: refused (exit 2), nothing changes; --extend runs only the new points.
+    // A sweep file with new points: refused (exit 2), nothing changes; --extend runs only them.
     let before = std::fs::read_to_string(out.join("index.json")).unwrap();
     write(&d, "grid.toml", &grid("1, 2"));
     assert_one_error_line(&run(), &["edited", "new points: cpu_seed-2, gpu_seed-2", "--extend"]);
     assert_eq!(std::fs::read_to_string(out.join("index.json")).unwrap(), before);
     let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--extend"]);
     assert!(stderr(&o).contains("2 of 4 points did not finish"), "{}", stderr(&o));
+    assert_eq!(states(&out), ["done", "done", "failed", "failed"]);
+    // The same sweep moved (its base config's relative path rewritten) and commented: no
+    // point changes, so the folder resumes and records the file it now comes from.
+    std::fs::create_dir_all(d.join("moved")).unwrap();
+    let text = format!("# moved\n{}", grid("1, 2").replace("\"base.toml\"", "\"../base.toml\""));
+    let moved = write(&d.join("moved"), "grid.toml", &text);
+    let o = srsv(&["sweep", "run", moved.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(stderr(&o).contains("2 of 4 points did not finish") && !stderr(&o).contains("edited"), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(out.join("sweep.toml")).unwrap(), text);
     assert_eq!(states(&out), ["done", "done", "failed", "failed"]);
     // A bad sweep file: one line naming the file and the key.
     write(&d, "bad.toml", "[sweep]\nconfig = \"base.toml\"\n[axes]\n\"ppo.clip\" = [0.1, 2.0]\n");

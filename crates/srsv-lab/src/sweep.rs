@@ -691,8 +691,9 @@ impl SweepDir {
     }
 
     /// Creates the folder for `sweep`, or checks that the existing one holds the same sweep:
-    /// an edited sweep file is refused unless `extend`, and even then only new points may be
-    /// added (an existing point whose resolved config changed is always refused). Returns the
+    /// a sweep file with new points is refused unless `extend`, an existing point whose
+    /// resolved config changed always (an edit that changes no point, such as a move that
+    /// rewrites the base config's relative path, is taken: the folder records the new file). Returns the
     /// index to run, with points left `running` by a runner that is gone marked interrupted.
     pub fn prepare(&self, sweep: &Sweep, extend: bool) -> Result<Index> {
         self.with_index_lock(|| self.prepare_locked(sweep, extend))
@@ -739,16 +740,14 @@ impl SweepDir {
                     .filter(|(p, _)| !old.points.iter().any(|o| o.point.name == p.name))
                     .map(|(p, _)| p.name.as_str())
                     .collect();
-                if !extend {
+                // Same points, same configs, same [eval] (a moved file, edited comments): the
+                // sweep is the same, and the folder records the file it now comes from.
+                if !extend && !new.is_empty() {
                     return Err(Error::input(format!(
-                        "{where_}: the sweep file was edited since this sweep ran (sha256 {} -> {}); {} (add --extend to run the new points)",
+                        "{where_}: the sweep file was edited since this sweep ran (sha256 {} -> {}); new points: {} (add --extend to run them)",
                         short(&old.file_sha256),
                         short(&sweep.file_sha256),
-                        if new.is_empty() {
-                            "its points are unchanged".to_string()
-                        } else {
-                            format!("new points: {}", new.join(", "))
-                        }
+                        new.join(", ")
                     )));
                 }
                 for (p, e) in &sweep.points {
@@ -977,7 +976,7 @@ mod tests {
     }
 
     #[test]
-    fn an_edited_sweep_is_refused_and_extend_only_adds_points() {
+    fn an_edited_sweep_is_refused_unless_it_changes_no_point_and_extend_only_adds_points() {
         let d = tmp("edit");
         write(&d, "base.toml", BASE);
         let f = write(&d, "s.toml", "[sweep]\nconfig = \"base.toml\"\n[axes]\n\"train.seed\" = [1, 2]\n");
@@ -996,6 +995,12 @@ mod tests {
             ext.points.iter().map(|p| p.point.name.as_str()).collect::<Vec<_>>(),
             ["seed-1", "seed-2", "seed-3"]
         );
+        // An edit that changes no point (a comment) is taken, and the index records the file.
+        write(&d, "s.toml", "# seeds\n[sweep]\nconfig = \"base.toml\"\n[axes]\n\"train.seed\" = [1, 2, 3]\n");
+        let commented = Sweep::load(&f).unwrap();
+        let same = dir.prepare(&commented, false).unwrap();
+        assert_eq!(same.file_sha256, commented.file_sha256);
+        assert_eq!(same.points, ext.points);
         // A changed point is refused even with --extend; so is a removed one.
         write(
             &d,
