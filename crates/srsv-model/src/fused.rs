@@ -1,12 +1,13 @@
-//! The fused training pass: forward, PPO losses and a hand-written backward on plain `f32`
-//! buffers, for the same network and token tree as [`SrsvNet::forward_train`].
+//! The fused training pass: forward, an [`Objective`]'s terms and a hand-written backward on
+//! plain `f32` buffers, for the same network and token tree as [`SrsvNet::forward_train`].
 //!
 //! Burn's op-by-op autodiff spends most of a step in allocation, page faults and dispatch at
 //! these sizes (d = 64); here every linear layer is one gemm over all tokens of a chunk of rows
 //! and nothing is allocated per op. Rows are split into chunks of [`CHUNK_ROWS`] that run in
 //! parallel; chunk gradients are summed in chunk order, so the result does not depend on the
 //! thread count. The gradients go back into Burn (`FlatParams::gradients`) and Burn's Adam
-//! updates the module. Tests check loss and every gradient against Burn's autodiff.
+//! updates the module. The training crate's tests check its loss and every gradient against
+//! Burn's autodiff.
 //!
 //! [`SrsvNet::forward_train`]: crate::net::SrsvNet::forward_train
 
@@ -21,72 +22,13 @@ use crate::flat::{AttnL, FlatParams, FuseL, HeadL, MixL};
 use crate::heads::UNAVAILABLE_LOGIT;
 use crate::kernels::{View, matmul};
 use crate::net::{HostActions, TrainBatch};
+use crate::objective::{Objective, Tokens};
 use crate::prim::{LnTape, add_into, gelu_bwd, gelu_fwd, lin_bwd, lin_bwd_into, lin_fwd, ln_bwd, ln_fwd};
 use crate::tree::{ActionSource, KeyBlocks, TokenTree};
 
 /// Rows per parallel chunk (a constant, so results never depend on the thread count).
 pub const CHUNK_ROWS: usize = 64;
 const HALF_LN_2PI: f32 = 0.918_938_5;
-
-/// PPO loss settings.
-#[derive(Clone, Copy, Debug)]
-pub struct LossCoefs {
-    /// Ratio (and value) clip epsilon.
-    pub clip: f32,
-    /// Entropy bonus coefficient.
-    pub entropy_coef: f32,
-    /// Value loss coefficient.
-    pub value_coef: f32,
-    /// Huber delta.
-    pub huber_delta: f32,
-    /// Clip the value change.
-    pub value_clip: bool,
-    /// MAT's Huber: no loss below `-huber_delta` (its linear branch only covers `e > delta`).
-    pub huber_mat: bool,
-}
-
-/// A minibatch with everything the losses read.
-#[derive(Clone, Copy, Debug)]
-pub struct LossBatch<'a> {
-    /// Inputs of the network.
-    pub batch: TrainBatch<'a>,
-    /// Rollout log-probs `[rows * n * W]`.
-    pub old_log_prob: &'a [f32],
-    /// Normalised advantages `[rows * n]`.
-    pub advantages: &'a [f32],
-    /// Rollout values `[rows * n]` (normalised scale).
-    pub old_values: &'a [f32],
-    /// Normalised returns `[rows * n]`.
-    pub targets: &'a [f32],
-    /// 1 where a token's policy loss counts `[rows * n]`.
-    pub policy_mask: &'a [f32],
-    /// 1 where a token's value loss counts `[rows * n]`.
-    pub value_mask: &'a [f32],
-    /// `[rows * K]`: the greedy branches (agents, ascending) whose values this step trains in
-    /// each row, K < n (`model.value_branches`); `None`: every branch. Each sampled term is
-    /// weighted n / K and the value loss still divides by the full active count, so it is an
-    /// unbiased estimate of the loss over all branches.
-    pub branches: Option<&'a [u32]>,
-}
-
-/// Losses (means, as the Burn path reports them) and gradients of the total loss.
-#[derive(Clone, Debug)]
-pub struct FusedOutput {
-    /// Gradient arena (layout of the [`FlatParams`]).
-    pub grads: Vec<f32>,
-    /// `L_pi - c_ent H + c_v L_v`.
-    pub total: f64,
-    /// Clipped surrogate loss.
-    pub policy: f64,
-    /// Value loss.
-    pub value: f64,
-    /// Mean entropy.
-    pub entropy: f64,
-    /// Approximate KL.
-    pub approx_kl: f64,
-    /// Fraction of clipped ratios.
-    pub clip_fraction: f64,
-}
 
 /// Attention tape: softmax weights `[R, H, blocks]` in the layout of the [`KeyBlocks`].
 struct AttnTape {
@@ -425,16 +367,6 @@ struct DecTape {
     ln3: LnTape,
 }
 
-/// Sums of one chunk's loss terms (divided by the global counts by the caller).
-#[derive(Default, Clone, Copy)]
-struct Sums {
-    policy: f64,
-    value: f64,
-    entropy: f64,
-    kl: f64,
-    clipped: f64,
-}
-
 /// Everything fixed for a pass.
 struct Plan<'a> {
     p: &'a FlatParams,
@@ -444,16 +376,21 @@ struct Plan<'a> {
     keys: KeyBlocks,
     enc_keys: KeyBlocks,
     n: usize,
-    coefs: LossCoefs,
-    p_count: f32,
-    v_count: f32,
     /// Weight of each computed value term: n / K with K sampled branches per row, else 1.
     value_weight: f32,
 }
 
 impl Plan<'_> {
-    /// Forward, losses and backward for rows `r0..r0 + r`.
-    fn chunk(&self, b: &LossBatch<'_>, r0: usize, r: usize) -> (Vec<f32>, Sums) {
+    /// Forward, the objective's terms and backward for rows `r0..r0 + r` of `tb` (rows
+    /// `batch_rows` of the caller's batch).
+    fn chunk<O: Objective>(
+        &self,
+        tb: &TrainBatch<'_>,
+        batch_rows: &[usize],
+        r0: usize,
+        r: usize,
+        obj: &O,
+    ) -> (Vec<f32>, O::Sums) {
         let p = self.p;
         let w = &p.data[..];
         let lay = &p.layout;
@@ -465,7 +402,7 @@ impl Plan<'_> {
         let m_enc = r * n;
         let m_dec = r * l;
         let od = cfg.obs_dim;
-        let tb = b.batch;
+        let tb = *tb;
 
         // ---- Encoder.
         let obs = &tb.obs[r0 * n * od..(r0 + r) * n * od];
@@ -578,7 +515,7 @@ impl Plan<'_> {
         let (out, head_t) = head_fwd(w, &lay.policy, m_enc, &main_h);
 
         // ---- Values.
-        let mut sums = Sums::default();
+        let mut sums = O::Sums::default();
         let mut dvalues = vec![0.0f32; m_enc];
         let values: Vec<f32>;
         let mut mat_t = None;
@@ -642,50 +579,28 @@ impl Plan<'_> {
             }
         }
 
-        // ---- Losses and their gradients w.r.t. the outputs.
-        let c = self.coefs;
-        let rs = r0 * n..(r0 + r) * n;
-        let (adv, pm, vm) = (&b.advantages[rs.clone()], &b.policy_mask[rs.clone()], &b.value_mask[rs.clone()]);
-        let (v_old, tgt) = (&b.old_values[rs.clone()], &b.targets[rs.clone()]);
+        // ---- The objective's terms and their gradients w.r.t. the outputs.
+        let toks = |units| Tokens { rows: batch_rows, n, units };
         let value_agents: Vec<usize> =
             if cfg.value == ValueMode::Srsv { tree.value_agent.clone() } else { (0..n).collect() };
         let mut weight = vec![0.0f32; n];
         for &i in &value_agents {
             weight[i] = self.value_weight;
         }
-        for k in 0..m_enc {
-            // Value: clipped Huber (weighted: 1, n / K for a sampled branch, 0 for one not drawn).
-            let wk = weight[k % n];
-            if wk == 0.0 {
-                continue;
-            }
-            let vv = values[k];
-            let e = tgt[k] - vv;
-            let (he, de) = huber(e, c.huber_delta, c.huber_mat);
-            let (hv, dv) = if c.value_clip {
-                let dlt = vv - v_old[k];
-                let inside = dlt > -c.clip && dlt < c.clip;
-                let vc = v_old[k] + dlt.clamp(-c.clip, c.clip);
-                let (hc, dc) = huber(tgt[k] - vc, c.huber_delta, c.huber_mat);
-                if he >= hc { (he, -de) } else { (hc, if inside { -dc } else { 0.0 }) }
-            } else {
-                (he, -de)
-            };
-            sums.value += f64::from(hv * vm[k] * wk);
-            dvalues[k] = c.value_coef * vm[k] * wk / self.v_count * dv;
-        }
+        obj.value(toks(1), &values, &weight, &mut dvalues, &mut sums);
         let mut dout = vec![0.0f32; out.len()];
         let mut dstd = vec![0.0f32; cfg.action.width()];
-        let wdt = cfg.action.width();
-        let old = &b.old_log_prob[r0 * n * wdt..(r0 + r) * n * wdt];
+        let mut dent = vec![0.0f32; m_enc];
         match cfg.action {
             ActionKind::Discrete { n: na } => {
                 let HostActions::Discrete(acts) = tb.actions else { unreachable!("checked") };
                 let acts = &acts[r0 * n..(r0 + r) * n];
                 let avail = tb.available.map(|a| &a[r0 * n * na..(r0 + r) * n * na]);
+                // Log-softmax over the available actions, its probabilities and entropy.
+                let (mut lp_all, mut pr) = (vec![0.0f32; m_enc * na], vec![0.0f32; m_enc * na]);
+                let (mut lp, mut ent) = (vec![0.0f32; m_enc], vec![0.0f32; m_enc]);
                 for k in 0..m_enc {
-                    let z = &out[k * na..(k + 1) * na];
-                    let mut zm: Vec<f32> = z.to_vec();
+                    let mut zm: Vec<f32> = out[k * na..(k + 1) * na].to_vec();
                     if let Some(av) = avail {
                         for j in 0..na {
                             if !av[k * na + j] {
@@ -695,23 +610,24 @@ impl Plan<'_> {
                     }
                     let mx = zm.iter().copied().fold(f32::NEG_INFINITY, f32::max);
                     let lse = mx + zm.iter().map(|v| (v - mx).exp()).sum::<f32>().ln();
-                    let lp_all: Vec<f32> = zm.iter().map(|v| v - lse).collect();
-                    let pr: Vec<f32> = lp_all.iter().map(|v| v.exp()).collect();
-                    let ent: f32 = -pr.iter().zip(&lp_all).map(|(p, l)| p * l).sum::<f32>();
+                    let la = &mut lp_all[k * na..(k + 1) * na];
+                    la.iter_mut().zip(&zm).for_each(|(l, v)| *l = v - lse);
+                    let pk = &mut pr[k * na..(k + 1) * na];
+                    pk.iter_mut().zip(&*la).for_each(|(p, l)| *p = l.exp());
+                    ent[k] = -pk.iter().zip(&*la).map(|(p, l)| p * l).sum::<f32>();
+                    lp[k] = la[acts[k] as usize];
+                }
+                let mut dlp = vec![0.0f32; m_enc];
+                obj.policy(toks(1), &lp, &ent, &mut dlp, &mut dent, &mut sums);
+                for k in 0..m_enc {
                     let a = acts[k] as usize;
-                    let (dlp, s) = surrogate(lp_all[a], old[k], adv[k], pm[k], self.p_count, c.clip);
-                    sums.policy += s.0;
-                    sums.kl += s.1;
-                    sums.clipped += s.2;
-                    sums.entropy += f64::from(ent * pm[k]);
-                    let dent = -c.entropy_coef * pm[k] / self.p_count;
                     for j in 0..na {
-                        let masked = avail.is_some_and(|av| !av[k * na + j]);
-                        if masked {
+                        if avail.is_some_and(|av| !av[k * na + j]) {
                             continue;
                         }
+                        let (p, l) = (pr[k * na + j], lp_all[k * na + j]);
                         let onehot = if j == a { 1.0 } else { 0.0 };
-                        dout[k * na + j] = dlp * (onehot - pr[j]) + dent * (-pr[j] * (lp_all[j] + ent));
+                        dout[k * na + j] = dlp[k] * (onehot - p) + dent[k] * (-p * (l + ent[k]));
                     }
                 }
             }
@@ -720,21 +636,21 @@ impl Plan<'_> {
                 let acts = &acts[r0 * n * dim..(r0 + r) * n * dim];
                 let sp = &w[lay.std.clone().expect("std")];
                 let sig: Vec<f32> = sp.iter().map(|&p| 0.5 / (1.0 + (-p).exp())).collect();
-                for k in 0..m_enc {
-                    let dent = -c.entropy_coef * pm[k] / self.p_count;
-                    for j in 0..dim {
-                        let i = k * dim + j;
-                        let zz = (acts[i] - out[i]) / sig[j];
-                        let lp = -0.5 * zz * zz - sig[j].ln() - HALF_LN_2PI;
-                        let ent = sig[j].ln() + 0.5 + HALF_LN_2PI;
-                        let (dlp, s) = surrogate(lp, old[i], adv[k], pm[k], self.p_count, c.clip);
-                        sums.policy += s.0;
-                        sums.kl += s.1;
-                        sums.clipped += s.2;
-                        sums.entropy += f64::from(ent * pm[k]);
-                        dout[i] = dlp * zz / sig[j];
-                        dstd[j] += dlp * (zz * zz - 1.0) / sig[j] + dent / sig[j];
-                    }
+                // A Gaussian per dimension: each dimension is a log-probability unit.
+                let (mut zz, mut lp, mut ent) =
+                    (vec![0.0f32; m_enc * dim], vec![0.0f32; m_enc * dim], vec![0.0f32; m_enc * dim]);
+                for i in 0..m_enc * dim {
+                    let j = i % dim;
+                    zz[i] = (acts[i] - out[i]) / sig[j];
+                    lp[i] = -0.5 * zz[i] * zz[i] - sig[j].ln() - HALF_LN_2PI;
+                    ent[i] = sig[j].ln() + 0.5 + HALF_LN_2PI;
+                }
+                let mut dlp = vec![0.0f32; m_enc * dim];
+                obj.policy(toks(dim), &lp, &ent, &mut dlp, &mut dent, &mut sums);
+                for i in 0..m_enc * dim {
+                    let (k, j) = (i / dim, i % dim);
+                    dout[i] = dlp[i] * zz[i] / sig[j];
+                    dstd[j] += dlp[i] * (zz[i] * zz[i] - 1.0) / sig[j] + dent[k] / sig[j];
                 }
             }
         }
@@ -978,43 +894,14 @@ impl Plan<'_> {
     }
 }
 
-/// Huber loss and its derivative (`mat`: MAT's version, zero below `-delta`).
-pub fn huber(e: f32, delta: f32, mat: bool) -> (f32, f32) {
-    let a = e.abs();
-    if a <= delta {
-        (0.5 * e * e, e)
-    } else if mat && e < 0.0 {
-        (0.0, 0.0)
-    } else {
-        (delta * (a - 0.5 * delta), delta * e.signum())
-    }
-}
-
-/// Clipped surrogate of one log-prob: its gradient and (loss, kl, clipped) contributions.
-pub(crate) fn surrogate(lp: f32, old: f32, adv: f32, mask: f32, count: f32, clip: f32) -> (f32, (f64, f64, f64)) {
-    let lr = lp - old;
-    let ratio = lr.exp();
-    let s1 = ratio * adv;
-    let rc = ratio.clamp(1.0 - clip, 1.0 + clip);
-    let s2 = rc * adv;
-    let inside = ratio > 1.0 - clip && ratio < 1.0 + clip;
-    // d min(s1, s2) / d lp: rho A through the unclipped branch, or through the clipped one
-    // while the ratio is inside the clip range; 0 where the clip is active.
-    let dmin = if s1 <= s2 || inside { ratio * adv } else { 0.0 };
-    let grad = -mask / count * dmin;
-    let loss = -f64::from(mask * s1.min(s2));
-    let kl = f64::from(mask * ((ratio - 1.0) - lr));
-    let clipped = if (ratio - 1.0).abs() > clip { f64::from(mask) } else { 0.0 };
-    (grad, (loss, kl, clipped))
-}
-
 /// The checked branch draw of a batch: (K, per-row agents as `usize`), or `None` for all.
 fn sampled_branches(
-    b: &LossBatch<'_>,
+    tb: &TrainBatch<'_>,
+    branches: Option<&[u32]>,
     cfg: &crate::config::SrsvConfig,
 ) -> Result<Option<(usize, Vec<usize>)>, ModelError> {
-    let Some(sets) = b.branches else { return Ok(None) };
-    let (rows, n) = (b.batch.rows, b.batch.n);
+    let Some(sets) = branches else { return Ok(None) };
+    let (rows, n) = (tb.rows, tb.n);
     if !cfg.needs_branches() {
         return Err(ModelError::Input("sampled branches need the greedy SrSv value".into()));
     }
@@ -1038,12 +925,6 @@ struct PermutedBatch {
     available: Option<Vec<bool>>,
     branch_d: Vec<u32>,
     branch_c: Vec<f32>,
-    old_log_prob: Vec<f32>,
-    advantages: Vec<f32>,
-    old_values: Vec<f32>,
-    targets: Vec<f32>,
-    policy_mask: Vec<f32>,
-    value_mask: Vec<f32>,
 }
 
 /// `x` holds `order.len()` rows of `per` values: the rows in `order`.
@@ -1052,8 +933,8 @@ fn take_rows<T: Copy>(x: &[T], order: &[usize], per: usize) -> Vec<T> {
 }
 
 impl PermutedBatch {
-    fn new(b: &LossBatch<'_>, order: &[usize], cfg: &crate::config::SrsvConfig, n: usize) -> Self {
-        let (tb, wd, bl) = (&b.batch, cfg.action.width(), branch_len(n));
+    fn new(tb: &TrainBatch<'_>, order: &[usize], cfg: &crate::config::SrsvConfig, n: usize) -> Self {
+        let (wd, bl) = (cfg.action.width(), branch_len(n));
         let host = |x: Option<HostActions<'_>>, per: usize| match x {
             Some(HostActions::Discrete(a)) => (take_rows(a, order, per), Vec::new()),
             Some(HostActions::Continuous(a)) => (Vec::new(), take_rows(a, order, per * wd)),
@@ -1068,37 +949,22 @@ impl PermutedBatch {
             available: tb.available.map(|a| take_rows(a, order, a.len() / tb.rows)),
             branch_d,
             branch_c,
-            old_log_prob: take_rows(b.old_log_prob, order, n * wd),
-            advantages: take_rows(b.advantages, order, n),
-            old_values: take_rows(b.old_values, order, n),
-            targets: take_rows(b.targets, order, n),
-            policy_mask: take_rows(b.policy_mask, order, n),
-            value_mask: take_rows(b.value_mask, order, n),
         }
     }
 
-    /// The batch `b` reads in this order (its branch draw is consumed: `None`).
-    fn view<'s>(&'s self, b: &LossBatch<'_>) -> LossBatch<'s> {
+    /// The batch `tb` reads in this order.
+    fn view<'s>(&'s self, tb: &TrainBatch<'_>) -> TrainBatch<'s> {
         let acts = |d: &'s [u32], c: &'s [f32], like: HostActions<'_>| match like {
             HostActions::Discrete(_) => HostActions::Discrete(d),
             HostActions::Continuous(_) => HostActions::Continuous(c),
         };
-        LossBatch {
-            batch: TrainBatch {
-                rows: b.batch.rows,
-                n: b.batch.n,
-                obs: &self.obs,
-                actions: acts(&self.taken_d, &self.taken_c, b.batch.actions),
-                available: self.available.as_deref(),
-                branch: b.batch.branch.map(|x| acts(&self.branch_d, &self.branch_c, x)),
-            },
-            old_log_prob: &self.old_log_prob,
-            advantages: &self.advantages,
-            old_values: &self.old_values,
-            targets: &self.targets,
-            policy_mask: &self.policy_mask,
-            value_mask: &self.value_mask,
-            branches: None,
+        TrainBatch {
+            rows: tb.rows,
+            n: tb.n,
+            obs: &self.obs,
+            actions: acts(&self.taken_d, &self.taken_c, tb.actions),
+            available: self.available.as_deref(),
+            branch: tb.branch.map(|x| acts(&self.branch_d, &self.branch_c, x)),
         }
     }
 }
@@ -1107,12 +973,17 @@ impl PermutedBatch {
 /// many there are.
 type RowGroup = (Option<Vec<usize>>, usize);
 
-/// Loss and gradients of a minibatch.
-pub fn loss_and_grad(p: &FlatParams, b: &LossBatch<'_>, coefs: LossCoefs) -> Result<FusedOutput, ModelError> {
+/// The gradient of `obj` over a minibatch (the arena layout of the [`FlatParams`]) and its
+/// sums, training the values of the greedy branches `branches` (`[rows * K]` agents per row,
+/// ascending, K < n) or of every branch (`None`). Each sampled value term is weighted n / K.
+pub fn loss_and_grad<O: Objective>(
+    p: &FlatParams,
+    tb: &TrainBatch<'_>,
+    branches: Option<&[u32]>,
+    obj: &O,
+) -> Result<(Vec<f32>, O::Sums), ModelError> {
     let cfg = &p.cfg;
-    let tb = &b.batch;
     let (rows, n) = (tb.rows, tb.n);
-    let w = cfg.action.width();
     if rows == 0 || n == 0 || tb.obs.len() != rows * n * cfg.obs_dim {
         return Err(ModelError::Input(format!(
             "batch of {rows} rows x {n} agents with {} obs floats does not fit obs_dim {}",
@@ -1120,18 +991,7 @@ pub fn loss_and_grad(p: &FlatParams, b: &LossBatch<'_>, coefs: LossCoefs) -> Res
             cfg.obs_dim
         )));
     }
-    for (name, len, want) in [
-        ("old_log_prob", b.old_log_prob.len(), rows * n * w),
-        ("advantages", b.advantages.len(), rows * n),
-        ("old_values", b.old_values.len(), rows * n),
-        ("targets", b.targets.len(), rows * n),
-        ("policy_mask", b.policy_mask.len(), rows * n),
-        ("value_mask", b.value_mask.len(), rows * n),
-    ] {
-        if len != want {
-            return Err(ModelError::Input(format!("{name} has {len} values, expected {want}")));
-        }
-    }
+    let w = cfg.action.width();
     let tree = TokenTree::for_config(cfg, n);
     match (tb.actions, cfg.action) {
         (HostActions::Discrete(a), ActionKind::Discrete { n: na }) if a.len() == rows * n => {
@@ -1153,9 +1013,7 @@ pub fn loss_and_grad(p: &FlatParams, b: &LossBatch<'_>, coefs: LossCoefs) -> Res
             return Err(ModelError::Input("greedy successors need the branch actions of every row".into()));
         }
     }
-    let p_count = b.policy_mask.iter().sum::<f32>().max(1.0);
-    let v_count = b.value_mask.iter().sum::<f32>().max(1.0);
-    let sampled = sampled_branches(b, cfg)?;
+    let sampled = sampled_branches(tb, branches, cfg)?;
     // Rows that drew the same branches share a tree: sort them together (a stable order, so
     // the chunks and the gradient sum are the same at any thread count).
     let (order, groups): (Vec<usize>, Vec<RowGroup>) = match &sampled {
@@ -1177,10 +1035,10 @@ pub fn loss_and_grad(p: &FlatParams, b: &LossBatch<'_>, coefs: LossCoefs) -> Res
             (order, groups)
         }
     };
-    let permuted = sampled.as_ref().map(|_| PermutedBatch::new(b, &order, cfg, n));
-    let b = match &permuted {
-        Some(pb) => pb.view(b),
-        None => *b,
+    let permuted = sampled.as_ref().map(|_| PermutedBatch::new(tb, &order, cfg, n));
+    let tb = match &permuted {
+        Some(pb) => pb.view(tb),
+        None => *tb,
     };
     let value_weight = match &sampled {
         Some((k, _)) => n as f32 / *k as f32,
@@ -1202,9 +1060,6 @@ pub fn loss_and_grad(p: &FlatParams, b: &LossBatch<'_>, coefs: LossCoefs) -> Res
             enc_keys: KeyBlocks::full(n, n),
             tree: t,
             n,
-            coefs,
-            p_count,
-            v_count,
             value_weight,
         })
         .collect();
@@ -1216,29 +1071,13 @@ pub fn loss_and_grad(p: &FlatParams, b: &LossBatch<'_>, coefs: LossCoefs) -> Res
         }
         g0 += len;
     }
-    let parts: Vec<(Vec<f32>, Sums)> = chunks.par_iter().map(|&(gi, r0, r)| plans[gi].chunk(&b, r0, r)).collect();
+    let parts: Vec<(Vec<f32>, O::Sums)> =
+        chunks.par_iter().map(|&(gi, r0, r)| plans[gi].chunk(&tb, &order[r0..r0 + r], r0, r, obj)).collect();
     let mut grads = vec![0.0f32; p.data.len()];
-    let mut s = Sums::default();
+    let mut sums = O::Sums::default();
     for (g, cs) in parts {
         add_into(&mut grads, &g);
-        s.policy += cs.policy;
-        s.value += cs.value;
-        s.entropy += cs.entropy;
-        s.kl += cs.kl;
-        s.clipped += cs.clipped;
+        O::merge(&mut sums, cs);
     }
-    let pc = f64::from(p_count);
-    let vc = f64::from(v_count);
-    let policy = s.policy / pc;
-    let value = s.value / vc;
-    let entropy = s.entropy / pc;
-    Ok(FusedOutput {
-        grads,
-        total: policy - f64::from(coefs.entropy_coef) * entropy + f64::from(coefs.value_coef) * value,
-        policy,
-        value,
-        entropy,
-        approx_kl: s.kl / (pc * w as f64),
-        clip_fraction: s.clipped / (pc * w as f64),
-    })
+    Ok((grads, sums))
 }

@@ -24,6 +24,7 @@ pub mod kernels;
 pub mod layers;
 pub mod mappo;
 pub mod net;
+pub mod objective;
 pub mod prim;
 pub mod tree;
 pub mod value;

@@ -10,6 +10,7 @@ pub mod error;
 pub mod evaluate;
 pub mod fault;
 pub mod gae;
+pub mod loss;
 pub mod memory;
 pub mod policy;
 pub mod ppo;

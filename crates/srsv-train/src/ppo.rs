@@ -27,12 +27,13 @@ use serde::{Deserialize, Serialize};
 use srsv_envs::EnvRng;
 use srsv_model::SrsvNet;
 use srsv_model::flat::FlatParams;
-use srsv_model::fused::{self, LossBatch, LossCoefs};
+use srsv_model::fused;
 
 use crate::buffer::{Buffer, Minibatch};
 use crate::clip::clip_global_norm;
 use crate::config::{Engine, PpoSection, ValueBranches};
 use crate::error::{Error, Result};
+use crate::loss::{LossCoefs, PpoData, PpoTerms, diverged, entropy_coef, value_loss};
 use crate::value_norm::ValueNorm;
 
 /// Averages over the gradient steps of one update.
@@ -188,34 +189,6 @@ fn probe_gpu(device: &Device) -> Result<()> {
     }
 }
 
-/// The Huber loss of each error (`mat`: MAT's, zero below `-delta`).
-pub fn huber(e: Tensor<2>, delta: f32, mat: bool) -> Tensor<2> {
-    // quad = min(|e|, delta): huber = quad^2 / 2 + delta * (|e| - quad).
-    let a = e.clone().abs();
-    let quad = a.clone().clamp_max(delta);
-    let h = quad.clone().square().mul_scalar(0.5) + (a - quad).mul_scalar(delta);
-    if mat { h * e.greater_equal_elem(-delta).float() } else { h }
-}
-
-/// The entropy coefficient applied to the per-agent entropy summed over `width` action
-/// dimensions: `ppo.entropy_mean_over_dims` averages instead (MAT's MuJoCo runs), the same
-/// gradient as the sum with the coefficient divided by the dimensions.
-pub fn entropy_coef(c: &PpoSection, width: usize) -> f32 {
-    if c.entropy_mean_over_dims { c.entropy_coef / width.max(1) as f32 } else { c.entropy_coef }
-}
-
-/// The fused engine's loss coefficients of `[ppo]` for actions of `width` dimensions.
-pub fn loss_coefs(c: &PpoSection, width: usize) -> LossCoefs {
-    LossCoefs {
-        clip: c.clip,
-        entropy_coef: entropy_coef(c, width),
-        value_coef: c.value_coef,
-        huber_delta: c.huber_delta,
-        value_clip: c.value_clip,
-        huber_mat: c.huber == crate::config::Huber::Mat,
-    }
-}
-
 /// Everything the losses read, `[B, n]` or `[B, n, W]`.
 pub struct LossInputs {
     /// Current log-probs `[B, n, W]` (with gradients).
@@ -274,14 +247,7 @@ pub fn ppo_losses(x: LossInputs, c: &PpoSection) -> Losses {
     let entropy = (x.entropy.sum_dim(2).reshape([rows, n]) * x.policy_mask.clone()).sum() / p_count.clone();
 
     // Value: clipped Huber on the normalised scale.
-    let err = x.targets.clone() - x.values.clone();
-    let mat = c.huber == crate::config::Huber::Mat;
-    let vl = if c.value_clip {
-        let v_clip = x.old_values.clone() + (x.values - x.old_values).clamp(-c.clip, c.clip);
-        huber(err, c.huber_delta, mat).max_pair(huber(x.targets - v_clip, c.huber_delta, mat))
-    } else {
-        huber(err, c.huber_delta, mat)
-    };
+    let vl = value_loss(x.values, x.old_values, x.targets, c);
     let vl = match x.value_weight {
         Some(w) => vl * w,
         None => vl,
@@ -394,28 +360,27 @@ impl Learner {
         let targets: Vec<f32> = mb.returns.iter().map(|&r| self.value_norm.normalize(r)).collect();
         let (pm, vm) = self.loss_masks(mb);
         let flat = self.flat.as_mut().expect("fused engine keeps flat weights");
-        let out = fused::loss_and_grad(
-            flat,
-            &LossBatch {
-                batch: mb.batch(),
+        let units = mb.old_log_prob.len() / mb.active.len().max(1);
+        let terms = PpoTerms::new(
+            PpoData {
                 old_log_prob: &mb.old_log_prob,
                 advantages: &mb.advantages,
                 old_values: &mb.old_values,
                 targets: &targets,
                 policy_mask: &pm,
                 value_mask: &vm,
-                branches,
+                ratio_clip: None,
             },
-            loss_coefs(&c, mb.old_log_prob.len() / mb.active.len().max(1)),
-        )
-        .map_err(|e| Error::Internal(e.to_string()))?;
+            LossCoefs::new(&c, units),
+            mb.active.len(),
+            units,
+        )?;
+        let (mut grads, sums) =
+            fused::loss_and_grad(flat, &mb.batch(), branches, &terms).map_err(|e| Error::Internal(e.to_string()))?;
+        let out = terms.means(&sums);
         if !out.total.is_finite() {
-            return Err(Error::Diverged(format!(
-                "non-finite loss {} (policy {}, value {}, entropy {}) (lower ppo.lr or ppo.max_grad_norm)",
-                out.total, out.policy, out.value, out.entropy
-            )));
+            return Err(diverged(out.total, out.policy, out.value, out.entropy));
         }
-        let mut grads = out.grads;
         let norm = grads.iter().map(|&g| f64::from(g) * f64::from(g)).sum::<f64>().sqrt() as f32;
         if !norm.is_finite() {
             return Err(Error::Internal(format!(
@@ -490,10 +455,7 @@ impl Learner {
         let total = scalar(loss.clone().detach());
         if !total.is_finite() {
             self.net = Some(net);
-            return Err(Error::Diverged(format!(
-                "non-finite loss {total} (policy {}, value {}, entropy {}) (lower ppo.lr or ppo.max_grad_norm)",
-                stats.policy_loss, stats.value_loss, stats.entropy
-            )));
+            return Err(diverged(total, stats.policy_loss, stats.value_loss, stats.entropy));
         }
         let mut grads = GradientsParams::from_grads(loss.backward(), &net);
         let norm = clip_global_norm(&net, &mut grads, c.max_grad_norm);
@@ -511,21 +473,6 @@ impl Learner {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn huber_is_quadratic_then_linear() {
-        let dev = Device::flex();
-        let e = Tensor::<2>::from_data(TensorData::new(vec![0.5f32, -2.0, 12.0, -30.0], [1, 4]), &dev);
-        let h: Vec<f32> = huber(e.clone(), 10.0, false).into_data().try_to_vec::<f32>().unwrap();
-        assert_eq!(h, vec![0.125, 2.0, 10.0 * (12.0 - 5.0), 10.0 * (30.0 - 5.0)]);
-        // MAT's: nothing below -delta; the fused engine's agrees, derivative included.
-        let h: Vec<f32> = huber(e, 10.0, true).into_data().try_to_vec::<f32>().unwrap();
-        assert_eq!(h, vec![0.125, 2.0, 10.0 * (12.0 - 5.0), 0.0]);
-        for (x, want) in [(0.5f32, (0.125, 0.5)), (-2.0, (2.0, -2.0)), (12.0, (70.0, 10.0)), (-30.0, (0.0, 0.0))] {
-            assert_eq!(fused::huber(x, 10.0, true), want);
-        }
-        assert_eq!(fused::huber(-30.0, 10.0, false), (250.0, -10.0));
-    }
 
     #[test]
     fn device_names_are_checked() {
@@ -714,18 +661,33 @@ mod tests {
         (pm, vm): (&[f32], &[f32]),
         ppo: &PpoSection,
         branches: Option<&[u32]>,
-    ) -> fused::FusedOutput {
-        let batch = LossBatch {
-            batch: mb.batch(),
+    ) -> FusedOutput {
+        let units = mb.old_log_prob.len() / mb.active.len();
+        let data = PpoData {
             old_log_prob: &mb.old_log_prob,
             advantages: &mb.advantages,
             old_values: &mb.old_values,
             targets,
             policy_mask: pm,
             value_mask: vm,
-            branches,
+            ratio_clip: None,
         };
-        fused::loss_and_grad(flat, &batch, loss_coefs(ppo, mb.old_log_prob.len() / mb.active.len())).unwrap()
+        let terms = PpoTerms::new(data, LossCoefs::new(ppo, units), mb.active.len(), units).unwrap();
+        let (grads, sums) = fused::loss_and_grad(flat, &mb.batch(), branches, &terms).unwrap();
+        FusedOutput { grads, losses: terms.means(&sums) }
+    }
+
+    /// A fused pass's gradients and losses.
+    struct FusedOutput {
+        grads: Vec<f32>,
+        losses: crate::loss::PpoLosses,
+    }
+
+    impl std::ops::Deref for FusedOutput {
+        type Target = crate::loss::PpoLosses;
+        fn deref(&self) -> &Self::Target {
+            &self.losses
+        }
     }
 
     /// Fused gradients equal Burn autodiff's for every architecture, value mode and action

@@ -3,8 +3,9 @@
 //! Burn module and the rollout path are built from (input LN, `[Linear -> act -> LN] x layers`).
 //!
 //! Rows are independent agent-steps, split into fixed chunks whose gradients are summed in
-//! order, so the result is the same on any number of threads. The losses are those of
-//! `srsv_train::algo::mappo::mappo_losses` (tested equal to Burn's autodiff there).
+//! order, so the result is the same on any number of threads. What it differentiates is an
+//! [`Objective`] of the actor's joint log-probability and entropy and the critic's value per
+//! row (the training crate's PPO terms, tested there equal to Burn's autodiff).
 
 use std::ops::Range;
 
@@ -18,9 +19,9 @@ use super::{Activation, MappoConfig};
 use crate::config::ActionKind;
 use crate::error::ModelError;
 use crate::flat::{Builder, Slot};
-use crate::fused::{huber, surrogate};
 use crate::heads::UNAVAILABLE_LOGIT;
 use crate::net::HostActions;
+use crate::objective::{Objective, Tokens};
 use crate::prim::{LinL, LnL, LnTape, add_into, lin_bwd, lin_fwd, ln_bwd, ln_fwd};
 
 /// Rows per parallel chunk (fixed: the summation order never depends on the thread count).
@@ -123,9 +124,9 @@ impl MappoFlat {
     }
 }
 
-/// A minibatch of agent-steps, everything the losses read (`[rows]` unless said otherwise).
+/// A minibatch of agent-steps: the inputs of both networks (`[rows]` unless said otherwise).
 #[derive(Clone, Copy, Debug)]
-pub struct MappoLossBatch<'a> {
+pub struct MappoRows<'a> {
     /// Agent-steps.
     pub rows: usize,
     /// `[rows * obs_dim]`.
@@ -136,55 +137,6 @@ pub struct MappoLossBatch<'a> {
     pub actions: HostActions<'a>,
     /// `[rows * A]` availability (discrete).
     pub available: Option<&'a [bool]>,
-    /// Rollout log-probs (summed over dimensions).
-    pub old_log_prob: &'a [f32],
-    /// Normalised advantages.
-    pub advantages: &'a [f32],
-    /// Rollout values (normalised scale).
-    pub old_values: &'a [f32],
-    /// Normalised returns.
-    pub targets: &'a [f32],
-    /// 1 where the policy loss counts.
-    pub policy_mask: &'a [f32],
-    /// 1 where the value loss counts.
-    pub value_mask: &'a [f32],
-    /// Per-row ratio clip (A2PO's per-agent epsilon); `None`: [`MappoCoefs::clip`] everywhere.
-    pub ratio_clip: Option<&'a [f32]>,
-}
-
-/// Loss settings.
-#[derive(Clone, Copy, Debug)]
-pub struct MappoCoefs {
-    /// Ratio and value clip.
-    pub clip: f32,
-    /// Entropy bonus coefficient (already over the dimensions when averaging).
-    pub entropy_coef: f32,
-    /// Value loss coefficient.
-    pub value_coef: f32,
-    /// Huber delta.
-    pub huber_delta: f32,
-    /// Clip the value change.
-    pub value_clip: bool,
-    /// MAT's Huber.
-    pub huber_mat: bool,
-}
-
-/// Losses (means) and the gradients of `L_pi - c_ent H + c_v L_v` (each group's part is the
-/// gradient of its own loss: they share no parameter).
-#[derive(Clone, Debug)]
-pub struct MappoFusedOutput {
-    /// Gradient arena (layout of the [`MappoFlat`]).
-    pub grads: Vec<f32>,
-    /// Clipped surrogate loss.
-    pub policy: f64,
-    /// Value loss.
-    pub value: f64,
-    /// Mean entropy.
-    pub entropy: f64,
-    /// Approximate KL.
-    pub approx_kl: f64,
-    /// Fraction of clipped ratios.
-    pub clip_fraction: f64,
 }
 
 struct TrunkTape {
@@ -225,70 +177,53 @@ fn trunk_bwd(
     ln_bwd(w, g, &t.input_norm, d_in, &tape.input, &dh);
 }
 
-#[derive(Default)]
-struct Sums {
-    policy: f64,
-    value: f64,
-    entropy: f64,
-    kl: f64,
-    clipped: f64,
-}
-
-fn chunk(
+fn chunk<O: Objective>(
     p: &MappoFlat,
-    b: &MappoLossBatch<'_>,
-    c: MappoCoefs,
-    counts: (f32, f32),
+    b: &MappoRows<'_>,
+    obj: &O,
+    rows: &[usize],
     r0: usize,
     m: usize,
-) -> (Vec<f32>, Sums) {
+) -> (Vec<f32>, O::Sums) {
     let cfg = &p.cfg;
     let (w, act) = (&p.data[..], cfg.activation);
-    let (p_count, v_count) = counts;
     let mut g = vec![0.0f32; p.data.len()];
-    let mut sums = Sums::default();
-    let rs = r0..r0 + m;
+    let mut sums = O::Sums::default();
+    let toks = Tokens { rows, n: 1, units: 1 };
 
-    // Actor.
+    // Actor: the joint log-probability and entropy of each row, the objective's gradients.
     let obs = &b.obs[r0 * cfg.obs_dim..(r0 + m) * cfg.obs_dim];
     let tape = trunk_fwd(w, &p.actor, act, m, cfg.obs_dim, obs);
     let out = lin_fwd(w, &p.head, m, &tape.out);
-    let (adv, old, pm) = (&b.advantages[rs.clone()], &b.old_log_prob[rs.clone()], &b.policy_mask[rs.clone()]);
     let mut dout = vec![0.0f32; out.len()];
-    // Row k's surrogate and entropy terms, folded into the sums; their gradients with respect to
-    // the log-prob and the entropy.
-    let policy_row = |k: usize, lp: f32, ent: f32, sums: &mut Sums| {
-        let eps = b.ratio_clip.map_or(c.clip, |rc| rc[r0 + k]);
-        let (g_lp, (loss, kl, clipped)) = surrogate(lp, old[k], adv[k], pm[k], p_count, eps);
-        sums.policy += loss;
-        sums.kl += kl;
-        sums.clipped += clipped;
-        sums.entropy += f64::from(pm[k] * ent);
-        (g_lp, -c.entropy_coef * pm[k] / p_count)
-    };
+    let (mut lp, mut ent) = (vec![0.0f32; m], vec![0.0f32; m]);
+    let (mut g_lp, mut g_h) = (vec![0.0f32; m], vec![0.0f32; m]);
     match (cfg.action, b.actions) {
         (ActionKind::Discrete { n: na }, HostActions::Discrete(actions)) => {
-            let mut logits = vec![0.0f32; na];
+            let mut logits = out.clone();
+            let mut lse = vec![0.0f32; m];
             for k in 0..m {
-                logits.copy_from_slice(&out[k * na..(k + 1) * na]);
+                let lk = &mut logits[k * na..(k + 1) * na];
                 if let Some(av) = b.available {
-                    for (l, &ok) in logits.iter_mut().zip(&av[(r0 + k) * na..(r0 + k + 1) * na]) {
+                    for (l, &ok) in lk.iter_mut().zip(&av[(r0 + k) * na..(r0 + k + 1) * na]) {
                         if !ok {
                             *l = UNAVAILABLE_LOGIT;
                         }
                     }
                 }
-                let mx = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                let lse = mx + logits.iter().map(|l| (l - mx).exp()).sum::<f32>().ln();
+                let mx = lk.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                lse[k] = mx + lk.iter().map(|l| (l - mx).exp()).sum::<f32>().ln();
+                lp[k] = lk[actions[r0 + k] as usize] - lse[k];
+                ent[k] = -lk.iter().map(|l| (l - lse[k]).exp() * (l - lse[k])).sum::<f32>();
+            }
+            obj.policy(toks, &lp, &ent, &mut g_lp, &mut g_h, &mut sums);
+            for k in 0..m {
                 let a = actions[r0 + k] as usize;
-                let lp = logits[a] - lse;
-                let ent: f32 = -logits.iter().map(|l| (l - lse).exp() * (l - lse)).sum::<f32>();
-                let (g_lp, g_h) = policy_row(k, lp, ent, &mut sums);
                 let d = &mut dout[k * na..(k + 1) * na];
-                for (j, (dj, &l)) in d.iter_mut().zip(&logits).enumerate() {
-                    let (lpj, pj) = (l - lse, (l - lse).exp());
+                for (j, (dj, &l)) in d.iter_mut().zip(&logits[k * na..(k + 1) * na]).enumerate() {
+                    let (lpj, pj) = (l - lse[k], (l - lse[k]).exp());
                     let onehot = if j == a { 1.0 } else { 0.0 };
-                    *dj = g_lp * (onehot - pj) + g_h * (-pj * (lpj + ent));
+                    *dj = g_lp[k] * (onehot - pj) + g_h[k] * (-pj * (lpj + ent[k]));
                 }
             }
         }
@@ -296,20 +231,25 @@ fn chunk(
             let ls_range = p.log_std.clone().expect("continuous actions have a log-std");
             let ls = &w[ls_range.clone()];
             let mut dls = vec![0.0f32; dim];
-            let ent: f32 = ls.iter().map(|l| l + 0.5 + HALF_LN_2PI).sum();
+            let ent_row: f32 = ls.iter().map(|l| l + 0.5 + HALF_LN_2PI).sum();
+            let mut z = vec![0.0f32; m * dim];
             for k in 0..m {
-                let mut lp = 0.0f32;
-                let mut z = vec![0.0f32; dim];
+                let mut lpk = 0.0f32;
                 for j in 0..dim {
                     let sigma = ls[j].exp();
-                    z[j] = (actions[(r0 + k) * dim + j] - out[k * dim + j]) / sigma;
-                    lp += -0.5 * z[j] * z[j] - ls[j] - HALF_LN_2PI;
+                    let zj = (actions[(r0 + k) * dim + j] - out[k * dim + j]) / sigma;
+                    z[k * dim + j] = zj;
+                    lpk += -0.5 * zj * zj - ls[j] - HALF_LN_2PI;
                 }
-                let (g_lp, g_h) = policy_row(k, lp, ent, &mut sums);
+                lp[k] = lpk;
+                ent[k] = ent_row;
+            }
+            obj.policy(toks, &lp, &ent, &mut g_lp, &mut g_h, &mut sums);
+            for k in 0..m {
                 for j in 0..dim {
-                    let sigma = ls[j].exp();
-                    dout[k * dim + j] = g_lp * z[j] / sigma;
-                    dls[j] += g_lp * (z[j] * z[j] - 1.0) + g_h;
+                    let (sigma, zj) = (ls[j].exp(), z[k * dim + j]);
+                    dout[k * dim + j] = g_lp[k] * zj / sigma;
+                    dls[j] += g_lp[k] * (zj * zj - 1.0) + g_h[k];
                 }
             }
             add_into(&mut g[ls_range], &dls);
@@ -319,51 +259,30 @@ fn chunk(
     let dh = lin_bwd(w, &mut g, &p.head, m, &tape.out, &dout, true).expect("dx requested");
     trunk_bwd(w, &mut g, &p.actor, act, m, cfg.obs_dim, &tape, dh);
 
-    // Critic: clipped Huber on the normalised scale.
+    // Critic: one value per row.
     let states = &b.states[r0 * cfg.state_dim..(r0 + m) * cfg.state_dim];
     let tape = trunk_fwd(w, &p.critic, act, m, cfg.state_dim, states);
     let values = lin_fwd(w, &p.value, m, &tape.out);
-    let (v_old, tgt, vm) = (&b.old_values[rs.clone()], &b.targets[rs.clone()], &b.value_mask[rs]);
     let mut dvalues = vec![0.0f32; m];
-    for k in 0..m {
-        let vv = values[k];
-        let (he, de) = huber(tgt[k] - vv, c.huber_delta, c.huber_mat);
-        let (hv, dv) = if c.value_clip {
-            let dlt = vv - v_old[k];
-            let inside = dlt > -c.clip && dlt < c.clip;
-            let vc = v_old[k] + dlt.clamp(-c.clip, c.clip);
-            let (hc, dc) = huber(tgt[k] - vc, c.huber_delta, c.huber_mat);
-            if he >= hc { (he, -de) } else { (hc, if inside { -dc } else { 0.0 }) }
-        } else {
-            (he, -de)
-        };
-        sums.value += f64::from(hv * vm[k]);
-        dvalues[k] = c.value_coef * vm[k] / v_count * dv;
-    }
+    obj.value(toks, &values, &[1.0], &mut dvalues, &mut sums);
     let dh = lin_bwd(w, &mut g, &p.value, m, &tape.out, &dvalues, true).expect("dx requested");
     trunk_bwd(w, &mut g, &p.critic, act, m, cfg.state_dim, &tape, dh);
     (g, sums)
 }
 
-/// Losses and gradients of a minibatch of agent-steps.
-pub fn loss_and_grad(p: &MappoFlat, b: &MappoLossBatch<'_>, c: MappoCoefs) -> Result<MappoFusedOutput, ModelError> {
+/// The gradient of `obj` over a minibatch of agent-steps (the arena layout of the
+/// [`MappoFlat`]: each group's part is the gradient of its own terms, as they share no
+/// parameter) and its sums.
+pub fn loss_and_grad<O: Objective>(
+    p: &MappoFlat,
+    b: &MappoRows<'_>,
+    obj: &O,
+) -> Result<(Vec<f32>, O::Sums), ModelError> {
     let cfg = &p.cfg;
     let rows = b.rows;
     let bad = |m: String| Err(ModelError::Input(m));
     if rows == 0 || b.obs.len() != rows * cfg.obs_dim || b.states.len() != rows * cfg.state_dim {
         return bad(format!("{rows} rows do not fit obs {} / critic inputs {}", b.obs.len(), b.states.len()));
-    }
-    for (name, len) in [
-        ("old_log_prob", b.old_log_prob.len()),
-        ("advantages", b.advantages.len()),
-        ("old_values", b.old_values.len()),
-        ("targets", b.targets.len()),
-        ("policy_mask", b.policy_mask.len()),
-        ("value_mask", b.value_mask.len()),
-    ] {
-        if len != rows {
-            return bad(format!("{name} has {len} values, expected {rows}"));
-        }
     }
     match (b.actions, cfg.action) {
         (HostActions::Discrete(a), ActionKind::Discrete { n }) if a.len() == rows => {
@@ -377,26 +296,15 @@ pub fn loss_and_grad(p: &MappoFlat, b: &MappoLossBatch<'_>, c: MappoCoefs) -> Re
         (HostActions::Continuous(a), ActionKind::Continuous { dim }) if a.len() == rows * dim => {}
         _ => return bad("actions do not match the model's action space".into()),
     }
-    let counts = (b.policy_mask.iter().sum::<f32>().max(1.0), b.value_mask.iter().sum::<f32>().max(1.0));
+    let order: Vec<usize> = (0..rows).collect();
     let chunks: Vec<(usize, usize)> = (0..rows).step_by(CHUNK_ROWS).map(|r0| (r0, CHUNK_ROWS.min(rows - r0))).collect();
-    let parts: Vec<(Vec<f32>, Sums)> = chunks.par_iter().map(|&(r0, m)| chunk(p, b, c, counts, r0, m)).collect();
+    let parts: Vec<(Vec<f32>, O::Sums)> =
+        chunks.par_iter().map(|&(r0, m)| chunk(p, b, obj, &order[r0..r0 + m], r0, m)).collect();
     let mut grads = vec![0.0f32; p.data.len()];
-    let mut s = Sums::default();
+    let mut sums = O::Sums::default();
     for (g, cs) in parts {
         add_into(&mut grads, &g);
-        s.policy += cs.policy;
-        s.value += cs.value;
-        s.entropy += cs.entropy;
-        s.kl += cs.kl;
-        s.clipped += cs.clipped;
+        O::merge(&mut sums, cs);
     }
-    let (pc, vc) = (f64::from(counts.0), f64::from(counts.1));
-    Ok(MappoFusedOutput {
-        grads,
-        policy: s.policy / pc,
-        value: s.value / vc,
-        entropy: s.entropy / pc,
-        approx_kl: s.kl / pc,
-        clip_fraction: s.clipped / pc,
-    })
+    Ok((grads, sums))
 }

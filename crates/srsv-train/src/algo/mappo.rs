@@ -28,7 +28,7 @@ use srsv_envs::{EnvRng, EnvSpec};
 use srsv_model::checkpoint;
 use srsv_model::infer::ActionsOut;
 use srsv_model::mappo::MappoConfig;
-use srsv_model::mappo::fused::{self as mappo_fused, MappoCoefs, MappoFlat, MappoLossBatch};
+use srsv_model::mappo::fused::{self as mappo_fused, MappoFlat, MappoRows};
 use srsv_model::mappo::infer::MappoInference;
 use srsv_model::mappo::net::{MappoBatch, MappoNet};
 use srsv_model::net::HostActions;
@@ -36,10 +36,11 @@ use srsv_model::net::HostActions;
 use super::{Algorithm, action_kind, model_err};
 use crate::buffer::{Buffer, BufferShape};
 use crate::clip::clip_global_norm;
-use crate::config::{AlgoName, Engine, Experiment, Huber, PpoSection};
+use crate::config::{AlgoName, Engine, Experiment, PpoSection};
 use crate::error::{Error, Result};
+use crate::loss::{LossCoefs, PpoData, PpoTerms, diverged, entropy_coef, value_loss};
 use crate::policy::RolloutPolicy;
-use crate::ppo::{UpdateStats, huber};
+use crate::ppo::UpdateStats;
 use crate::run_dir::OPTIM_FILE;
 use crate::value_norm::ValueNorm;
 
@@ -265,17 +266,9 @@ impl Mappo {
         let ones = vec![1.0f32; ch.active.len()];
         let width = self.net().config().action.width();
         let flat = self.flat.as_mut().expect("the fused engine keeps flat weights");
-        let out = mappo_fused::loss_and_grad(
-            flat,
-            &MappoLossBatch {
-                rows: ch.old_log_prob.len(),
-                obs: &ch.obs,
-                states: &ch.states,
-                actions: match &ch.actions {
-                    ActionsOut::Discrete(a) => HostActions::Discrete(a),
-                    ActionsOut::Continuous(a) => HostActions::Continuous(a),
-                },
-                available: ch.available.as_deref(),
+        let rows = ch.old_log_prob.len();
+        let terms = PpoTerms::new(
+            PpoData {
                 old_log_prob: &ch.old_log_prob,
                 advantages: &ch.advantages,
                 old_values: &ch.old_values,
@@ -284,24 +277,27 @@ impl Mappo {
                 value_mask: if c.value_active_masks { &ch.active } else { &ones },
                 ratio_clip: ch.ratio_clip.as_deref(),
             },
-            MappoCoefs {
-                clip: c.clip,
-                entropy_coef: crate::ppo::entropy_coef(&c, width),
-                value_coef: c.value_coef,
-                huber_delta: c.huber_delta,
-                value_clip: c.value_clip,
-                huber_mat: c.huber == Huber::Mat,
+            LossCoefs::new(&c, width),
+            rows,
+            1,
+        )?;
+        let batch = MappoRows {
+            rows,
+            obs: &ch.obs,
+            states: &ch.states,
+            actions: match &ch.actions {
+                ActionsOut::Discrete(a) => HostActions::Discrete(a),
+                ActionsOut::Continuous(a) => HostActions::Continuous(a),
             },
-        )
-        .map_err(|e| Error::Internal(e.to_string()))?;
-        let total = out.policy - f64::from(c.entropy_coef) * out.entropy + f64::from(c.value_coef) * out.value;
-        if !total.is_finite() {
-            return Err(Error::Diverged(format!(
-                "non-finite loss {total} (policy {}, value {}, entropy {}) (lower ppo.lr or ppo.max_grad_norm)",
-                out.policy, out.value, out.entropy
-            )));
+            available: ch.available.as_deref(),
+        };
+        let (grads, sums) =
+            mappo_fused::loss_and_grad(flat, &batch, &terms).map_err(|e| Error::Internal(e.to_string()))?;
+        let out = terms.means(&sums);
+        if !out.total.is_finite() {
+            return Err(diverged(out.total, out.policy, out.value, out.entropy));
         }
-        let (norm, critic_norm) = (flat.group_norm(&out.grads, true), flat.group_norm(&out.grads, false));
+        let (norm, critic_norm) = (flat.group_norm(&grads, true), flat.group_norm(&grads, false));
         if !(norm.is_finite() && critic_norm.is_finite()) {
             return Err(Error::Diverged(format!("non-finite gradient norm (actor {norm}, critic {critic_norm})")));
         }
@@ -309,8 +305,8 @@ impl Mappo {
         let scale = |n: f32| if n > c.max_grad_norm { c.max_grad_norm / (n + 1e-6) } else { 1.0 };
         let net = self.net.take().expect("model present");
         let device = net.device().without_autodiff();
-        let ga = flat.gradients(&out.grads, true, scale(norm), &device);
-        let gc = flat.gradients(&out.grads, false, scale(critic_norm), &device);
+        let ga = flat.gradients(&grads, true, scale(norm), &device);
+        let gc = flat.gradients(&grads, false, scale(critic_norm), &device);
         let net = if update_actor { self.actor_optim.step(lr, net, ga) } else { net };
         let net = self.critic_optim.step(critic_lr, net, gc);
         flat.refresh(&net).map_err(|e| Error::Internal(e.to_string()))?;
@@ -395,10 +391,7 @@ impl Mappo {
         let total_v = scalar(total.clone().detach());
         if !total_v.is_finite() {
             self.net = Some(net);
-            return Err(Error::Diverged(format!(
-                "non-finite loss {total_v} (policy {}, value {}, entropy {}) (lower ppo.lr or ppo.max_grad_norm)",
-                stats.policy_loss, stats.value_loss, stats.entropy
-            )));
+            return Err(diverged(total_v, stats.policy_loss, stats.value_loss, stats.entropy));
         }
         let mut grads = total.backward();
         let mut actor_g = GradientsParams::from_module(&mut grads, &net.actor);
@@ -460,7 +453,6 @@ pub struct MappoLosses {
 /// MAPPO's losses, reading top to bottom like the math in the module doc; `width`: action
 /// dimensions (for `ppo.entropy_mean_over_dims`).
 pub fn mappo_losses(x: MappoLossInputs, c: &PpoSection, width: usize) -> MappoLosses {
-    let [rows] = x.log_prob.dims();
     let p_count = x.policy_mask.clone().sum().clamp_min(1.0);
     let v_count = x.value_mask.clone().sum().clamp_min(1.0);
 
@@ -476,18 +468,9 @@ pub fn mappo_losses(x: MappoLossInputs, c: &PpoSection, width: usize) -> MappoLo
     let entropy = (x.entropy * x.policy_mask.clone()).sum() / p_count.clone();
 
     // Value: clipped Huber on the ValueNorm scale.
-    let as2 = |t: Tensor<1>| t.reshape([1, rows]);
-    let (targets, values, old) = (as2(x.targets), as2(x.values), as2(x.old_values));
-    let mat = c.huber == Huber::Mat;
-    let vl = if c.value_clip {
-        let v_clip = old.clone() + (values.clone() - old).clamp(-c.clip, c.clip);
-        huber(targets.clone() - values, c.huber_delta, mat).max_pair(huber(targets - v_clip, c.huber_delta, mat))
-    } else {
-        huber(targets - values, c.huber_delta, mat)
-    };
-    let value = (vl.reshape([rows]) * x.value_mask).sum() / v_count;
+    let value = (value_loss(x.values, x.old_values, x.targets, c) * x.value_mask).sum() / v_count;
 
-    let actor = policy.clone() - entropy.clone().mul_scalar(crate::ppo::entropy_coef(c, width));
+    let actor = policy.clone() - entropy.clone().mul_scalar(entropy_coef(c, width));
     let critic = value.clone().mul_scalar(c.value_coef);
     let (lr_d, r_d) = (log_ratio.detach(), ratio.detach());
     let approx_kl = ((r_d.clone() - 1.0 - lr_d) * x.policy_mask.clone()).sum() / p_count.clone();
@@ -562,6 +545,7 @@ impl Algorithm for Mappo {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::Huber;
 
     fn t(v: &[f32]) -> Tensor<1> {
         Tensor::<1>::from_data(TensorData::new(v.to_vec(), [v.len()]), &Device::flex())
@@ -684,14 +668,8 @@ mod tests {
             let grads = GradientsParams::from_grads((l.actor + l.critic).backward(), &net);
             // Fused.
             let flat = MappoFlat::new(&net).unwrap();
-            let fo = mappo_fused::loss_and_grad(
-                &flat,
-                &MappoLossBatch {
-                    rows,
-                    obs: &obs,
-                    states: &states,
-                    actions: host,
-                    available: avail.as_deref(),
+            let terms = PpoTerms::new(
+                PpoData {
                     old_log_prob: &old_log_prob,
                     advantages: &advantages,
                     old_values: &old_values,
@@ -700,16 +678,14 @@ mod tests {
                     value_mask: &vm,
                     ratio_clip: None,
                 },
-                MappoCoefs {
-                    clip: ppo.clip,
-                    entropy_coef: ppo.entropy_coef,
-                    value_coef: ppo.value_coef,
-                    huber_delta: ppo.huber_delta,
-                    value_clip: true,
-                    huber_mat: mat,
-                },
+                LossCoefs::new(&ppo, w),
+                rows,
+                1,
             )
             .unwrap();
+            let batch = MappoRows { rows, obs: &obs, states: &states, actions: host, available: avail.as_deref() };
+            let (fused_grads, sums) = mappo_fused::loss_and_grad(&flat, &batch, &terms).unwrap();
+            let fo = terms.means(&sums);
             assert!((fo.policy as f32 - policy_ref).abs() < 1e-5, "{action:?} policy {} vs {policy_ref}", fo.policy);
             assert!((fo.value as f32 - value_ref).abs() < 1e-5, "{action:?} value {} vs {value_ref}", fo.value);
             struct Cmp<'a> {
@@ -732,7 +708,7 @@ mod tests {
                     self.seen += 1;
                 }
             }
-            let mut cmp = Cmp { grads: &grads, flat: &flat, fused: &fo.grads, worst: 0.0, seen: 0 };
+            let mut cmp = Cmp { grads: &grads, flat: &flat, fused: &fused_grads, worst: 0.0, seen: 0 };
             net.visit(&mut cmp);
             assert_eq!(cmp.seen, flat.slots.len());
             eprintln!("{action:?}: worst relative gradient difference {} over {} slots", cmp.worst, cmp.seen);
