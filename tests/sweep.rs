@@ -388,13 +388,13 @@ fn marl_eval_accepts_the_export() {
     );
 }
 
-/// Every sweep file of the paper scripts (scripts/paper/sweeps, both budgets) resolves — each
-/// point checked like a config file — and its Slurm array script is written: a typo in the
-/// paper budget fails here, not hours into a cluster allocation.
+/// Every sweep file (configs/sweeps: the claim files' of both budgets and the others) resolves
+/// — each point checked like a config file — and its Slurm array script is written: a typo in
+/// the paper budget fails here, not hours into a cluster allocation.
 #[test]
 fn the_paper_sweep_files_resolve_and_write_their_slurm_scripts() {
     let d = scratch("paper_sweep_files");
-    let files = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/paper/sweeps");
+    let files = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/sweeps");
     let mut checked = 0;
     for entry in std::fs::read_dir(&files).unwrap() {
         let file = entry.unwrap().path();
@@ -410,8 +410,8 @@ fn the_paper_sweep_files_resolve_and_write_their_slurm_scripts() {
     // The claim files' sweep files: Table 1 (laptop 2, paper 1), Table 2 (1 per budget), Table 3
     // and w/o pi (laptop 2 on 3m, paper 3), the architectures (laptop 1, paper 1), SMAC 3s5z
     // (laptop 2), MMM2 (laptop 1, paper 2), 8m_vs_9m (paper 2), HalfCheetah (4 per budget), the
-    // cross-check against the original MAT and rMAPPO (laptop 2).
-    assert_eq!(checked, 3 + 2 + 5 + 2 + 2 + 3 + 2 + 8 + 2);
+    // cross-check against the original MAT and rMAPPO (laptop 2); and the six others.
+    assert_eq!(checked, 3 + 2 + 5 + 2 + 2 + 3 + 2 + 8 + 2 + 6);
 }
 
 /// `srsv paper run|report` on a claim file over a tiny sweep: the sweep trains into

@@ -7,7 +7,7 @@
 //! ```toml
 //! title = "SrSv, SrSv w/o pi and MAT on 3m"
 //! [budgets.laptop]
-//! sweeps = ["../../scripts/paper/sweeps/smac3m_claims_mat.toml"]   # relative to this file
+//! sweeps = ["../sweeps/smac3m_claims_mat.toml"]   # relative to this file
 //! summary = "3m, 60 epochs of 3,200 env steps (0.19 M), 12 seeds"
 //! [measures]
 //! metric = "win_rate"          # default: the env's selection metric
