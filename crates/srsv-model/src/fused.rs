@@ -367,6 +367,44 @@ struct DecTape {
     ln3: LnTape,
 }
 
+/// The value path's tape: f_theta's pre-activation, its LayerNorm, its input to the output
+/// layer, the per-token f, and the (agent, token) each value reads.
+type ValueTape = (Vec<f32>, LnTape, Vec<f32>, Vec<f32>, Vec<(usize, usize)>);
+
+/// A chunk's forward pass: what its backward reads.
+struct Forward {
+    y0: Vec<f32>,
+    ln0: LnTape,
+    z1: Vec<f32>,
+    ln_e: LnTape,
+    enc_tapes: Vec<EncTape>,
+    /// Encoder output ô `[r * n * d]`.
+    rep: Vec<f32>,
+    act_in: Vec<f32>,
+    table: Option<ActTable>,
+    act_tape: Option<(Vec<f32>, LnTape)>,
+    repq: Vec<f32>,
+    dec_tapes: Vec<DecTape>,
+    /// Decoder output `[r * l * d]`.
+    hid: Vec<f32>,
+    main_h: Vec<f32>,
+    /// Policy head outputs `[r * n * head width]`.
+    out: Vec<f32>,
+    head_t: HeadTape,
+    /// Values `[r * n]`.
+    values: Vec<f32>,
+    mat_t: Option<HeadTape>,
+    f_t: Option<ValueTape>,
+}
+
+/// The value weights: the last fusion slot's attention (head-averaged), if it has one.
+fn last_attention(dec_tapes: &[DecTape]) -> Option<&Vec<f32>> {
+    match dec_tapes.last().map(|t| &t.fuse) {
+        Some(FuseTape::Attn { catt, .. }) => Some(&catt.p),
+        _ => None,
+    }
+}
+
 /// Everything fixed for a pass.
 struct Plan<'a> {
     p: &'a FlatParams,
@@ -391,11 +429,20 @@ impl Plan<'_> {
         r: usize,
         obj: &O,
     ) -> (Vec<f32>, O::Sums) {
+        let mut g = vec![0.0f32; self.p.data.len()];
+        let fw = self.forward(tb, r0, r);
+        let (dout, dvalues, sums) = self.output_grads(tb, &fw, batch_rows, r0, r, obj, &mut g);
+        self.backward(fw, &dout, &dvalues, r, &mut g);
+        (g, sums)
+    }
+
+    /// The forward pass of rows `r0..r0 + r`: encoder, decoder over the token tree, the policy
+    /// head on the main tokens and the values.
+    fn forward(&self, tb: &TrainBatch<'_>, r0: usize, r: usize) -> Forward {
         let p = self.p;
         let w = &p.data[..];
         let lay = &p.layout;
         let cfg = &p.cfg;
-        let mut g = vec![0.0f32; w.len()];
         let (n, d, h) = (self.n, cfg.n_embd, cfg.n_head);
         let tree = self.tree;
         let l = tree.len();
@@ -514,30 +561,65 @@ impl Plan<'_> {
         };
         let (out, head_t) = head_fwd(w, &lay.policy, m_enc, &main_h);
 
-        // ---- Values.
-        let mut sums = O::Sums::default();
-        let mut dvalues = vec![0.0f32; m_enc];
+        let (values, mat_t, f_t) = self.values_fwd(&rep, &hid, &dec_tapes, r);
+        Forward {
+            y0,
+            ln0,
+            z1,
+            ln_e,
+            enc_tapes,
+            rep,
+            act_in,
+            table,
+            act_tape,
+            repq,
+            dec_tapes,
+            hid,
+            main_h,
+            out,
+            head_t,
+            values,
+            mat_t,
+            f_t,
+        }
+    }
+
+    /// The values of `r` rows: MAT's head on the encoder output, or f_theta on the decoder's
+    /// tokens weighted by the last fusion slot's attention (or uniformly).
+    fn values_fwd(
+        &self,
+        rep: &[f32],
+        hid: &[f32],
+        dec_tapes: &[DecTape],
+        r: usize,
+    ) -> (Vec<f32>, Option<HeadTape>, Option<ValueTape>) {
+        let p = self.p;
+        let w = &p.data[..];
+        let lay = &p.layout;
+        let cfg = &p.cfg;
+        let (n, d, h) = (self.n, cfg.n_embd, cfg.n_head);
+        let tree = self.tree;
+        let l = tree.len();
+        let m_enc = r * n;
+        let m_dec = r * l;
         let values: Vec<f32>;
         let mut mat_t = None;
         let mut f_t = None;
         // The value weights: the last fusion slot's attention (head-averaged), or uniform over
         // each token's visible tokens.
-        let attn_p = match dec_tapes.last().map(|t| &t.fuse) {
-            Some(FuseTape::Attn { catt, .. }) => Some(&catt.p),
-            _ => None,
-        };
+        let attn_p = last_attention(dec_tapes);
         match cfg.value {
             ValueMode::Mat => {
                 let hl = lay.mat_value.as_ref().expect("mat head");
-                let (v, t) = head_fwd(w, hl, m_enc, &rep);
+                let (v, t) = head_fwd(w, hl, m_enc, rep);
                 values = v;
                 mat_t = Some(t);
             }
             mode => {
                 let vl = lay.value.as_ref().expect("f_theta");
-                let oa = lin_fwd(w, &vl.obs, m_enc, &rep);
+                let oa = lin_fwd(w, &vl.obs, m_enc, rep);
                 let og = if self.main_tree { oa } else { gather_rows(&oa, r, n, &tree.query, d) };
-                let mut z = lin_fwd(w, &vl.emb, m_dec, &hid);
+                let mut z = lin_fwd(w, &vl.emb, m_dec, hid);
                 add_into(&mut z, &og);
                 let gz = gelu_fwd(&z);
                 let (yz, lnz) = ln_fwd(w, &vl.ln, d, &gz);
@@ -579,7 +661,31 @@ impl Plan<'_> {
             }
         }
 
-        // ---- The objective's terms and their gradients w.r.t. the outputs.
+        (values, mat_t, f_t)
+    }
+
+    /// The objective's terms of the chunk's outputs and their gradients: w.r.t. the policy
+    /// head's outputs and the values (returned), and w.r.t. the std parameters (into `g`).
+    #[allow(clippy::too_many_arguments)] // the chunk's rows, its forward and the objective
+    fn output_grads<O: Objective>(
+        &self,
+        tb: &TrainBatch<'_>,
+        fw: &Forward,
+        batch_rows: &[usize],
+        r0: usize,
+        r: usize,
+        obj: &O,
+        g: &mut [f32],
+    ) -> (Vec<f32>, Vec<f32>, O::Sums) {
+        let p = self.p;
+        let w = &p.data[..];
+        let lay = &p.layout;
+        let cfg = &p.cfg;
+        let (n, tree) = (self.n, self.tree);
+        let m_enc = r * n;
+        let (out, values) = (&fw.out, &fw.values);
+        let mut sums = O::Sums::default();
+        let mut dvalues = vec![0.0f32; m_enc];
         let toks = |units| Tokens { rows: batch_rows, n, units };
         let value_agents: Vec<usize> =
             if cfg.value == ValueMode::Srsv { tree.value_agent.clone() } else { (0..n).collect() };
@@ -587,7 +693,7 @@ impl Plan<'_> {
         for &i in &value_agents {
             weight[i] = self.value_weight;
         }
-        obj.value(toks(1), &values, &weight, &mut dvalues, &mut sums);
+        obj.value(toks(1), values, &weight, &mut dvalues, &mut sums);
         let mut dout = vec![0.0f32; out.len()];
         let mut dstd = vec![0.0f32; cfg.action.width()];
         let mut dent = vec![0.0f32; m_enc];
@@ -662,27 +768,41 @@ impl Plan<'_> {
             }
         }
 
-        // ---- Backward.
-        let mut d_rep = vec![0.0f32; m_enc * d];
-        let dmain = head_bwd(w, &mut g, &lay.policy, m_enc, &main_h, &head_t, &dout);
-        let mut dhid = vec![0.0f32; m_dec * d];
-        if self.main_tree {
-            add_into(&mut dhid, &dmain);
-        } else {
-            for row in 0..r {
-                add_into(&mut dhid[row * l * d..(row * l + n) * d], &dmain[row * n * d..(row + 1) * n * d]);
-            }
-        }
+        (dout, dvalues, sums)
+    }
+
+    /// The value path's backward: into `g`, `d_rep` (the encoder output) and `dhid` (the
+    /// decoder's tokens); returns the gradient of the last fusion slot's attention weights.
+    fn values_bwd(
+        &self,
+        fw: &Forward,
+        dvalues: &[f32],
+        r: usize,
+        g: &mut [f32],
+        d_rep: &mut [f32],
+        dhid: &mut [f32],
+    ) -> Option<Vec<f32>> {
+        let p = self.p;
+        let w = &p.data[..];
+        let lay = &p.layout;
+        let cfg = &p.cfg;
+        let (n, d, h) = (self.n, cfg.n_embd, cfg.n_head);
+        let tree = self.tree;
+        let l = tree.len();
+        let m_enc = r * n;
+        let m_dec = r * l;
+        let (rep, hid) = (&fw.rep, &fw.hid);
+        let attn_p = last_attention(&fw.dec_tapes);
         let mut dw_last: Option<Vec<f32>> = None;
         match cfg.value {
             ValueMode::Mat => {
                 let hl = lay.mat_value.as_ref().expect("mat head");
-                let dr = head_bwd(w, &mut g, hl, m_enc, &rep, mat_t.as_ref().expect("tape"), &dvalues);
-                add_into(&mut d_rep, &dr);
+                let dr = head_bwd(w, g, hl, m_enc, rep, fw.mat_t.as_ref().expect("tape"), dvalues);
+                add_into(d_rep, &dr);
             }
             _ => {
                 let vl = lay.value.as_ref().expect("f_theta");
-                let (z, lnz, yz, f, rows_of) = f_t.as_ref().expect("tape");
+                let (z, lnz, yz, f, rows_of) = fw.f_t.as_ref().expect("tape");
                 // V_i = mean_h sum_j P[h, t_i, j] f_j (or sum over the visible j of f_j / count).
                 let mut df = vec![0.0f32; m_dec];
                 let kb = &self.keys;
@@ -718,10 +838,10 @@ impl Plan<'_> {
                     }
                 }
                 dw_last = attn_p.is_some().then_some(dw);
-                let dyz = lin_bwd(w, &mut g, &vl.out, m_dec, yz, &df, true).expect("dx");
-                let dgz = ln_bwd(w, &mut g, &vl.ln, d, lnz, &dyz);
+                let dyz = lin_bwd(w, g, &vl.out, m_dec, yz, &df, true).expect("dx");
+                let dgz = ln_bwd(w, g, &vl.ln, d, lnz, &dyz);
                 let dz = gelu_bwd(z, &dgz);
-                lin_bwd_into(w, &mut g, &vl.emb, m_dec, &hid, &dz, &mut dhid);
+                lin_bwd_into(w, g, &vl.emb, m_dec, hid, &dz, dhid);
                 let doa = if self.main_tree {
                     dz
                 } else {
@@ -729,9 +849,46 @@ impl Plan<'_> {
                     scatter_rows(&mut acc, &dz, r, n, &tree.query, d);
                     acc
                 };
-                lin_bwd_into(w, &mut g, &vl.obs, m_enc, &rep, &doa, &mut d_rep);
+                lin_bwd_into(w, g, &vl.obs, m_enc, rep, &doa, d_rep);
             }
         }
+        dw_last
+    }
+
+    /// The backward pass of the chunk, from the gradients of its outputs, into `g`.
+    fn backward(&self, fw: Forward, dout: &[f32], dvalues: &[f32], r: usize, g: &mut [f32]) {
+        let p = self.p;
+        let w = &p.data[..];
+        let lay = &p.layout;
+        let cfg = &p.cfg;
+        let (n, d, h) = (self.n, cfg.n_embd, cfg.n_head);
+        let tree = self.tree;
+        let l = tree.len();
+        let m_enc = r * n;
+        let m_dec = r * l;
+        let od = cfg.obs_dim;
+        let enc_shape = SlotShape { r, l: n, d, h, keys: &self.enc_keys, nb: Neighbours::All };
+        let dec_shape = SlotShape {
+            r,
+            l,
+            d,
+            h,
+            keys: &self.keys,
+            nb: Neighbours::Visible { prefix: &tree.prefix, own: &tree.own },
+        };
+        let has_dec = !lay.dec.is_empty();
+        let mut d_rep = vec![0.0f32; m_enc * d];
+        let dmain = head_bwd(w, g, &lay.policy, m_enc, &fw.main_h, &fw.head_t, dout);
+        let mut dhid = vec![0.0f32; m_dec * d];
+        if self.main_tree {
+            add_into(&mut dhid, &dmain);
+        } else {
+            for row in 0..r {
+                add_into(&mut dhid[row * l * d..(row * l + n) * d], &dmain[row * n * d..(row + 1) * n * d]);
+            }
+        }
+        let dw_last = self.values_bwd(&fw, dvalues, r, g, &mut d_rep, &mut dhid);
+        let Forward { y0, ln0, z1, ln_e, enc_tapes, rep, act_in, table, act_tape, repq, dec_tapes, .. } = fw;
         let scatter_q = |dq: Vec<f32>| {
             if self.main_tree {
                 dq
@@ -747,37 +904,37 @@ impl Plan<'_> {
         let mut drepq = vec![0.0f32; m_dec * d];
         let last = lay.dec.len().saturating_sub(1);
         for (bi, (db, t)) in lay.dec.iter().zip(&dec_tapes).enumerate().rev() {
-            let ds3 = ln_bwd(w, &mut g, &db.ln3, d, &t.ln3, &dx);
+            let ds3 = ln_bwd(w, g, &db.ln3, d, &t.ln3, &dx);
             let mut dx2 = ds3.clone();
-            let dgg = lin_bwd(w, &mut g, &db.fc2, m_dec, &t.g, &ds3, true).expect("dx");
+            let dgg = lin_bwd(w, g, &db.fc2, m_dec, &t.g, &ds3, true).expect("dx");
             let dm1 = gelu_bwd(&t.m1, &dgg);
-            lin_bwd_into(w, &mut g, &db.fc1, m_dec, &t.x2, &dm1, &mut dx2);
-            let ds2 = ln_bwd(w, &mut g, &db.ln2, d, &t.ln2, &dx2);
+            lin_bwd_into(w, g, &db.fc1, m_dec, &t.x2, &dm1, &mut dx2);
+            let ds2 = ln_bwd(w, g, &db.ln2, d, &t.ln2, &dx2);
             add_into(&mut drepq, &ds2);
             let dx1 = match (&db.fuse, &t.fuse) {
                 (FuseL::Attn(ca), FuseTape::Attn { qc, kc, vc, catt, cctx }) => {
-                    let dcctx = lin_bwd(w, &mut g, &ca.o, m_dec, cctx, &ds2, true).expect("dx");
+                    let dcctx = lin_bwd(w, g, &ca.o, m_dec, cctx, &ds2, true).expect("dx");
                     let extra = if bi == last { dw_last.as_deref() } else { None };
                     let (dqc, dkc, dvc) = attn_bwd(qc, kc, vc, catt, &dcctx, extra, r, l, l, d, h, dec_shape.keys);
-                    lin_bwd_into(w, &mut g, &ca.q, m_enc, &rep, &scatter_q(dqc), &mut d_rep);
-                    let mut dx1 = lin_bwd(w, &mut g, &ca.k, m_dec, &t.x1, &dkc, true).expect("dx");
-                    lin_bwd_into(w, &mut g, &ca.v, m_dec, &t.x1, &dvc, &mut dx1);
+                    lin_bwd_into(w, g, &ca.q, m_enc, &rep, &scatter_q(dqc), &mut d_rep);
+                    let mut dx1 = lin_bwd(w, g, &ca.k, m_dec, &t.x1, &dkc, true).expect("dx");
+                    lin_bwd_into(w, g, &ca.v, m_dec, &t.x1, &dvc, &mut dx1);
                     dx1
                 }
                 (FuseL::Mlp(fl), FuseTape::Mlp(ft)) => {
                     let mut dx1 = vec![0.0f32; m_dec * d];
-                    let dqg = fusion_mlp::fused_bwd(w, &mut g, fl, m_dec, &t.x1, ft, &ds2, &mut dx1);
-                    lin_bwd_into(w, &mut g, &fl.fc_q, m_enc, &rep, &scatter_q(dqg), &mut d_rep);
+                    let dqg = fusion_mlp::fused_bwd(w, g, fl, m_dec, &t.x1, ft, &ds2, &mut dx1);
+                    lin_bwd_into(w, g, &fl.fc_q, m_enc, &rep, &scatter_q(dqg), &mut d_rep);
                     dx1
                 }
                 (FuseL::Mean(gl), FuseTape::Mean) => {
-                    let (dq, dkv) = mean_agg::fused_bwd(w, &mut g, gl, r, l, l, &repq, &t.x1, dec_shape.nb, &ds2);
+                    let (dq, dkv) = mean_agg::fused_bwd(w, g, gl, r, l, l, &repq, &t.x1, dec_shape.nb, &ds2);
                     add_into(&mut drepq, &dq);
                     dkv
                 }
                 _ => unreachable!("tape of another slot"),
             };
-            let ds1 = ln_bwd(w, &mut g, &db.ln1, d, &t.ln1, &dx1);
+            let ds1 = ln_bwd(w, g, &db.ln1, d, &t.ln1, &dx1);
             let mut dxin = ds1.clone();
             match (&table, bi) {
                 (Some(tab), 0) => {
@@ -788,21 +945,21 @@ impl Plan<'_> {
                         scatter_rows(&mut acc, dt, 1, rows, &tab.idx, d);
                         acc
                     };
-                    match mix_bwd(w, &mut g, &db.mix, dec_shape, &t.x, &t.mix, &ds1, &mut dxin, tab.qkv.is_some()) {
+                    match mix_bwd(w, g, &db.mix, dec_shape, &t.x, &t.mix, &ds1, &mut dxin, tab.qkv.is_some()) {
                         Some(QkvGrads { dq, dk, dv }) => {
                             let MixL::Attn(sa) = &db.mix else { unreachable!("q/k/v only from attention") };
                             let (dqt, dkt, dvt) = (sum(&dq), sum(&dk), sum(&dv));
                             let mut dxt = sum(&dxin);
-                            lin_bwd_into(w, &mut g, &sa.q, rows, &tab.x, &dqt, &mut dxt);
-                            lin_bwd_into(w, &mut g, &sa.k, rows, &tab.x, &dkt, &mut dxt);
-                            lin_bwd_into(w, &mut g, &sa.v, rows, &tab.x, &dvt, &mut dxt);
+                            lin_bwd_into(w, g, &sa.q, rows, &tab.x, &dqt, &mut dxt);
+                            lin_bwd_into(w, g, &sa.k, rows, &tab.x, &dkt, &mut dxt);
+                            lin_bwd_into(w, g, &sa.v, rows, &tab.x, &dvt, &mut dxt);
                             dx = dxt; // per index from here on
                         }
                         None => dx = sum(&dxin),
                     }
                 }
                 _ => {
-                    mix_bwd(w, &mut g, &db.mix, dec_shape, &t.x, &t.mix, &ds1, &mut dxin, false);
+                    mix_bwd(w, g, &db.mix, dec_shape, &t.x, &t.mix, &ds1, &mut dxin, false);
                     dx = dxin;
                 }
             }
@@ -817,35 +974,34 @@ impl Plan<'_> {
         // Action embedding (or, without a decoder, the heads' gradient on ô).
         match (&table, act_tape) {
             (Some(tab), _) => {
-                let dge = ln_bwd(w, &mut g, lay.act_ln.as_ref().expect("decoder"), d, &tab.ln, &dx);
+                let dge = ln_bwd(w, g, lay.act_ln.as_ref().expect("decoder"), d, &tab.ln, &dx);
                 let de0 = gelu_bwd(&tab.e0, &dge);
                 add_into(&mut g[lay.act.as_ref().expect("decoder").w.clone()], &de0);
             }
             (None, Some((e0, ln_a))) => {
-                let dge = ln_bwd(w, &mut g, lay.act_ln.as_ref().expect("decoder"), d, &ln_a, &dx);
+                let dge = ln_bwd(w, g, lay.act_ln.as_ref().expect("decoder"), d, &ln_a, &dx);
                 let de0 = gelu_bwd(&e0, &dge);
-                lin_bwd(w, &mut g, lay.act.as_ref().expect("decoder"), m_dec, &act_in, &de0, false);
+                lin_bwd(w, g, lay.act.as_ref().expect("decoder"), m_dec, &act_in, &de0, false);
             }
             (None, None) => add_into(&mut d_rep, &dx),
         }
         // Encoder blocks, last first.
         let mut dxe = d_rep;
         for (e, t) in lay.enc.iter().zip(&enc_tapes).rev() {
-            let ds2 = ln_bwd(w, &mut g, &e.ln2, d, &t.ln2, &dxe);
+            let ds2 = ln_bwd(w, g, &e.ln2, d, &t.ln2, &dxe);
             let mut dx1 = ds2.clone();
-            let dgg = lin_bwd(w, &mut g, &e.fc2, m_enc, &t.g, &ds2, true).expect("dx");
+            let dgg = lin_bwd(w, g, &e.fc2, m_enc, &t.g, &ds2, true).expect("dx");
             let dm1 = gelu_bwd(&t.m1, &dgg);
-            lin_bwd_into(w, &mut g, &e.fc1, m_enc, &t.x1, &dm1, &mut dx1);
-            let ds1 = ln_bwd(w, &mut g, &e.ln1, d, &t.ln1, &dx1);
+            lin_bwd_into(w, g, &e.fc1, m_enc, &t.x1, &dm1, &mut dx1);
+            let ds1 = ln_bwd(w, g, &e.ln1, d, &t.ln1, &dx1);
             let mut dxin = ds1.clone();
-            mix_bwd(w, &mut g, &e.mix, enc_shape, &t.x, &t.mix, &ds1, &mut dxin, false);
+            mix_bwd(w, g, &e.mix, enc_shape, &t.x, &t.mix, &ds1, &mut dxin, false);
             dxe = dxin;
         }
-        let dg1 = ln_bwd(w, &mut g, &lay.emb_ln, d, &ln_e, &dxe);
+        let dg1 = ln_bwd(w, g, &lay.emb_ln, d, &ln_e, &dxe);
         let dz1 = gelu_bwd(&z1, &dg1);
-        let dy0 = lin_bwd(w, &mut g, &lay.obs_fc, m_enc, &y0, &dz1, true).expect("dx");
-        ln_bwd(w, &mut g, &lay.obs_ln, od, &ln0, &dy0);
-        (g, sums)
+        let dy0 = lin_bwd(w, g, &lay.obs_fc, m_enc, &y0, &dz1, true).expect("dx");
+        ln_bwd(w, g, &lay.obs_ln, od, &ln0, &dy0);
     }
 
     /// Action inputs of every token: discrete one-hot indices (0 = start) or continuous vectors.

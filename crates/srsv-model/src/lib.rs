@@ -6,6 +6,7 @@
 //!   `f32` buffers, batched over env copies, tested equal to the Burn forward;
 //! - [`checkpoint`]: weights in Burn's burnpack format with the config next to them.
 #![warn(missing_docs)]
+#![warn(clippy::too_many_lines)]
 
 pub mod arch;
 pub mod attention;

@@ -687,12 +687,7 @@ impl Experiment {
 
     /// Checks every value's domain.
     pub fn validate(&self, source: &str) -> Result<(), ConfigError> {
-        let bad = |key: &str, value: &dyn std::fmt::Display, reason: &str| ConfigError::Invalid {
-            source_name: source.to_string(),
-            key: key.to_string(),
-            value: value.to_string(),
-            reason: reason.to_string(),
-        };
+        let bad = |key: &str, value: &dyn std::fmt::Display, reason: &str| invalid(source, key, value, reason);
         self.env.validate().map_err(|e| match e {
             srsv_envs::EnvError::InvalidConfig { key, value, reason } => bad(&format!("env.{key}"), &value, &reason),
             other => ConfigError::Other(format!("{source}: {other}")),
@@ -791,6 +786,24 @@ impl Experiment {
                 &format!("must divide the batch of train.envs * train.steps = {rows} rows"),
             ));
         }
+        self.validate_algo(source)?;
+        let e = &self.eval;
+        if e.episodes == 0 {
+            return Err(bad("eval.episodes", &e.episodes, "must be at least 1"));
+        }
+        if e.seeds == 0 {
+            return Err(bad("eval.seeds", &e.seeds, "must be at least 1"));
+        }
+        if e.seed.checked_add(e.seeds as u64).is_none() {
+            return Err(bad("eval.seed", &e.seed, "eval.seed + eval.seeds overflows a 64-bit seed"));
+        }
+        Ok(())
+    }
+
+    /// Checks the `[algo]` options' domains.
+    fn validate_algo(&self, source: &str) -> Result<(), ConfigError> {
+        let bad = |key: &str, value: &dyn std::fmt::Display, reason: &str| invalid(source, key, value, reason);
+        let t = &self.train;
         let a = &self.algo;
         if a.name.is_mappo() {
             if let Some(v) = a.critic_lr
@@ -839,17 +852,17 @@ impl Experiment {
                 &format!("must be at least 1 and divide train.steps = {} (e.g. {hint})", t.steps),
             ));
         }
-        let e = &self.eval;
-        if e.episodes == 0 {
-            return Err(bad("eval.episodes", &e.episodes, "must be at least 1"));
-        }
-        if e.seeds == 0 {
-            return Err(bad("eval.seeds", &e.seeds, "must be at least 1"));
-        }
-        if e.seed.checked_add(e.seeds as u64).is_none() {
-            return Err(bad("eval.seed", &e.seed, "eval.seed + eval.seeds overflows a 64-bit seed"));
-        }
         Ok(())
+    }
+}
+
+/// The error of a value outside its domain.
+fn invalid(source: &str, key: &str, value: &dyn std::fmt::Display, reason: &str) -> ConfigError {
+    ConfigError::Invalid {
+        source_name: source.to_string(),
+        key: key.to_string(),
+        value: value.to_string(),
+        reason: reason.to_string(),
     }
 }
 

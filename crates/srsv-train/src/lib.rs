@@ -1,5 +1,6 @@
 //! srsv's learner: experiment configs, rollouts, PPO, run folders, checkpoints and evaluation.
 #![warn(missing_docs)]
+#![warn(clippy::too_many_lines)]
 
 pub mod algo;
 pub mod bench;

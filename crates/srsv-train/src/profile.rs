@@ -476,6 +476,36 @@ fn env_scenario(table: &mut toml::Table, prov: &mut Provenance) {
     }
 }
 
+/// Refuses a key of `[algo]` the algorithm does not read (naming why: another algorithm's, or
+/// unknown) and, for MAPPO, any `[model]` key (its network is set under `[algo]`).
+fn refuse_unread_keys(table: &toml::Table, source: &str, algo: AlgoName) -> Result<(), ConfigError> {
+    if let Some(t) = table.get("algo").and_then(|a| a.as_table()) {
+        for k in t.keys() {
+            if !matches!(k.as_str(), "name" | "profile") && !algo_keys(algo).contains(&k.as_str()) {
+                let known = [MAPPO_KEYS, RMAPPO_KEYS, A2PO_KEYS].iter().any(|keys| keys.contains(&k.as_str()));
+                let why = if known {
+                    format!("not used by algorithm \"{}\"", algo.name())
+                } else {
+                    "unknown key".to_string()
+                };
+                return Err(bad(source, &format!("algo.{k}"), &t[k], why));
+            }
+        }
+    }
+    if algo.is_mappo()
+        && let Some(t) = table.get("model").and_then(|m| m.as_table())
+        && let Some(k) = t.keys().next()
+    {
+        return Err(bad(
+            source,
+            &format!("model.{k}"),
+            &t[k],
+            format!("not used by algorithm \"{}\" (its network is set under [algo])", algo.name()),
+        ));
+    }
+    Ok(())
+}
+
 /// Resolves the algorithm of `table` (a config file with its `--set`s applied), refuses keys
 /// it does not use, and fills in its profile's values where the table is silent. `set_keys`
 /// are the dotted keys given by `--set` (for the provenance).
@@ -588,31 +618,7 @@ pub fn resolve(
         }
         _ => {}
     }
-    // Keys the algorithm does not read.
-    if let Some(t) = table.get("algo").and_then(|a| a.as_table()) {
-        for k in t.keys() {
-            if !matches!(k.as_str(), "name" | "profile") && !used.contains(&k.as_str()) {
-                let known = [MAPPO_KEYS, RMAPPO_KEYS, A2PO_KEYS].iter().any(|keys| keys.contains(&k.as_str()));
-                let why = if known {
-                    format!("not used by algorithm \"{}\"", algo.name())
-                } else {
-                    "unknown key".to_string()
-                };
-                return Err(bad(source, &format!("algo.{k}"), &t[k], why));
-            }
-        }
-    }
-    if algo.is_mappo()
-        && let Some(t) = table.get("model").and_then(|m| m.as_table())
-        && let Some(k) = t.keys().next()
-    {
-        return Err(bad(
-            source,
-            &format!("model.{k}"),
-            &t[k],
-            format!("not used by algorithm \"{}\" (its network is set under [algo])", algo.name()),
-        ));
-    }
+    refuse_unread_keys(table, source, algo)?;
     insert(table, "algo.name", s(algo.name()));
     insert(table, "algo.profile", s(profile.name()));
     prov.0.entry("algo.name".into()).or_insert_with(|| "derived from model.value".into());

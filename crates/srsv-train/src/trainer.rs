@@ -384,6 +384,114 @@ fn trim_eval_file(run: &RunDir, epoch: usize, pending: bool) -> Result<()> {
     Ok(())
 }
 
+/// The run's starting point: its latest checkpoint when resuming (refused where `train.epochs`
+/// would cut it or a file its checkpoint counts is missing), else a fresh model and state.
+fn starting_point(
+    opts: &TrainRun<'_>,
+    spec: &srsv_envs::EnvSpec,
+    device: &burn::prelude::Device,
+    identity: EnvIdentity,
+) -> Result<Resumed> {
+    let t = &opts.exp.train;
+    let exp = opts.exp;
+    if opts.resume {
+        let r = load_latest(opts.run, exp, spec, device, &identity)?;
+        if t.epochs < r.state.epoch {
+            return Err(Error::input(format!(
+                "train.epochs = {}: {} has trained {} epochs already (a run is extended, never cut)",
+                t.epochs,
+                opts.run.path().display(),
+                r.state.epoch
+            )));
+        }
+        for f in [METRICS_FILE, EVAL_FILE] {
+            let p = opts.run.file(f);
+            if !p.is_file() {
+                return Err(Error::input(format!(
+                    "{}: missing, so the run cannot be resumed (its checkpoint counts its rows)",
+                    p.display()
+                )));
+            }
+        }
+        return Ok(r);
+    }
+    let algo = algo::create(exp, spec, derive_seed(t.seed, "model", 0), device)?;
+    let state = TrainState {
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        epoch: 0,
+        env_steps: 0,
+        episodes: 0,
+        wall_s: 0.0,
+        env: identity,
+        value_norm: ValueNorm::new(exp.ppo.value_norm),
+        trainer_rng: stream_rng(t.seed, "trainer", 0),
+        collector: CollectorState {
+            envs: serde_json::Value::Null,
+            rngs: vec![],
+            orders: None,
+            memory: None,
+            starts: None,
+        },
+        best: None,
+        pending_eval: false,
+        lr_epochs: Some(t.epochs),
+    };
+    Ok(Resumed { algo, state, fell_back: false })
+}
+
+/// One `metrics.csv` row of an epoch (the columns of [`metric_columns`]): counters, the
+/// rollout's episode means, the update's statistics and the timings.
+fn metrics_row(
+    s: &Session<'_>,
+    rollout: &crate::rollout::RolloutStats,
+    stats: &UpdateStats,
+    ev: f64,
+    lr: f64,
+    (steps, epoch_s, update_s): (u64, f64, f64),
+) -> Vec<String> {
+    let mut row = vec![
+        s.state.epoch.to_string(),
+        s.state.env_steps.to_string(),
+        s.state.episodes.to_string(),
+        format!("{:.3}", s.state.wall_s),
+        format!("{:.1}", steps as f64 / epoch_s),
+        fmt(mean_of(&rollout.episodes, "return")),
+        fmt(mean_of(&rollout.episodes, "length")),
+    ];
+    row.extend(s.metric_names.iter().map(|m| fmt(mean_of(&rollout.episodes, m))));
+    row.extend([
+        fmt(stats.policy_loss),
+        fmt(stats.value_loss),
+        fmt(stats.entropy),
+        fmt(stats.approx_kl),
+        fmt(stats.clip_fraction),
+        fmt(stats.grad_norm),
+        fmt(ev),
+        format!("{lr:e}"),
+        format!("{:.3}", rollout.env_s),
+        format!("{:.3}", rollout.decode_s),
+        format!("{update_s:.3}"),
+    ]);
+    row
+}
+
+/// Opens `metrics.csv` and `eval.jsonl` for appending: a resumed run first drops the rows
+/// logged after its checkpoint (a crash may have left some), a new one writes its config and
+/// the headers.
+fn open_logs(s: &Session<'_>, columns: &[String], resume: bool) -> Result<(std::fs::File, std::fs::File)> {
+    let metrics_path = s.run.file(METRICS_FILE);
+    if resume {
+        s.run.truncate_lines(METRICS_FILE, 1, s.state.epoch)?;
+        trim_eval_file(s.run, s.state.epoch, s.state.pending_eval)?;
+    } else {
+        write_atomic(&s.run.file(CONFIG_FILE), s.exp.to_toml().as_bytes())?;
+        write_atomic(&metrics_path, format!("{}\n", columns.join(",")).as_bytes())?;
+        write_atomic(&s.run.file(EVAL_FILE), b"")?;
+    }
+    let open = |p: &Path| std::fs::OpenOptions::new().append(true).open(p).map_err(|e| Error::io(p, e));
+    Ok((open(&metrics_path)?, open(&s.run.file(EVAL_FILE))?))
+}
+
 /// Runs (or resumes) a training run to `train.epochs` epochs.
 ///
 /// The `latest` checkpoint is written after every epoch (the epoch's evaluation, when due,
@@ -414,52 +522,7 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
         )));
     }
     let identity = EnvIdentity::of(&exp.env, spec.obs_dim, spec.n_agents);
-    let mut fell_back = false;
-    let (mut algo, state) = if opts.resume {
-        let r = load_latest(opts.run, exp, &spec, &device, &identity)?;
-        if t.epochs < r.state.epoch {
-            return Err(Error::input(format!(
-                "train.epochs = {}: {} has trained {} epochs already (a run is extended, never cut)",
-                t.epochs,
-                opts.run.path().display(),
-                r.state.epoch
-            )));
-        }
-        for f in [METRICS_FILE, EVAL_FILE] {
-            let p = opts.run.file(f);
-            if !p.is_file() {
-                return Err(Error::input(format!(
-                    "{}: missing, so the run cannot be resumed (its checkpoint counts its rows)",
-                    p.display()
-                )));
-            }
-        }
-        fell_back = r.fell_back;
-        (r.algo, r.state)
-    } else {
-        let algo = algo::create(exp, &spec, derive_seed(t.seed, "model", 0), &device)?;
-        let state = TrainState {
-            version: env!("CARGO_PKG_VERSION").to_string(),
-            epoch: 0,
-            env_steps: 0,
-            episodes: 0,
-            wall_s: 0.0,
-            env: identity,
-            value_norm: ValueNorm::new(exp.ppo.value_norm),
-            trainer_rng: stream_rng(t.seed, "trainer", 0),
-            collector: CollectorState {
-                envs: serde_json::Value::Null,
-                rngs: vec![],
-                orders: None,
-                memory: None,
-                starts: None,
-            },
-            best: None,
-            pending_eval: false,
-            lr_epochs: Some(t.epochs),
-        };
-        (algo, state)
-    };
+    let Resumed { mut algo, state, fell_back } = starting_point(&opts, &spec, &device, identity)?;
     algo.set_value_norm(state.value_norm.clone());
     let policy = algo.policy();
     let mut collector = Collector::new(
@@ -493,21 +556,8 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
         board: None,
     };
     let columns = metric_columns(&s.metric_names);
-    let metrics_path = s.run.file(METRICS_FILE);
-    if opts.resume {
-        // Drop rows logged after the checkpoint (a crash may have left some).
-        s.run.truncate_lines(METRICS_FILE, 1, s.state.epoch)?;
-        trim_eval_file(s.run, s.state.epoch, s.state.pending_eval)?;
-    } else {
-        write_atomic(&s.run.file(CONFIG_FILE), exp.to_toml().as_bytes())?;
-        write_atomic(&metrics_path, format!("{}\n", columns.join(",")).as_bytes())?;
-        write_atomic(&s.run.file(EVAL_FILE), b"")?;
-    }
-    let mut metrics_out =
-        std::fs::OpenOptions::new().append(true).open(&metrics_path).map_err(|e| Error::io(&metrics_path, e))?;
-    let eval_path = s.run.file(EVAL_FILE);
-    let mut eval_out =
-        std::fs::OpenOptions::new().append(true).open(&eval_path).map_err(|e| Error::io(&eval_path, e))?;
+    let (metrics_path, eval_path) = (s.run.file(METRICS_FILE), s.run.file(EVAL_FILE));
+    let (mut metrics_out, mut eval_out) = open_logs(&s, &columns, opts.resume)?;
     if t.tensorboard {
         s.board = Some(crate::tensorboard::Board::open(s.run)?);
     }
@@ -570,29 +620,7 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
         s.state.wall_s += epoch_s;
         s.state.value_norm = s.algo.value_norm().clone();
         s.state.trainer_rng = s.trainer_rng.clone();
-        let mut row = vec![
-            epoch.to_string(),
-            s.state.env_steps.to_string(),
-            s.state.episodes.to_string(),
-            format!("{:.3}", s.state.wall_s),
-            format!("{:.1}", steps as f64 / epoch_s),
-            fmt(mean_of(&rollout.episodes, "return")),
-            fmt(mean_of(&rollout.episodes, "length")),
-        ];
-        row.extend(s.metric_names.iter().map(|m| fmt(mean_of(&rollout.episodes, m))));
-        row.extend([
-            fmt(stats.policy_loss),
-            fmt(stats.value_loss),
-            fmt(stats.entropy),
-            fmt(stats.approx_kl),
-            fmt(stats.clip_fraction),
-            fmt(stats.grad_norm),
-            fmt(ev),
-            format!("{lr:e}"),
-            format!("{:.3}", rollout.env_s),
-            format!("{:.3}", rollout.decode_s),
-            format!("{update_s:.3}"),
-        ]);
+        let row = metrics_row(&s, &rollout, &stats, ev, lr, (steps, epoch_s, update_s));
         // The row is durable before the checkpoint that counts it.
         writeln!(metrics_out, "{}", row.join(",")).map_err(|e| Error::io(&metrics_path, e))?;
         metrics_out.flush().and_then(|_| metrics_out.sync_data()).map_err(|e| Error::io(&metrics_path, e))?;
