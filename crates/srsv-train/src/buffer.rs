@@ -356,7 +356,8 @@ pub struct Minibatch {
     pub advantages: Vec<f32>,
 }
 
-fn host(a: &ActionsOut) -> HostActions<'_> {
+/// The host view of rollout actions.
+pub(crate) fn host(a: &ActionsOut) -> HostActions<'_> {
     match a {
         ActionsOut::Discrete(x) => HostActions::Discrete(x),
         ActionsOut::Continuous(x) => HostActions::Continuous(x),

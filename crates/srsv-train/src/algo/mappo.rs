@@ -31,10 +31,9 @@ use srsv_model::mappo::MappoConfig;
 use srsv_model::mappo::fused::{self as mappo_fused, MappoFlat, MappoRows};
 use srsv_model::mappo::infer::MappoInference;
 use srsv_model::mappo::net::{MappoBatch, MappoNet};
-use srsv_model::net::HostActions;
 
 use super::{Algorithm, action_kind, model_err};
-use crate::buffer::{Buffer, BufferShape};
+use crate::buffer::{Buffer, BufferShape, host};
 use crate::clip::clip_global_norm;
 use crate::config::{AlgoName, Engine, Experiment, PpoSection};
 use crate::error::{Error, Result};
@@ -285,10 +284,7 @@ impl Mappo {
             rows,
             obs: &ch.obs,
             states: &ch.states,
-            actions: match &ch.actions {
-                ActionsOut::Discrete(a) => HostActions::Discrete(a),
-                ActionsOut::Continuous(a) => HostActions::Continuous(a),
-            },
+            actions: host(&ch.actions),
             available: ch.available.as_deref(),
         };
         let (grads, sums) =
@@ -337,10 +333,7 @@ impl Mappo {
             seqs: ch.seqs,
             obs: &ch.obs,
             states: &ch.states,
-            actions: match &ch.actions {
-                ActionsOut::Discrete(a) => HostActions::Discrete(a),
-                ActionsOut::Continuous(a) => HostActions::Continuous(a),
-            },
+            actions: host(&ch.actions),
             available: ch.available.as_deref(),
             keep: recurrent.then_some(&ch.keep[..]),
             h0_actor: recurrent.then_some(&ch.h0_actor[..]),
@@ -629,10 +622,7 @@ mod tests {
                 huber: if mat { Huber::Mat } else { Huber::Symmetric },
                 ..PpoSection::default()
             };
-            let host = match &acts.actions {
-                ActionsOut::Discrete(a) => HostActions::Discrete(a),
-                ActionsOut::Continuous(a) => HostActions::Continuous(a),
-            };
+            let host = host(&acts.actions);
             // Autodiff.
             let out = net
                 .forward_train(&MappoBatch {
