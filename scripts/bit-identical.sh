@@ -5,6 +5,7 @@
 #
 #   scripts/bit-identical.sh make  OLD_SRSV [DIR]   # reference outputs from the old binary
 #   scripts/bit-identical.sh check NEW_SRSV [DIR]   # rerun with the new binary, compare
+#   ONLY="smac_3m_gnn dubins8_gnn" scripts/bit-identical.sh ...   # some cases only
 #
 # DIR defaults to tests/bit-identical, the outputs of commit 7ae378e's binary (made on this
 # project's AVX2 + FMA machine; tests/bit-identical/MADE_WITH).
@@ -25,7 +26,15 @@ cases=(
   "mappo_smac_3m|configs/mappo_smac_3m.toml|--set train.epochs=3 --set train.eval_every=3 --set eval.episodes=4"
   "rmappo_smac_3m|configs/mappo_smac_3m.toml|--set train.epochs=3 --set train.eval_every=3 --set eval.episodes=4 --set algo.name=\"rmappo\""
   "a2po_smac_3m|configs/a2po_smac_3m.toml|--set train.epochs=3 --set train.eval_every=3 --set eval.episodes=4"
+  "smac_3m_enc|configs/smac_3m.toml|--set train.epochs=2 --set train.eval_every=2 --set eval.episodes=4 --set model.arch=\"enc\" --set model.value=\"mat\""
+  "smac_3m_dec|configs/smac_3m.toml|--set train.epochs=2 --set train.eval_every=2 --set eval.episodes=4 --set algo.name=\"srsv\" --set model.arch=\"dec\""
+  "smac_3m_mlp|configs/smac_3m.toml|--set train.epochs=2 --set train.eval_every=2 --set eval.episodes=4 --set algo.name=\"srsv\" --set model.arch=\"mlp\""
+  "smac_3m_gnn|configs/smac_3m.toml|--set train.epochs=2 --set train.eval_every=2 --set eval.episodes=4 --set algo.name=\"srsv\" --set model.arch=\"gnn\""
+  "dubins8_gnn|configs/dubins8.toml|--set train.epochs=2 --set train.eval_every=2 --set eval.episodes=2 --set model.arch=\"gnn\""
 )
+# Cases after the first nine: references made with f892295's binary (bit-identical to 7ae378e's
+# on the first nine), see MADE_WITH.
+only=${ONLY:-}
 strip() { python3 - "$1" <<'PY'
 import csv, sys
 TIME = {"wall_s", "env_steps_per_s", "env_s", "decode_s", "update_s"}
@@ -39,6 +48,7 @@ mkdir -p "$dir"
 fail=0
 for c in "${cases[@]}"; do
   IFS='|' read -r name cfg args <<<"$c"
+  if [ -n "$only" ] && [[ " $only " != *" $name "* ]]; then continue; fi
   run=$(mktemp -d)
   eval "\"$bin\" train --config \"$cfg\" $args --set train.threads=2 --out \"$run/r\"" >"$run/log" 2>&1 \
     || { echo "$name: train failed"; tail -3 "$run/log"; fail=1; continue; }

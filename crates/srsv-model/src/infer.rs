@@ -1,10 +1,11 @@
 //! The rollout path: KV-cached autoregressive decode on plain `f32` buffers.
 //!
-//! [`Inference`] copies the weights of an [`SrsvNet`] once (after each PPO update) and decodes
-//! joint actions without per-token tensor overhead: one fused step per token, batched over the
-//! rows of a chunk, with every block's keys and values cached, so agent i costs one token pass
-//! instead of MAT's re-run of the whole decoder. Rows are split into chunks of a fixed size that
-//! run in parallel; the split does not depend on the thread count, so results do not either.
+//! [`Inference`] reads the parameters of an [`SrsvNet`] into the flat arena of the fused training
+//! pass ([`FlatParams`], once after each PPO update) and decodes joint actions without per-token
+//! tensor overhead: one fused step per token, batched over the rows of a chunk, with every
+//! block's keys and values cached, so agent i costs one token pass instead of MAT's re-run of
+//! the whole decoder. Rows are split into chunks of a fixed size that run in parallel; the split
+//! does not depend on the thread count, so results do not either.
 //!
 //! With values requested, the same pass yields every value mode:
 //! - `srsv` + `greedy`: after the main sequence, branch i continues greedily from a copy of
@@ -18,11 +19,12 @@ use rand::{Rng, RngExt};
 use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
-use crate::blocks::mean_agg::MeanCache;
+use crate::blocks::fusion_mlp::FusionMlpL;
+use crate::blocks::mean_agg::{MeanAggL, MeanCache};
+use crate::blocks::token_mlp::TokenMlpL;
 use crate::config::{ActionKind, SrsvConfig, Successors, ValueMode, branch_len, branch_offset};
-use crate::decoder::FusionRef;
-use crate::encoder::MixerRef;
 use crate::error::ModelError;
+use crate::flat::{AttnL, DecL, FlatParams, FuseL, HeadL, LinL, LnL, MixL};
 use crate::heads::UNAVAILABLE_LOGIT;
 use crate::kernels::{View, axpy, dot, gelu_all, layer_norm_rows, matmul, softmax};
 use crate::net::SrsvNet;
@@ -36,176 +38,45 @@ const BRANCH_CACHE_FLOATS: usize = 1 << 22;
 const GEMM_KEYS: usize = 48;
 const LN_EPS: f32 = 1e-5;
 
-fn to_vec<const D: usize>(t: burn::prelude::Tensor<D>) -> Vec<f32> {
-    t.into_data().try_to_vec::<f32>().expect("f32 parameters")
-}
-
-/// `y = x W + b` with `W` `[d_in, d_out]` row-major.
-#[derive(Clone, Debug)]
-struct Lin {
-    w: Vec<f32>,
-    b: Option<Vec<f32>>,
-    d_in: usize,
-    d_out: usize,
-}
-
-impl Lin {
-    fn of(l: &burn::nn::Linear) -> Self {
-        let [d_in, d_out] = l.weight.val().dims();
-        Lin { w: to_vec(l.weight.val()), b: l.bias.as_ref().map(|b| to_vec(b.val())), d_in, d_out }
-    }
-
-    /// `out[m, d_out] = x[m, d_in] W + b`.
-    fn apply(&self, m: usize, x: &[f32], out: &mut [f32]) {
-        matmul(
-            m,
-            self.d_in,
-            self.d_out,
-            View::rows(x, self.d_in),
-            View::rows(&self.w, self.d_out),
-            out,
-            self.d_out,
-            false,
-        );
-        if let Some(b) = &self.b {
-            for row in out[..m * self.d_out].chunks_mut(self.d_out) {
-                axpy(1.0, b, row);
-            }
-        }
-    }
-
-    fn out(&self, m: usize, x: &[f32]) -> Vec<f32> {
-        let mut y = vec![0.0; m * self.d_out];
-        self.apply(m, x, &mut y);
-        y
-    }
-}
-
-#[derive(Clone, Debug)]
-struct Ln {
-    g: Vec<f32>,
-    b: Vec<f32>,
-}
-
-impl Ln {
-    fn of(l: &burn::nn::LayerNorm) -> Self {
-        let g = to_vec(l.gamma.val());
-        let b = l.beta.as_ref().map_or_else(|| vec![0.0; g.len()], |b| to_vec(b.val()));
-        Ln { g, b }
-    }
-
-    fn apply(&self, x: &mut [f32]) {
-        layer_norm_rows(x, self.g.len(), &self.g, &self.b, LN_EPS);
-    }
-}
-
-#[derive(Clone, Debug)]
-struct Attn {
-    q: Lin,
-    k: Lin,
-    v: Lin,
-    o: Lin,
-    heads: usize,
-}
-
-impl Attn {
-    fn of(a: &crate::attention::Attention) -> Self {
-        Attn { q: Lin::of(&a.query), k: Lin::of(&a.key), v: Lin::of(&a.value), o: Lin::of(&a.out), heads: a.n_head }
-    }
-}
-
-#[derive(Clone, Debug)]
-struct HeadW {
-    fc1: Lin,
-    ln: Ln,
-    fc2: Lin,
-}
-
-impl HeadW {
-    fn of(h: &crate::layers::Head) -> Self {
-        HeadW { fc1: Lin::of(&h.fc1), ln: Ln::of(&h.ln), fc2: Lin::of(&h.fc2) }
-    }
-
-    fn apply(&self, m: usize, x: &[f32]) -> Vec<f32> {
-        let mut h = self.fc1.out(m, x);
-        gelu_all(&mut h);
-        self.ln.apply(&mut h);
-        self.fc2.out(m, &h)
-    }
-}
-
-/// A self-mixing slot's weights.
-#[derive(Clone, Debug)]
-enum MixW {
-    Attn(Attn),
-    Mlp { fc1: Lin, fc2: Lin },
-    Mean { self_fc: Lin, neigh: Lin },
-}
-
-impl MixW {
-    fn of(m: MixerRef<'_>) -> Self {
-        match m {
-            MixerRef::Attention(a) => MixW::Attn(Attn::of(a)),
-            MixerRef::Mlp(m) => MixW::Mlp { fc1: Lin::of(&m.fc1), fc2: Lin::of(&m.fc2) },
-            MixerRef::Mean(g) => MixW::Mean { self_fc: Lin::of(&g.self_fc), neigh: Lin::of(&g.neigh_fc) },
+/// `out[m, d_out] = x[m, d_in] W + b`, reading `W` `[d_in, d_out]` (row-major) and `b` from the
+/// arena `w`: the product first, then the bias row by row.
+fn lin_into(w: &[f32], l: &LinL, m: usize, x: &[f32], out: &mut [f32]) {
+    matmul(m, l.d_in, l.d_out, View::rows(x, l.d_in), View::rows(&w[l.w.clone()], l.d_out), out, l.d_out, false);
+    if let Some(b) = &l.b {
+        for row in out[..m * l.d_out].chunks_mut(l.d_out) {
+            axpy(1.0, &w[b.clone()], row);
         }
     }
 }
 
-/// A fusion slot's weights.
-#[derive(Clone, Debug)]
-enum FuseW {
-    Attn(Attn),
-    Mlp { fc_x: Lin, fc_q: Lin, fc2: Lin },
-    Mean { self_fc: Lin, neigh: Lin },
+/// [`lin_into`] into a new buffer.
+fn lin(w: &[f32], l: &LinL, m: usize, x: &[f32]) -> Vec<f32> {
+    let mut y = vec![0.0; m * l.d_out];
+    lin_into(w, l, m, x, &mut y);
+    y
 }
 
-impl FuseW {
-    fn of(f: FusionRef<'_>) -> Self {
-        match f {
-            FusionRef::Attention(a) => FuseW::Attn(Attn::of(a)),
-            FusionRef::Mlp(m) => FuseW::Mlp { fc_x: Lin::of(&m.fc_x), fc_q: Lin::of(&m.fc_q), fc2: Lin::of(&m.fc2) },
-            FusionRef::Mean(g) => FuseW::Mean { self_fc: Lin::of(&g.self_fc), neigh: Lin::of(&g.neigh_fc) },
-        }
+/// LayerNorm of every row of `x`, in place.
+fn ln(w: &[f32], l: &LnL, x: &mut [f32]) {
+    layer_norm_rows(x, l.g.len(), &w[l.g.clone()], &w[l.b.clone()], LN_EPS);
+}
+
+/// `Linear -> GELU -> LN -> Linear` over `m` rows.
+fn head(w: &[f32], h: &HeadL, m: usize, x: &[f32]) -> Vec<f32> {
+    let mut z = lin(w, &h.fc1, m, x);
+    gelu_all(&mut z);
+    ln(w, &h.ln, &mut z);
+    lin(w, &h.fc2, m, &z)
+}
+
+/// The per-agent part of a fusion slot that depends on ô only: the attention's query, the
+/// MLP's ô half, or the mean aggregation's `W_s ô + b`.
+fn query_part(w: &[f32], f: &FuseL, m: usize, rep: &[f32]) -> Vec<f32> {
+    match f {
+        FuseL::Attn(a) => lin(w, &a.q, m, rep),
+        FuseL::Mlp(f) => lin(w, &f.fc_q, m, rep),
+        FuseL::Mean(g) => lin(w, &g.self_fc, m, rep),
     }
-
-    /// The per-agent part of the slot that depends on ô only: the attention's query, the
-    /// MLP's ô half, or the mean aggregation's `W_s ô + b`.
-    fn query_part(&self, m: usize, rep: &[f32]) -> Vec<f32> {
-        match self {
-            FuseW::Attn(a) => a.q.out(m, rep),
-            FuseW::Mlp { fc_q, .. } => fc_q.out(m, rep),
-            FuseW::Mean { self_fc, .. } => self_fc.out(m, rep),
-        }
-    }
-}
-
-#[derive(Clone, Debug)]
-struct EncBlock {
-    mix: MixW,
-    ln1: Ln,
-    fc1: Lin,
-    fc2: Lin,
-    ln2: Ln,
-}
-
-#[derive(Clone, Debug)]
-struct DecBlock {
-    mix: MixW,
-    ln1: Ln,
-    fuse: FuseW,
-    ln2: Ln,
-    fc1: Lin,
-    fc2: Lin,
-    ln3: Ln,
-}
-
-#[derive(Clone, Debug)]
-struct ValueW {
-    obs: Lin,
-    emb: Lin,
-    ln: Ln,
-    out: Lin,
 }
 
 /// Decoded joint actions.
@@ -251,20 +122,12 @@ pub struct Decoded {
     pub logits: Vec<f32>,
 }
 
-/// Plain-`f32` copy of an [`SrsvNet`] for fast decoding.
+/// The decode engine of an [`SrsvNet`]: its parameters in the flat arena the fused training
+/// pass reads ([`FlatParams`]), walked by the KV-cached token step.
 #[derive(Clone, Debug)]
 pub struct Inference {
-    cfg: SrsvConfig,
-    obs_ln: Ln,
-    obs_fc: Lin,
-    emb_ln: Ln,
-    enc: Vec<EncBlock>,
-    mat_value: Option<HeadW>,
-    act: Option<Lin>,
-    act_ln: Option<Ln>,
-    dec: Vec<DecBlock>,
-    policy: HeadW,
-    value: Option<ValueW>,
+    p: FlatParams,
+    /// The Gaussian policy's std (continuous actions).
     sigma: Option<Vec<f32>>,
     /// [`BRANCH_CACHE_FLOATS`] (tests set it lower to split the branches into groups).
     branch_cache_floats: usize,
@@ -292,53 +155,9 @@ struct Chunk {
 }
 
 impl Inference {
-    /// Copies the weights of `net`.
+    /// Reads the parameters of `net` into a flat arena.
     pub fn new(net: &SrsvNet) -> Self {
-        let enc = net
-            .encoder
-            .blocks
-            .iter()
-            .map(|b| EncBlock {
-                mix: MixW::of(b.mixer()),
-                ln1: Ln::of(&b.ln1),
-                fc1: Lin::of(&b.mlp.fc1),
-                fc2: Lin::of(&b.mlp.fc2),
-                ln2: Ln::of(&b.ln2),
-            })
-            .collect();
-        let dec = net
-            .blocks
-            .iter()
-            .map(|b| DecBlock {
-                mix: MixW::of(b.self_mixer()),
-                ln1: Ln::of(&b.ln1),
-                fuse: FuseW::of(b.fusion()),
-                ln2: Ln::of(&b.ln2),
-                fc1: Lin::of(&b.mlp.fc1),
-                fc2: Lin::of(&b.mlp.fc2),
-                ln3: Ln::of(&b.ln3),
-            })
-            .collect();
-        Inference {
-            cfg: net.config.clone(),
-            obs_ln: Ln::of(&net.encoder.obs_ln),
-            obs_fc: Lin::of(&net.encoder.obs_fc),
-            emb_ln: Ln::of(&net.encoder.emb_ln),
-            enc,
-            mat_value: net.mat_value.as_ref().map(|h| HeadW::of(&h.head)),
-            act: net.action_embed.as_ref().map(|a| Lin::of(&a.fc)),
-            act_ln: net.action_embed.as_ref().map(|a| Ln::of(&a.ln)),
-            dec,
-            policy: HeadW::of(&net.policy_head),
-            value: net.value_mlp.as_ref().map(|v| ValueW {
-                obs: Lin::of(&v.fc_obs),
-                emb: Lin::of(&v.fc_emb),
-                ln: Ln::of(&v.ln),
-                out: Lin::of(&v.fc_out),
-            }),
-            sigma: net.sigma(),
-            branch_cache_floats: BRANCH_CACHE_FLOATS,
-        }
+        Inference { p: FlatParams::new(net), sigma: net.sigma(), branch_cache_floats: BRANCH_CACHE_FLOATS }
     }
 
     /// Decodes the greedy branches in groups whose caches hold at most `floats` floats
@@ -351,11 +170,11 @@ impl Inference {
 
     /// The configuration.
     pub fn config(&self) -> &SrsvConfig {
-        &self.cfg
+        &self.p.cfg
     }
 
     fn out_width(&self) -> usize {
-        match self.cfg.action {
+        match self.p.cfg.action {
             ActionKind::Discrete { n } => n,
             ActionKind::Continuous { dim } => dim,
         }
@@ -364,7 +183,7 @@ impl Inference {
     /// Decodes one joint action per row; `rngs[r]` drives row r's sampling.
     pub fn decode<R: Rng + Send>(&self, req: &DecodeRequest<'_>, rngs: &mut [R]) -> Result<Decoded, ModelError> {
         let (rows, n) = (req.rows, req.n);
-        let cfg = &self.cfg;
+        let cfg = &self.p.cfg;
         if rows == 0 || n == 0 {
             return Err(ModelError::Input(format!("empty decode ({rows} rows x {n} agents)")));
         }
@@ -438,25 +257,26 @@ impl Inference {
 
     /// The encoder over `r * n` tokens: ô `[r * n * d]`.
     fn encode(&self, r: usize, n: usize, obs: &[f32]) -> Vec<f32> {
-        let d = self.cfg.n_embd;
+        let d = self.p.cfg.n_embd;
         let m = r * n;
+        let (w, l) = (&self.p.data[..], &self.p.layout);
         let mut x = obs.to_vec();
-        self.obs_ln.apply(&mut x);
-        let mut h = self.obs_fc.out(m, &x);
+        ln(w, &l.obs_ln, &mut x);
+        let mut h = lin(w, &l.obs_fc, m, &x);
         gelu_all(&mut h);
-        self.emb_ln.apply(&mut h);
-        for b in &self.enc {
+        ln(w, &l.emb_ln, &mut h);
+        for b in &l.enc {
             let a = match &b.mix {
-                MixW::Attn(attn) => encode_attention(attn, r, n, d, &h),
-                MixW::Mlp { fc1, fc2 } => {
-                    let mut z = fc1.out(m, &h);
+                MixL::Attn(attn) => encode_attention(w, attn, self.p.cfg.n_head, r, n, d, &h),
+                MixL::Mlp(TokenMlpL { fc1, fc2 }) => {
+                    let mut z = lin(w, fc1, m, &h);
                     gelu_all(&mut z);
-                    fc2.out(m, &z)
+                    lin(w, fc2, m, &z)
                 }
-                MixW::Mean { self_fc, neigh } => {
+                MixL::Mean(MeanAggL { self_fc, neigh }) => {
                     // W_s x_i + b + mean_j W_n x_j over the row's agents.
-                    let y = neigh.out(m, &h);
-                    let mut a = self_fc.out(m, &h);
+                    let y = lin(w, neigh, m, &h);
+                    let mut a = lin(w, self_fc, m, &h);
                     for row in 0..r {
                         let mut mean = vec![0.0f32; d];
                         for j in 0..n {
@@ -471,41 +291,43 @@ impl Inference {
                 }
             };
             axpy(1.0, &a, &mut h);
-            b.ln1.apply(&mut h);
-            let mut f = b.fc1.out(m, &h);
+            ln(w, &b.ln1, &mut h);
+            let mut f = lin(w, &b.fc1, m, &h);
             gelu_all(&mut f);
-            let f2 = b.fc2.out(m, &f);
+            let f2 = lin(w, &b.fc2, m, &f);
             axpy(1.0, &f2, &mut h);
-            b.ln2.apply(&mut h);
+            ln(w, &b.ln2, &mut h);
         }
         h
     }
 
     /// Embeds one action token per row into `x` `[r * d]`.
     fn embed(&self, r: usize, input: &TokenInput<'_>, x: &mut [f32]) {
-        let d = self.cfg.n_embd;
-        let (act, act_ln) = (self.act.as_ref().expect("decoder"), self.act_ln.as_ref().expect("decoder"));
-        match (input, self.cfg.action) {
+        let d = self.p.cfg.n_embd;
+        let (w, l) = (&self.p.data[..], &self.p.layout);
+        let (act, act_ln) = (l.act.as_ref().expect("decoder"), l.act_ln.as_ref().expect("decoder"));
+        let table = &w[act.w.clone()];
+        match (input, self.p.cfg.action) {
             (TokenInput::Start, ActionKind::Discrete { .. }) => {
                 for row in x.chunks_mut(d) {
-                    row.copy_from_slice(&act.w[..d]);
+                    row.copy_from_slice(&table[..d]);
                 }
             }
             (TokenInput::Discrete(a), ActionKind::Discrete { .. }) => {
                 for (row, &a) in x.chunks_mut(d).zip(a.iter()) {
                     let i = a as usize + 1;
-                    row.copy_from_slice(&act.w[i * d..(i + 1) * d]);
+                    row.copy_from_slice(&table[i * d..(i + 1) * d]);
                 }
             }
             (TokenInput::Start, ActionKind::Continuous { dim }) => {
                 let zeros = vec![0.0; r * dim];
-                act.apply(r, &zeros, x);
+                lin_into(w, act, r, &zeros, x);
             }
-            (TokenInput::Continuous(a), ActionKind::Continuous { .. }) => act.apply(r, a, x),
+            (TokenInput::Continuous(a), ActionKind::Continuous { .. }) => lin_into(w, act, r, a, x),
             _ => unreachable!("token input matches the action kind"),
         }
         gelu_all(x);
-        act_ln.apply(x);
+        ln(w, act_ln, x);
     }
 
     /// One decoder token for every row of the chunk at cache position `pos`; row `row` queries
@@ -514,22 +336,24 @@ impl Inference {
     /// With `weights`, writes the last block's cross-attention weights `[r * (pos + 1)]`.
     fn token(&self, ch: &mut Chunk, pos: usize, qi: &[usize], x: &mut [f32], mut weights: Option<&mut [f32]>) {
         let (r, d, cap) = (qi.len(), ch.d, ch.cap);
-        let last = self.dec.len() - 1;
+        let (w, l) = (&self.p.data[..], &self.p.layout);
+        let heads = self.p.cfg.n_head;
+        let last = l.dec.len() - 1;
         let mut q = vec![0.0; r * d];
         let mut kv = vec![0.0; r * d];
         let mut ctx = vec![0.0; r * d];
         let mut a = vec![0.0; r * d];
-        for (bi, b) in self.dec.iter().enumerate() {
+        for (bi, b) in l.dec.iter().enumerate() {
             // Self slot over the action stream (causal).
             match &b.mix {
-                MixW::Attn(sa) => {
-                    sa.q.apply(r, x, &mut q);
-                    sa.k.apply(r, x, &mut kv);
+                MixL::Attn(sa) => {
+                    lin_into(w, &sa.q, r, x, &mut q);
+                    lin_into(w, &sa.k, r, x, &mut kv);
                     for row in 0..r {
                         ch.k_self[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
                             .copy_from_slice(&kv[row * d..(row + 1) * d]);
                     }
-                    sa.v.apply(r, x, &mut kv);
+                    lin_into(w, &sa.v, r, x, &mut kv);
                     for row in 0..r {
                         ch.v_self[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
                             .copy_from_slice(&kv[row * d..(row + 1) * d]);
@@ -542,37 +366,37 @@ impl Inference {
                             kc,
                             vc,
                             pos + 1,
-                            sa.heads,
+                            heads,
                             &mut ctx[row * d..(row + 1) * d],
                             None,
                         );
                     }
-                    sa.o.apply(r, &ctx, &mut a);
+                    lin_into(w, &sa.o, r, &ctx, &mut a);
                 }
-                MixW::Mlp { fc1, fc2 } => {
-                    let mut z = fc1.out(r, x);
+                MixL::Mlp(TokenMlpL { fc1, fc2 }) => {
+                    let mut z = lin(w, fc1, r, x);
                     gelu_all(&mut z);
-                    fc2.apply(r, &z, &mut a);
+                    lin_into(w, fc2, r, &z, &mut a);
                 }
-                MixW::Mean { self_fc, neigh } => {
-                    neigh.apply(r, x, &mut kv);
+                MixL::Mean(MeanAggL { self_fc, neigh }) => {
+                    lin_into(w, neigh, r, x, &mut kv);
                     let mean = ch.mean_self[bi].as_mut().expect("mean cache").push(pos, &kv[..r * d]);
-                    self_fc.apply(r, x, &mut a);
+                    lin_into(w, self_fc, r, x, &mut a);
                     axpy(1.0, &mean, &mut a);
                 }
             }
             axpy(1.0, &a, x);
-            b.ln1.apply(x);
+            ln(w, &b.ln1, x);
             // Fusion slot: query and residual ô of the query agent, the stream as keys.
             let want_w = bi == last && weights.is_some();
             match &b.fuse {
-                FuseW::Attn(ca) => {
-                    ca.k.apply(r, x, &mut kv);
+                FuseL::Attn(ca) => {
+                    lin_into(w, &ca.k, r, x, &mut kv);
                     for row in 0..r {
                         ch.k_cross[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
                             .copy_from_slice(&kv[row * d..(row + 1) * d]);
                     }
-                    ca.v.apply(r, x, &mut kv);
+                    lin_into(w, &ca.v, r, x, &mut kv);
                     for row in 0..r {
                         ch.v_cross[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
                             .copy_from_slice(&kv[row * d..(row + 1) * d]);
@@ -582,24 +406,24 @@ impl Inference {
                         let kc = &ch.k_cross[bi][row * cap * d..(row * cap + pos + 1) * d];
                         let vc = &ch.v_cross[bi][row * cap * d..(row * cap + pos + 1) * d];
                         let wout = match (&mut weights, want_w) {
-                            (Some(w), true) => Some(&mut w[row * (pos + 1)..(row + 1) * (pos + 1)]),
+                            (Some(ws), true) => Some(&mut ws[row * (pos + 1)..(row + 1) * (pos + 1)]),
                             _ => None,
                         };
-                        attend(qa, kc, vc, pos + 1, ca.heads, &mut ctx[row * d..(row + 1) * d], wout);
+                        attend(qa, kc, vc, pos + 1, heads, &mut ctx[row * d..(row + 1) * d], wout);
                     }
-                    ca.o.apply(r, &ctx, &mut a);
+                    lin_into(w, &ca.o, r, &ctx, &mut a);
                 }
-                FuseW::Mlp { fc_x, fc2, .. } => {
-                    let mut z = fc_x.out(r, x);
+                FuseL::Mlp(FusionMlpL { fc_x, fc2, .. }) => {
+                    let mut z = lin(w, fc_x, r, x);
                     for row in 0..r {
                         let qa = &ch.q_cross[bi][qi[row] * d..(qi[row] + 1) * d];
                         axpy(1.0, qa, &mut z[row * d..(row + 1) * d]);
                     }
                     gelu_all(&mut z);
-                    fc2.apply(r, &z, &mut a);
+                    lin_into(w, fc2, r, &z, &mut a);
                 }
-                FuseW::Mean { neigh, .. } => {
-                    neigh.apply(r, x, &mut kv);
+                FuseL::Mean(MeanAggL { neigh, .. }) => {
+                    lin_into(w, neigh, r, x, &mut kv);
                     let mean = ch.mean_cross[bi].as_mut().expect("mean cache").push(pos, &kv[..r * d]);
                     for row in 0..r {
                         let qa = &ch.q_cross[bi][qi[row] * d..(qi[row] + 1) * d];
@@ -609,10 +433,10 @@ impl Inference {
                     }
                 }
             }
-            if want_w && !matches!(b.fuse, FuseW::Attn(_)) {
+            if want_w && !matches!(b.fuse, FuseL::Attn(_)) {
                 // Uniform value weights over the visible positions 0..=pos.
-                if let Some(w) = weights.as_deref_mut() {
-                    w[..r * (pos + 1)].fill(1.0 / (pos + 1) as f32);
+                if let Some(ws) = weights.as_deref_mut() {
+                    ws[..r * (pos + 1)].fill(1.0 / (pos + 1) as f32);
                 }
             }
             for row in 0..r {
@@ -621,27 +445,28 @@ impl Inference {
                     *xv = rv + av;
                 }
             }
-            b.ln2.apply(x);
+            ln(w, &b.ln2, x);
             // MLP.
-            let mut hid = b.fc1.out(r, x);
+            let mut hid = lin(w, &b.fc1, r, x);
             gelu_all(&mut hid);
-            b.fc2.apply(r, &hid, &mut a);
+            lin_into(w, &b.fc2, r, &hid, &mut a);
             axpy(1.0, &a, x);
-            b.ln3.apply(x);
+            ln(w, &b.ln3, x);
         }
     }
 
     /// f_theta for every row: `f[row * cap + pos] = f([ô^q[row]; h_row])`.
     fn f_value(&self, ch: &mut Chunk, pos: usize, q: &[usize], h: &[f32]) {
-        let v = self.value.as_ref().expect("srsv modes have f_theta");
+        let w = &self.p.data[..];
+        let v = self.p.layout.value.as_ref().expect("srsv modes have f_theta");
         let (r, d, cap) = (q.len(), ch.d, ch.cap);
-        let mut z = v.emb.out(r, h);
+        let mut z = lin(w, &v.emb, r, h);
         for row in 0..r {
             axpy(1.0, &ch.v_obs[q[row] * d..(q[row] + 1) * d], &mut z[row * d..(row + 1) * d]);
         }
         gelu_all(&mut z);
-        v.ln.apply(&mut z);
-        let out = v.out.out(r, &z);
+        ln(w, &v.ln, &mut z);
+        let out = lin(w, &v.out, r, &z);
         for row in 0..r {
             ch.f[row * cap + pos] = out[row];
         }
@@ -656,26 +481,28 @@ impl Inference {
         req: &DecodeRequest<'_>,
         rngs: &mut [R],
     ) -> ChunkOut {
-        let cfg = &self.cfg;
+        let cfg = &self.p.cfg;
         let d = cfg.n_embd;
         let cap = n + 1;
+        let (arena, l) = (&self.p.data[..], &self.p.layout);
         let rep = self.encode(r, n, obs);
-        if self.dec.is_empty() {
+        if l.dec.is_empty() {
             return self.decode_parallel(r, n, rep, available, req, rngs);
         }
-        let q_cross = self.dec.iter().map(|b| b.fuse.query_part(r * n, &rep)).collect();
+        let q_cross = l.dec.iter().map(|b| query_part(arena, &b.fuse, r * n, &rep)).collect();
         let srsv_values = req.values && cfg.value != ValueMode::Mat;
-        let v_obs = if srsv_values { self.value.as_ref().expect("f_theta").obs.out(r * n, &rep) } else { Vec::new() };
+        let v_obs =
+            if srsv_values { lin(arena, &l.value.as_ref().expect("f_theta").obs, r * n, &rep) } else { Vec::new() };
         // Keys/values where a slot attends, running sums where it averages.
-        let kv_cache = |attn: &dyn Fn(&DecBlock) -> bool| {
-            self.dec.iter().map(|b| if attn(b) { vec![0.0f32; r * cap * d] } else { Vec::new() }).collect::<Vec<_>>()
+        let kv_cache = |attn: &dyn Fn(&DecL) -> bool| {
+            l.dec.iter().map(|b| if attn(b) { vec![0.0f32; r * cap * d] } else { Vec::new() }).collect::<Vec<_>>()
         };
-        let self_attn = |b: &DecBlock| matches!(b.mix, MixW::Attn(_));
-        let cross_attn = |b: &DecBlock| matches!(b.fuse, FuseW::Attn(_));
+        let self_attn = |b: &DecL| matches!(b.mix, MixL::Attn(_));
+        let cross_attn = |b: &DecL| matches!(b.fuse, FuseL::Attn(_));
         let mean_self =
-            self.dec.iter().map(|b| matches!(b.mix, MixW::Mean { .. }).then(|| MeanCache::new(r, cap, d))).collect();
+            l.dec.iter().map(|b| matches!(b.mix, MixL::Mean(_)).then(|| MeanCache::new(r, cap, d))).collect();
         let mean_cross =
-            self.dec.iter().map(|b| matches!(b.fuse, FuseW::Mean { .. }).then(|| MeanCache::new(r, cap, d))).collect();
+            l.dec.iter().map(|b| matches!(b.fuse, FuseL::Mean(_)).then(|| MeanCache::new(r, cap, d))).collect();
         let mut ch = Chunk {
             r,
             n,
@@ -697,7 +524,7 @@ impl Inference {
         let t_len = branch_len(n);
         let mut out = ChunkOut::new(cfg.action, r, n, req, cfg.needs_branches());
         if req.values && cfg.value == ValueMode::Mat {
-            let v = self.mat_value.as_ref().expect("mat head").apply(r * n, &ch.rep);
+            let v = head(arena, l.mat_value.as_ref().expect("mat head"), r * n, &ch.rep);
             out.values.copy_from_slice(&v);
         }
         let mut x = vec![0.0; r * d];
@@ -715,7 +542,7 @@ impl Inference {
             if srsv_values {
                 self.f_value(&mut ch, t, &qt, &x);
             }
-            let mut logits = self.policy.apply(r, &x);
+            let mut logits = head(arena, &l.policy, r, &x);
             let av_t = |row: usize| available.map(|a| &a[(row * n + t) * na..(row * n + t + 1) * na]);
             if let ActionKind::Discrete { .. } = cfg.action {
                 for row in 0..r {
@@ -795,15 +622,15 @@ impl Inference {
         req: &DecodeRequest<'_>,
         rngs: &mut [R],
     ) -> ChunkOut {
-        let cfg = &self.cfg;
+        let cfg = &self.p.cfg;
         let na = self.out_width();
         let mut out = ChunkOut::new(cfg.action, r, n, req, false);
         if req.values {
-            let v =
-                self.mat_value.as_ref().expect("checked: only MAT's value head without a decoder").apply(r * n, &rep);
+            let mat_value = self.p.layout.mat_value.as_ref().expect("checked: only MAT's value head without a decoder");
+            let v = head(&self.p.data, mat_value, r * n, &rep);
             out.values.copy_from_slice(&v);
         }
-        let mut logits = self.policy.apply(r * n, &rep);
+        let mut logits = head(&self.p.data, &self.p.layout.policy, r * n, &rep);
         if let (Some(av), ActionKind::Discrete { .. }) = (available, cfg.action) {
             for (lg, m) in logits.chunks_mut(na).zip(av.chunks(na)) {
                 mask(lg, m);
@@ -870,7 +697,7 @@ impl Inference {
         out: &mut ChunkOut,
         t_len: usize,
     ) {
-        let cfg = &self.cfg;
+        let cfg = &self.p.cfg;
         let (r, n, d, cap) = (main.r, main.n, main.d, main.cap);
         let (i0, g) = (ib.start, ib.len());
         let na = self.out_width();
@@ -916,7 +743,7 @@ impl Inference {
             if p < n {
                 self.token(&mut vc, p, &qi, xm, None);
                 self.f_value(&mut vc, p, &qi, xm);
-                let mut lg = self.policy.apply(m, xm);
+                let mut lg = head(&self.p.data, &self.p.layout.policy, m, xm);
                 if let (Some(av), ActionKind::Discrete { .. }) = (available, cfg.action) {
                     for v in 0..m {
                         let k = (v % r) * n + p;
@@ -953,14 +780,13 @@ fn branch_prefixes(src: &[f32], r: usize, ib: std::ops::Range<usize>, cap: usize
 
 /// The encoder's unmasked self-attention over each row's `n` agents, `h` `[r * n * d]`:
 /// the slot's output (after the output projection).
-fn encode_attention(attn: &Attn, r: usize, n: usize, d: usize, h: &[f32]) -> Vec<f32> {
+fn encode_attention(w: &[f32], attn: &AttnL, heads: usize, r: usize, n: usize, d: usize, h: &[f32]) -> Vec<f32> {
     let m = r * n;
-    let q = attn.q.out(m, h);
-    let k = attn.k.out(m, h);
-    let v = attn.v.out(m, h);
+    let q = lin(w, &attn.q, m, h);
+    let k = lin(w, &attn.k, m, h);
+    let v = lin(w, &attn.v, m, h);
     let mut ctx = vec![0.0; m * d];
     let mut scores = vec![0.0; n * n];
-    let heads = attn.heads;
     let dh = d / heads;
     let scale = 1.0 / (dh as f32).sqrt();
     for row in 0..r {
@@ -985,7 +811,7 @@ fn encode_attention(attn: &Attn, r: usize, n: usize, d: usize, h: &[f32]) -> Vec
             matmul(n, n, dh, View::rows(&scores, n), View { data: &v[off..], rs: d, cs: 1 }, &mut ctx[off..], d, false);
         }
     }
-    attn.o.out(m, &ctx)
+    lin(w, &attn.o, m, &ctx)
 }
 
 /// The action input of the next token, per row.

@@ -36,6 +36,9 @@ pub struct TrunkL {
     pub input_norm: LnL,
     /// Hidden layers and their LayerNorms.
     pub layers: Vec<(LinL, LnL)>,
+    /// The GRU's input and hidden maps and the LayerNorm after it (`rmappo`: the rollout path
+    /// reads them; the fused pass refuses a recurrent network).
+    pub gru: Option<(LinL, LinL, LnL)>,
 }
 
 /// Flat copy of a feed-forward [`MappoNet`]: actor parameters first, then the critic's.
@@ -49,17 +52,21 @@ pub struct MappoFlat {
     pub slots: Vec<Slot>,
     /// Slots `0..actor_slots` belong to the actor, the rest to the critic.
     pub actor_slots: usize,
-    actor: TrunkL,
-    head: LinL,
-    log_std: Option<Range<usize>>,
-    critic: TrunkL,
-    value: LinL,
+    pub(super) actor: TrunkL,
+    pub(super) head: LinL,
+    pub(super) log_std: Option<Range<usize>>,
+    pub(super) critic: TrunkL,
+    pub(super) value: LinL,
 }
 
 fn trunk_layout(b: &mut Builder, t: &Trunk) -> TrunkL {
     let input_norm = b.ln(&t.input_norm);
     let layers = t.linears.iter().zip(&t.norms).map(|(l, n)| (b.lin(l), b.ln(n))).collect();
-    TrunkL { input_norm, layers }
+    let gru = match (&t.gru, &t.gru_norm) {
+        (Some(g), Some(n)) => Some((b.lin(&g.input), b.lin(&g.hidden), b.ln(n))),
+        _ => None,
+    };
+    TrunkL { input_norm, layers, gru }
 }
 
 impl MappoFlat {
@@ -68,6 +75,11 @@ impl MappoFlat {
         if net.config.recurrent {
             return Err(ModelError::Config("the fused MAPPO pass is feed-forward; rmappo trains with autodiff".into()));
         }
+        Ok(MappoFlat::read(net))
+    }
+
+    /// Copies every parameter of `net`, the GRU's too (the rollout path's arena).
+    pub(super) fn read(net: &MappoNet) -> Self {
         let mut b = Builder { data: Vec::new(), slots: Vec::new() };
         let actor = trunk_layout(&mut b, &net.actor.trunk);
         let head = b.lin(&net.actor.head);
@@ -75,7 +87,7 @@ impl MappoFlat {
         let actor_slots = b.slots.len();
         let critic = trunk_layout(&mut b, &net.critic.trunk);
         let value = b.lin(&net.critic.head);
-        Ok(MappoFlat {
+        MappoFlat {
             cfg: net.config.clone(),
             data: b.data,
             slots: b.slots,
@@ -85,7 +97,7 @@ impl MappoFlat {
             log_std,
             critic,
             value,
-        })
+        }
     }
 
     /// Re-reads the values from `net` (same structure) after an optimiser step.

@@ -4,139 +4,69 @@
 //! Every agent is a row: rows are independent, so a batch of `copies * n` agents is one matrix
 //! product per layer, whatever `n` is.
 
-use burn::module::Module;
-use burn::nn::{LayerNorm, Linear};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::net::{MappoNet, Trunk};
+use super::fused::{MappoFlat, TrunkL};
+use super::net::MappoNet;
 use super::{Activation, MappoConfig};
 use crate::config::ActionKind;
 use crate::infer::{ActionsOut, gauss_logp, mask, pick_discrete};
-use crate::kernels::{View, layer_norm_rows, matmul};
-
-fn to_vec<const D: usize>(t: burn::prelude::Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 weights")
-}
-
-/// A dense layer `y = x W + b`, `W` `[d_in, d_out]` row-major (Burn's layout).
-#[derive(Clone, Debug)]
-pub(crate) struct Lin {
-    pub(crate) w: Vec<f32>,
-    pub(crate) b: Vec<f32>,
-    pub(crate) d_in: usize,
-    pub(crate) d_out: usize,
-}
-
-impl Lin {
-    fn of(l: &Linear) -> Self {
-        let [d_in, d_out] = l.weight.val().dims();
-        let b = l.bias.as_ref().map_or_else(|| vec![0.0; d_out], |b| to_vec(b.val()));
-        Lin { w: to_vec(l.weight.val()), b, d_in, d_out }
-    }
-
-    /// `[rows, d_in]` -> `[rows, d_out]`.
-    pub(crate) fn forward(&self, x: &[f32], rows: usize) -> Vec<f32> {
-        let mut y: Vec<f32> = (0..rows).flat_map(|_| self.b.iter().copied()).collect();
-        matmul(
-            rows,
-            self.d_in,
-            self.d_out,
-            View::rows(x, self.d_in),
-            View::rows(&self.w, self.d_out),
-            &mut y,
-            self.d_out,
-            true,
-        );
-        y
-    }
-}
-
-/// LayerNorm weights.
-#[derive(Clone, Debug)]
-pub(crate) struct Ln {
-    pub(crate) g: Vec<f32>,
-    pub(crate) b: Vec<f32>,
-}
+use crate::kernels::layer_norm_rows;
+use crate::prim::{LnL, lin_fwd};
 
 /// LayerNorm epsilon of every MAPPO norm (PyTorch's default).
-pub(crate) const LN_EPS: f32 = 1e-5;
+const LN_EPS: f32 = 1e-5;
 
-impl Ln {
-    fn of(l: &LayerNorm) -> Self {
-        Ln {
-            g: to_vec(l.gamma.val()),
-            b: l.beta.as_ref().map_or_else(|| vec![0.0; l.gamma.val().dims()[0]], |b| to_vec(b.val())),
-        }
-    }
-
-    pub(crate) fn apply(&self, x: &mut [f32]) {
-        layer_norm_rows(x, self.g.len(), &self.g, &self.b, LN_EPS);
-    }
+/// LayerNorm of every row of `x`, in place, reading its gain and bias from the arena `w`.
+fn ln(w: &[f32], l: &LnL, x: &mut [f32]) {
+    layer_norm_rows(x, l.g.len(), &w[l.g.clone()], &w[l.b.clone()], LN_EPS);
 }
 
-/// A trunk's weights.
-#[derive(Clone, Debug)]
-pub(crate) struct TrunkW {
-    pub(crate) input_norm: Ln,
-    pub(crate) layers: Vec<(Lin, Ln)>,
-    pub(crate) gru: Option<(Lin, Lin, Ln)>,
-}
-
-impl TrunkW {
-    fn of(t: &Trunk) -> Self {
-        TrunkW {
-            input_norm: Ln::of(&t.input_norm),
-            layers: t.linears.iter().zip(&t.norms).map(|(l, n)| (Lin::of(l), Ln::of(n))).collect(),
-            gru: match (&t.gru, &t.gru_norm) {
-                (Some(g), Some(n)) => Some((Lin::of(&g.input), Lin::of(&g.hidden), Ln::of(n))),
-                _ => None,
-            },
+/// Features `[rows, hidden]` of a trunk's inputs `x` `[rows, d_in]`; with a GRU, `hidden`
+/// `[rows, hidden]` is the state before the step (already reset where an episode starts) and
+/// becomes the state after it.
+fn trunk_forward(
+    w: &[f32],
+    t: &TrunkL,
+    x: &[f32],
+    rows: usize,
+    act: Activation,
+    hidden: Option<&mut [f32]>,
+) -> Vec<f32> {
+    let mut h = x.to_vec();
+    ln(w, &t.input_norm, &mut h);
+    for (l, n) in &t.layers {
+        h = lin_fwd(w, l, rows, &h);
+        h.iter_mut().for_each(|v| *v = act.apply(*v));
+        ln(w, n, &mut h);
+    }
+    let Some((wi, wh, norm)) = &t.gru else { return h };
+    let state = hidden.expect("a recurrent trunk needs its hidden state");
+    let d = wh.d_in;
+    let gx = lin_fwd(w, wi, rows, &h);
+    let gh = lin_fwd(w, wh, rows, state);
+    let sig = |x: f32| 1.0 / (1.0 + (-x).exp());
+    for r in 0..rows {
+        let (gx, gh) = (&gx[r * 3 * d..(r + 1) * 3 * d], &gh[r * 3 * d..(r + 1) * 3 * d]);
+        for j in 0..d {
+            let rg = sig(gx[j] + gh[j]);
+            let z = sig(gx[d + j] + gh[d + j]);
+            let n = (gx[2 * d + j] + rg * gh[2 * d + j]).tanh();
+            let hj = &mut state[r * d + j];
+            *hj = (1.0 - z) * n + z * *hj;
         }
     }
-
-    /// Features `[rows, hidden]` of inputs `x` `[rows, d_in]`; with a GRU, `hidden`
-    /// `[rows, hidden]` is the state before the step (already reset where an episode starts)
-    /// and becomes the state after it.
-    fn forward(&self, x: &[f32], rows: usize, act: Activation, hidden: Option<&mut [f32]>) -> Vec<f32> {
-        let mut h = x.to_vec();
-        self.input_norm.apply(&mut h);
-        for (l, n) in &self.layers {
-            h = l.forward(&h, rows);
-            h.iter_mut().for_each(|v| *v = act.apply(*v));
-            n.apply(&mut h);
-        }
-        let Some((wi, wh, norm)) = &self.gru else { return h };
-        let state = hidden.expect("a recurrent trunk needs its hidden state");
-        let d = wh.d_in;
-        let gx = wi.forward(&h, rows);
-        let gh = wh.forward(state, rows);
-        let sig = |x: f32| 1.0 / (1.0 + (-x).exp());
-        for r in 0..rows {
-            let (gx, gh) = (&gx[r * 3 * d..(r + 1) * 3 * d], &gh[r * 3 * d..(r + 1) * 3 * d]);
-            for j in 0..d {
-                let rg = sig(gx[j] + gh[j]);
-                let z = sig(gx[d + j] + gh[d + j]);
-                let n = (gx[2 * d + j] + rg * gh[2 * d + j]).tanh();
-                let hj = &mut state[r * d + j];
-                *hj = (1.0 - z) * n + z * *hj;
-            }
-        }
-        let mut out = state.to_vec();
-        norm.apply(&mut out);
-        out
-    }
+    let mut out = state.to_vec();
+    ln(w, norm, &mut out);
+    out
 }
 
-/// Plain-`f32` copy of a [`MappoNet`] for rollouts and evaluation.
+/// MAPPO's rollout path: a [`MappoNet`]'s parameters in the flat arena of its fused training
+/// pass ([`MappoFlat`], the GRU's included), walked without tensors.
 #[derive(Clone, Debug)]
 pub struct MappoInference {
-    cfg: MappoConfig,
-    actor: TrunkW,
-    policy: Lin,
-    log_std: Option<Vec<f32>>,
-    critic: TrunkW,
-    value: Lin,
+    p: MappoFlat,
 }
 
 /// Actions of a batch of agents.
@@ -150,22 +80,25 @@ pub struct MappoActions {
 }
 
 impl MappoInference {
-    /// Copies the weights of `net` (any device).
+    /// Reads the parameters of `net` (any device) into a flat arena.
     pub fn new(net: &MappoNet) -> Self {
-        let net = net.clone().valid();
-        MappoInference {
-            cfg: net.config.clone(),
-            actor: TrunkW::of(&net.actor.trunk),
-            policy: Lin::of(&net.actor.head),
-            log_std: net.actor.log_std.as_ref().map(|p| to_vec(p.val())),
-            critic: TrunkW::of(&net.critic.trunk),
-            value: Lin::of(&net.critic.head),
-        }
+        MappoInference { p: MappoFlat::read(net) }
     }
 
     /// The configuration.
     pub fn config(&self) -> &MappoConfig {
-        &self.cfg
+        &self.p.cfg
+    }
+
+    /// The actor's logits or means `[rows * out]` of `obs` `[rows * obs_dim]`.
+    fn policy_out(&self, obs: &[f32], rows: usize, hidden: Option<&mut [f32]>) -> Vec<f32> {
+        let feats = trunk_forward(&self.p.data, &self.p.actor, obs, rows, self.p.cfg.activation, hidden);
+        lin_fwd(&self.p.data, &self.p.head, rows, &feats)
+    }
+
+    /// The Gaussian policy's log-std per dimension.
+    fn log_std(&self) -> &[f32] {
+        &self.p.data[self.p.log_std.clone().expect("continuous actions have a log-std")]
     }
 
     /// Samples (or, `greedy`, takes the argmax / mean of) the action of each of `rows` agents
@@ -180,10 +113,9 @@ impl MappoInference {
         rngs: &mut [R],
         per_rng: usize,
     ) -> MappoActions {
-        let rows = obs.len() / self.cfg.obs_dim;
-        let feats = self.actor.forward(obs, rows, self.cfg.activation, hidden);
-        let mut out = self.policy.forward(&feats, rows);
-        match self.cfg.action {
+        let rows = obs.len() / self.p.cfg.obs_dim;
+        let mut out = self.policy_out(obs, rows, hidden);
+        match self.p.cfg.action {
             ActionKind::Discrete { n } => {
                 let mut actions = Vec::with_capacity(rows);
                 let mut log_prob = Vec::with_capacity(rows);
@@ -199,7 +131,7 @@ impl MappoInference {
                 MappoActions { actions: ActionsOut::Discrete(actions), log_prob }
             }
             ActionKind::Continuous { dim } => {
-                let log_std = self.log_std.as_ref().expect("continuous actions have a log-std");
+                let log_std = self.log_std();
                 let mut log_prob = vec![0.0; rows * dim];
                 for r in 0..rows {
                     for j in 0..dim {
@@ -228,10 +160,9 @@ impl MappoInference {
         hidden: Option<&mut [f32]>,
     ) -> Vec<f32> {
         use crate::net::HostActions;
-        let rows = obs.len() / self.cfg.obs_dim;
-        let feats = self.actor.forward(obs, rows, self.cfg.activation, hidden);
-        let mut out = self.policy.forward(&feats, rows);
-        match (self.cfg.action, actions) {
+        let rows = obs.len() / self.p.cfg.obs_dim;
+        let mut out = self.policy_out(obs, rows, hidden);
+        match (self.p.cfg.action, actions) {
             (ActionKind::Discrete { n }, HostActions::Discrete(a)) => (0..rows)
                 .map(|r| {
                     let logits = &mut out[r * n..(r + 1) * n];
@@ -244,7 +175,7 @@ impl MappoInference {
                 })
                 .collect(),
             (ActionKind::Continuous { dim }, HostActions::Continuous(a)) => {
-                let log_std = self.log_std.as_ref().expect("continuous actions have a log-std");
+                let log_std = self.log_std();
                 (0..rows)
                     .map(|r| (0..dim).map(|j| gauss_logp(a[r * dim + j], out[r * dim + j], log_std[j].exp())).sum())
                     .collect()
@@ -256,9 +187,9 @@ impl MappoInference {
     /// The critic's value (normalised scale) of each agent row of `states`
     /// `[rows * state_dim]`; `hidden`: the critic's recurrent state, updated in place.
     pub fn values(&self, states: &[f32], hidden: Option<&mut [f32]>) -> Vec<f32> {
-        let rows = states.len() / self.cfg.state_dim;
-        let feats = self.critic.forward(states, rows, self.cfg.activation, hidden);
-        self.value.forward(&feats, rows)
+        let rows = states.len() / self.p.cfg.state_dim;
+        let feats = trunk_forward(&self.p.data, &self.p.critic, states, rows, self.p.cfg.activation, hidden);
+        lin_fwd(&self.p.data, &self.p.value, rows, &feats)
     }
 }
 
