@@ -5,7 +5,7 @@ use burn::prelude::*;
 use burn::tensor::activation::gelu;
 
 use crate::arch::{DecoderSpec, Fusion};
-use crate::attention::Attention;
+use crate::blocks::attention::Attention;
 use crate::blocks::fusion_mlp::FusionMlp;
 use crate::blocks::mean_agg::MeanAgg;
 use crate::config::ActionKind;

@@ -6,7 +6,7 @@ use burn::prelude::*;
 use burn::tensor::activation::gelu;
 
 use crate::arch::Mixer;
-use crate::attention::Attention;
+use crate::blocks::attention::Attention;
 use crate::blocks::mean_agg::MeanAgg;
 use crate::init::{GAIN_ACT, Init};
 use crate::layers::{Mlp, lin3};

@@ -30,31 +30,9 @@ pub struct Slot {
     pub range: Range<usize>,
 }
 
+pub use crate::blocks::attention::AttnL;
+pub use crate::blocks::head::HeadL;
 pub use crate::prim::{LinL, LnL};
-
-/// Attention slots.
-#[derive(Clone, Debug)]
-pub struct AttnL {
-    /// Query.
-    pub q: LinL,
-    /// Key.
-    pub k: LinL,
-    /// Value.
-    pub v: LinL,
-    /// Output.
-    pub o: LinL,
-}
-
-/// `Linear -> GELU -> LN -> Linear` slots.
-#[derive(Clone, Debug)]
-pub struct HeadL {
-    /// Hidden layer.
-    pub fc1: LinL,
-    /// Norm.
-    pub ln: LnL,
-    /// Output layer.
-    pub fc2: LinL,
-}
 
 /// A self-mixing slot's layout.
 #[derive(Clone, Debug)]
@@ -195,7 +173,7 @@ impl Builder {
         LnL { g, b }
     }
 
-    fn attn(&mut self, a: &crate::attention::Attention) -> AttnL {
+    fn attn(&mut self, a: &crate::blocks::attention::Attention) -> AttnL {
         AttnL { q: self.lin(&a.query), k: self.lin(&a.key), v: self.lin(&a.value), o: self.lin(&a.out) }
     }
 
@@ -225,7 +203,7 @@ impl Builder {
         }
     }
 
-    fn head(&mut self, h: &crate::layers::Head) -> HeadL {
+    fn head(&mut self, h: &crate::blocks::head::Head) -> HeadL {
         HeadL { fc1: self.lin(&h.fc1), ln: self.ln(&h.ln), fc2: self.lin(&h.fc2) }
     }
 }

@@ -13,14 +13,15 @@
 
 use rayon::prelude::*;
 
+use crate::blocks::attention::{self, AttnTape};
 use crate::blocks::fusion_mlp::{self, FusionMlpTape};
+use crate::blocks::head::{self, HeadTape};
 use crate::blocks::mean_agg::{self, Neighbours};
 use crate::blocks::token_mlp::{self, TokenMlpTape};
 use crate::config::{ActionKind, ValueMode, branch_len};
 use crate::error::ModelError;
-use crate::flat::{AttnL, FlatParams, FuseL, HeadL, MixL};
+use crate::flat::{FlatParams, FuseL, MixL};
 use crate::heads::UNAVAILABLE_LOGIT;
-use crate::kernels::{View, matmul};
 use crate::net::{HostActions, TrainBatch};
 use crate::objective::{Objective, Tokens};
 use crate::prim::{LnTape, add_into, gelu_bwd, gelu_fwd, lin_bwd, lin_bwd_into, lin_fwd, ln_bwd, ln_fwd};
@@ -29,150 +30,6 @@ use crate::tree::{ActionSource, KeyBlocks, TokenTree};
 /// Rows per parallel chunk (a constant, so results never depend on the thread count).
 pub const CHUNK_ROWS: usize = 64;
 const HALF_LN_2PI: f32 = 0.918_938_5;
-
-/// Attention tape: softmax weights `[R, H, blocks]` in the layout of the [`KeyBlocks`].
-struct AttnTape {
-    p: Vec<f32>,
-}
-
-/// Per-row, per-head attention of `q` `[R*Lq, d]` over `k`, `v` `[R*Lk, d]`, computed only on
-/// the key blocks `kb` (every visible key, a few hidden ones); returns the context `[R*Lq, d]`.
-#[allow(clippy::too_many_arguments)]
-fn attn_fwd(
-    q: &[f32],
-    k: &[f32],
-    v: &[f32],
-    r: usize,
-    lq: usize,
-    lk: usize,
-    d: usize,
-    h: usize,
-    kb: &KeyBlocks,
-) -> (Vec<f32>, AttnTape) {
-    let dh = d / h;
-    let scale = 1.0 / (dh as f32).sqrt();
-    let mut ctx = vec![0.0; r * lq * d];
-    let mut p = vec![0.0; r * h * kb.size];
-    for row in 0..r {
-        for hh in 0..h {
-            let base = (row * h + hh) * kb.size;
-            let (qo, ko) = (row * lq * d + hh * dh, row * lk * d + hh * dh);
-            for blk in &kb.blocks {
-                let (m, cols, a, nb) = (blk.q.len(), blk.cols(), blk.a_len, blk.b.len());
-                let s = &mut p[base + blk.off..base + blk.off + m * cols];
-                let qv = View { data: &q[qo + blk.q.start * d..], rs: d, cs: 1 };
-                matmul(m, dh, a, qv, View { data: &k[ko..], rs: 1, cs: d }, s, cols, false);
-                if nb > 0 {
-                    let kbv = View { data: &k[ko + blk.b.start * d..], rs: 1, cs: d };
-                    matmul(m, dh, nb, qv, kbv, &mut s[a..], cols, false);
-                }
-                for i in 0..m {
-                    let (_, va, vb) = kb.of_token[blk.q.start + i];
-                    let sr = &mut s[i * cols..(i + 1) * cols];
-                    // Hidden columns get weight exactly 0; every row sees at least one key.
-                    let vis = |c: usize| if c < a { c < va } else { c - a < vb };
-                    let mut mx = f32::NEG_INFINITY;
-                    for (c, x) in sr.iter_mut().enumerate() {
-                        if vis(c) {
-                            *x *= scale;
-                            mx = mx.max(*x);
-                        }
-                    }
-                    let mut z = 0.0;
-                    for (c, x) in sr.iter_mut().enumerate() {
-                        *x = if vis(c) { (*x - mx).exp() } else { 0.0 };
-                        z += *x;
-                    }
-                    let iz = 1.0 / z;
-                    sr.iter_mut().for_each(|x| *x *= iz);
-                }
-                let s = &*s;
-                let co = qo + blk.q.start * d;
-                matmul(m, a, dh, View::rows(s, cols), View { data: &v[ko..], rs: d, cs: 1 }, &mut ctx[co..], d, false);
-                if nb > 0 {
-                    let vb = View { data: &v[ko + blk.b.start * d..], rs: d, cs: 1 };
-                    matmul(m, nb, dh, View { data: &s[a..], rs: cols, cs: 1 }, vb, &mut ctx[co..], d, true);
-                }
-            }
-        }
-    }
-    (ctx, AttnTape { p })
-}
-
-/// Backward of [`attn_fwd`]: `(dq, dk, dv)`. `dw_mean` `[R, kb.size]` is an extra gradient on
-/// the head-averaged weights (the SrSv value reads them).
-#[allow(clippy::too_many_arguments)]
-fn attn_bwd(
-    q: &[f32],
-    k: &[f32],
-    v: &[f32],
-    t: &AttnTape,
-    dctx: &[f32],
-    dw_mean: Option<&[f32]>,
-    r: usize,
-    lq: usize,
-    lk: usize,
-    d: usize,
-    h: usize,
-    kb: &KeyBlocks,
-) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    let dh = d / h;
-    let scale = 1.0 / (dh as f32).sqrt();
-    let mut dq = vec![0.0; r * lq * d];
-    let mut dk = vec![0.0; r * lk * d];
-    let mut dv = vec![0.0; r * lk * d];
-    let biggest = kb.blocks.iter().map(|b| b.q.len() * b.cols()).max().unwrap_or(0);
-    let mut dp = vec![0.0; biggest];
-    let inv_h = 1.0 / h as f32;
-    for row in 0..r {
-        for hh in 0..h {
-            let base = (row * h + hh) * kb.size;
-            let (qo, ko) = (row * lq * d + hh * dh, row * lk * d + hh * dh);
-            for blk in &kb.blocks {
-                let (m, cols, a, nb) = (blk.q.len(), blk.cols(), blk.a_len, blk.b.len());
-                let p = &t.p[base + blk.off..base + blk.off + m * cols];
-                let (qb, kbo) = (qo + blk.q.start * d, ko + blk.b.start * d);
-                let own = nb > 0;
-                let dc = View { data: &dctx[qb..], rs: d, cs: 1 };
-                // dV += P^T dCtx.
-                matmul(a, m, dh, View::transposed(p, cols), dc, &mut dv[ko..], d, true);
-                if own {
-                    matmul(nb, m, dh, View { data: &p[a..], rs: 1, cs: cols }, dc, &mut dv[kbo..], d, true);
-                }
-                // dP = dCtx V^T (+ the weights' own gradient).
-                let dpb = &mut dp[..m * cols];
-                matmul(m, dh, a, dc, View { data: &v[ko..], rs: 1, cs: d }, dpb, cols, false);
-                if own {
-                    matmul(m, dh, nb, dc, View { data: &v[kbo..], rs: 1, cs: d }, &mut dpb[a..], cols, false);
-                }
-                if let Some(dw) = dw_mean {
-                    let dw = &dw[row * kb.size + blk.off..row * kb.size + blk.off + m * cols];
-                    dpb.iter_mut().zip(dw).for_each(|(x, y)| *x += y * inv_h);
-                }
-                // dS = P (dP - rowsum(dP P)), scaled back through the 1/sqrt(dh); hidden
-                // columns have P = 0 and so no gradient.
-                for i in 0..m {
-                    let (pr, dr) = (&p[i * cols..(i + 1) * cols], &mut dpb[i * cols..(i + 1) * cols]);
-                    let dot: f32 = pr.iter().zip(dr.iter()).map(|(x, y)| x * y).sum();
-                    for c in 0..cols {
-                        dr[c] = pr[c] * (dr[c] - dot) * scale;
-                    }
-                }
-                let ds = &*dpb;
-                // dQ = dS K, dK += dS^T Q.
-                matmul(m, a, dh, View::rows(ds, cols), View { data: &k[ko..], rs: d, cs: 1 }, &mut dq[qb..], d, true);
-                let qv = View { data: &q[qb..], rs: d, cs: 1 };
-                matmul(a, m, dh, View::transposed(ds, cols), qv, &mut dk[ko..], d, true);
-                if own {
-                    let kv = View { data: &k[kbo..], rs: d, cs: 1 };
-                    matmul(m, nb, dh, View { data: &ds[a..], rs: cols, cs: 1 }, kv, &mut dq[qb..], d, true);
-                    matmul(nb, m, dh, View { data: &ds[a..], rs: 1, cs: cols }, qv, &mut dk[kbo..], d, true);
-                }
-            }
-        }
-    }
-    (dq, dk, dv)
-}
 
 /// `y[row, t] = x[row, idx[t]]` over rows of `n` source tokens and `idx.len()` targets.
 pub(crate) fn gather_rows(x: &[f32], r: usize, n: usize, idx: &[usize], d: usize) -> Vec<f32> {
@@ -198,39 +55,12 @@ pub(crate) fn scatter_rows(dx: &mut [f32], dy: &[f32], r: usize, n: usize, idx: 
 // ---------------------------------------------------------------------------------------------
 // Composite blocks.
 
-struct HeadTape {
-    z1: Vec<f32>,
-    ln: LnTape,
-    y: Vec<f32>,
-}
-
-fn head_fwd(w: &[f32], hl: &HeadL, m: usize, x: &[f32]) -> (Vec<f32>, HeadTape) {
-    let d = hl.fc1.d_out;
-    let z1 = lin_fwd(w, &hl.fc1, m, x);
-    let g1 = gelu_fwd(&z1);
-    let (y, ln) = ln_fwd(w, &hl.ln, d, &g1);
-    let out = lin_fwd(w, &hl.fc2, m, &y);
-    (out, HeadTape { z1, ln, y })
-}
-
-fn head_bwd(w: &[f32], g: &mut [f32], hl: &HeadL, m: usize, x: &[f32], t: &HeadTape, dout: &[f32]) -> Vec<f32> {
-    let d = hl.fc1.d_out;
-    let dy = lin_bwd(w, g, &hl.fc2, m, &t.y, dout, true).expect("dx");
-    let dg1 = ln_bwd(w, g, &hl.ln, d, &t.ln, &dy);
-    let dz1 = gelu_bwd(&t.z1, &dg1);
-    lin_bwd(w, g, &hl.fc1, m, x, &dz1, true).expect("dx")
-}
-
 struct SelfAttnTape {
     q: Vec<f32>,
     k: Vec<f32>,
     v: Vec<f32>,
     att: AttnTape,
     ctx: Vec<f32>,
-}
-
-fn qkv_fwd(w: &[f32], a: &AttnL, m: usize, x: &[f32]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    (lin_fwd(w, &a.q, m, x), lin_fwd(w, &a.k, m, x), lin_fwd(w, &a.v, m, x))
 }
 
 /// What a self-mixing slot keeps for its backward.
@@ -264,8 +94,8 @@ fn mix_fwd(
     let m = sh.r * sh.l;
     match mix {
         MixL::Attn(a) => {
-            let (q, k, v) = qkv.unwrap_or_else(|| qkv_fwd(w, a, m, x));
-            let (ctx, att) = attn_fwd(&q, &k, &v, sh.r, sh.l, sh.l, sh.d, sh.h, sh.keys);
+            let (q, k, v) = qkv.unwrap_or_else(|| attention::qkv_fwd(w, a, m, x));
+            let (ctx, att) = attention::fused_fwd(&q, &k, &v, sh.r, sh.l, sh.l, sh.d, sh.h, sh.keys);
             let out = lin_fwd(w, &a.o, m, &ctx);
             (out, MixTape::Attn(SelfAttnTape { q, k, v, att, ctx }))
         }
@@ -303,7 +133,8 @@ fn mix_bwd(
     match (mix, t) {
         (MixL::Attn(a), MixTape::Attn(t)) => {
             let dctx = lin_bwd(w, g, &a.o, m, &t.ctx, dout, true).expect("dx");
-            let (dq, dk, dv) = attn_bwd(&t.q, &t.k, &t.v, &t.att, &dctx, None, sh.r, sh.l, sh.l, sh.d, sh.h, sh.keys);
+            let (dq, dk, dv) =
+                attention::fused_bwd(&t.q, &t.k, &t.v, &t.att, &dctx, None, sh.r, sh.l, sh.l, sh.d, sh.h, sh.keys);
             if split_qkv {
                 return Some(QkvGrads { dq, dk, dv });
             }
@@ -493,7 +324,7 @@ impl Plan<'_> {
             let ge = gelu_fwd(&e0);
             let (x, ln) = ln_fwd(w, lay.act_ln.as_ref().expect("decoder"), d, &ge);
             let qkv = match &lay.dec[0].mix {
-                MixL::Attn(a) => Some(qkv_fwd(w, a, rows, &x)),
+                MixL::Attn(a) => Some(attention::qkv_fwd(w, a, rows, &x)),
                 _ => None,
             };
             ActTable { idx: idx.clone(), rows, e0, ln, x, qkv }
@@ -528,7 +359,7 @@ impl Plan<'_> {
                     let qc = gather_q(lin_fwd(w, &ca.q, m_enc, &rep));
                     let kc = lin_fwd(w, &ca.k, m_dec, &x1);
                     let vc = lin_fwd(w, &ca.v, m_dec, &x1);
-                    let (cctx, catt) = attn_fwd(&qc, &kc, &vc, r, l, l, d, h, dec_shape.keys);
+                    let (cctx, catt) = attention::fused_fwd(&qc, &kc, &vc, r, l, l, d, h, dec_shape.keys);
                     let out = lin_fwd(w, &ca.o, m_dec, &cctx);
                     (out, FuseTape::Attn { qc, kc, vc, catt, cctx })
                 }
@@ -559,7 +390,7 @@ impl Plan<'_> {
         } else {
             (0..r).flat_map(|row| hid[row * l * d..(row * l + n) * d].iter().copied()).collect()
         };
-        let (out, head_t) = head_fwd(w, &lay.policy, m_enc, &main_h);
+        let (out, head_t) = head::fused_fwd(w, &lay.policy, m_enc, &main_h);
 
         let (values, mat_t, f_t) = self.values_fwd(&rep, &hid, &dec_tapes, r);
         Forward {
@@ -611,7 +442,7 @@ impl Plan<'_> {
         match cfg.value {
             ValueMode::Mat => {
                 let hl = lay.mat_value.as_ref().expect("mat head");
-                let (v, t) = head_fwd(w, hl, m_enc, rep);
+                let (v, t) = head::fused_fwd(w, hl, m_enc, rep);
                 values = v;
                 mat_t = Some(t);
             }
@@ -797,7 +628,7 @@ impl Plan<'_> {
         match cfg.value {
             ValueMode::Mat => {
                 let hl = lay.mat_value.as_ref().expect("mat head");
-                let dr = head_bwd(w, g, hl, m_enc, rep, fw.mat_t.as_ref().expect("tape"), dvalues);
+                let dr = head::fused_bwd(w, g, hl, m_enc, rep, fw.mat_t.as_ref().expect("tape"), dvalues);
                 add_into(d_rep, &dr);
             }
             _ => {
@@ -878,7 +709,7 @@ impl Plan<'_> {
         };
         let has_dec = !lay.dec.is_empty();
         let mut d_rep = vec![0.0f32; m_enc * d];
-        let dmain = head_bwd(w, g, &lay.policy, m_enc, &fw.main_h, &fw.head_t, dout);
+        let dmain = head::fused_bwd(w, g, &lay.policy, m_enc, &fw.main_h, &fw.head_t, dout);
         let mut dhid = vec![0.0f32; m_dec * d];
         if self.main_tree {
             add_into(&mut dhid, &dmain);
@@ -915,7 +746,8 @@ impl Plan<'_> {
                 (FuseL::Attn(ca), FuseTape::Attn { qc, kc, vc, catt, cctx }) => {
                     let dcctx = lin_bwd(w, g, &ca.o, m_dec, cctx, &ds2, true).expect("dx");
                     let extra = if bi == last { dw_last.as_deref() } else { None };
-                    let (dqc, dkc, dvc) = attn_bwd(qc, kc, vc, catt, &dcctx, extra, r, l, l, d, h, dec_shape.keys);
+                    let (dqc, dkc, dvc) =
+                        attention::fused_bwd(qc, kc, vc, catt, &dcctx, extra, r, l, l, d, h, dec_shape.keys);
                     lin_bwd_into(w, g, &ca.q, m_enc, &rep, &scatter_q(dqc), &mut d_rep);
                     let mut dx1 = lin_bwd(w, g, &ca.k, m_dec, &t.x1, &dkc, true).expect("dx");
                     lin_bwd_into(w, g, &ca.v, m_dec, &t.x1, &dvc, &mut dx1);

@@ -19,63 +19,32 @@ use rand::{Rng, RngExt};
 use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
+use crate::blocks::attention;
 use crate::blocks::fusion_mlp::FusionMlpL;
+use crate::blocks::head;
 use crate::blocks::mean_agg::{MeanAggL, MeanCache};
 use crate::blocks::token_mlp::TokenMlpL;
 use crate::config::{ActionKind, SrsvConfig, Successors, ValueMode, branch_len, branch_offset};
 use crate::error::ModelError;
-use crate::flat::{AttnL, DecL, FlatParams, FuseL, HeadL, LinL, LnL, MixL};
+use crate::flat::{DecL, FlatParams, FuseL, MixL};
 use crate::heads::UNAVAILABLE_LOGIT;
-use crate::kernels::{View, axpy, dot, gelu_all, layer_norm_rows, matmul, softmax};
+use crate::kernels::{axpy, dot, gelu_all};
 use crate::net::SrsvNet;
+use crate::prim::{lin_apply, lin_apply_into, ln_apply};
 
 /// Rows decoded together; chunks run in parallel.
 pub const CHUNK_ROWS: usize = 8;
 /// Floats of one decoder cache of a group of greedy branches decoded together (16 MiB): all
 /// branches of a chunk at once up to a few hundred agents, groups beyond.
 const BRANCH_CACHE_FLOATS: usize = 1 << 22;
-/// From this many keys on, attention rows use gemm instead of plain loops.
-const GEMM_KEYS: usize = 48;
-const LN_EPS: f32 = 1e-5;
-
-/// `out[m, d_out] = x[m, d_in] W + b`, reading `W` `[d_in, d_out]` (row-major) and `b` from the
-/// arena `w`: the product first, then the bias row by row.
-fn lin_into(w: &[f32], l: &LinL, m: usize, x: &[f32], out: &mut [f32]) {
-    matmul(m, l.d_in, l.d_out, View::rows(x, l.d_in), View::rows(&w[l.w.clone()], l.d_out), out, l.d_out, false);
-    if let Some(b) = &l.b {
-        for row in out[..m * l.d_out].chunks_mut(l.d_out) {
-            axpy(1.0, &w[b.clone()], row);
-        }
-    }
-}
-
-/// [`lin_into`] into a new buffer.
-fn lin(w: &[f32], l: &LinL, m: usize, x: &[f32]) -> Vec<f32> {
-    let mut y = vec![0.0; m * l.d_out];
-    lin_into(w, l, m, x, &mut y);
-    y
-}
-
-/// LayerNorm of every row of `x`, in place.
-fn ln(w: &[f32], l: &LnL, x: &mut [f32]) {
-    layer_norm_rows(x, l.g.len(), &w[l.g.clone()], &w[l.b.clone()], LN_EPS);
-}
-
-/// `Linear -> GELU -> LN -> Linear` over `m` rows.
-fn head(w: &[f32], h: &HeadL, m: usize, x: &[f32]) -> Vec<f32> {
-    let mut z = lin(w, &h.fc1, m, x);
-    gelu_all(&mut z);
-    ln(w, &h.ln, &mut z);
-    lin(w, &h.fc2, m, &z)
-}
 
 /// The per-agent part of a fusion slot that depends on ô only: the attention's query, the
 /// MLP's ô half, or the mean aggregation's `W_s ô + b`.
 fn query_part(w: &[f32], f: &FuseL, m: usize, rep: &[f32]) -> Vec<f32> {
     match f {
-        FuseL::Attn(a) => lin(w, &a.q, m, rep),
-        FuseL::Mlp(f) => lin(w, &f.fc_q, m, rep),
-        FuseL::Mean(g) => lin(w, &g.self_fc, m, rep),
+        FuseL::Attn(a) => lin_apply(w, &a.q, m, rep),
+        FuseL::Mlp(f) => lin_apply(w, &f.fc_q, m, rep),
+        FuseL::Mean(g) => lin_apply(w, &g.self_fc, m, rep),
     }
 }
 
@@ -261,22 +230,22 @@ impl Inference {
         let m = r * n;
         let (w, l) = (&self.p.data[..], &self.p.layout);
         let mut x = obs.to_vec();
-        ln(w, &l.obs_ln, &mut x);
-        let mut h = lin(w, &l.obs_fc, m, &x);
+        ln_apply(w, &l.obs_ln, &mut x);
+        let mut h = lin_apply(w, &l.obs_fc, m, &x);
         gelu_all(&mut h);
-        ln(w, &l.emb_ln, &mut h);
+        ln_apply(w, &l.emb_ln, &mut h);
         for b in &l.enc {
             let a = match &b.mix {
-                MixL::Attn(attn) => encode_attention(w, attn, self.p.cfg.n_head, r, n, d, &h),
+                MixL::Attn(attn) => attention::attend_all(w, attn, self.p.cfg.n_head, r, n, d, &h),
                 MixL::Mlp(TokenMlpL { fc1, fc2 }) => {
-                    let mut z = lin(w, fc1, m, &h);
+                    let mut z = lin_apply(w, fc1, m, &h);
                     gelu_all(&mut z);
-                    lin(w, fc2, m, &z)
+                    lin_apply(w, fc2, m, &z)
                 }
                 MixL::Mean(MeanAggL { self_fc, neigh }) => {
                     // W_s x_i + b + mean_j W_n x_j over the row's agents.
-                    let y = lin(w, neigh, m, &h);
-                    let mut a = lin(w, self_fc, m, &h);
+                    let y = lin_apply(w, neigh, m, &h);
+                    let mut a = lin_apply(w, self_fc, m, &h);
                     for row in 0..r {
                         let mut mean = vec![0.0f32; d];
                         for j in 0..n {
@@ -291,12 +260,12 @@ impl Inference {
                 }
             };
             axpy(1.0, &a, &mut h);
-            ln(w, &b.ln1, &mut h);
-            let mut f = lin(w, &b.fc1, m, &h);
+            ln_apply(w, &b.ln1, &mut h);
+            let mut f = lin_apply(w, &b.fc1, m, &h);
             gelu_all(&mut f);
-            let f2 = lin(w, &b.fc2, m, &f);
+            let f2 = lin_apply(w, &b.fc2, m, &f);
             axpy(1.0, &f2, &mut h);
-            ln(w, &b.ln2, &mut h);
+            ln_apply(w, &b.ln2, &mut h);
         }
         h
     }
@@ -321,13 +290,13 @@ impl Inference {
             }
             (TokenInput::Start, ActionKind::Continuous { dim }) => {
                 let zeros = vec![0.0; r * dim];
-                lin_into(w, act, r, &zeros, x);
+                lin_apply_into(w, act, r, &zeros, x);
             }
-            (TokenInput::Continuous(a), ActionKind::Continuous { .. }) => lin_into(w, act, r, a, x),
+            (TokenInput::Continuous(a), ActionKind::Continuous { .. }) => lin_apply_into(w, act, r, a, x),
             _ => unreachable!("token input matches the action kind"),
         }
         gelu_all(x);
-        ln(w, act_ln, x);
+        ln_apply(w, act_ln, x);
     }
 
     /// One decoder token for every row of the chunk at cache position `pos`; row `row` queries
@@ -347,13 +316,13 @@ impl Inference {
             // Self slot over the action stream (causal).
             match &b.mix {
                 MixL::Attn(sa) => {
-                    lin_into(w, &sa.q, r, x, &mut q);
-                    lin_into(w, &sa.k, r, x, &mut kv);
+                    lin_apply_into(w, &sa.q, r, x, &mut q);
+                    lin_apply_into(w, &sa.k, r, x, &mut kv);
                     for row in 0..r {
                         ch.k_self[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
                             .copy_from_slice(&kv[row * d..(row + 1) * d]);
                     }
-                    lin_into(w, &sa.v, r, x, &mut kv);
+                    lin_apply_into(w, &sa.v, r, x, &mut kv);
                     for row in 0..r {
                         ch.v_self[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
                             .copy_from_slice(&kv[row * d..(row + 1) * d]);
@@ -361,7 +330,7 @@ impl Inference {
                     for row in 0..r {
                         let kc = &ch.k_self[bi][row * cap * d..(row * cap + pos + 1) * d];
                         let vc = &ch.v_self[bi][row * cap * d..(row * cap + pos + 1) * d];
-                        attend(
+                        attention::attend_cached(
                             &q[row * d..(row + 1) * d],
                             kc,
                             vc,
@@ -371,32 +340,32 @@ impl Inference {
                             None,
                         );
                     }
-                    lin_into(w, &sa.o, r, &ctx, &mut a);
+                    lin_apply_into(w, &sa.o, r, &ctx, &mut a);
                 }
                 MixL::Mlp(TokenMlpL { fc1, fc2 }) => {
-                    let mut z = lin(w, fc1, r, x);
+                    let mut z = lin_apply(w, fc1, r, x);
                     gelu_all(&mut z);
-                    lin_into(w, fc2, r, &z, &mut a);
+                    lin_apply_into(w, fc2, r, &z, &mut a);
                 }
                 MixL::Mean(MeanAggL { self_fc, neigh }) => {
-                    lin_into(w, neigh, r, x, &mut kv);
+                    lin_apply_into(w, neigh, r, x, &mut kv);
                     let mean = ch.mean_self[bi].as_mut().expect("mean cache").push(pos, &kv[..r * d]);
-                    lin_into(w, self_fc, r, x, &mut a);
+                    lin_apply_into(w, self_fc, r, x, &mut a);
                     axpy(1.0, &mean, &mut a);
                 }
             }
             axpy(1.0, &a, x);
-            ln(w, &b.ln1, x);
+            ln_apply(w, &b.ln1, x);
             // Fusion slot: query and residual ô of the query agent, the stream as keys.
             let want_w = bi == last && weights.is_some();
             match &b.fuse {
                 FuseL::Attn(ca) => {
-                    lin_into(w, &ca.k, r, x, &mut kv);
+                    lin_apply_into(w, &ca.k, r, x, &mut kv);
                     for row in 0..r {
                         ch.k_cross[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
                             .copy_from_slice(&kv[row * d..(row + 1) * d]);
                     }
-                    lin_into(w, &ca.v, r, x, &mut kv);
+                    lin_apply_into(w, &ca.v, r, x, &mut kv);
                     for row in 0..r {
                         ch.v_cross[bi][(row * cap + pos) * d..(row * cap + pos + 1) * d]
                             .copy_from_slice(&kv[row * d..(row + 1) * d]);
@@ -409,21 +378,21 @@ impl Inference {
                             (Some(ws), true) => Some(&mut ws[row * (pos + 1)..(row + 1) * (pos + 1)]),
                             _ => None,
                         };
-                        attend(qa, kc, vc, pos + 1, heads, &mut ctx[row * d..(row + 1) * d], wout);
+                        attention::attend_cached(qa, kc, vc, pos + 1, heads, &mut ctx[row * d..(row + 1) * d], wout);
                     }
-                    lin_into(w, &ca.o, r, &ctx, &mut a);
+                    lin_apply_into(w, &ca.o, r, &ctx, &mut a);
                 }
                 FuseL::Mlp(FusionMlpL { fc_x, fc2, .. }) => {
-                    let mut z = lin(w, fc_x, r, x);
+                    let mut z = lin_apply(w, fc_x, r, x);
                     for row in 0..r {
                         let qa = &ch.q_cross[bi][qi[row] * d..(qi[row] + 1) * d];
                         axpy(1.0, qa, &mut z[row * d..(row + 1) * d]);
                     }
                     gelu_all(&mut z);
-                    lin_into(w, fc2, r, &z, &mut a);
+                    lin_apply_into(w, fc2, r, &z, &mut a);
                 }
                 FuseL::Mean(MeanAggL { neigh, .. }) => {
-                    lin_into(w, neigh, r, x, &mut kv);
+                    lin_apply_into(w, neigh, r, x, &mut kv);
                     let mean = ch.mean_cross[bi].as_mut().expect("mean cache").push(pos, &kv[..r * d]);
                     for row in 0..r {
                         let qa = &ch.q_cross[bi][qi[row] * d..(qi[row] + 1) * d];
@@ -445,13 +414,13 @@ impl Inference {
                     *xv = rv + av;
                 }
             }
-            ln(w, &b.ln2, x);
+            ln_apply(w, &b.ln2, x);
             // MLP.
-            let mut hid = lin(w, &b.fc1, r, x);
+            let mut hid = lin_apply(w, &b.fc1, r, x);
             gelu_all(&mut hid);
-            lin_into(w, &b.fc2, r, &hid, &mut a);
+            lin_apply_into(w, &b.fc2, r, &hid, &mut a);
             axpy(1.0, &a, x);
-            ln(w, &b.ln3, x);
+            ln_apply(w, &b.ln3, x);
         }
     }
 
@@ -460,13 +429,13 @@ impl Inference {
         let w = &self.p.data[..];
         let v = self.p.layout.value.as_ref().expect("srsv modes have f_theta");
         let (r, d, cap) = (q.len(), ch.d, ch.cap);
-        let mut z = lin(w, &v.emb, r, h);
+        let mut z = lin_apply(w, &v.emb, r, h);
         for row in 0..r {
             axpy(1.0, &ch.v_obs[q[row] * d..(q[row] + 1) * d], &mut z[row * d..(row + 1) * d]);
         }
         gelu_all(&mut z);
-        ln(w, &v.ln, &mut z);
-        let out = lin(w, &v.out, r, &z);
+        ln_apply(w, &v.ln, &mut z);
+        let out = lin_apply(w, &v.out, r, &z);
         for row in 0..r {
             ch.f[row * cap + pos] = out[row];
         }
@@ -491,8 +460,11 @@ impl Inference {
         }
         let q_cross = l.dec.iter().map(|b| query_part(arena, &b.fuse, r * n, &rep)).collect();
         let srsv_values = req.values && cfg.value != ValueMode::Mat;
-        let v_obs =
-            if srsv_values { lin(arena, &l.value.as_ref().expect("f_theta").obs, r * n, &rep) } else { Vec::new() };
+        let v_obs = if srsv_values {
+            lin_apply(arena, &l.value.as_ref().expect("f_theta").obs, r * n, &rep)
+        } else {
+            Vec::new()
+        };
         // Keys/values where a slot attends, running sums where it averages.
         let kv_cache = |attn: &dyn Fn(&DecL) -> bool| {
             l.dec.iter().map(|b| if attn(b) { vec![0.0f32; r * cap * d] } else { Vec::new() }).collect::<Vec<_>>()
@@ -524,7 +496,7 @@ impl Inference {
         let t_len = branch_len(n);
         let mut out = ChunkOut::new(cfg.action, r, n, req, cfg.needs_branches());
         if req.values && cfg.value == ValueMode::Mat {
-            let v = head(arena, l.mat_value.as_ref().expect("mat head"), r * n, &ch.rep);
+            let v = head::decode(arena, l.mat_value.as_ref().expect("mat head"), r * n, &ch.rep);
             out.values.copy_from_slice(&v);
         }
         let mut x = vec![0.0; r * d];
@@ -542,7 +514,7 @@ impl Inference {
             if srsv_values {
                 self.f_value(&mut ch, t, &qt, &x);
             }
-            let mut logits = head(arena, &l.policy, r, &x);
+            let mut logits = head::decode(arena, &l.policy, r, &x);
             let av_t = |row: usize| available.map(|a| &a[(row * n + t) * na..(row * n + t + 1) * na]);
             if let ActionKind::Discrete { .. } = cfg.action {
                 for row in 0..r {
@@ -627,10 +599,10 @@ impl Inference {
         let mut out = ChunkOut::new(cfg.action, r, n, req, false);
         if req.values {
             let mat_value = self.p.layout.mat_value.as_ref().expect("checked: only MAT's value head without a decoder");
-            let v = head(&self.p.data, mat_value, r * n, &rep);
+            let v = head::decode(&self.p.data, mat_value, r * n, &rep);
             out.values.copy_from_slice(&v);
         }
-        let mut logits = head(&self.p.data, &self.p.layout.policy, r * n, &rep);
+        let mut logits = head::decode(&self.p.data, &self.p.layout.policy, r * n, &rep);
         if let (Some(av), ActionKind::Discrete { .. }) = (available, cfg.action) {
             for (lg, m) in logits.chunks_mut(na).zip(av.chunks(na)) {
                 mask(lg, m);
@@ -743,7 +715,7 @@ impl Inference {
             if p < n {
                 self.token(&mut vc, p, &qi, xm, None);
                 self.f_value(&mut vc, p, &qi, xm);
-                let mut lg = head(&self.p.data, &self.p.layout.policy, m, xm);
+                let mut lg = head::decode(&self.p.data, &self.p.layout.policy, m, xm);
                 if let (Some(av), ActionKind::Discrete { .. }) = (available, cfg.action) {
                     for v in 0..m {
                         let k = (v % r) * n + p;
@@ -776,42 +748,6 @@ fn branch_prefixes(src: &[f32], r: usize, ib: std::ops::Range<usize>, cap: usize
         }
     }
     dst
-}
-
-/// The encoder's unmasked self-attention over each row's `n` agents, `h` `[r * n * d]`:
-/// the slot's output (after the output projection).
-fn encode_attention(w: &[f32], attn: &AttnL, heads: usize, r: usize, n: usize, d: usize, h: &[f32]) -> Vec<f32> {
-    let m = r * n;
-    let q = lin(w, &attn.q, m, h);
-    let k = lin(w, &attn.k, m, h);
-    let v = lin(w, &attn.v, m, h);
-    let mut ctx = vec![0.0; m * d];
-    let mut scores = vec![0.0; n * n];
-    let dh = d / heads;
-    let scale = 1.0 / (dh as f32).sqrt();
-    for row in 0..r {
-        let base = row * n * d;
-        for hh in 0..heads {
-            let off = base + hh * dh;
-            // scores[i, j] = q_i . k_j for this head.
-            matmul(
-                n,
-                dh,
-                n,
-                View { data: &q[off..], rs: d, cs: 1 },
-                View { data: &k[off..], rs: 1, cs: d },
-                &mut scores,
-                n,
-                false,
-            );
-            for s in scores.chunks_mut(n) {
-                s.iter_mut().for_each(|v| *v *= scale);
-                softmax(s);
-            }
-            matmul(n, n, dh, View::rows(&scores, n), View { data: &v[off..], rs: d, cs: 1 }, &mut ctx[off..], d, false);
-        }
-    }
-    lin(w, &attn.o, m, &ctx)
 }
 
 /// The action input of the next token, per row.
@@ -979,41 +915,4 @@ pub(crate) fn pick_discrete<R: Rng>(logits: &[f32], greedy: bool, rng: &mut R) -
 pub(crate) fn gauss_logp(x: f32, mean: f32, sigma: f32) -> f32 {
     let z = (x - mean) / sigma;
     -0.5 * z * z - sigma.ln() - 0.918_938_5
-}
-
-/// One attention row: query `q` `[d]` over `len` cached keys/values `[len * d]`, `heads` heads.
-/// Writes the output `[d]` and, with `weights`, the head-averaged weights `[len]`.
-fn attend(q: &[f32], k: &[f32], v: &[f32], len: usize, heads: usize, out: &mut [f32], mut weights: Option<&mut [f32]>) {
-    let d = q.len();
-    let dh = d / heads;
-    let scale = 1.0 / (dh as f32).sqrt();
-    let mut s = vec![0.0f32; len];
-    if let Some(w) = weights.as_deref_mut() {
-        w.fill(0.0);
-    }
-    for hh in 0..heads {
-        let o = hh * dh;
-        let qh = &q[o..o + dh];
-        if len >= GEMM_KEYS {
-            matmul(1, dh, len, View::rows(qh, dh), View { data: &k[o..], rs: 1, cs: d }, &mut s, len, false);
-        } else {
-            for (j, sj) in s.iter_mut().enumerate() {
-                *sj = dot(qh, &k[j * d + o..j * d + o + dh]);
-            }
-        }
-        s.iter_mut().for_each(|x| *x *= scale);
-        softmax(&mut s);
-        let oh = &mut out[o..o + dh];
-        if len >= GEMM_KEYS {
-            matmul(1, len, dh, View::rows(&s, len), View { data: &v[o..], rs: d, cs: 1 }, oh, dh, false);
-        } else {
-            oh.fill(0.0);
-            for (j, &wj) in s.iter().enumerate() {
-                axpy(wj, &v[j * d + o..j * d + o + dh], oh);
-            }
-        }
-        if let Some(w) = weights.as_deref_mut() {
-            axpy(1.0 / heads as f32, &s, w);
-        }
-    }
 }

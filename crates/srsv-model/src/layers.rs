@@ -1,6 +1,6 @@
 //! Small building blocks shared by the encoder, decoder and heads.
 
-use burn::nn::{LayerNorm, Linear};
+use burn::nn::Linear;
 use burn::prelude::*;
 use burn::tensor::activation::gelu;
 
@@ -34,32 +34,5 @@ impl Mlp {
     /// `[B, L, d] -> [B, L, d]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         lin3(&self.fc2, gelu(lin3(&self.fc1, x)))
-    }
-}
-
-/// `Linear(d -> d) -> GELU -> LayerNorm -> Linear(d -> out)`, MAT's head shape.
-#[derive(Module, Debug)]
-pub struct Head {
-    /// Hidden layer (gain sqrt 2).
-    pub fc1: Linear,
-    /// Norm.
-    pub ln: LayerNorm,
-    /// Output layer (gain 0.01).
-    pub fc2: Linear,
-}
-
-impl Head {
-    /// A head from `d` features to `out`.
-    pub fn new(init: &mut Init, d: usize, out: usize) -> Self {
-        Head {
-            fc1: init.linear(d, d, GAIN_ACT, true),
-            ln: init.layer_norm(d),
-            fc2: init.linear(d, out, GAIN_DEFAULT, true),
-        }
-    }
-
-    /// `[B, L, d] -> [B, L, out]`.
-    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        lin3(&self.fc2, self.ln.forward(gelu(lin3(&self.fc1, x))))
     }
 }

@@ -9,7 +9,6 @@
 #![warn(clippy::too_many_lines)]
 
 pub mod arch;
-pub mod attention;
 pub mod blocks;
 pub mod checkpoint;
 pub mod config;

@@ -5,13 +5,13 @@ use burn::prelude::*;
 use burn::tensor::TensorData;
 
 use crate::arch::Network;
+use crate::blocks::head::Head;
 use crate::config::{ActionKind, SrsvConfig, Successors, ValueMode, branch_len};
 use crate::decoder::{ActionEmbed, DecoderBlock};
 use crate::encoder::Encoder;
 use crate::error::ModelError;
 use crate::heads::{categorical_logp_entropy, gaussian_logp_entropy, gaussian_std, mask_logits};
 use crate::init::Init;
-use crate::layers::Head;
 use crate::tree::{ActionSource, TokenTree};
 use crate::value::{MatValueHead, ValueMlp};
 

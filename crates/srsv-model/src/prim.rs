@@ -5,7 +5,7 @@
 
 use std::ops::Range;
 
-use crate::kernels::{View, gelu, matmul};
+use crate::kernels::{View, axpy, gelu, layer_norm_rows, matmul};
 
 const LN_EPS: f32 = 1e-5;
 
@@ -39,6 +39,31 @@ pub(crate) fn lin_fwd(w: &[f32], l: &LinL, m: usize, x: &[f32]) -> Vec<f32> {
     };
     matmul(m, l.d_in, l.d_out, View::rows(x, l.d_in), View::rows(&w[l.w.clone()], l.d_out), &mut y, l.d_out, acc);
     y
+}
+
+/// The decode paths' linear: `out[m, d_out] = x[m, d_in] W + b`, the product first and then the
+/// bias row by row ([`lin_fwd`], the training pass's, starts from the bias rows; each path keeps
+/// its order, so its numbers stay as they were).
+pub(crate) fn lin_apply_into(w: &[f32], l: &LinL, m: usize, x: &[f32], out: &mut [f32]) {
+    matmul(m, l.d_in, l.d_out, View::rows(x, l.d_in), View::rows(&w[l.w.clone()], l.d_out), out, l.d_out, false);
+    if let Some(b) = &l.b {
+        for row in out[..m * l.d_out].chunks_mut(l.d_out) {
+            axpy(1.0, &w[b.clone()], row);
+        }
+    }
+}
+
+/// [`lin_apply_into`] into a new buffer.
+pub(crate) fn lin_apply(w: &[f32], l: &LinL, m: usize, x: &[f32]) -> Vec<f32> {
+    let mut y = vec![0.0; m * l.d_out];
+    lin_apply_into(w, l, m, x, &mut y);
+    y
+}
+
+/// The decode paths' LayerNorm of every row of `x`, in place ([`layer_norm_rows`]; the training
+/// pass's is [`ln_fwd`], which keeps a tape).
+pub(crate) fn ln_apply(w: &[f32], l: &LnL, x: &mut [f32]) {
+    layer_norm_rows(x, l.g.len(), &w[l.g.clone()], &w[l.b.clone()], LN_EPS);
 }
 
 /// Accumulates dW, db of `y = x W + b` into `g` and `dx = dy W^T` into `dx_acc`.

@@ -5,8 +5,9 @@ use burn::prelude::*;
 use burn::tensor::TensorData;
 use burn::tensor::activation::gelu;
 
+use crate::blocks::head::Head;
 use crate::init::{GAIN_ACT, GAIN_DEFAULT, Init};
-use crate::layers::{Head, lin3};
+use crate::layers::lin3;
 
 /// MAT's value head: `Linear -> GELU -> LN -> Linear(d -> 1)` on ô^i (normalised values).
 #[derive(Module, Debug)]

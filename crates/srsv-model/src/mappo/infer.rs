@@ -12,16 +12,7 @@ use super::net::MappoNet;
 use super::{Activation, MappoConfig};
 use crate::config::ActionKind;
 use crate::infer::{ActionsOut, gauss_logp, mask, pick_discrete};
-use crate::kernels::layer_norm_rows;
-use crate::prim::{LnL, lin_fwd};
-
-/// LayerNorm epsilon of every MAPPO norm (PyTorch's default).
-const LN_EPS: f32 = 1e-5;
-
-/// LayerNorm of every row of `x`, in place, reading its gain and bias from the arena `w`.
-fn ln(w: &[f32], l: &LnL, x: &mut [f32]) {
-    layer_norm_rows(x, l.g.len(), &w[l.g.clone()], &w[l.b.clone()], LN_EPS);
-}
+use crate::prim::{lin_fwd, ln_apply};
 
 /// Features `[rows, hidden]` of a trunk's inputs `x` `[rows, d_in]`; with a GRU, `hidden`
 /// `[rows, hidden]` is the state before the step (already reset where an episode starts) and
@@ -35,11 +26,11 @@ fn trunk_forward(
     hidden: Option<&mut [f32]>,
 ) -> Vec<f32> {
     let mut h = x.to_vec();
-    ln(w, &t.input_norm, &mut h);
+    ln_apply(w, &t.input_norm, &mut h);
     for (l, n) in &t.layers {
         h = lin_fwd(w, l, rows, &h);
         h.iter_mut().for_each(|v| *v = act.apply(*v));
-        ln(w, n, &mut h);
+        ln_apply(w, n, &mut h);
     }
     let Some((wi, wh, norm)) = &t.gru else { return h };
     let state = hidden.expect("a recurrent trunk needs its hidden state");
@@ -58,7 +49,7 @@ fn trunk_forward(
         }
     }
     let mut out = state.to_vec();
-    ln(w, norm, &mut out);
+    ln_apply(w, norm, &mut out);
     out
 }
 
