@@ -18,9 +18,9 @@ use crate::blocks::fusion_mlp::{self, FusionMlpTape};
 use crate::blocks::head::{self, HeadTape};
 use crate::blocks::mean_agg::{self, Neighbours};
 use crate::blocks::token_mlp::{self, TokenMlpTape};
-use crate::config::{ActionKind, ValueMode, branch_len};
+use crate::config::{ActionKind, SrsvConfig, ValueMode, branch_len};
 use crate::error::ModelError;
-use crate::flat::{FlatParams, FuseL, MixL};
+use crate::flat::{FlatParams, FuseL, Layout, MixL};
 use crate::heads::UNAVAILABLE_LOGIT;
 use crate::net::{HostActions, TrainBatch};
 use crate::objective::{Objective, Tokens};
@@ -249,7 +249,63 @@ struct Plan<'a> {
     value_weight: f32,
 }
 
-impl Plan<'_> {
+/// What every part of a chunk's pass reads: the arena, its layout and config, the token tree,
+/// and the sizes of `r` rows of `n` agents and `l` tree tokens (`m_enc = r n` encoder and
+/// `m_dec = r l` decoder tokens; `od` observation floats per agent).
+struct Dims<'a> {
+    w: &'a [f32],
+    lay: &'a Layout,
+    cfg: &'a SrsvConfig,
+    tree: &'a TokenTree,
+    n: usize,
+    d: usize,
+    h: usize,
+    l: usize,
+    m_enc: usize,
+    m_dec: usize,
+    od: usize,
+}
+
+impl<'a> Plan<'a> {
+    /// The [`Dims`] of a chunk of `r` rows.
+    fn dims(&self, r: usize) -> Dims<'a> {
+        let (p, tree) = (self.p, self.tree);
+        let cfg = &p.cfg;
+        let (n, l) = (self.n, tree.len());
+        Dims {
+            w: &p.data,
+            lay: &p.layout,
+            cfg,
+            tree,
+            n,
+            d: cfg.n_embd,
+            h: cfg.n_head,
+            l,
+            m_enc: r * n,
+            m_dec: r * l,
+            od: cfg.obs_dim,
+        }
+    }
+
+    /// The encoder's slot shape: every agent sees every agent.
+    fn enc_shape(&self, r: usize) -> SlotShape<'_> {
+        let cfg = &self.p.cfg;
+        SlotShape { r, l: self.n, d: cfg.n_embd, h: cfg.n_head, keys: &self.enc_keys, nb: Neighbours::All }
+    }
+
+    /// The decoder's slot shape over the token tree: each token sees its visible tokens.
+    fn dec_shape(&self, r: usize) -> SlotShape<'_> {
+        let cfg = &self.p.cfg;
+        SlotShape {
+            r,
+            l: self.tree.len(),
+            d: cfg.n_embd,
+            h: cfg.n_head,
+            keys: &self.keys,
+            nb: Neighbours::Visible { prefix: &self.tree.prefix, own: &self.tree.own },
+        }
+    }
+
     /// Forward, the objective's terms and backward for rows `r0..r0 + r` of `tb` (rows
     /// `batch_rows` of the caller's batch).
     fn chunk<O: Objective>(
@@ -270,16 +326,7 @@ impl Plan<'_> {
     /// The forward pass of rows `r0..r0 + r`: encoder, decoder over the token tree, the policy
     /// head on the main tokens and the values.
     fn forward(&self, tb: &TrainBatch<'_>, r0: usize, r: usize) -> Forward {
-        let p = self.p;
-        let w = &p.data[..];
-        let lay = &p.layout;
-        let cfg = &p.cfg;
-        let (n, d, h) = (self.n, cfg.n_embd, cfg.n_head);
-        let tree = self.tree;
-        let l = tree.len();
-        let m_enc = r * n;
-        let m_dec = r * l;
-        let od = cfg.obs_dim;
+        let Dims { w, lay, tree, n, d, h, l, m_enc, m_dec, od, .. } = self.dims(r);
         let tb = *tb;
 
         // ---- Encoder.
@@ -288,7 +335,7 @@ impl Plan<'_> {
         let z1 = lin_fwd(w, &lay.obs_fc, m_enc, &y0);
         let g1 = gelu_fwd(&z1);
         let (mut x, ln_e) = ln_fwd(w, &lay.emb_ln, d, &g1);
-        let enc_shape = SlotShape { r, l: n, d, h, keys: &self.enc_keys, nb: Neighbours::All };
+        let enc_shape = self.enc_shape(r);
         let mut enc_tapes = Vec::with_capacity(lay.enc.len());
         for e in &lay.enc {
             let (mut s1, mix) = mix_fwd(w, &e.mix, enc_shape, &x, None);
@@ -306,14 +353,7 @@ impl Plan<'_> {
 
         // ---- Decoder input: action tokens (none without a decoder: the heads read ô).
         let has_dec = !lay.dec.is_empty();
-        let dec_shape = SlotShape {
-            r,
-            l,
-            d,
-            h,
-            keys: &self.keys,
-            nb: Neighbours::Visible { prefix: &tree.prefix, own: &tree.own },
-        };
+        let dec_shape = self.dec_shape(r);
         let (act_in, act_idx) = if has_dec { self.action_tokens(&tb, r0, r) } else { (Vec::new(), None) };
         // Discrete actions: a token's embedding and its first block's q, k, v depend on its
         // action index alone, so they are computed once per index (|A| + 1 rows) and gathered.
@@ -424,15 +464,7 @@ impl Plan<'_> {
         dec_tapes: &[DecTape],
         r: usize,
     ) -> (Vec<f32>, Option<HeadTape>, Option<ValueTape>) {
-        let p = self.p;
-        let w = &p.data[..];
-        let lay = &p.layout;
-        let cfg = &p.cfg;
-        let (n, d, h) = (self.n, cfg.n_embd, cfg.n_head);
-        let tree = self.tree;
-        let l = tree.len();
-        let m_enc = r * n;
-        let m_dec = r * l;
+        let Dims { w, lay, cfg, tree, n, d, h, l, m_enc, m_dec, .. } = self.dims(r);
         let values: Vec<f32>;
         let mut mat_t = None;
         let mut f_t = None;
@@ -508,12 +540,7 @@ impl Plan<'_> {
         obj: &O,
         g: &mut [f32],
     ) -> (Vec<f32>, Vec<f32>, O::Sums) {
-        let p = self.p;
-        let w = &p.data[..];
-        let lay = &p.layout;
-        let cfg = &p.cfg;
-        let (n, tree) = (self.n, self.tree);
-        let m_enc = r * n;
+        let Dims { w, lay, cfg, tree, n, m_enc, .. } = self.dims(r);
         let (out, values) = (&fw.out, &fw.values);
         let mut sums = O::Sums::default();
         let mut dvalues = vec![0.0f32; m_enc];
@@ -613,15 +640,7 @@ impl Plan<'_> {
         d_rep: &mut [f32],
         dhid: &mut [f32],
     ) -> Option<Vec<f32>> {
-        let p = self.p;
-        let w = &p.data[..];
-        let lay = &p.layout;
-        let cfg = &p.cfg;
-        let (n, d, h) = (self.n, cfg.n_embd, cfg.n_head);
-        let tree = self.tree;
-        let l = tree.len();
-        let m_enc = r * n;
-        let m_dec = r * l;
+        let Dims { w, lay, cfg, tree, n, d, h, l, m_enc, m_dec, .. } = self.dims(r);
         let (rep, hid) = (&fw.rep, &fw.hid);
         let attn_p = last_attention(&fw.dec_tapes);
         let mut dw_last: Option<Vec<f32>> = None;
@@ -688,25 +707,8 @@ impl Plan<'_> {
 
     /// The backward pass of the chunk, from the gradients of its outputs, into `g`.
     fn backward(&self, fw: Forward, dout: &[f32], dvalues: &[f32], r: usize, g: &mut [f32]) {
-        let p = self.p;
-        let w = &p.data[..];
-        let lay = &p.layout;
-        let cfg = &p.cfg;
-        let (n, d, h) = (self.n, cfg.n_embd, cfg.n_head);
-        let tree = self.tree;
-        let l = tree.len();
-        let m_enc = r * n;
-        let m_dec = r * l;
-        let od = cfg.obs_dim;
-        let enc_shape = SlotShape { r, l: n, d, h, keys: &self.enc_keys, nb: Neighbours::All };
-        let dec_shape = SlotShape {
-            r,
-            l,
-            d,
-            h,
-            keys: &self.keys,
-            nb: Neighbours::Visible { prefix: &tree.prefix, own: &tree.own },
-        };
+        let Dims { w, lay, tree, n, d, h, l, m_enc, m_dec, od, .. } = self.dims(r);
+        let (enc_shape, dec_shape) = (self.enc_shape(r), self.dec_shape(r));
         let has_dec = !lay.dec.is_empty();
         let mut d_rep = vec![0.0f32; m_enc * d];
         let dmain = head::fused_bwd(w, g, &lay.policy, m_enc, &fw.main_h, &fw.head_t, dout);
