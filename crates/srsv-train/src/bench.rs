@@ -458,7 +458,8 @@ pub fn bench_train(variants: &[TrainBenchVariant], epochs: usize) -> Result<Vec<
             env_share: env_s / parts,
             decode_share: dec_s / parts,
             update_share: upd_s / parts,
-            passes: crate::algo::passes_per_update(&e, e.env.build().map_err(Error::from)?.spec().n_agents),
+            passes: crate::algo::kind(e.algo.name)
+                .passes_per_update(&e, e.env.build().map_err(Error::from)?.spec().n_agents),
         });
         let _ = std::fs::remove_dir_all(run.path());
     }

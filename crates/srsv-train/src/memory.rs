@@ -1,7 +1,7 @@
 //! One memory estimate for a training run and for an evaluation, checked before anything large
 //! is allocated or written.
 //!
-//! Each algorithm declares what it holds ([`crate::algo::memory`]): its weights with their
+//! Each algorithm declares what it holds ([`crate::algo::Kind::memory`]): its weights with their
 //! copies (gradients, Adam's two moments, the fused engine's flat copy, the rollout copy), what
 //! the rollout buffer stores per agent step, and the activations of a minibatch and of a decode
 //! chunk. The estimate adds the env copies and the process's own base. It aims to be within a

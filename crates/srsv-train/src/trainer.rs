@@ -17,7 +17,7 @@ use tracing::info;
 
 use crate::algo::{self, Algorithm};
 use crate::buffer::Buffer;
-use crate::config::{AlgoName, Experiment};
+use crate::config::Experiment;
 use crate::error::{Error, Result};
 use crate::evaluate::{EvalRequest, PolicyActor, PopulationResult, evaluate};
 use crate::policy::{LoadedModel, RolloutPolicy};
@@ -255,7 +255,7 @@ pub fn training_memory(exp: &Experiment) -> Result<crate::memory::Estimate> {
     let mut est = crate::memory::Estimate::new();
     est.add("the env copies", crate::memory::env_bytes(spec, exp.train.envs));
     let at = algo::MemorySizes { agents: n, copies: exp.train.envs, threads: threads_of(exp), training: true };
-    algo::memory(exp, spec, at, &mut est);
+    algo::kind(exp.algo.name).memory(exp, spec, at, &mut est);
     Ok(est)
 }
 
@@ -267,7 +267,8 @@ pub fn eval_memory(exp: &Experiment, agents: usize, episodes: usize) -> Result<c
     let mut est = crate::memory::Estimate::new();
     est.add("the env copies", crate::memory::env_bytes(spec, episodes));
     let threads = rayon::current_num_threads();
-    algo::memory(exp, spec, algo::MemorySizes { agents, copies: episodes, threads, training: false }, &mut est);
+    let at = algo::MemorySizes { agents, copies: episodes, threads, training: false };
+    algo::kind(exp.algo.name).memory(exp, spec, at, &mut est);
     Ok(est)
 }
 
@@ -310,7 +311,7 @@ fn load_checkpoint(
     spec: &srsv_envs::EnvSpec,
     device: &burn::prelude::Device,
 ) -> Result<Resumed> {
-    let algo = algo::load(exp, spec, dir, device)?;
+    let algo = algo::kind(exp.algo.name).load(exp, spec, dir, device)?;
     let path = dir.join(STATE_FILE);
     let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
     let state: TrainState =
@@ -415,7 +416,7 @@ fn starting_point(
         }
         return Ok(r);
     }
-    let algo = algo::create(exp, spec, derive_seed(t.seed, "model", 0), device)?;
+    let algo = algo::kind(exp.algo.name).create(exp, spec, derive_seed(t.seed, "model", 0), device)?;
     let state = TrainState {
         version: env!("CARGO_PKG_VERSION").to_string(),
         epoch: 0,
@@ -514,7 +515,7 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     let spec = envs.spec().clone();
     let metric_names: Vec<String> = envs.env(0).metrics().names().map(String::from).collect();
     let device = crate::ppo::named_device(&t.device)?;
-    if exp.algo.name.is_mappo() && t.device != "cpu" {
+    if algo::kind(exp.algo.name).cpu_only() && t.device != "cpu" {
         return Err(Error::input(format!(
             "train.device = {:?}: {} trains on the CPU only",
             t.device,
@@ -570,10 +571,7 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     // reach ratio that saturates early).
     let selection = spec.selection_metric.clone();
     let mut last_eval = None;
-    let what = match exp.algo.name {
-        AlgoName::Srsv | AlgoName::Mat => format!("{} (value {})", exp.algo.name.name(), exp.model.value.name()),
-        other => other.name().to_string(),
-    };
+    let what = algo::kind(exp.algo.name).describe(exp);
     info!(run = %s.run.path().display(), env = %spec.name, agents = spec.n_agents, obs = spec.obs_dim, algo = %what, "training");
 
     if s.state.pending_eval {

@@ -107,6 +107,35 @@ impl A2poOptions {
     }
 }
 
+/// A2PO's [`super::Kind`].
+pub struct A2poKind;
+
+impl super::Kind for A2poKind {
+    fn create(&self, exp: &Experiment, spec: &EnvSpec, seed: u64, device: &Device) -> Result<Box<dyn Algorithm>> {
+        Ok(Box::new(A2po::create(exp, spec, seed, device)?))
+    }
+
+    fn load(&self, exp: &Experiment, spec: &EnvSpec, dir: &Path, device: &Device) -> Result<Box<dyn Algorithm>> {
+        Ok(Box::new(A2po::load(exp, spec, dir, device)?))
+    }
+
+    fn memory(&self, exp: &Experiment, spec: &EnvSpec, at: super::MemorySizes, est: &mut crate::memory::Estimate) {
+        super::mappo::memory(exp, spec, at, est);
+    }
+
+    /// `ceil(epochs / blocks) x blocks x (2 with two_stage) x minibatches` (the critic-only
+    /// passes included).
+    fn passes_per_update(&self, exp: &Experiment, n: usize) -> usize {
+        let o = A2poOptions::of(exp);
+        let blocks = o.blocks.clamp(1, n.max(1));
+        exp.ppo.epochs.div_ceil(blocks) * blocks * if o.two_stage { 2 } else { 1 } * exp.ppo.minibatches
+    }
+
+    fn cpu_only(&self) -> bool {
+        true
+    }
+}
+
 /// A2PO: one shared MAPPO network, or one per agent.
 pub struct A2po {
     /// The networks with their optimisers: one (shared policy) or one per agent.

@@ -59,8 +59,29 @@ pub fn mappo_config(exp: &Experiment, spec: &EnvSpec) -> MappoConfig {
     c
 }
 
-/// MAPPO's, rMAPPO's and A2PO's part of the memory estimate ([`super::memory`]).
-pub fn memory(exp: &Experiment, spec: &EnvSpec, at: super::MemorySizes, est: &mut crate::memory::Estimate) {
+/// MAPPO's and rMAPPO's [`super::Kind`].
+pub struct MappoKind;
+
+impl super::Kind for MappoKind {
+    fn create(&self, exp: &Experiment, spec: &EnvSpec, seed: u64, device: &Device) -> Result<Box<dyn Algorithm>> {
+        Ok(Box::new(Mappo::create(exp, spec, seed, device)?))
+    }
+
+    fn load(&self, exp: &Experiment, spec: &EnvSpec, dir: &Path, device: &Device) -> Result<Box<dyn Algorithm>> {
+        Ok(Box::new(Mappo::load(exp, spec, dir, device)?))
+    }
+
+    fn memory(&self, exp: &Experiment, spec: &EnvSpec, at: super::MemorySizes, est: &mut crate::memory::Estimate) {
+        memory(exp, spec, at, est);
+    }
+
+    fn cpu_only(&self) -> bool {
+        true
+    }
+}
+
+/// MAPPO's, rMAPPO's and A2PO's part of the memory estimate (the same networks).
+pub(crate) fn memory(exp: &Experiment, spec: &EnvSpec, at: super::MemorySizes, est: &mut crate::memory::Estimate) {
     let cfg = mappo_config(exp, spec);
     // A2PO without a shared policy holds one network per agent.
     let nets = if exp.algo.name == AlgoName::A2po && exp.algo.shared_policy == Some(false) { at.agents } else { 1 };
@@ -558,7 +579,7 @@ mod tests {
         let mut envs = VecEnv::new(3, 1, "env", true, |_| exp.env.build()).unwrap();
         envs.reset().unwrap();
         let spec = envs.spec().clone();
-        let algo = super::super::create(&exp, &spec, 5, &Device::flex().autodiff()).unwrap();
+        let algo = super::super::kind(exp.algo.name).create(&exp, &spec, 5, &Device::flex().autodiff()).unwrap();
         let policy = algo.policy();
         let mut col =
             crate::rollout::Collector::new(envs, 9, false, policy.memory_width(), policy.needs_states(), true);

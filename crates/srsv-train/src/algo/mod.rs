@@ -1,6 +1,9 @@
 //! Algorithms behind one small interface: the training loop ([`crate::trainer`]) collects,
 //! computes advantages, calls [`Algorithm::update`], evaluates and checkpoints, whatever the
-//! algorithm is. A new algorithm is a new module here.
+//! algorithm is. Before it has weights, an algorithm declares through its [`Kind`] how it is
+//! created and loaded, its memory estimate, its gradient steps per update and its devices;
+//! [`kind`] is the one place that maps a name to it. A new algorithm is a new module here and one
+//! arm there.
 //!
 //! - [`sequence`]: PPO over the joint sequence (SrSv, its ablations, MAT);
 //! - [`mappo`]: MAPPO and rMAPPO (independent actor per agent, centralised critic, two Adams);
@@ -51,7 +54,46 @@ pub trait Algorithm: Send + Sync {
     fn buffer_shape(&self, steps: usize, copies: usize, spec: &EnvSpec) -> BufferShape;
 }
 
-/// Sizes the memory estimate is made for ([`memory`]).
+/// What an algorithm declares before it has weights (one unit struct per algorithm module).
+pub trait Kind: Sync {
+    /// A fresh algorithm for `exp` on envs of `spec`, weights drawn from `seed`.
+    fn create(&self, exp: &Experiment, spec: &EnvSpec, seed: u64, device: &Device) -> Result<Box<dyn Algorithm>>;
+
+    /// The algorithm saved in checkpoint folder `dir` (every file loaded: any failure is damage).
+    fn load(&self, exp: &Experiment, spec: &EnvSpec, dir: &Path, device: &Device) -> Result<Box<dyn Algorithm>>;
+
+    /// What it holds at these sizes: its weights with their copies, and, for training, its
+    /// rollout buffer and update activations; both add the decode of a rollout. The env copies
+    /// and the process are added by the caller.
+    fn memory(&self, exp: &Experiment, spec: &EnvSpec, at: MemorySizes, est: &mut crate::memory::Estimate);
+
+    /// Minibatch passes (gradient steps) one update makes with `n` agents: PPO's `epochs x
+    /// minibatches` unless the algorithm says otherwise.
+    fn passes_per_update(&self, exp: &Experiment, _n: usize) -> usize {
+        exp.ppo.epochs * exp.ppo.minibatches
+    }
+
+    /// Whether it trains on the CPU only (another `train.device` is refused).
+    fn cpu_only(&self) -> bool {
+        false
+    }
+
+    /// How the training log names it.
+    fn describe(&self, exp: &Experiment) -> String {
+        exp.algo.name.name().to_string()
+    }
+}
+
+/// The [`Kind`] of algorithm `name`.
+pub fn kind(name: AlgoName) -> &'static dyn Kind {
+    match name {
+        AlgoName::Srsv | AlgoName::Mat => &sequence::SequenceKind,
+        AlgoName::Mappo | AlgoName::Rmappo => &mappo::MappoKind,
+        AlgoName::A2po => &a2po::A2poKind,
+    }
+}
+
+/// Sizes the memory estimate is made for ([`Kind::memory`]).
 #[derive(Clone, Copy, Debug)]
 pub struct MemorySizes {
     /// Agents per env copy.
@@ -62,16 +104,6 @@ pub struct MemorySizes {
     pub threads: usize,
     /// Training (optimiser, rollout buffer, update) or evaluation only.
     pub training: bool,
-}
-
-/// What algorithm `exp` holds at these sizes, declared by the algorithm's module: its weights
-/// with their copies, and, for training, its rollout buffer and update activations; both add
-/// the decode of a rollout. The env copies and the process are added by the caller.
-pub fn memory(exp: &Experiment, spec: &EnvSpec, at: MemorySizes, est: &mut crate::memory::Estimate) {
-    match exp.algo.name {
-        AlgoName::Srsv | AlgoName::Mat => sequence::memory(exp, spec, at, est),
-        AlgoName::Mappo | AlgoName::Rmappo | AlgoName::A2po => mappo::memory(exp, spec, at, est),
-    }
 }
 
 /// The agent steps a training rollout buffer of `exp` holds at `agents` agents, and the floats
@@ -98,37 +130,6 @@ pub fn action_kind(spec: &EnvSpec) -> ActionKind {
         ActionSpace::Discrete { n } => ActionKind::Discrete { n },
         ActionSpace::Continuous { dim } => ActionKind::Continuous { dim },
     }
-}
-
-/// A fresh algorithm for `exp` on envs of `spec`, weights drawn from `seed`.
-pub fn create(exp: &Experiment, spec: &EnvSpec, seed: u64, device: &Device) -> Result<Box<dyn Algorithm>> {
-    Ok(match exp.algo.name {
-        AlgoName::Srsv | AlgoName::Mat => Box::new(sequence::SequencePpo::create(exp, spec, seed, device)?),
-        AlgoName::Mappo | AlgoName::Rmappo => Box::new(mappo::Mappo::create(exp, spec, seed, device)?),
-        AlgoName::A2po => Box::new(a2po::A2po::create(exp, spec, seed, device)?),
-    })
-}
-
-/// The algorithm saved in checkpoint folder `dir` (every file loaded: any failure is damage).
-pub fn load(exp: &Experiment, spec: &EnvSpec, dir: &Path, device: &Device) -> Result<Box<dyn Algorithm>> {
-    Ok(match exp.algo.name {
-        AlgoName::Srsv | AlgoName::Mat => Box::new(sequence::SequencePpo::load(exp, spec, dir, device)?),
-        AlgoName::Mappo | AlgoName::Rmappo => Box::new(mappo::Mappo::load(exp, spec, dir, device)?),
-        AlgoName::A2po => Box::new(a2po::A2po::load(exp, spec, dir, device)?),
-    })
-}
-
-/// Minibatch passes (gradient steps) one update of `exp` makes with `n` agents: PPO's
-/// `epochs x minibatches`; A2PO's `ceil(epochs / blocks) x blocks x (2 with two_stage) x
-/// minibatches` (the critic-only passes included).
-pub fn passes_per_update(exp: &Experiment, n: usize) -> usize {
-    let p = &exp.ppo;
-    if exp.algo.name != AlgoName::A2po {
-        return p.epochs * p.minibatches;
-    }
-    let o = a2po::A2poOptions::of(exp);
-    let blocks = o.blocks.clamp(1, n.max(1));
-    p.epochs.div_ceil(blocks) * blocks * if o.two_stage { 2 } else { 1 } * p.minibatches
 }
 
 /// Maps a model error: a bad file or config is the user's input, anything else a bug.

@@ -36,8 +36,29 @@ pub fn model_config(exp: &Experiment, spec: &EnvSpec) -> SrsvConfig {
     }
 }
 
-/// SrSv's and MAT's part of the memory estimate ([`super::memory`]).
-pub fn memory(exp: &Experiment, spec: &EnvSpec, at: super::MemorySizes, est: &mut crate::memory::Estimate) {
+/// SrSv's and MAT's [`super::Kind`].
+pub struct SequenceKind;
+
+impl super::Kind for SequenceKind {
+    fn create(&self, exp: &Experiment, spec: &EnvSpec, seed: u64, device: &Device) -> Result<Box<dyn Algorithm>> {
+        Ok(Box::new(SequencePpo::create(exp, spec, seed, device)?))
+    }
+
+    fn load(&self, exp: &Experiment, spec: &EnvSpec, dir: &Path, device: &Device) -> Result<Box<dyn Algorithm>> {
+        Ok(Box::new(SequencePpo::load(exp, spec, dir, device)?))
+    }
+
+    fn memory(&self, exp: &Experiment, spec: &EnvSpec, at: super::MemorySizes, est: &mut crate::memory::Estimate) {
+        memory(exp, spec, at, est);
+    }
+
+    fn describe(&self, exp: &Experiment) -> String {
+        format!("{} (value {})", exp.algo.name.name(), exp.model.value.name())
+    }
+}
+
+/// SrSv's and MAT's part of the memory estimate.
+fn memory(exp: &Experiment, spec: &EnvSpec, at: super::MemorySizes, est: &mut crate::memory::Estimate) {
     let cfg = model_config(exp, spec);
     let net = srsv_model::arch::Network::of(cfg.arch, cfg.n_block);
     let weights = net.weights(&cfg) as f64;
