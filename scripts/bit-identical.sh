@@ -7,8 +7,9 @@
 #   scripts/bit-identical.sh check NEW_SRSV [DIR]   # rerun with the new binary, compare
 #   ONLY="smac_3m_gnn dubins8_gnn" scripts/bit-identical.sh ...   # some cases only
 #
-# DIR defaults to tests/bit-identical, the outputs of commit 7ae378e's binary (made on this
-# project's AVX2 + FMA machine; tests/bit-identical/MADE_WITH).
+# DIR defaults to tests/bit-identical: the first nine cases' outputs are commit 7ae378e's binary's,
+# the later ones f892295's (identical to 7ae378e's on the nine), all made on this project's AVX2 +
+# FMA machine (tests/bit-identical/MADE_WITH).
 # Compared: metrics.csv without its timing columns (run_dir.rs TIME_COLUMNS) and eval.jsonl.
 # The numbers are the CPU engine's on this machine's instruction set; a machine with other
 # SIMD kernels (AVX-512 gemm) may give other bits for both binaries, so make and check on the

@@ -1,8 +1,8 @@
 //! The rollout path: KV-cached autoregressive decode on plain `f32` buffers.
 //!
-//! [`Inference`] reads the parameters of an [`SrsvNet`] into the flat arena of the fused training
-//! pass ([`FlatParams`], once after each PPO update) and decodes joint actions without per-token
-//! tensor overhead: one fused step per token, batched over the rows of a chunk, with every
+//! [`Inference`] reads the parameters of an [`SrsvNet`] into a flat arena of the fused training
+//! pass's layout ([`FlatParams`], once after each PPO update) and decodes joint actions without
+//! per-token tensor overhead: one fused step per token, batched over the rows of a chunk, with every
 //! block's keys and values cached, so agent i costs one token pass instead of MAT's re-run of
 //! the whole decoder. Rows are split into chunks of a fixed size that run in parallel; the split
 //! does not depend on the thread count, so results do not either.
@@ -20,10 +20,9 @@ use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
 use crate::blocks::attention;
-use crate::blocks::fusion_mlp::FusionMlpL;
 use crate::blocks::head;
-use crate::blocks::mean_agg::{MeanAggL, MeanCache};
-use crate::blocks::token_mlp::TokenMlpL;
+use crate::blocks::mean_agg::{self, MeanCache};
+use crate::blocks::{fusion_mlp, token_mlp};
 use crate::config::{ActionKind, SrsvConfig, Successors, ValueMode, branch_len, branch_offset};
 use crate::error::ModelError;
 use crate::flat::{DecL, FlatParams, FuseL, MixL};
@@ -237,27 +236,12 @@ impl Inference {
         for b in &l.enc {
             let a = match &b.mix {
                 MixL::Attn(attn) => attention::attend_all(w, attn, self.p.cfg.n_head, r, n, d, &h),
-                MixL::Mlp(TokenMlpL { fc1, fc2 }) => {
-                    let mut z = lin_apply(w, fc1, m, &h);
-                    gelu_all(&mut z);
-                    lin_apply(w, fc2, m, &z)
-                }
-                MixL::Mean(MeanAggL { self_fc, neigh }) => {
-                    // W_s x_i + b + mean_j W_n x_j over the row's agents.
-                    let y = lin_apply(w, neigh, m, &h);
-                    let mut a = lin_apply(w, self_fc, m, &h);
-                    for row in 0..r {
-                        let mut mean = vec![0.0f32; d];
-                        for j in 0..n {
-                            axpy(1.0, &y[(row * n + j) * d..(row * n + j + 1) * d], &mut mean);
-                        }
-                        mean.iter_mut().for_each(|v| *v /= n as f32);
-                        for j in 0..n {
-                            axpy(1.0, &mean, &mut a[(row * n + j) * d..(row * n + j + 1) * d]);
-                        }
-                    }
+                MixL::Mlp(t) => {
+                    let mut a = vec![0.0; m * d];
+                    token_mlp::decode_into(w, t, m, &h, &mut a);
                     a
                 }
+                MixL::Mean(g) => mean_agg::decode_all(w, g, r, n, &h),
             };
             axpy(1.0, &a, &mut h);
             ln_apply(w, &b.ln1, &mut h);
@@ -342,16 +326,10 @@ impl Inference {
                     }
                     lin_apply_into(w, &sa.o, r, &ctx, &mut a);
                 }
-                MixL::Mlp(TokenMlpL { fc1, fc2 }) => {
-                    let mut z = lin_apply(w, fc1, r, x);
-                    gelu_all(&mut z);
-                    lin_apply_into(w, fc2, r, &z, &mut a);
-                }
-                MixL::Mean(MeanAggL { self_fc, neigh }) => {
-                    lin_apply_into(w, neigh, r, x, &mut kv);
-                    let mean = ch.mean_self[bi].as_mut().expect("mean cache").push(pos, &kv[..r * d]);
-                    lin_apply_into(w, self_fc, r, x, &mut a);
-                    axpy(1.0, &mean, &mut a);
+                MixL::Mlp(t) => token_mlp::decode_into(w, t, r, x, &mut a),
+                MixL::Mean(g) => {
+                    let cache = ch.mean_self[bi].as_mut().expect("mean cache");
+                    mean_agg::decode_self_into(w, g, cache, pos, x, &mut a);
                 }
             }
             axpy(1.0, &a, x);
@@ -382,24 +360,10 @@ impl Inference {
                     }
                     lin_apply_into(w, &ca.o, r, &ctx, &mut a);
                 }
-                FuseL::Mlp(FusionMlpL { fc_x, fc2, .. }) => {
-                    let mut z = lin_apply(w, fc_x, r, x);
-                    for row in 0..r {
-                        let qa = &ch.q_cross[bi][qi[row] * d..(qi[row] + 1) * d];
-                        axpy(1.0, qa, &mut z[row * d..(row + 1) * d]);
-                    }
-                    gelu_all(&mut z);
-                    lin_apply_into(w, fc2, r, &z, &mut a);
-                }
-                FuseL::Mean(MeanAggL { neigh, .. }) => {
-                    lin_apply_into(w, neigh, r, x, &mut kv);
-                    let mean = ch.mean_cross[bi].as_mut().expect("mean cache").push(pos, &kv[..r * d]);
-                    for row in 0..r {
-                        let qa = &ch.q_cross[bi][qi[row] * d..(qi[row] + 1) * d];
-                        for ((o, q), m) in a[row * d..(row + 1) * d].iter_mut().zip(qa).zip(&mean[row * d..]) {
-                            *o = q + m;
-                        }
-                    }
+                FuseL::Mlp(f) => fusion_mlp::decode_into(w, f, x, &ch.q_cross[bi], qi, &mut a),
+                FuseL::Mean(g) => {
+                    let cache = ch.mean_cross[bi].as_mut().expect("mean cache");
+                    mean_agg::decode_fusion_into(w, g, cache, pos, x, &ch.q_cross[bi], qi, &mut a);
                 }
             }
             if want_w && !matches!(b.fuse, FuseL::Attn(_)) {

@@ -10,9 +10,10 @@ use burn::prelude::*;
 use burn::tensor::activation::gelu;
 
 use crate::init::{GAIN_ACT, GAIN_DEFAULT, Init};
+use crate::kernels::{axpy, gelu_all};
 use crate::layers::lin3;
 use crate::prim::LinL;
-use crate::prim::{gelu_bwd, gelu_fwd, lin_bwd, lin_bwd_into, lin_fwd};
+use crate::prim::{gelu_bwd, gelu_fwd, lin_apply, lin_apply_into, lin_bwd, lin_bwd_into, lin_fwd};
 
 /// The fusion MLP.
 #[derive(Module, Debug)]
@@ -52,6 +53,19 @@ pub struct FusionMlpL {
     pub fc_q: LinL,
     /// Second layer.
     pub fc2: LinL,
+}
+
+/// The decode step over `r` tokens `x` `[r * d]`: token `row` reads the ô half `q_part` of agent
+/// `qi[row]` (`q_part` `[agents * d]`, [`FusionMlpL::fc_q`] of each agent's ô); writes `out`
+/// `[r * d]`.
+pub(crate) fn decode_into(w: &[f32], l: &FusionMlpL, x: &[f32], q_part: &[f32], qi: &[usize], out: &mut [f32]) {
+    let (r, d) = (qi.len(), l.fc_x.d_out);
+    let mut z = lin_apply(w, &l.fc_x, r, x);
+    for row in 0..r {
+        axpy(1.0, &q_part[qi[row] * d..(qi[row] + 1) * d], &mut z[row * d..(row + 1) * d]);
+    }
+    gelu_all(&mut z);
+    lin_apply_into(w, &l.fc2, r, &z, out);
 }
 
 /// What the backward needs.

@@ -18,9 +18,10 @@ use burn::prelude::*;
 use burn::tensor::TensorData;
 
 use crate::init::{GAIN_DEFAULT, Init};
+use crate::kernels::axpy;
 use crate::layers::lin3;
 use crate::prim::LinL;
-use crate::prim::{add_into, lin_bwd, lin_fwd};
+use crate::prim::{add_into, lin_apply, lin_apply_into, lin_bwd, lin_fwd};
 
 /// `W_s` (with the bias) and `W_n` (without).
 #[derive(Module, Debug)]
@@ -266,6 +267,58 @@ impl MeanCache {
             }
         }
         out
+    }
+}
+
+/// The encoder's decode step over `r` rows of `n` agents `h` `[r * n * d]`: `W_s x_i + b + mean_j
+/// W_n x_j` over each row's agents.
+pub(crate) fn decode_all(w: &[f32], l: &MeanAggL, r: usize, n: usize, h: &[f32]) -> Vec<f32> {
+    let (m, d) = (r * n, l.neigh.d_out);
+    let y = lin_apply(w, &l.neigh, m, h);
+    let mut a = lin_apply(w, &l.self_fc, m, h);
+    for row in 0..r {
+        let mut mean = vec![0.0f32; d];
+        for j in 0..n {
+            axpy(1.0, &y[(row * n + j) * d..(row * n + j + 1) * d], &mut mean);
+        }
+        mean.iter_mut().for_each(|v| *v /= n as f32);
+        for j in 0..n {
+            axpy(1.0, &mean, &mut a[(row * n + j) * d..(row * n + j + 1) * d]);
+        }
+    }
+    a
+}
+
+/// The decoder's self slot, one token per row at cache position `pos`: `out` `[r * d]` =
+/// `W_s x + b` plus the mean of `W_n x` over positions `0..=pos` (`x` added to `cache` first).
+pub(crate) fn decode_self_into(w: &[f32], l: &MeanAggL, cache: &mut MeanCache, pos: usize, x: &[f32], out: &mut [f32]) {
+    let r = x.len() / l.neigh.d_in;
+    let mean = cache.push(pos, &lin_apply(w, &l.neigh, r, x));
+    lin_apply_into(w, &l.self_fc, r, x, out);
+    axpy(1.0, &mean, out);
+}
+
+/// The decoder's fusion slot, one token per row at cache position `pos`: `out[row]` = the query
+/// part of agent `qi[row]` (`q_part` `[agents * d]`, `W_s ô + b`) plus the mean of `W_n x` over
+/// positions `0..=pos` (`x` added to `cache` first).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn decode_fusion_into(
+    w: &[f32],
+    l: &MeanAggL,
+    cache: &mut MeanCache,
+    pos: usize,
+    x: &[f32],
+    q_part: &[f32],
+    qi: &[usize],
+    out: &mut [f32],
+) {
+    let (r, d) = (qi.len(), l.neigh.d_out);
+    let mean = cache.push(pos, &lin_apply(w, &l.neigh, r, x));
+    for row in 0..r {
+        let qa = &q_part[qi[row] * d..(qi[row] + 1) * d];
+        for ((o, q), m) in out[row * d..(row + 1) * d].iter_mut().zip(qa).zip(&mean[row * d..]) {
+            *o = q + m;
+        }
     }
 }
 

@@ -1,4 +1,5 @@
-//! Blocks that fill the mixing slots of the architecture ablations (see [`crate::arch`]).
+//! The blocks networks are made of: what fills the mixing slots of the architecture ablations
+//! (attention, token MLP, fusion MLP, mean aggregation; see [`crate::arch`]) and MAT's head.
 //!
 //! Each file holds one block: its Burn module (the reference), its fused forward and backward
 //! on flat buffers, and its decode step, all on one flat layout. They build on the primitives

@@ -2,11 +2,13 @@
 //! the same module as a block's MLP ([`crate::layers::Mlp`]), MAT's gains sqrt 2 and 0.01. It
 //! mixes nothing across agents, so token i sees only o_i and the previous action a^{i-1}.
 //!
-//! The fused forward/backward here are for the slot; the decode step is two linears.
+//! The fused forward/backward here are for the slot; the decode step is the same two linears on
+//! the decode path's arithmetic ([`decode_into`]).
 
+use crate::kernels::gelu_all;
 pub use crate::layers::Mlp as TokenMlp;
 use crate::prim::LinL;
-use crate::prim::{gelu_bwd, gelu_fwd, lin_bwd, lin_bwd_into, lin_fwd};
+use crate::prim::{gelu_bwd, gelu_fwd, lin_apply, lin_apply_into, lin_bwd, lin_bwd_into, lin_fwd};
 
 /// Flat slots of a [`TokenMlp`].
 #[derive(Clone, Debug)]
@@ -28,6 +30,13 @@ pub fn fused_fwd(w: &[f32], l: &TokenMlpL, m: usize, x: &[f32]) -> (Vec<f32>, To
     let z = lin_fwd(w, &l.fc1, m, x);
     let g = gelu_fwd(&z);
     (lin_fwd(w, &l.fc2, m, &g), TokenMlpTape { z, g })
+}
+
+/// The decode step over `m` tokens: `out` `[m * d]` = the slot's output of `x` `[m * d]`.
+pub(crate) fn decode_into(w: &[f32], l: &TokenMlpL, m: usize, x: &[f32], out: &mut [f32]) {
+    let mut z = lin_apply(w, &l.fc1, m, x);
+    gelu_all(&mut z);
+    lin_apply_into(w, &l.fc2, m, &z, out);
 }
 
 /// Accumulates the weight gradients into `g` and `dx` into `dx_acc`.

@@ -41,7 +41,9 @@ pub struct TrunkL {
     pub gru: Option<(LinL, LinL, LnL)>,
 }
 
-/// Flat copy of a feed-forward [`MappoNet`]: actor parameters first, then the critic's.
+/// Flat copy of a [`MappoNet`]: actor parameters first, then the critic's. [`MappoFlat::new`]
+/// (the fused training pass) takes feed-forward networks only; [`MappoFlat::read`] (the rollout
+/// path) also holds the GRU.
 #[derive(Clone, Debug)]
 pub struct MappoFlat {
     /// Network configuration.
@@ -158,6 +160,7 @@ struct TrunkTape {
 }
 
 fn trunk_fwd(w: &[f32], t: &TrunkL, act: Activation, m: usize, d_in: usize, x: &[f32]) -> TrunkTape {
+    debug_assert!(t.gru.is_none(), "the fused MAPPO pass is feed-forward (MappoFlat::new refuses a GRU)");
     let (mut h, input) = ln_fwd(w, &t.input_norm, d_in, x);
     let mut layers = Vec::with_capacity(t.layers.len());
     for (lin, ln) in &t.layers {

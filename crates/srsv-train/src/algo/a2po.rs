@@ -120,7 +120,8 @@ impl super::Kind for A2poKind {
     }
 
     fn memory(&self, exp: &Experiment, spec: &EnvSpec, at: super::MemorySizes, est: &mut crate::memory::Estimate) {
-        super::mappo::memory(exp, spec, at, est);
+        let nets = if A2po::shared(exp) { 1 } else { at.agents };
+        super::mappo::memory(exp, spec, at, nets, est);
     }
 
     /// `ceil(epochs / blocks) x blocks x (2 with two_stage) x minibatches` (the critic-only

@@ -72,7 +72,7 @@ impl super::Kind for MappoKind {
     }
 
     fn memory(&self, exp: &Experiment, spec: &EnvSpec, at: super::MemorySizes, est: &mut crate::memory::Estimate) {
-        memory(exp, spec, at, est);
+        memory(exp, spec, at, 1, est);
     }
 
     fn cpu_only(&self) -> bool {
@@ -80,11 +80,16 @@ impl super::Kind for MappoKind {
     }
 }
 
-/// MAPPO's, rMAPPO's and A2PO's part of the memory estimate (the same networks).
-pub(crate) fn memory(exp: &Experiment, spec: &EnvSpec, at: super::MemorySizes, est: &mut crate::memory::Estimate) {
+/// MAPPO's, rMAPPO's and A2PO's part of the memory estimate (the same networks), for `nets`
+/// copies of the network (A2PO without a shared policy holds one per agent).
+pub(crate) fn memory(
+    exp: &Experiment,
+    spec: &EnvSpec,
+    at: super::MemorySizes,
+    nets: usize,
+    est: &mut crate::memory::Estimate,
+) {
     let cfg = mappo_config(exp, spec);
-    // A2PO without a shared policy holds one network per agent.
-    let nets = if exp.algo.name == AlgoName::A2po && exp.algo.shared_policy == Some(false) { at.agents } else { 1 };
     let per = if at.training { super::TRAIN_FLOATS_PER_WEIGHT } else { super::EVAL_FLOATS_PER_WEIGHT };
     est.add("the weights and their copies", cfg.weights() as f64 * nets as f64 * per * 4.0);
     let (n, h) = (at.agents as f64, cfg.hidden as f64);
