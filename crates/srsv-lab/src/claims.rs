@@ -17,8 +17,9 @@
 //! id = "wo-pi-between"
 //! paper = "the paper's own words"
 //! measure = "srt"              # srt (with threshold), window (last `window` of training, or
-//!                              # window_epochs = [N, w]: epochs N-w..N+w), final (with agents),
-//!                              # checkpoint (an [evaluate]'s), instability
+//!                              # window_epochs = [N, w]: epochs N-w..N+w), area (under the
+//!                              # evaluation curve), final (with agents), checkpoint (an
+//!                              # [evaluate]'s), instability
 //! threshold = 0.5
 //! compare = ["srsv > srsv-wo-pi", "srsv-wo-pi > mat"]
 //! # metric = "dead_ratio"     # a claim's own metric, with
@@ -53,6 +54,12 @@ pub enum Measure {
         /// The metric's threshold.
         threshold: f64,
     },
+    /// The normalised area under the periodic evaluations' curve over the run's budget: linear
+    /// between evaluations, held at the first (last) value before (after) them, integrated over
+    /// `[0, budget]` env steps and divided by the budget. Unlike a window mean it does not depend
+    /// on where the evaluations fall, so runs evaluated on different schedules (another code's
+    /// runs) compare on the same footing.
+    Area,
     /// Mean of the periodic evaluations in the last `fraction` of training (by env steps).
     Window {
         /// Fraction of the run's env steps, from its end.
@@ -147,9 +154,11 @@ impl Measure {
     pub fn lower_is_better(self, metric_lower: bool) -> bool {
         match self {
             Measure::Srt { .. } | Measure::Instability => true,
-            Measure::Window { .. } | Measure::WindowAt { .. } | Measure::Final { .. } | Measure::Checkpoint { .. } => {
-                metric_lower
-            }
+            Measure::Area
+            | Measure::Window { .. }
+            | Measure::WindowAt { .. }
+            | Measure::Final { .. }
+            | Measure::Checkpoint { .. } => metric_lower,
         }
     }
 
@@ -158,6 +167,7 @@ impl Measure {
     pub fn key(self) -> String {
         match self {
             Measure::Srt { threshold } => format!("srt@{threshold}"),
+            Measure::Area => "area".into(),
             Measure::Window { fraction } => format!("window@{fraction}"),
             Measure::WindowAt { epoch, half } => format!("epoch@{epoch}+-{half}"),
             Measure::Final { agents: Some(n) } => format!("final@{n}"),
@@ -172,6 +182,7 @@ impl Measure {
     pub fn describe(self, metric: &str) -> String {
         match self {
             Measure::Srt { threshold } => format!("env steps to {metric} >= {threshold} (SRT)"),
+            Measure::Area => format!("{metric}, normalised area under the evaluation curve over the budget"),
             Measure::WindowAt { epoch, half } => {
                 format!("{metric}, mean of the evaluations at epochs {}-{}", epoch.saturating_sub(half), epoch + half)
             }
@@ -538,6 +549,7 @@ impl ClaimFile {
                     Some(_) => return Err(bad(format!("{at}: give `window` or `window_epochs`, not both"))),
                     None => Measure::Window { fraction: check_window(c.window.unwrap_or(window), "window")? },
                 },
+                "area" => Measure::Area,
                 "final" => Measure::Final { agents: c.agents },
                 "instability" => Measure::Instability,
                 "checkpoint" => {
@@ -574,7 +586,7 @@ impl ClaimFile {
                 }
                 other => {
                     return Err(bad(format!(
-                        "{at}: `measure` = {:?}: expected srt, window, final, checkpoint or instability",
+                        "{at}: `measure` = {:?}: expected srt, window, area, final, checkpoint or instability",
                         quote_short(other)
                     )));
                 }

@@ -247,6 +247,7 @@ fn kind_name(m: Measure) -> String {
     match m {
         Measure::Srt { .. } => "srt".into(),
         Measure::Window { .. } | Measure::WindowAt { .. } => "window".into(),
+        Measure::Area => "area".into(),
         Measure::Final { .. } => "final".into(),
         Measure::Checkpoint { at, .. } => format!("checkpoint:{}", at.name()),
         Measure::Instability => "instability".into(),
@@ -434,6 +435,9 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
                 "env steps to the first greedy evaluation with {metric} at or above the threshold (SRT; lower is better)"
             ),
             "window" if ms.len() == 1 => ms[0].describe(metric),
+            "area" => format!(
+                "{metric}, normalised area under each run's evaluation curve over its budget (linear between evaluations, held before the first and after the last): independent of the evaluation schedule"
+            ),
             "window" => format!(
                 "{metric}, mean of a window of periodic evaluations (window@F: the last fraction F of training; epoch@N+-w: epochs N-w to N+w)"
             ),

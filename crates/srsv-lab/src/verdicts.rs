@@ -47,6 +47,7 @@ pub fn measure_run(run: &RunData, measure: Measure, metric: &str) -> Option<Seed
                 None => (budget_steps(run), true),
             }
         }
+        Measure::Area => (area(&curve, budget_steps(run))?, false),
         Measure::Window { fraction } => {
             let end = curve.last()?.0 as f64;
             let from = end * (1.0 - fraction);
@@ -89,6 +90,23 @@ pub fn measure_run(run: &RunData, measure: Measure, metric: &str) -> Option<Seed
         }
     };
     Some(SeedValue { seed, value, censored })
+}
+
+/// [`Measure::Area`] of `curve` (env steps, value; in step order) over `[0, budget]`; `None`
+/// without evaluations or budget.
+pub fn area(curve: &[(u64, f64)], budget: f64) -> Option<f64> {
+    let (first, last) = (curve.first()?, curve.last()?);
+    if budget <= 0.0 {
+        return None;
+    }
+    let at = |s: u64| (s as f64).min(budget);
+    // Held at the first value from 0, at the last value to the budget, linear in between.
+    let mut sum = first.1 * at(first.0) + last.1 * (budget - at(last.0)).max(0.0);
+    for w in curve.windows(2) {
+        let (x0, x1) = (at(w[0].0), at(w[1].0));
+        sum += (x1 - x0).max(0.0) * (w[0].1 + w[1].1) / 2.0;
+    }
+    Some(sum / budget)
 }
 
 /// The largest drop of a curve below its running peak (0 for a curve that never falls).
@@ -332,6 +350,30 @@ mod tests {
         assert_eq!(fin.value, 0.6);
         assert_eq!(measure_run(&r, Measure::Final { agents: Some(8) }, "win_rate"), None);
         assert_eq!(measure_run(&r, Measure::Instability, "win_rate").unwrap().value, 0.6 - 0.3);
+    }
+
+    #[test]
+    fn the_area_does_not_depend_on_where_the_evaluations_fall() {
+        // The same line y = s / 1000 over a budget of 1000 steps, sampled on two grids: the
+        // area is 1/2 on both (held flat before the first and after the last evaluation, so
+        // the grid's ends cost only what the held parts differ from the line).
+        let line = |xs: &[u64]| xs.iter().map(|&s| (s, s as f64 / 1000.0)).collect::<Vec<_>>();
+        let a = area(&line(&[0, 200, 400, 600, 800, 1000]), 1000.0).unwrap();
+        let b = area(&line(&[0, 100, 350, 500, 900, 1000]), 1000.0).unwrap();
+        assert!((a - 0.5).abs() < 1e-12 && (b - 0.5).abs() < 1e-12, "{a} {b}");
+        // A mean over the evaluations would differ (0.5 and 0.475); a constant's area is itself.
+        assert!((area(&[(300, 0.8), (700, 0.8)], 1000.0).unwrap() - 0.8).abs() < 1e-12);
+        // Held values: 0.2 until step 500, then a jump to 1.0 by step 600 and held.
+        let held = area(&[(500, 0.2), (600, 1.0)], 1000.0).unwrap();
+        assert!((held - (0.2 * 500.0 + 0.6 * 100.0 + 1.0 * 400.0) / 1000.0).abs() < 1e-12, "{held}");
+        assert_eq!(area(&[], 1000.0), None);
+        // Through measure_run: the run helper's evaluations at 200 .. 1000 of a 1000-step budget.
+        let r = run(1, &[0.1, 0.4, 0.6, 0.3, 0.7], 0.6);
+        let v = measure_run(&r, Measure::Area, "win_rate").unwrap().value;
+        let want =
+            (0.1 * 200.0 + (0.1 + 0.4) * 100.0 + (0.4 + 0.6) * 100.0 + (0.6 + 0.3) * 100.0 + (0.3 + 0.7) * 100.0)
+                / 1000.0;
+        assert!((v - want).abs() < 1e-12, "{v} vs {want}");
     }
 
     #[test]
