@@ -28,6 +28,7 @@ import importlib
 import importlib.util
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -165,9 +166,15 @@ def main():
         p.error("--out needs --group and --srsv-config")
     if a.out and os.path.exists(a.out):
         p.error(f"--out {a.out}: exists")
+    src = os.path.abspath(a.src)
+    if a.src_commit is not None:
+        if not re.fullmatch(r"[0-9a-f]{40}", a.src_commit):
+            p.error(f"--src-commit {a.src_commit!r}: not a full 40-digit commit hash")
+        found = _git_commit(src)
+        if found is not None and found != a.src_commit:
+            p.error(f"--src-commit {a.src_commit}: --src {src} is at {found}")
     if a.log:
         sys.stdout = _Tee(sys.stdout, a.log)
-    src = os.path.abspath(a.src)
     sys.path.insert(0, src)
     install_stubs()
     install_env(a.impl)
