@@ -398,11 +398,12 @@ pub fn sequence_variants(
             e.model.arch = arch;
             e.model.value = value;
             e.model.successors = successors;
-            e.algo.name = if value == srsv_model::ValueMode::Mat {
+            let name = if value == srsv_model::ValueMode::Mat {
                 crate::config::AlgoName::Mat
             } else {
                 crate::config::AlgoName::Srsv
             };
+            e.algo = crate::config::AlgoSection::sequence(name, e.algo.profile());
             let mode = match (value, successors) {
                 (srsv_model::ValueMode::Srsv, s) => {
                     format!("srsv/{}", if s == srsv_model::Successors::Greedy { "greedy" } else { "taken" })
@@ -458,7 +459,7 @@ pub fn bench_train(variants: &[TrainBenchVariant], epochs: usize) -> Result<Vec<
             env_share: env_s / parts,
             decode_share: dec_s / parts,
             update_share: upd_s / parts,
-            passes: crate::algo::kind(e.algo.name)
+            passes: crate::algo::kind(e.algo.name())
                 .passes_per_update(&e, e.env.build().map_err(Error::from)?.spec().n_agents),
         });
         let _ = std::fs::remove_dir_all(run.path());

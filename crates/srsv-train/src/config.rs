@@ -17,13 +17,92 @@ pub use srsv_model::{Arch, Successors, ValueMode};
 
 pub use crate::profile::{AlgoName, Profile, Provenance};
 
-/// `[algo]`: which algorithm trains, whose hyperparameters, and the algorithm's own settings.
+/// `[algo]`: which algorithm trains (`name`), whose hyperparameters (`profile`) and the
+/// algorithm's own settings, one options struct per algorithm.
 ///
-/// The settings are options so that one an algorithm does not read can be refused; a resolved
-/// config holds every setting its algorithm reads ([`crate::profile::resolve`]).
+/// [`crate::profile::resolve`] fills every key its algorithm reads before the table is
+/// deserialised (and refuses a key it does not read), so the options hold values, not
+/// defaults; a table without them is not a resolved config ([`AlgoKeys`] reads any file).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "AlgoKeys", into = "AlgoKeys")]
+pub enum AlgoSection {
+    /// SrSv (and its architecture ablations).
+    Srsv(SequenceOptions),
+    /// MAT.
+    Mat(SequenceOptions),
+    /// MAPPO.
+    Mappo(MappoOptions),
+    /// rMAPPO.
+    Rmappo(RmappoOptions),
+    /// A2PO.
+    A2po(A2poOptions),
+}
+
+impl Default for AlgoSection {
+    fn default() -> Self {
+        AlgoSection::Srsv(SequenceOptions::default())
+    }
+}
+
+impl AlgoSection {
+    /// The algorithm's name.
+    pub fn name(&self) -> AlgoName {
+        match self {
+            AlgoSection::Srsv(_) => AlgoName::Srsv,
+            AlgoSection::Mat(_) => AlgoName::Mat,
+            AlgoSection::Mappo(_) => AlgoName::Mappo,
+            AlgoSection::Rmappo(_) => AlgoName::Rmappo,
+            AlgoSection::A2po(_) => AlgoName::A2po,
+        }
+    }
+
+    /// Whose hyperparameters it trains with.
+    pub fn profile(&self) -> Profile {
+        match self {
+            AlgoSection::Srsv(o) | AlgoSection::Mat(o) => o.profile,
+            AlgoSection::Mappo(o) => o.profile,
+            AlgoSection::Rmappo(o) => o.profile,
+            AlgoSection::A2po(o) => o.profile,
+        }
+    }
+
+    /// The sequence algorithms (SrSv, MAT) of `profile`.
+    pub fn sequence(name: AlgoName, profile: Profile) -> Self {
+        let o = SequenceOptions { profile };
+        match name {
+            AlgoName::Mat => AlgoSection::Mat(o),
+            _ => AlgoSection::Srsv(o),
+        }
+    }
+
+    /// MAPPO's networks and whether they hold a GRU, for the algorithms that train them
+    /// (MAPPO, rMAPPO, A2PO); `None` for the sequence algorithms.
+    pub fn mappo_net(&self) -> Option<(&MappoNetOptions, bool)> {
+        match self {
+            AlgoSection::Srsv(_) | AlgoSection::Mat(_) => None,
+            AlgoSection::Mappo(o) => Some((&o.net, false)),
+            AlgoSection::Rmappo(o) => Some((&o.net, true)),
+            AlgoSection::A2po(o) => Some((&o.net, o.recurrent)),
+        }
+    }
+
+    /// Steps per training chunk of the GRU (1 without one).
+    pub fn chunk_len(&self) -> usize {
+        match self {
+            AlgoSection::Rmappo(o) => o.chunk_len,
+            AlgoSection::A2po(o) if o.recurrent => o.chunk_len.unwrap_or(1),
+            _ => 1,
+        }
+    }
+}
+
+/// `[algo]` as a file writes it: every key optional, so that a file's types are checked (with
+/// positions) before [`crate::profile::resolve`] fills in the keys its algorithm reads, and so
+/// that a key the algorithm does not read can be refused. The typed [`AlgoSection`] is read
+/// from it and written back through it, so stored configs keep their form and hashes.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
-pub struct AlgoSection {
+pub struct AlgoKeys {
     /// `"srsv"`, `"mat"`, `"mappo"` or `"rmappo"` (configs without it: `"mat"` when
     /// `model.value = "mat"`, else `"srsv"`).
     pub name: AlgoName,
@@ -82,6 +161,175 @@ pub struct AlgoSection {
     /// A2PO: how lambda enters the trace (`"double"`: the code's, `"single"`: Retrace's).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub trace_lambda: Option<TraceLambda>,
+}
+
+impl TryFrom<AlgoKeys> for AlgoSection {
+    type Error = String;
+
+    /// The typed section of a resolved `[algo]`: every key the algorithm reads present, no other.
+    fn try_from(k: AlgoKeys) -> Result<Self, String> {
+        fn need<T>(v: Option<T>, key: &str, name: AlgoName) -> Result<T, String> {
+            v.ok_or_else(|| {
+                format!("algo.{key}: missing (algorithm \"{}\"; a config is resolved before it is read)", name.name())
+            })
+        }
+        let name = k.name;
+        let net = |k: &AlgoKeys| -> Result<MappoNetOptions, String> {
+            Ok(MappoNetOptions {
+                critic_lr: need(k.critic_lr, "critic_lr", name)?,
+                hidden: need(k.hidden, "hidden", name)?,
+                layers: need(k.layers, "layers", name)?,
+                activation: need(k.activation, "activation", name)?,
+                policy_gain: need(k.policy_gain, "policy_gain", name)?,
+                log_std_init: need(k.log_std_init, "log_std_init", name)?,
+            })
+        };
+        let section = match name {
+            AlgoName::Srsv | AlgoName::Mat => AlgoSection::sequence(name, k.profile),
+            AlgoName::Mappo => AlgoSection::Mappo(MappoOptions { profile: k.profile, net: net(&k)? }),
+            AlgoName::Rmappo => AlgoSection::Rmappo(RmappoOptions {
+                profile: k.profile,
+                net: net(&k)?,
+                chunk_len: need(k.chunk_len, "chunk_len", name)?,
+            }),
+            AlgoName::A2po => AlgoSection::A2po(A2poOptions {
+                profile: k.profile,
+                net: net(&k)?,
+                chunk_len: k.chunk_len,
+                recurrent: need(k.recurrent, "recurrent", name)?,
+                shared_policy: need(k.shared_policy, "shared_policy", name)?,
+                order: need(k.order, "order", name)?,
+                blocks: need(k.blocks, "blocks", name)?,
+                cumulative_blocks: need(k.cumulative_blocks, "cumulative_blocks", name)?,
+                two_stage: need(k.two_stage, "two_stage", name)?,
+                clip_tuner: need(k.clip_tuner, "clip_tuner", name)?,
+                others_clip: need(k.others_clip, "others_clip", name)?,
+                trace: need(k.trace, "trace", name)?,
+                trace_lambda: need(k.trace_lambda, "trace_lambda", name)?,
+            }),
+        };
+        // A key of another algorithm (resolve refuses these in files; this guards other tables).
+        let back = AlgoKeys::from(section.clone());
+        if back != k {
+            return Err(format!("[algo]: keys that algorithm \"{}\" does not read", name.name()));
+        }
+        Ok(section)
+    }
+}
+
+impl From<AlgoSection> for AlgoKeys {
+    fn from(a: AlgoSection) -> Self {
+        let name = a.name();
+        let mut k = AlgoKeys { name, profile: a.profile(), ..AlgoKeys::default() };
+        let set_net = |k: &mut AlgoKeys, n: MappoNetOptions| {
+            k.critic_lr = Some(n.critic_lr);
+            k.hidden = Some(n.hidden);
+            k.layers = Some(n.layers);
+            k.activation = Some(n.activation);
+            k.policy_gain = Some(n.policy_gain);
+            k.log_std_init = Some(n.log_std_init);
+        };
+        match a {
+            AlgoSection::Srsv(_) | AlgoSection::Mat(_) => {}
+            AlgoSection::Mappo(o) => set_net(&mut k, o.net),
+            AlgoSection::Rmappo(o) => {
+                set_net(&mut k, o.net);
+                k.chunk_len = Some(o.chunk_len);
+            }
+            AlgoSection::A2po(o) => {
+                set_net(&mut k, o.net);
+                k.chunk_len = o.chunk_len;
+                k.recurrent = Some(o.recurrent);
+                k.shared_policy = Some(o.shared_policy);
+                k.order = Some(o.order);
+                k.blocks = Some(o.blocks);
+                k.cumulative_blocks = Some(o.cumulative_blocks);
+                k.two_stage = Some(o.two_stage);
+                k.clip_tuner = Some(o.clip_tuner);
+                k.others_clip = Some(o.others_clip);
+                k.trace = Some(o.trace);
+                k.trace_lambda = Some(o.trace_lambda);
+            }
+        }
+        k
+    }
+}
+
+/// SrSv's and MAT's `[algo]` keys: their settings live under `[model]` and `[ppo]`.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct SequenceOptions {
+    /// `"srsv"` (one shared recipe, the default) or `"original"` (the algorithm's own).
+    pub profile: Profile,
+}
+
+/// MAPPO's networks and critic optimiser (MAPPO, rMAPPO and A2PO read them).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MappoNetOptions {
+    /// The critic's Adam learning rate.
+    pub critic_lr: f64,
+    /// Hidden width of actor and critic.
+    pub hidden: usize,
+    /// Hidden Linear layers per trunk.
+    pub layers: usize,
+    /// `"relu"` or `"tanh"`.
+    pub activation: Activation,
+    /// Orthogonal gain of the policy head.
+    pub policy_gain: f64,
+    /// Initial log-std of continuous actions.
+    pub log_std_init: f32,
+}
+
+/// MAPPO's `[algo]` keys.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MappoOptions {
+    /// Whose hyperparameters.
+    pub profile: Profile,
+    /// The networks.
+    pub net: MappoNetOptions,
+}
+
+/// rMAPPO's `[algo]` keys.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RmappoOptions {
+    /// Whose hyperparameters.
+    pub profile: Profile,
+    /// The networks (with a GRU).
+    pub net: MappoNetOptions,
+    /// Steps per training chunk of the GRU.
+    pub chunk_len: usize,
+}
+
+/// A2PO's `[algo]` keys.
+#[derive(Clone, Debug, PartialEq)]
+pub struct A2poOptions {
+    /// Whose hyperparameters.
+    pub profile: Profile,
+    /// MAPPO's networks.
+    pub net: MappoNetOptions,
+    /// Steps per training chunk of the GRU (only with `recurrent`).
+    pub chunk_len: Option<usize>,
+    /// A GRU in actor and critic (its SMAC and MuJoCo recipes are rMAPPO's networks).
+    pub recurrent: bool,
+    /// One policy shared by all agents (`true`: acts with any population) or one network per
+    /// agent (`false`, its MuJoCo recipe: acts only with the training population).
+    pub shared_policy: bool,
+    /// How the agents are ordered each update.
+    pub order: AgentOrder,
+    /// The order is split into this many blocks, updated one after another (`block_num`).
+    pub blocks: usize,
+    /// Block s updates the agents of blocks 1..=s (`use_cum_sequence`).
+    pub cumulative_blocks: bool,
+    /// A critic-only pass before each block's actor pass (`use_two_stage`).
+    pub two_stage: bool,
+    /// Per-agent clip parameters (`clip_param_tuner`).
+    pub clip_tuner: ClipTuner,
+    /// Clip of the other agents' ratio product, `[1 - d, 1 + d]` (`others_clip_param`).
+    pub others_clip: f32,
+    /// Recompute the advantage of each block with the preceding agents' off-policy trace
+    /// (`--adv gae_trace`); off: the rollout's GAE throughout.
+    pub trace: bool,
+    /// How lambda enters the trace (`"double"`: the code's, `"single"`: Retrace's).
+    pub trace_lambda: TraceLambda,
 }
 
 /// A2PO's agent order (`seq_strategy`).
@@ -394,14 +642,15 @@ impl Default for EvalSection {
     }
 }
 
-/// A whole experiment.
+/// A whole experiment. `A` is how `[algo]` is read: typed ([`AlgoSection`], a resolved
+/// config) or as written ([`AlgoKeys`], the schema check of a file before it is resolved).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
-pub struct Experiment {
+pub struct Experiment<A = AlgoSection> {
     /// The env and its options (`name` selects it).
     pub env: EnvConfig,
     /// The algorithm.
-    pub algo: AlgoSection,
+    pub algo: A,
     /// The network (SrSv, its ablations and MAT; MAPPO's is under `[algo]`).
     pub model: ModelSection,
     /// The PPO update.
@@ -485,7 +734,8 @@ fn unset(table: &mut toml::Table, key: &str) -> Result<(), String> {
 fn is_default_section(keys: &[&str]) -> bool {
     // Computed once: a sweep resolves every point's `--set`s through here.
     static DEFAULTS: std::sync::OnceLock<toml::Table> = std::sync::OnceLock::new();
-    let mut cur = DEFAULTS.get_or_init(|| toml::Table::try_from(Experiment::default()).expect("experiment serialises"));
+    let mut cur = DEFAULTS
+        .get_or_init(|| toml::Table::try_from(Experiment::<AlgoSection>::default()).expect("experiment serialises"));
     for (i, k) in keys.iter().enumerate() {
         match cur.get(*k) {
             Some(toml::Value::Table(_)) if i + 1 == keys.len() => return true,
@@ -554,7 +804,7 @@ impl Experiment {
         let mut table: toml::Table = toml::from_str(&text).map_err(|e| toml_error(&source, &text, &e))?;
         for key in unsets {
             unset(&mut table, key).map_err(|reason| ConfigError::BadUnset { key: key.clone(), reason })?;
-            if let Err(e) = table.clone().try_into::<Experiment>() {
+            if let Err(e) = table.clone().try_into::<Experiment<AlgoKeys>>() {
                 let reason = format!("{source} without it: {}", e.message().trim().replace('\n', " "));
                 return Err(ConfigError::BadUnset { key: key.clone(), reason });
             }
@@ -596,13 +846,12 @@ impl Experiment {
     pub fn from_toml(text: &str, source: &str, sets: &[String]) -> Result<Self, ConfigError> {
         let mut table: toml::Table = toml::from_str(text).map_err(|e| toml_error(source, text, &e))?;
         // Schema errors of the file itself, with positions.
-        let _: Experiment = toml::from_str(text).map_err(|e| toml_error(source, text, &e))?;
+        let _: Experiment<AlgoKeys> = toml::from_str(text).map_err(|e| toml_error(source, text, &e))?;
         // Apply the overrides one by one, so an error names the assignment that caused it.
         for s in sets {
             apply_set(&mut table, s)?;
-            let _: Experiment = table.clone().try_into().map_err(|e: toml::de::Error| ConfigError::BadSet {
-                assignment: s.clone(),
-                reason: e.message().trim().replace('\n', " "),
+            let _: Experiment<AlgoKeys> = table.clone().try_into().map_err(|e: toml::de::Error| {
+                ConfigError::BadSet { assignment: s.clone(), reason: e.message().trim().replace('\n', " ") }
             })?;
         }
         let origin = if sets.is_empty() { source.to_string() } else { format!("{source} + --set") };
@@ -679,7 +928,7 @@ impl Experiment {
 
     fn table(&self) -> toml::Table {
         let mut table = toml::Table::try_from(self).expect("experiment serialises");
-        if self.algo.name.is_mappo() {
+        if self.algo.name().is_mappo() {
             table.remove("model");
         }
         table
@@ -804,45 +1053,37 @@ impl Experiment {
     fn validate_algo(&self, source: &str) -> Result<(), ConfigError> {
         let bad = |key: &str, value: &dyn std::fmt::Display, reason: &str| invalid(source, key, value, reason);
         let t = &self.train;
-        let a = &self.algo;
-        if a.name.is_mappo() {
-            if let Some(v) = a.critic_lr
-                && !(v.is_finite() && v > 0.0)
-            {
-                return Err(bad("algo.critic_lr", &v, "must be > 0"));
+        if let Some((n, _)) = self.algo.mappo_net() {
+            if !(n.critic_lr.is_finite() && n.critic_lr > 0.0) {
+                return Err(bad("algo.critic_lr", &n.critic_lr, "must be > 0"));
             }
-            if let Some(v) = a.hidden
-                && !(1..=4096).contains(&v)
-            {
-                return Err(bad("algo.hidden", &v, "must be in 1..=4096"));
+            if !(1..=4096).contains(&n.hidden) {
+                return Err(bad("algo.hidden", &n.hidden, "must be in 1..=4096"));
             }
-            if let Some(v) = a.layers
-                && !(1..=16).contains(&v)
-            {
-                return Err(bad("algo.layers", &v, "must be in 1..=16"));
+            if !(1..=16).contains(&n.layers) {
+                return Err(bad("algo.layers", &n.layers, "must be in 1..=16"));
             }
-            if let Some(v) = a.policy_gain
-                && !(v.is_finite() && v > 0.0)
-            {
-                return Err(bad("algo.policy_gain", &v, "must be > 0"));
+            if !(n.policy_gain.is_finite() && n.policy_gain > 0.0) {
+                return Err(bad("algo.policy_gain", &n.policy_gain, "must be > 0"));
             }
-            if let Some(v) = a.log_std_init
-                && !(v.is_finite() && v.abs() <= 20.0)
-            {
-                return Err(bad("algo.log_std_init", &v, "must be in [-20, 20]"));
+            if !(n.log_std_init.is_finite() && n.log_std_init.abs() <= 20.0) {
+                return Err(bad("algo.log_std_init", &n.log_std_init, "must be in [-20, 20]"));
             }
         }
-        if let Some(v) = a.blocks
-            && v == 0
-        {
-            return Err(bad("algo.blocks", &v, "must be at least 1"));
+        if let AlgoSection::A2po(a) = &self.algo {
+            if a.blocks == 0 {
+                return Err(bad("algo.blocks", &a.blocks, "must be at least 1"));
+            }
+            if !(a.others_clip.is_finite() && a.others_clip > 0.0 && a.others_clip < 1.0) {
+                return Err(bad("algo.others_clip", &a.others_clip, "must be in (0, 1)"));
+            }
         }
-        if let Some(v) = a.others_clip
-            && !(v.is_finite() && v > 0.0 && v < 1.0)
-        {
-            return Err(bad("algo.others_clip", &v, "must be in (0, 1)"));
-        }
-        if let Some(c) = a.chunk_len
+        let chunk = match &self.algo {
+            AlgoSection::Rmappo(o) => Some(o.chunk_len),
+            AlgoSection::A2po(o) => o.chunk_len,
+            _ => None,
+        };
+        if let Some(c) = chunk
             && (c == 0 || c > t.steps || !t.steps.is_multiple_of(c))
         {
             let hint = (1..=c.min(t.steps)).rev().find(|d| t.steps.is_multiple_of(*d)).unwrap_or(1);

@@ -660,6 +660,17 @@ pub fn resolve(
 mod tests {
     use crate::config::{AlgoName, Engine, Experiment, Huber, Profile};
 
+    fn net(e: &Experiment) -> &crate::config::MappoNetOptions {
+        e.algo.mappo_net().expect("MAPPO's networks").0
+    }
+
+    fn a2po(e: &Experiment) -> &crate::config::A2poOptions {
+        match &e.algo {
+            crate::config::AlgoSection::A2po(o) => o,
+            other => panic!("not A2PO: {other:?}"),
+        }
+    }
+
     fn load(text: &str, sets: &[&str]) -> Result<Experiment, String> {
         let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
         Experiment::from_toml(text, "x.toml", &sets).map_err(|e| e.to_string())
@@ -673,10 +684,10 @@ mod tests {
             std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/quickstart.toml")).unwrap();
         // From the quickstart (model.value = "srsv-prefix") to MAT and to each MAPPO variant.
         let mat = load(&quickstart, &["algo.name=\"mat\""]).unwrap();
-        assert_eq!((mat.algo.name, mat.model.value), (AlgoName::Mat, crate::config::ValueMode::Mat));
+        assert_eq!((mat.algo.name(), mat.model.value), (AlgoName::Mat, crate::config::ValueMode::Mat));
         for name in ["mappo", "rmappo", "a2po"] {
             let e = load(&quickstart, &[&format!("algo.name=\"{name}\"")]).unwrap();
-            assert_eq!(e.algo.name.name(), name);
+            assert_eq!(e.algo.name().name(), name);
             assert_eq!(e.ppo.lr, 5e-4, "the rest of the file still applies");
         }
         // From a run's stored config (every key written out) and back.
@@ -684,7 +695,7 @@ mod tests {
         let mappo = load(&stored, &["algo.name=\"mappo\""]).unwrap();
         let a2po = load(&mappo.to_toml(), &["algo.name=\"a2po\""]).unwrap();
         let back = load(&a2po.to_toml(), &["algo.name=\"srsv\""]).unwrap();
-        assert_eq!(back.algo.name, AlgoName::Srsv);
+        assert_eq!(back.algo.name(), AlgoName::Srsv);
         // A key typed on the command line that does not fit is still refused.
         let err = load(&quickstart, &["algo.name=\"mat\"", "model.value=\"srsv\""]).unwrap_err();
         assert!(err.contains("`model.value`"), "{err}");
@@ -697,13 +708,13 @@ mod tests {
 
     #[test]
     fn old_configs_keep_their_algorithm() {
-        assert_eq!(load("", &[]).unwrap().algo.name, AlgoName::Srsv);
+        assert_eq!(load("", &[]).unwrap().algo.name(), AlgoName::Srsv);
         let mat = load("[model]\nvalue = \"mat\"\n", &[]).unwrap();
-        assert_eq!((mat.algo.name, mat.model.value), (AlgoName::Mat, crate::config::ValueMode::Mat));
+        assert_eq!((mat.algo.name(), mat.model.value), (AlgoName::Mat, crate::config::ValueMode::Mat));
         // algo.name = "mat" is the same run as model.value = "mat".
         let by_name = load("[algo]\nname = \"mat\"\n", &[]).unwrap();
         assert_eq!(by_name, mat);
-        assert_eq!(by_name.algo.profile, Profile::Srsv);
+        assert_eq!(by_name.algo.profile(), Profile::Srsv);
     }
 
     #[test]
@@ -712,7 +723,7 @@ mod tests {
         let e = load(SMAC, &["algo.name=\"mappo\"", "algo.profile=\"original\""]).unwrap();
         assert_eq!((e.ppo.epochs, e.ppo.clip, e.train.envs, e.train.steps), (15, 0.05, 8, 400));
         assert!(!e.ppo.bootstrap_truncation && !e.ppo.value_active_masks && e.ppo.policy_active_masks);
-        assert_eq!(e.algo.critic_lr, Some(5e-4));
+        assert_eq!(net(&e).critic_lr, 5e-4);
         assert!(e.provenance.0["ppo.clip"].contains("train_smac_8m_vs_9m.sh"), "{:?}", e.provenance.0);
         // A key in the file wins over the profile, a --set over the file.
         let file = format!("{SMAC}[ppo]\nclip = 0.1\n");
@@ -725,10 +736,10 @@ mod tests {
         // The shared profile leaves the global defaults; MAPPO's network defaults fill [algo].
         let e = load(SMAC, &["algo.name=\"rmappo\"", "train.steps=200"]).unwrap();
         assert_eq!((e.ppo.epochs, e.train.envs), (10, 16));
-        assert_eq!((e.algo.hidden, e.algo.layers, e.algo.chunk_len), (Some(64), Some(2), Some(10)));
+        assert_eq!((net(&e).hidden, net(&e).layers, e.algo.chunk_len()), (64, 2, 10));
         // 256 steps: chunks of 8 tile the rollout.
         let e = load(SMAC, &["algo.name=\"rmappo\""]).unwrap();
-        assert_eq!(e.algo.chunk_len, Some(8));
+        assert_eq!(e.algo.chunk_len(), 8);
         assert!(e.provenance.0["algo.chunk_len"].contains("train.steps = 256"));
         assert_eq!(e.ppo.engine, Engine::Autodiff);
         assert!(e.ppo.bootstrap_truncation);
@@ -766,22 +777,19 @@ mod tests {
         // The original profile on 3s5z: its script's trailing "# A2PO" line.
         let e = load("[env]\nname = \"smac\"\nmap = \"3s5z\"\n", &["algo.name=\"a2po\"", "algo.profile=\"original\""])
             .unwrap();
-        let a = &e.algo;
+        let a = a2po(&e);
         assert_eq!((e.ppo.epochs, e.ppo.clip, e.ppo.minibatches, e.train.envs, e.train.steps), (8, 0.2, 1, 10, 320));
-        assert_eq!((a.blocks, a.others_clip, a.recurrent, a.chunk_len), (Some(3), Some(0.1), Some(true), Some(10)));
+        assert_eq!((a.blocks, a.others_clip, a.recurrent, a.chunk_len), (3, 0.1, true, Some(10)));
         assert_eq!(
             (a.order, a.clip_tuner, a.trace_lambda),
-            (Some(AgentOrder::SemiGreedy), Some(ClipTuner::WeightRp), Some(TraceLambda::Double))
+            (AgentOrder::SemiGreedy, ClipTuner::WeightRp, TraceLambda::Double)
         );
-        assert_eq!(
-            (a.cumulative_blocks, a.two_stage, a.trace, a.layers),
-            (Some(true), Some(true), Some(true), Some(3))
-        );
+        assert_eq!((a.cumulative_blocks, a.two_stage, a.trace, a.net.layers), (true, true, true, 3));
         assert_eq!(e.ppo.engine, Engine::Autodiff);
         assert!(e.provenance.0["algo.blocks"].contains("3s5z.sh"), "{:?}", e.provenance.0);
         // 8m_vs_9m: 15 epochs, clip 0.05, others 0.025, 5 blocks; another map: 3s5z's, said so.
         let e = load(SMAC, &["algo.name=\"a2po\"", "algo.profile=\"original\""]).unwrap();
-        assert_eq!((e.ppo.epochs, e.ppo.clip, e.algo.others_clip, e.algo.blocks), (15, 0.05, Some(0.025), Some(5)));
+        assert_eq!((e.ppo.epochs, e.ppo.clip, a2po(&e).others_clip, a2po(&e).blocks), (15, 0.05, 0.025, 5));
         let e = load("[env]\nname = \"smac\"\nmap = \"3m\"\n", &["algo.name=\"a2po\"", "algo.profile=\"original\""])
             .unwrap();
         assert!(e.provenance.0["ppo.epochs"].contains("no script for this map"), "{:?}", e.provenance.0);
@@ -790,21 +798,21 @@ mod tests {
         // HalfCheetah: 16 x 250 steps, so GRU chunks of 10; near_linear, no cumulative blocks.
         let e = load("[env]\nname = \"mujoco-halfcheetah\"\n", &["algo.name=\"a2po\"", "algo.profile=\"original\""])
             .unwrap();
-        assert_eq!((e.train.steps, e.algo.chunk_len, e.ppo.gae_lambda), (250, Some(10), 0.93));
-        assert_eq!((e.algo.clip_tuner, e.algo.cumulative_blocks), (Some(ClipTuner::NearLinear), Some(false)));
-        assert_eq!(e.algo.shared_policy, Some(false));
+        assert_eq!((e.train.steps, a2po(&e).chunk_len, e.ppo.gae_lambda), (250, Some(10), 0.93));
+        assert_eq!((a2po(&e).clip_tuner, a2po(&e).cumulative_blocks), (ClipTuner::NearLinear, false));
+        assert!(!a2po(&e).shared_policy);
         // One policy per agent on HalfCheetah under the shared profile too (A2PO's structure);
         // shared on SMAC and DubinsCar.
         let e = load("[env]\nname = \"mujoco-halfcheetah\"\n", &["algo.name=\"a2po\""]).unwrap();
-        assert_eq!(e.algo.shared_policy, Some(false));
-        assert_eq!(load("", &["algo.name=\"a2po\""]).unwrap().algo.shared_policy, Some(true));
+        assert!(!a2po(&e).shared_policy);
+        assert!(a2po(&load("", &["algo.name=\"a2po\""]).unwrap()).shared_policy);
         // rMAPPO's original SMAC chunk tiles its 400 steps.
         let e = load(SMAC, &["algo.name=\"rmappo\"", "algo.profile=\"original\""]).unwrap();
-        assert_eq!((e.train.steps, e.algo.chunk_len), (400, Some(10)));
+        assert_eq!((e.train.steps, e.algo.chunk_len()), (400, 10));
         // The shared profile: feed-forward, fused, Retrace's single lambda.
         let e = load(SMAC, &["algo.name=\"a2po\""]).unwrap();
-        assert_eq!((e.algo.recurrent, e.algo.chunk_len, e.ppo.engine), (Some(false), None, Engine::Fused));
-        assert_eq!(e.algo.trace_lambda, Some(TraceLambda::Single));
+        assert_eq!((a2po(&e).recurrent, a2po(&e).chunk_len, e.ppo.engine), (false, None, Engine::Fused));
+        assert_eq!(a2po(&e).trace_lambda, TraceLambda::Single);
         assert_eq!(load(&e.to_toml(), &[]).unwrap(), e);
         // Keys A2PO does not have, and A2PO's keys elsewhere.
         let err = load("[algo]\nname = \"a2po\"\nchunk_len = 4\n", &[]).unwrap_err();
@@ -820,6 +828,35 @@ mod tests {
     }
 
     #[test]
+    fn each_algorithms_keys_are_its_typed_options() {
+        // The key lists that resolve sets aside and refuses by are the typed options' fields.
+        for name in AlgoName::ALL {
+            for recurrent in [false, true] {
+                if recurrent && name != AlgoName::A2po {
+                    continue;
+                }
+                let mut sets = vec![format!("algo.name=\"{}\"", name.name())];
+                if recurrent {
+                    sets.push("algo.recurrent=true".into());
+                }
+                let sets: Vec<&str> = sets.iter().map(String::as_str).collect();
+                let e = load(SMAC, &sets).unwrap();
+                let table = toml::Table::try_from(&e).unwrap();
+                let mut keys: Vec<&str> = table["algo"].as_table().unwrap().keys().map(String::as_str).collect();
+                let mut want = vec!["name", "profile"];
+                want.extend(
+                    super::algo_keys(name)
+                        .into_iter()
+                        .filter(|k| *k != "chunk_len" || name != AlgoName::A2po || recurrent),
+                );
+                keys.sort_unstable();
+                want.sort_unstable();
+                assert_eq!(keys, want, "{} (recurrent {recurrent})", name.name());
+            }
+        }
+    }
+
+    #[test]
     fn a_resolved_config_reloads_to_itself() {
         for sets in [
             vec!["algo.name=\"mappo\"", "algo.profile=\"original\""],
@@ -828,7 +865,7 @@ mod tests {
         ] {
             let e = load(SMAC, &sets).unwrap();
             let text = e.to_toml();
-            assert_eq!(e.algo.name.is_mappo(), !text.contains("[model]"), "{text}");
+            assert_eq!(e.algo.name().is_mappo(), !text.contains("[model]"), "{text}");
             assert_eq!(load(&text, &[]).unwrap(), e, "{sets:?}");
         }
     }

@@ -255,7 +255,7 @@ pub fn training_memory(exp: &Experiment) -> Result<crate::memory::Estimate> {
     let mut est = crate::memory::Estimate::new();
     est.add("the env copies", crate::memory::env_bytes(spec, exp.train.envs));
     let at = algo::MemorySizes { agents: n, copies: exp.train.envs, threads: threads_of(exp), training: true };
-    algo::kind(exp.algo.name).memory(exp, spec, at, &mut est);
+    algo::kind(exp.algo.name()).memory(exp, spec, at, &mut est);
     Ok(est)
 }
 
@@ -268,7 +268,7 @@ pub fn eval_memory(exp: &Experiment, agents: usize, episodes: usize) -> Result<c
     est.add("the env copies", crate::memory::env_bytes(spec, episodes));
     let threads = rayon::current_num_threads();
     let at = algo::MemorySizes { agents, copies: episodes, threads, training: false };
-    algo::kind(exp.algo.name).memory(exp, spec, at, &mut est);
+    algo::kind(exp.algo.name()).memory(exp, spec, at, &mut est);
     Ok(est)
 }
 
@@ -311,7 +311,7 @@ fn load_checkpoint(
     spec: &srsv_envs::EnvSpec,
     device: &burn::prelude::Device,
 ) -> Result<Resumed> {
-    let algo = algo::kind(exp.algo.name).load(exp, spec, dir, device)?;
+    let algo = algo::kind(exp.algo.name()).load(exp, spec, dir, device)?;
     let path = dir.join(STATE_FILE);
     let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
     let state: TrainState =
@@ -416,7 +416,7 @@ fn starting_point(
         }
         return Ok(r);
     }
-    let algo = algo::kind(exp.algo.name).create(exp, spec, derive_seed(t.seed, "model", 0), device)?;
+    let algo = algo::kind(exp.algo.name()).create(exp, spec, derive_seed(t.seed, "model", 0), device)?;
     let state = TrainState {
         version: env!("CARGO_PKG_VERSION").to_string(),
         epoch: 0,
@@ -515,11 +515,11 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     let spec = envs.spec().clone();
     let metric_names: Vec<String> = envs.env(0).metrics().names().map(String::from).collect();
     let device = crate::ppo::named_device(&t.device)?;
-    if algo::kind(exp.algo.name).cpu_only() && t.device != "cpu" {
+    if algo::kind(exp.algo.name()).cpu_only() && t.device != "cpu" {
         return Err(Error::input(format!(
             "train.device = {:?}: {} trains on the CPU only",
             t.device,
-            exp.algo.name.name()
+            exp.algo.name().name()
         )));
     }
     let identity = EnvIdentity::of(&exp.env, spec.obs_dim, spec.n_agents);
@@ -571,7 +571,7 @@ pub fn train(opts: TrainRun<'_>) -> Result<TrainSummary> {
     // reach ratio that saturates early).
     let selection = spec.selection_metric.clone();
     let mut last_eval = None;
-    let what = algo::kind(exp.algo.name).describe(exp);
+    let what = algo::kind(exp.algo.name()).describe(exp);
     info!(run = %s.run.path().display(), env = %spec.name, agents = spec.n_agents, obs = spec.obs_dim, algo = %what, "training");
 
     if s.state.pending_eval {

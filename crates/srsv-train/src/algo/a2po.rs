@@ -62,48 +62,18 @@ use srsv_model::net::HostActions;
 use super::Algorithm;
 use super::mappo::Mappo;
 use crate::buffer::{Buffer, BufferShape};
-use crate::config::{AgentOrder, ClipTuner, Experiment, TraceLambda};
+use crate::config::{A2poOptions, AgentOrder, AlgoSection, ClipTuner, Experiment, TraceLambda};
 use crate::error::{Error, Result};
 use crate::gae::trace_advantages;
 use crate::policy::{RolloutPolicy, SeparateMappoInference};
 use crate::ppo::UpdateStats;
 use crate::value_norm::ValueNorm;
 
-/// A2PO's own settings (resolved `[algo]` keys).
-#[derive(Clone, Debug)]
-pub struct A2poOptions {
-    /// Agent order strategy.
-    pub order: AgentOrder,
-    /// Blocks of the order (`block_num`; above n: one agent per block).
-    pub blocks: usize,
-    /// Block s updates blocks 1..=s.
-    pub cumulative: bool,
-    /// A critic-only pass before each block's actor pass.
-    pub two_stage: bool,
-    /// Per-agent clip.
-    pub tuner: ClipTuner,
-    /// Clip of the other agents' ratio product.
-    pub others_clip: f32,
-    /// Recompute advantages with the off-policy trace between stages.
-    pub trace: bool,
-    /// Lambda twice (the code) or once (Retrace) in the trace.
-    pub trace_lambda: TraceLambda,
-}
-
-impl A2poOptions {
-    /// The options of `exp` (every key filled by the profile).
-    pub fn of(exp: &Experiment) -> Self {
-        let a = &exp.algo;
-        A2poOptions {
-            order: a.order.unwrap_or(AgentOrder::SemiGreedy),
-            blocks: a.blocks.unwrap_or(3),
-            cumulative: a.cumulative_blocks.unwrap_or(true),
-            two_stage: a.two_stage.unwrap_or(true),
-            tuner: a.clip_tuner.unwrap_or(ClipTuner::WeightRp),
-            others_clip: a.others_clip.unwrap_or(0.1),
-            trace: a.trace.unwrap_or(true),
-            trace_lambda: a.trace_lambda.unwrap_or(TraceLambda::Single),
-        }
+/// A2PO's own settings (the algorithm is A2PO: [`super::kind`] sends only it here).
+fn options(exp: &Experiment) -> A2poOptions {
+    match &exp.algo {
+        AlgoSection::A2po(o) => o.clone(),
+        other => unreachable!("A2PO's options of algorithm {}", other.name().name()),
     }
 }
 
@@ -127,7 +97,7 @@ impl super::Kind for A2poKind {
     /// `ceil(epochs / blocks) x blocks x (2 with two_stage) x minibatches` (the critic-only
     /// passes included).
     fn passes_per_update(&self, exp: &Experiment, n: usize) -> usize {
-        let o = A2poOptions::of(exp);
+        let o = options(exp);
         let blocks = o.blocks.clamp(1, n.max(1));
         exp.ppo.epochs.div_ceil(blocks) * blocks * if o.two_stage { 2 } else { 1 } * exp.ppo.minibatches
     }
@@ -173,14 +143,14 @@ impl A2po {
             value_norm: agents[0].value_norm.clone(),
             chunk_len: agents[0].chunk_len,
             agents,
-            opts: A2poOptions::of(exp),
+            opts: options(exp),
             gamma: exp.ppo.gamma,
             lambda: exp.ppo.gae_lambda,
         }
     }
 
     fn shared(exp: &Experiment) -> bool {
-        exp.algo.shared_policy.unwrap_or(true)
+        options(exp).shared_policy
     }
 
     /// Fresh networks drawn from `seed`.
@@ -378,7 +348,7 @@ impl A2po {
     /// Every agent's clip parameter for this order: `weight_rp` from the current ratios
     /// `log_ratio` (none yet: every one is 1), `near_linear` by position in `seq`.
     fn clips(&self, seq: &[usize], log_ratio: Option<&[f32]>, n: usize, clip: f32) -> Vec<f32> {
-        match (self.opts.tuner, log_ratio) {
+        match (self.opts.clip_tuner, log_ratio) {
             (ClipTuner::WeightRp, Some(lr_all)) => weight_rp_clips(lr_all, n, clip),
             (ClipTuner::NearLinear, _) => near_linear_clips(seq, clip),
             _ => vec![clip; n],
@@ -475,14 +445,14 @@ impl A2po {
         let mut total = UpdateStats::default();
         for p in 0..ppo.epochs.div_ceil(blocks) {
             // Ratios at the start of the epoch (every one is 1 at p = 0).
-            let log_ratio = (p > 0 && (self.opts.trace || self.opts.tuner == ClipTuner::WeightRp))
+            let log_ratio = (p > 0 && (self.opts.trace || self.opts.clip_tuner == ClipTuner::WeightRp))
                 .then(|| self.buffer_log_ratios(buf, &all));
             if let (true, Some(lr_all)) = (self.opts.trace, log_ratio.as_ref()) {
                 self.retrace(buf, lr_all, &all, &all, work);
             }
             let seq = agent_order(self.opts.order, &agent_scores(&initial, &buf.values, n), rng);
             let eps = self.clips(&seq, log_ratio.as_deref(), n, ppo.clip);
-            for (b, ids) in agent_blocks(&seq, blocks, self.opts.cumulative).iter().enumerate() {
+            for (b, ids) in agent_blocks(&seq, blocks, self.opts.cumulative_blocks).iter().enumerate() {
                 if b > 0 && self.opts.trace {
                     let lr_now = self.buffer_log_ratios(buf, &all);
                     self.retrace(buf, &lr_now, &all, ids, work);
@@ -514,7 +484,7 @@ impl A2po {
             let preceding = &seq[..pos];
             // Only the preceding agents' ratios are needed (weight_rp reads every agent's).
             let needed: Vec<usize> =
-                if self.opts.tuner == ClipTuner::WeightRp { (0..n).collect() } else { preceding.to_vec() };
+                if self.opts.clip_tuner == ClipTuner::WeightRp { (0..n).collect() } else { preceding.to_vec() };
             let log_ratio = (pos > 0).then(|| self.buffer_log_ratios(buf, &needed));
             if let (true, Some(lr_all)) = (self.opts.trace, log_ratio.as_ref()) {
                 self.retrace(buf, lr_all, preceding, &[k], work);

@@ -35,7 +35,7 @@ use srsv_model::mappo::net::{MappoBatch, MappoNet};
 use super::{Algorithm, action_kind, model_err};
 use crate::buffer::{Buffer, BufferShape, host};
 use crate::clip::clip_global_norm;
-use crate::config::{AlgoName, Engine, Experiment, PpoSection};
+use crate::config::{Engine, Experiment, PpoSection};
 use crate::error::{Error, Result};
 use crate::loss::{LossCoefs, PpoData, PpoTerms, diverged, entropy_coef, value_loss};
 use crate::policy::RolloutPolicy;
@@ -46,16 +46,17 @@ use crate::value_norm::ValueNorm;
 /// The critic's optimiser state in a checkpoint folder (the actor's is [`OPTIM_FILE`]).
 pub const CRITIC_OPTIM_FILE: &str = "critic_optim.bpk";
 
-/// MAPPO's network configuration for an experiment on envs of `spec`.
+/// MAPPO's network configuration for an experiment on envs of `spec` (the algorithm is MAPPO,
+/// rMAPPO or A2PO: [`super::kind`] sends only those here).
 pub fn mappo_config(exp: &Experiment, spec: &EnvSpec) -> MappoConfig {
-    let a = &exp.algo;
+    let (n, recurrent) = exp.algo.mappo_net().expect("an algorithm with MAPPO's networks");
     let mut c = MappoConfig::new(spec.obs_dim, spec.agent_state_dim, action_kind(spec));
-    c.recurrent = a.name == AlgoName::Rmappo || (a.name == AlgoName::A2po && a.recurrent == Some(true));
-    c.hidden = a.hidden.unwrap_or(c.hidden);
-    c.layers = a.layers.unwrap_or(c.layers);
-    c.activation = a.activation.unwrap_or(c.activation);
-    c.policy_gain = a.policy_gain.unwrap_or(c.policy_gain);
-    c.log_std_init = a.log_std_init.unwrap_or(c.log_std_init);
+    c.recurrent = recurrent;
+    c.hidden = n.hidden;
+    c.layers = n.layers;
+    c.activation = n.activation;
+    c.policy_gain = n.policy_gain;
+    c.log_std_init = n.log_std_init;
     c
 }
 
@@ -160,8 +161,8 @@ impl Mappo {
             critic_optim: adam(&exp.ppo),
             value_norm: ValueNorm::new(exp.ppo.value_norm),
             ppo: exp.ppo.clone(),
-            critic_lr: exp.algo.critic_lr.unwrap_or(exp.ppo.lr),
-            chunk_len: if recurrent { exp.algo.chunk_len.unwrap_or(10) } else { 1 },
+            critic_lr: exp.algo.mappo_net().expect("an algorithm with MAPPO's networks").0.critic_lr,
+            chunk_len: if recurrent { exp.algo.chunk_len() } else { 1 },
         }
     }
 
@@ -584,7 +585,7 @@ mod tests {
         let mut envs = VecEnv::new(3, 1, "env", true, |_| exp.env.build()).unwrap();
         envs.reset().unwrap();
         let spec = envs.spec().clone();
-        let algo = super::super::kind(exp.algo.name).create(&exp, &spec, 5, &Device::flex().autodiff()).unwrap();
+        let algo = super::super::kind(exp.algo.name()).create(&exp, &spec, 5, &Device::flex().autodiff()).unwrap();
         let policy = algo.policy();
         let mut col =
             crate::rollout::Collector::new(envs, 9, false, policy.memory_width(), policy.needs_states(), true);

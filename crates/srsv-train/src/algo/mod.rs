@@ -80,7 +80,7 @@ pub trait Kind: Sync {
 
     /// How the training log names it.
     fn describe(&self, exp: &Experiment) -> String {
-        exp.algo.name.name().to_string()
+        exp.algo.name().name().to_string()
     }
 }
 

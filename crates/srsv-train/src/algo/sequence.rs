@@ -53,7 +53,7 @@ impl super::Kind for SequenceKind {
     }
 
     fn describe(&self, exp: &Experiment) -> String {
-        format!("{} (value {})", exp.algo.name.name(), exp.model.value.name())
+        format!("{} (value {})", exp.algo.name().name(), exp.model.value.name())
     }
 }
 
