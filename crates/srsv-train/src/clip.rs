@@ -48,7 +48,7 @@ pub fn global_norm<M: Module>(module: &M, grads: &GradientsParams) -> f32 {
 pub fn clip_global_norm<M: Module>(module: &M, grads: &mut GradientsParams, max_norm: f32) -> f32 {
     let norm = global_norm(module, grads);
     if norm.is_finite() && norm > max_norm {
-        let coef = max_norm / (norm + 1e-6);
+        let coef = crate::step::clip_coef(norm, max_norm);
         module.visit(&mut Scale { grads, coef });
     }
     norm

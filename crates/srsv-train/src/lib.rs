@@ -19,6 +19,7 @@ pub mod profile;
 pub mod rollout;
 pub mod run_dir;
 pub mod stats;
+pub mod step;
 pub mod tensorboard;
 pub mod trainer;
 pub mod value_norm;

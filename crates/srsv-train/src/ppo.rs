@@ -34,6 +34,7 @@ use crate::clip::clip_global_norm;
 use crate::config::{Engine, PpoSection, ValueBranches};
 use crate::error::{Error, Result};
 use crate::loss::{LossCoefs, PpoData, PpoTerms, diverged, entropy_coef, value_loss};
+use crate::step::{self, GroupStep};
 use crate::value_norm::ValueNorm;
 
 /// Averages over the gradient steps of one update.
@@ -382,18 +383,14 @@ impl Learner {
             return Err(diverged(out.total, out.policy, out.value, out.entropy));
         }
         let norm = grads.iter().map(|&g| f64::from(g) * f64::from(g)).sum::<f64>().sqrt() as f32;
-        if !norm.is_finite() {
-            return Err(Error::Internal(format!(
-                "non-finite gradient norm {norm}: stopping; the last checkpoint is intact"
-            )));
-        }
-        if norm > c.max_grad_norm {
-            let coef = c.max_grad_norm / (norm + 1e-6);
+        step::check_norms(&[("network", norm)])?;
+        let coef = step::clip_coef(norm, c.max_grad_norm);
+        if coef != 1.0 {
             grads.iter_mut().for_each(|g| *g *= coef);
         }
         let net = self.net.take().expect("model present");
         let gp = flat.gradients(&grads, &net.device().without_autodiff());
-        let net = self.optim.step(lr, net, gp);
+        let net = step::apply(net, vec![GroupStep { optim: &mut self.optim, lr, grads: gp }]);
         flat.refresh(&net);
         self.net = Some(net);
         Ok(UpdateStats {
@@ -459,13 +456,11 @@ impl Learner {
         }
         let mut grads = GradientsParams::from_grads(loss.backward(), &net);
         let norm = clip_global_norm(&net, &mut grads, c.max_grad_norm);
-        if !norm.is_finite() {
+        if let Err(e) = step::check_norms(&[("network", norm)]) {
             self.net = Some(net);
-            return Err(Error::Internal(format!(
-                "non-finite gradient norm {norm}: stopping; the last checkpoint is intact"
-            )));
+            return Err(e);
         }
-        self.net = Some(self.optim.step(lr, net, grads));
+        self.net = Some(step::apply(net, vec![GroupStep { optim: &mut self.optim, lr, grads }]));
         Ok(UpdateStats { grad_norm: f64::from(norm), ..stats })
     }
 }

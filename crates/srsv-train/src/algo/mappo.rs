@@ -41,6 +41,7 @@ use crate::loss::{LossCoefs, PpoData, PpoTerms, diverged, entropy_coef, value_lo
 use crate::policy::RolloutPolicy;
 use crate::ppo::UpdateStats;
 use crate::run_dir::OPTIM_FILE;
+use crate::step::{self, GroupStep};
 use crate::value_norm::ValueNorm;
 
 /// The critic's optimiser state in a checkpoint folder (the actor's is [`OPTIM_FILE`]).
@@ -123,6 +124,25 @@ pub struct Mappo {
     pub(super) chunk_len: usize,
     /// Flat weights for the fused engine (feed-forward MAPPO with `ppo.engine = "fused"`).
     flat: Option<MappoFlat>,
+}
+
+/// MAPPO's two parameter groups: the actor's step (unless `update_actor` is false: A2PO's
+/// critic-only stage), then the critic's.
+fn groups<'a>(
+    actor: &'a mut ModuleOptimizer,
+    critic: &'a mut ModuleOptimizer,
+    update_actor: bool,
+    lr: f64,
+    critic_lr: f64,
+    actor_grads: GradientsParams,
+    critic_grads: GradientsParams,
+) -> Vec<GroupStep<'a>> {
+    let mut g = Vec::with_capacity(2);
+    if update_actor {
+        g.push(GroupStep { optim: actor, lr, grads: actor_grads });
+    }
+    g.push(GroupStep { optim: critic, lr: critic_lr, grads: critic_grads });
+    g
 }
 
 fn adam(ppo: &PpoSection) -> ModuleOptimizer {
@@ -321,17 +341,16 @@ impl Mappo {
             return Err(diverged(out.total, out.policy, out.value, out.entropy));
         }
         let (norm, critic_norm) = (flat.group_norm(&grads, true), flat.group_norm(&grads, false));
-        if !(norm.is_finite() && critic_norm.is_finite()) {
-            return Err(Error::Diverged(format!("non-finite gradient norm (actor {norm}, critic {critic_norm})")));
-        }
+        step::check_norms(&[("actor", norm), ("critic", critic_norm)])?;
         // Each group clipped to its own norm, as MAPPO's two clip_grad_norm_ calls.
-        let scale = |n: f32| if n > c.max_grad_norm { c.max_grad_norm / (n + 1e-6) } else { 1.0 };
         let net = self.net.take().expect("model present");
         let device = net.device().without_autodiff();
-        let ga = flat.gradients(&grads, true, scale(norm), &device);
-        let gc = flat.gradients(&grads, false, scale(critic_norm), &device);
-        let net = if update_actor { self.actor_optim.step(lr, net, ga) } else { net };
-        let net = self.critic_optim.step(critic_lr, net, gc);
+        let ga = flat.gradients(&grads, true, step::clip_coef(norm, c.max_grad_norm), &device);
+        let gc = flat.gradients(&grads, false, step::clip_coef(critic_norm, c.max_grad_norm), &device);
+        let net = step::apply(
+            net,
+            groups(&mut self.actor_optim, &mut self.critic_optim, update_actor, lr, critic_lr, ga, gc),
+        );
         flat.refresh(&net).map_err(|e| Error::Internal(e.to_string()))?;
         self.net = Some(net);
         Ok(UpdateStats {
@@ -418,12 +437,13 @@ impl Mappo {
         let mut critic_g = GradientsParams::from_module(&mut grads, &net.critic);
         let norm = clip_global_norm(&net.actor, &mut actor_g, c.max_grad_norm);
         let critic_norm = clip_global_norm(&net.critic, &mut critic_g, c.max_grad_norm);
-        if !(norm.is_finite() && critic_norm.is_finite()) {
+        if let Err(e) = step::check_norms(&[("actor", norm), ("critic", critic_norm)]) {
             self.net = Some(net);
-            return Err(Error::Diverged(format!("non-finite gradient norm (actor {norm}, critic {critic_norm})")));
+            return Err(e);
         }
-        let net = if update_actor { self.actor_optim.step(lr, net, actor_g) } else { net };
-        self.net = Some(self.critic_optim.step(critic_lr, net, critic_g));
+        let groups =
+            groups(&mut self.actor_optim, &mut self.critic_optim, update_actor, lr, critic_lr, actor_g, critic_g);
+        self.net = Some(step::apply(net, groups));
         Ok(UpdateStats { grad_norm: f64::from(norm), ..stats })
     }
 }
