@@ -103,7 +103,7 @@ impl AlgoSection {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct AlgoKeys {
-    /// `"srsv"`, `"mat"`, `"mappo"` or `"rmappo"` (configs without it: `"mat"` when
+    /// `"srsv"`, `"mat"`, `"mappo"`, `"rmappo"` or `"a2po"` (configs without it: `"mat"` when
     /// `model.value = "mat"`, else `"srsv"`).
     pub name: AlgoName,
     /// `"srsv"` (one shared recipe, the default) or `"original"` (the algorithm's own).
