@@ -18,8 +18,10 @@ tensorboardX logs and, at the end, ``summary.json``; ``--log FILE`` also tees th
 (``crates/srsv-lab/src/claims.rs``): ``RUN/eval.jsonl`` (their greedy evaluations' win rate at
 each logged step, a format change only), ``RUN/config.toml`` (``srsv config show`` of
 ``--srsv-config`` with ``--srsv-set``: the srsv recipe with the same settings, so the budget and
-the seed are the run's), ``RUN/metrics.csv`` (one row: the run's wall time) and
-``RUN/external.json`` (what ran: repository, commit, command line, wall time).
+the seed are the run's), ``RUN/metrics.csv`` (one row: the run's wall time),
+``RUN/their_summary.json`` (their ``summary.json`` as written: their losses, entropy, grad norms
+and training win rate) and ``RUN/external.json`` (what ran: repository, commit, command line,
+wall time).
 """
 
 import argparse
@@ -130,6 +132,10 @@ def write_run(out, a, theirs, src, started, wall_s):
     os.makedirs(out, exist_ok=False)
     with open(os.path.join(out, "config.toml"), "w") as f:
         f.write(config)
+    # Their own training statistics (losses, entropy, grad norms, training win rate), as logged.
+    with open(os.path.join(out, "their_summary.json"), "w") as f:
+        json.dump(scalars, f)
+        f.write("\n")
     points = sorted((int(step), float(v)) for _, step, v in scalars[keys[0]])
     with open(os.path.join(out, "eval.jsonl"), "w") as f:
         for step, v in points:
