@@ -39,7 +39,7 @@ def main():
     p.add_argument("--budget", type=float, required=True, help="env steps per run")
     p.add_argument("runs", nargs="+", metavar="SET=RUN_DIR", help="a run and the label of its evaluation set")
     a = p.parse_args()
-    by_set, train = {}, {}
+    by_set = {}
     for item in a.runs:
         label, run = item.split("=", 1)
         by_set.setdefault(label, []).append((run, area(curve(run), a.budget)))

@@ -90,7 +90,7 @@ impl AlgoSection {
     pub fn chunk_len(&self) -> usize {
         match self {
             AlgoSection::Rmappo(o) => o.chunk_len,
-            AlgoSection::A2po(o) if o.recurrent => o.chunk_len.unwrap_or(1),
+            AlgoSection::A2po(o) if o.recurrent => o.chunk_len.expect("a recurrent A2PO reads its chunk length"),
             _ => 1,
         }
     }
@@ -195,7 +195,12 @@ impl TryFrom<AlgoKeys> for AlgoSection {
             AlgoName::A2po => AlgoSection::A2po(A2poOptions {
                 profile: k.profile,
                 net: net(&k)?,
-                chunk_len: k.chunk_len,
+                // A GRU trains on chunks: a recurrent A2PO must have its length.
+                chunk_len: if k.recurrent == Some(true) {
+                    Some(need(k.chunk_len, "chunk_len", name)?)
+                } else {
+                    k.chunk_len
+                },
                 recurrent: need(k.recurrent, "recurrent", name)?,
                 shared_policy: need(k.shared_policy, "shared_policy", name)?,
                 order: need(k.order, "order", name)?,
