@@ -410,9 +410,10 @@ fn the_paper_sweep_files_resolve_and_write_their_slurm_scripts() {
     // The claim files' sweep files: Table 1 (laptop 2, paper 1), Table 2 (1 per budget), Table 3
     // and w/o pi (laptop 2 on 3m, paper 3), the architectures (laptop 1, paper 1), SMAC 3s5z
     // (laptop 2), MMM2 (laptop 1, paper 2), 8m_vs_9m (paper 2), HalfCheetah (4 per budget), the
-    // cross-check against the original MAT and rMAPPO (laptop 2 on 3m, 1 on 3s5z); and the six
-    // others.
-    assert_eq!(checked, 3 + 2 + 5 + 2 + 2 + 3 + 2 + 8 + 3 + 6);
+    // cross-check against the original MAT and rMAPPO (laptop 2 on 3m, 1 on 3s5z), SMAC's
+    // difficulty (laptop 2: 3s5z against StarCraft II's enemy, the other maps against both); and
+    // the six others.
+    assert_eq!(checked, 3 + 2 + 5 + 2 + 2 + 3 + 2 + 8 + 3 + 2 + 6);
 }
 
 /// `srsv paper run|report` on a claim file over a tiny sweep: the sweep trains into
