@@ -255,6 +255,9 @@ pub struct Claim {
     pub metric: Option<String>,
     /// A smaller value of `metric` is better (with `metric`).
     pub lower_is_better: Option<bool>,
+    /// `compare` on each seed's difference (`paired = true`: the groups have the same seeds,
+    /// seed s of each the same training or the same env seeds), the seeds resampled in pairs.
+    pub paired: bool,
 }
 
 /// One budget's sweeps.
@@ -387,6 +390,8 @@ struct RawClaim {
     compare: Option<Vec<String>>,
     gap_grows: Option<RawGap>,
     margin: Option<f64>,
+    #[serde(default)]
+    paired: bool,
     note: Option<String>,
     metric: Option<String>,
     lower_is_better: Option<bool>,
@@ -620,8 +625,8 @@ impl ClaimFile {
                     if g.from >= g.to || g.a == g.b {
                         return Err(bad(format!("{at}: `gap_grows`: expected two groups and from < to")));
                     }
-                    if c.margin.is_some() {
-                        return Err(bad(format!("{at}: `margin` does not apply to `gap_grows`")));
+                    if c.margin.is_some() || c.paired {
+                        return Err(bad(format!("{at}: `margin` and `paired` do not apply to `gap_grows`")));
                     }
                     ClaimKind::GapGrows { a: g.a, b: g.b, from: g.from, to: g.to }
                 }
@@ -639,6 +644,7 @@ impl ClaimFile {
                 note: c.note,
                 metric: c.metric,
                 lower_is_better: c.lower_is_better,
+                paired: c.paired,
             });
         }
         Ok(ClaimFile {
@@ -745,6 +751,11 @@ compare = ["srsv >= mat", "mat >> mappo"]
         let ClaimKind::All(cmp) = &f.claims[2].kind else { panic!() };
         assert_eq!(cmp[0].relation, Relation::AtLeast(0.02));
         assert_eq!(cmp[1].relation, Relation::MuchGreater(0.02));
+        assert!(!f.claims[2].paired, "unpaired unless asked");
+        let p =
+            ClaimFile::load(&write(&dir, "p.toml", &GOOD.replacen("margin = 0.02", "margin = 0.02\npaired = true", 1)))
+                .unwrap();
+        assert!(p.claims[2].paired);
         assert_eq!(parse_compare("ours ~ original", None).unwrap().relation, Relation::Within(WITHIN_MARGIN));
         assert_eq!(parse_compare("ours ~ original", Some(0.2)).unwrap().relation, Relation::Within(0.2));
         assert_eq!(f.groups_named(), vec!["srsv", "wo", "mat", "mappo"]);
@@ -819,6 +830,8 @@ compare = ["a >= b"]
             ("id = \"ge\"", "id = \"between\"", "claims[2] (between): `id` used twice"),
             ("id = \"ge\"", "id = \"../x\"", "claims[2] (../x): `id`:"),
             ("measure = \"window\"", "measure = \"window\"\nthreshold = 3", "`threshold` does not apply"),
+            ("gap_grows =", "paired = true\ngap_grows =", "`margin` and `paired` do not apply to `gap_grows`"),
+            ("gap_grows =", "paired = 1\ngap_grows =", "invalid type: integer `1`, expected a boolean"),
         ] {
             assert!(GOOD.contains(from), "{from}");
             let p = write(&dir, "bad.toml", &GOOD.replacen(from, to, 1));

@@ -343,9 +343,14 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
     } else {
         ""
     };
+    let paired = if file.claims.iter().any(|c| c.paired) {
+        " A comparison \"paired by seed\" is of two groups with the same seeds: its difference is the mean of each seed's difference and its interval resamples the seeds in pairs."
+    } else {
+        ""
+    };
     let _ = writeln!(
         md,
-        "A comparison `A >= B` holds when the 95% interval of the difference (\"A better\" positive) lies above -margin, `A > B` above 0, `A >> B` above +margin; it does not hold when the interval lies wholly below that bound;{within} otherwise it is undecided (≈), with the seeds per group that would decide it at the observed spread (n x (half-width / distance to the bound)^2). For the SRT, better is fewer steps, margins are fractions of the budget and a seed that never reaches the threshold counts as the budget. A claim holds when all its comparisons hold, does not hold when any does not.\n"
+        "A comparison `A >= B` holds when the 95% interval of the difference (\"A better\" positive) lies above -margin, `A > B` above 0, `A >> B` above +margin; it does not hold when the interval lies wholly below that bound;{within} otherwise it is undecided (≈), with the seeds per group that would decide it at the observed spread (n x (half-width / distance to the bound)^2). For the SRT, better is fewer steps, margins are fractions of the budget and a seed that never reaches the threshold counts as the budget. A claim holds when all its comparisons hold, does not hold when any does not.{paired}\n"
     );
     let mut verdicts = Vec::new();
     let mut rows = Vec::new();
@@ -379,7 +384,7 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
                 let Measure::Checkpoint { at, .. } = claim.measure else { unreachable!() };
                 (format!("not measured (budget {budget} does not evaluate checkpoint {})", at.name()), String::new())
             }
-            Err(m) => (format!("not measured ({} has no value)", m.0), String::new()),
+            Err(m) => (format!("not measured ({})", m.0), String::new()),
         };
         verdicts.push((claim.id.clone(), res.as_ref().ok().map(|r| r.verdict)));
         summary.push(serde_json::json!({

@@ -165,6 +165,14 @@ pub fn compare(a: &[f64], b: &[f64], rel: Relation) -> Comparison {
     decided(diff, ci_low, ci_high, (a.len(), b.len()), rel)
 }
 
+/// Compares two groups seed by seed: `d` holds each seed's A - B (the groups have the same
+/// seeds, e.g. one training measured two ways). The interval resamples the seeds, each keeping
+/// its pair, so what the seeds share cancels out of the difference.
+pub fn compare_paired(d: &[f64], rel: Relation) -> Comparison {
+    let (ci_low, ci_high) = stratified_ci(&[d], |x| mean(&x[0]), RESAMPLES, BOOTSTRAP_SEED);
+    decided(mean(d), ci_low, ci_high, (d.len(), d.len()), rel)
+}
+
 /// Fewer seeds than this in either group decide nothing: the bootstrap cannot see the spread of
 /// a group of one or two seeds, so its interval would be the other group's alone.
 pub const MIN_SEEDS: usize = 3;

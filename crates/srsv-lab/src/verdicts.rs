@@ -163,9 +163,15 @@ pub struct ClaimResult {
     pub verdict: Verdict,
 }
 
-/// A claim cannot be decided: a group it names has no value.
+/// A claim cannot be decided, and why (a group it names has no value, ...).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Missing(pub String);
+
+impl Missing {
+    fn no_value(group: &str) -> Missing {
+        Missing(format!("{group} has no value"))
+    }
+}
 
 fn scale(measure: Measure, groups: &[&Group]) -> f64 {
     match measure {
@@ -196,7 +202,7 @@ fn combine(parts: &[Decided]) -> Verdict {
 pub fn decide(claim: &Claim, groups: &[Group], metric: &str, metric_lower: bool) -> Result<ClaimResult, Missing> {
     let metric = claim.metric.as_deref().unwrap_or(metric);
     let metric_lower = claim.lower_is_better.unwrap_or(if claim.metric.is_some() { false } else { metric_lower });
-    let find = |name: &str| groups.iter().find(|g| g.label == name).ok_or_else(|| Missing(name.to_string()));
+    let find = |name: &str| groups.iter().find(|g| g.label == name).ok_or_else(|| Missing::no_value(name));
     let lower = claim.measure.lower_is_better(metric_lower);
     let sign = if lower { -1.0 } else { 1.0 };
     let parts = match &claim.kind {
@@ -212,16 +218,33 @@ pub fn decide(claim: &Claim, groups: &[Group], metric: &str, metric_lower: bool)
                     Relation::Within(m) => Relation::Within(m * s),
                     Relation::Greater => Relation::Greater,
                 };
-                let va: Vec<f64> = group_values(ga, claim.measure, metric).iter().map(|v| sign * v.value).collect();
-                let vb: Vec<f64> = group_values(gb, claim.measure, metric).iter().map(|v| sign * v.value).collect();
+                // One (seed, value) per run, in seed order.
+                let per_seed = |g: &Group| -> Vec<(u64, f64)> {
+                    group_values(g, claim.measure, metric).iter().map(|v| (v.seed, sign * v.value)).collect()
+                };
+                let (va, vb) = (per_seed(ga), per_seed(gb));
                 if va.is_empty() {
-                    return Err(Missing(a.clone()));
+                    return Err(Missing::no_value(a));
                 }
                 if vb.is_empty() {
-                    return Err(Missing(b.clone()));
+                    return Err(Missing::no_value(b));
                 }
-                let cmp = seed_stats::compare(&va, &vb, rel);
-                parts.push(Decided { what: format!("{a} {} {b}", relation.symbol()), cmp, bound: rel.threshold() });
+                let what = format!("{a} {} {b}", relation.symbol());
+                let (cmp, what) = if claim.paired {
+                    // Both groups hold exactly the same seeds, each once (sorted, so zip pairs them).
+                    let seeds = |v: &[(u64, f64)]| v.iter().map(|p| p.0).collect::<Vec<_>>();
+                    if seeds(&va) != seeds(&vb) || seeds(&va).windows(2).any(|w| w[0] == w[1]) {
+                        return Err(Missing(format!(
+                            "{a} and {b} do not have the same seeds, each once (the claim is paired)"
+                        )));
+                    }
+                    let d: Vec<f64> = va.iter().zip(&vb).map(|(x, y)| x.1 - y.1).collect();
+                    (seed_stats::compare_paired(&d, rel), format!("{what}, paired by seed"))
+                } else {
+                    let values = |v: &[(u64, f64)]| v.iter().map(|p| p.1).collect::<Vec<f64>>();
+                    (seed_stats::compare(&values(&va), &values(&vb), rel), what)
+                };
+                parts.push(Decided { what, cmp, bound: rel.threshold() });
             }
             parts
         }
@@ -241,10 +264,10 @@ pub fn decide(claim: &Claim, groups: &[Group], metric: &str, metric_lower: bool)
             };
             let (pa, pb) = (pairs(ga), pairs(gb));
             if pa.is_empty() {
-                return Err(Missing(format!("{a} at {from} and {to} agents")));
+                return Err(Missing::no_value(&format!("{a} at {from} and {to} agents")));
             }
             if pb.is_empty() {
-                return Err(Missing(format!("{b} at {from} and {to} agents")));
+                return Err(Missing::no_value(&format!("{b} at {from} and {to} agents")));
             }
             let cmp = gap_growth(&pa, &pb);
             vec![Decided { what: format!("gap({a} - {b}) at {to} > at {from}"), cmp, bound: 0.0 }]
@@ -395,6 +418,7 @@ mod tests {
             note: None,
             metric: None,
             lower_is_better: None,
+            paired: false,
         };
         let r = decide(&claim(&["fast > slow"]), &groups, "win_rate", false).unwrap();
         assert_eq!(r.verdict, Verdict::Holds);
@@ -412,7 +436,51 @@ mod tests {
         let r = decide(&claim(&["slow >= fast"]), &groups, "win_rate", false).unwrap();
         assert_eq!(r.parts[0].bound, -50.0);
         assert_eq!(r.verdict, Verdict::DoesNotHold);
-        assert_eq!(decide(&claim(&["fast > nope"]), &groups, "win_rate", false).unwrap_err(), Missing("nope".into()));
+        assert_eq!(
+            decide(&claim(&["fast > nope"]), &groups, "win_rate", false).unwrap_err(),
+            Missing("nope has no value".into())
+        );
+    }
+
+    /// One training measured two ways: seeds far apart, each seed's two values 0.01 apart. The
+    /// unpaired interval sees the seeds' spread; the paired one only the 0.01.
+    #[test]
+    fn a_paired_claim_is_decided_on_each_seeds_difference() {
+        let level = [0.2, 0.8, 0.4, 0.9, 0.5, 0.6];
+        let group = |label: &str, shift: f64, seeds: &[u64]| Group {
+            label: label.into(),
+            runs: seeds.iter().map(|&s| run(s, &[level[s as usize - 1] + shift; 5], 0.0)).collect(),
+        };
+        let groups = vec![
+            group("a", 0.0, &[1, 2, 3, 4, 5]),
+            group("b", -0.01, &[1, 2, 3, 4, 5]),
+            group("c", 0.0, &[1, 2, 3, 4, 6]),
+        ];
+        let claim = |compare: &str, paired: bool| Claim {
+            id: "c".into(),
+            paper: "p".into(),
+            evidence: None,
+            measure: Measure::Area,
+            kind: ClaimKind::All(vec![crate::claims::parse_compare(compare, Some(0.05)).unwrap()]),
+            note: None,
+            metric: None,
+            lower_is_better: None,
+            paired,
+        };
+        let unpaired = decide(&claim("a ~ b", false), &groups, "win_rate", false).unwrap();
+        assert!(matches!(unpaired.verdict, Verdict::Undecided { .. }), "{unpaired:?}");
+        let paired = decide(&claim("a ~ b", true), &groups, "win_rate", false).unwrap();
+        assert_eq!(paired.verdict, Verdict::Holds, "{paired:?}");
+        let c = &paired.parts[0].cmp;
+        assert!(
+            (c.diff - 0.01).abs() < 1e-9 && (c.ci_low - 0.01).abs() < 1e-9 && (c.ci_high - 0.01).abs() < 1e-9,
+            "{c:?}"
+        );
+        assert_eq!(paired.parts[0].what, "a ~ b, paired by seed");
+        assert!((unpaired.parts[0].cmp.diff - c.diff).abs() < 1e-12, "the same difference of means");
+        // Pairs need the same seeds on both sides.
+        let e = decide(&claim("a ~ c", true), &groups, "win_rate", false).unwrap_err();
+        assert!(e.0.contains("do not have the same seeds"), "{e:?}");
     }
 
     #[test]
