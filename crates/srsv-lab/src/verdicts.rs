@@ -233,7 +233,8 @@ pub fn decide(claim: &Claim, groups: &[Group], metric: &str, metric_lower: bool)
                 let (cmp, what) = if claim.paired {
                     // Both groups hold exactly the same seeds, each once (sorted, so zip pairs them).
                     let seeds = |v: &[(u64, f64)]| v.iter().map(|p| p.0).collect::<Vec<_>>();
-                    if seeds(&va) != seeds(&vb) || seeds(&va).windows(2).any(|w| w[0] == w[1]) {
+                    let (sa, sb) = (seeds(&va), seeds(&vb));
+                    if sa != sb || sa.windows(2).any(|w| w[0] == w[1]) {
                         return Err(Missing(format!(
                             "{a} and {b} do not have the same seeds, each once (the claim is paired)"
                         )));
