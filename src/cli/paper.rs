@@ -350,9 +350,23 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
                 plot_groups(&with, Some(m), CurveSource::Eval, Band::Ci95, &p)?;
                 md.push_str(&format!("![{m}](curves/{m}.png)\n"));
             }
-            // marl-eval's export holds the runs with a final evaluation (not external ones).
-            let trained_here: Vec<srsv_lab::report::Group> =
-                groups.iter().filter(|g| g.runs.iter().all(|r| r.final_eval.is_some())).cloned().collect();
+            // marl-eval's export holds the groups whose runs have a final evaluation at their
+            // training population (its absolute_metrics): not external runs, nor sweeps whose
+            // final evaluation is at other populations only (Table 2 trains 16 and 32 cars and
+            // evaluates 8).
+            let at_training = |r: &srsv_lab::report::RunData| {
+                let n = r.exp.env.agents().ok();
+                r.final_eval.as_ref().is_some_and(|f| n.is_some_and(|n| f.contains_key(&n)))
+            };
+            let (trained_here, left_out): (Vec<srsv_lab::report::Group>, Vec<srsv_lab::report::Group>) =
+                groups.iter().cloned().partition(|g| g.runs.iter().all(at_training));
+            if !left_out.is_empty() {
+                let names: Vec<&str> = left_out.iter().map(|g| g.label.as_str()).collect();
+                md.push_str(&format!(
+                    "\nmarl-eval's export (`marl_eval.json`, a cross-check) leaves out {}: no final evaluation at the training population.\n",
+                    names.join(", ")
+                ));
+            }
             for (f, text) in [
                 ("README.md", md.as_str()),
                 ("cells.csv", rep.cells_csv.as_str()),

@@ -5,6 +5,8 @@
 //! function here is deterministic for given sizes, so results never depend on thread counts.
 #![allow(unsafe_code)]
 
+pub use crate::expf::exp_in_place;
+
 /// A strided matrix view: element `(i, j)` is `data[i * rs + j * cs]`.
 #[derive(Clone, Copy, Debug)]
 pub struct View<'a> {
@@ -142,25 +144,56 @@ pub fn gelu_all(x: &mut [f32]) {
 }
 
 /// In-place LayerNorm of each `d`-row: `(x - mean) / sqrt(var + eps) * g + b` (population var).
+///
+/// Each row's sums add its elements in order, as `Iterator::sum` does (from -0.0); eight rows
+/// go at a time so that their additions overlap instead of waiting on one another (the same
+/// bits as one row after another).
 pub fn layer_norm_rows(x: &mut [f32], d: usize, g: &[f32], b: &[f32], eps: f32) {
-    for row in x.chunks_mut(d) {
+    const R: usize = 8;
+    if d == 0 {
+        return;
+    }
+    let mut blocks = x.chunks_exact_mut(R * d);
+    for blk in &mut blocks {
+        let mut mean = [-0.0f32; R];
+        for i in 0..d {
+            for (j, m) in mean.iter_mut().enumerate() {
+                *m += blk[j * d + i];
+            }
+        }
+        mean.iter_mut().for_each(|m| *m /= d as f32);
+        let mut var = [-0.0f32; R];
+        for i in 0..d {
+            for (j, q) in var.iter_mut().enumerate() {
+                let t = blk[j * d + i] - mean[j];
+                *q += t * t;
+            }
+        }
+        for (j, row) in blk.chunks_exact_mut(d).enumerate() {
+            let inv = 1.0 / (var[j] / d as f32 + eps).sqrt();
+            normalize_row(row, mean[j], inv, g, b);
+        }
+    }
+    for row in blocks.into_remainder().chunks_mut(d) {
         let mean = row.iter().sum::<f32>() / d as f32;
         let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
-        let inv = 1.0 / (var + eps).sqrt();
-        for ((v, g), b) in row.iter_mut().zip(g).zip(b) {
-            *v = (*v - mean) * inv * g + b;
-        }
+        normalize_row(row, mean, 1.0 / (var + eps).sqrt(), g, b);
+    }
+}
+
+#[inline]
+fn normalize_row(row: &mut [f32], mean: f32, inv: f32, g: &[f32], b: &[f32]) {
+    for ((v, g), b) in row.iter_mut().zip(g).zip(b) {
+        *v = (*v - mean) * inv * g + b;
     }
 }
 
 /// In-place softmax of a slice (max-subtracted).
 pub fn softmax(x: &mut [f32]) {
     let m = x.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let mut s = 0.0;
-    for v in x.iter_mut() {
-        *v = (*v - m).exp();
-        s += *v;
-    }
+    x.iter_mut().for_each(|v| *v -= m);
+    exp_in_place(x);
+    let s: f32 = x.iter().fold(0.0, |s, v| s + v);
     let inv = 1.0 / s;
     x.iter_mut().for_each(|v| *v *= inv);
 }
@@ -168,6 +201,60 @@ pub fn softmax(x: &mut [f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Eight rows at a time give the bits of the row-by-row LayerNorm (sums from -0.0 in
+    /// order), for any row count and width, zero rows included.
+    #[test]
+    fn layer_norm_in_blocks_equals_row_by_row() {
+        fn reference(x: &mut [f32], d: usize, g: &[f32], b: &[f32], eps: f32) {
+            for row in x.chunks_mut(d) {
+                let mean = row.iter().sum::<f32>() / d as f32;
+                let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+                let inv = 1.0 / (var + eps).sqrt();
+                for ((v, g), b) in row.iter_mut().zip(g).zip(b) {
+                    *v = (*v - mean) * inv * g + b;
+                }
+            }
+        }
+        for d in [1usize, 3, 8, 16, 64, 65] {
+            for rows in [0usize, 1, 7, 8, 9, 17, 40] {
+                let mut x: Vec<f32> = (0..rows * d).map(|i| ((i as f32 * 0.731).sin() * 3.0).powi(3)).collect();
+                if rows > 2 {
+                    x[2 * d..3 * d].fill(-0.0); // an all -0 row: its mean keeps the sign
+                }
+                let g: Vec<f32> = (0..d).map(|i| 1.0 + (i as f32).cos()).collect();
+                let b: Vec<f32> = (0..d).map(|i| if i % 2 == 0 { 0.0 } else { 0.1 * i as f32 }).collect();
+                let mut want = x.clone();
+                reference(&mut want, d, &g, &b, 1e-5);
+                layer_norm_rows(&mut x, d, &g, &b, 1e-5);
+                let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&x), bits(&want), "d = {d}, rows = {rows}");
+            }
+        }
+    }
+
+    /// The softmax's weights are `exp(x - max) / sum` with the sum in order.
+    #[test]
+    fn softmax_equals_the_scalar_loop() {
+        for n in [1usize, 3, 4, 8, 9, 33] {
+            let x: Vec<f32> = (0..n).map(|i| (i as f32 * 1.37).sin() * 7.0).collect();
+            let mut want = x.clone();
+            let m = want.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let mut s = 0.0;
+            for v in want.iter_mut() {
+                *v = (*v - m).exp();
+                s += *v;
+            }
+            let inv = 1.0 / s;
+            want.iter_mut().for_each(|v| *v *= inv);
+            let mut got = x;
+            softmax(&mut got);
+            assert_eq!(
+                got.iter().map(|f| f.to_bits()).collect::<Vec<_>>(),
+                want.iter().map(|f| f.to_bits()).collect::<Vec<_>>()
+            );
+        }
+    }
 
     #[test]
     fn matmul_matches_naive_with_strides() {

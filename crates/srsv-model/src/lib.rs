@@ -15,6 +15,7 @@ pub mod config;
 pub mod decoder;
 pub mod encoder;
 pub mod error;
+pub mod expf;
 pub mod flat;
 pub mod fused;
 pub mod heads;

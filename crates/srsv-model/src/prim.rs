@@ -165,57 +165,102 @@ fn lane_dot(a: &[f32], b: &[f32]) -> f32 {
 pub(crate) fn ln_fwd(w: &[f32], l: &LnL, d: usize, x: &[f32]) -> (Vec<f32>, LnTape) {
     let rows = x.len() / d;
     let (g, b) = (&w[l.g.clone()], &w[l.b.clone()]);
-    // Built by extension, not zero-filled then overwritten: these buffers are large.
-    let mut y = Vec::with_capacity(x.len());
-    let mut xhat = Vec::with_capacity(x.len());
-    let mut inv = Vec::with_capacity(rows);
-    for xr in x.chunks_exact(d) {
-        let mean = lane_sum(xr) / d as f32;
-        let at = xhat.len();
-        xhat.extend(xr.iter().map(|v| v - mean));
-        let xh = &mut xhat[at..];
-        let iv = 1.0 / (lane_dot(xh, xh) / d as f32 + LN_EPS).sqrt();
-        xh.iter_mut().for_each(|h| *h *= iv);
-        inv.push(iv);
-        y.extend(xh.iter().zip(g).zip(b).map(|((h, g), b)| h * g + b));
-    }
+    let mut xhat = x[..rows * d].to_vec();
+    let mut y = vec![0.0f32; rows * d];
+    let mut inv = vec![0.0f32; rows];
+    ln_fwd_rows(&mut xhat, &mut y, &mut inv, g, b, d);
     (y, LnTape { xhat, inv })
+}
+
+/// [`ln_fwd`]'s rows, `xhat` holding the input on entry. Compiled for AVX2 as well and picked
+/// at run time (the same operations in every version, so the same bits); plain loops only,
+/// since a generic callee (`extend`, `collect`) would not be inlined into the AVX2 version.
+#[allow(unsafe_code)] // `multiversion`'s run-time dispatch
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
+fn ln_fwd_rows(xhat: &mut [f32], y: &mut [f32], inv: &mut [f32], g: &[f32], b: &[f32], d: usize) {
+    for ((xh, yr), iv) in xhat.chunks_exact_mut(d).zip(y.chunks_exact_mut(d)).zip(inv.iter_mut()) {
+        let mean = lane_sum(xh) / d as f32;
+        for h in xh.iter_mut() {
+            *h -= mean;
+        }
+        let v = 1.0 / (lane_dot(xh, xh) / d as f32 + LN_EPS).sqrt();
+        for h in xh.iter_mut() {
+            *h *= v;
+        }
+        for (((o, h), g), b) in yr.iter_mut().zip(xh.iter()).zip(g).zip(b) {
+            *o = h * g + b;
+        }
+        *iv = v;
+    }
 }
 
 pub(crate) fn ln_bwd(w: &[f32], gr: &mut [f32], l: &LnL, d: usize, t: &LnTape, dy: &[f32]) -> Vec<f32> {
     let g = &w[l.g.clone()];
-    let mut dx = Vec::with_capacity(dy.len());
+    let rows = t.inv.len().min(dy.len() / d);
+    let mut dx = vec![0.0f32; rows * d];
     let mut dg = vec![0.0f32; d];
     let mut db = vec![0.0f32; d];
-    let mut dxh = vec![0.0f32; d];
-    for ((dyr, xh), &iv) in dy.chunks_exact(d).zip(t.xhat.chunks_exact(d)).zip(&t.inv) {
-        for (((o, &u), &h), (gj, bj)) in dxh.iter_mut().zip(dyr).zip(xh).zip(dg.iter_mut().zip(db.iter_mut())) {
-            *gj += u * h;
-            *bj += u;
-            *o = u;
-        }
-        dxh.iter_mut().zip(g).for_each(|(o, gj)| *o *= gj);
-        let m1 = lane_sum(&dxh) / d as f32;
-        let m2 = lane_dot(&dxh, xh) / d as f32;
-        dx.extend(dxh.iter().zip(xh).map(|(u, h)| iv * (u - m1 - h * m2)));
-    }
+    ln_bwd_rows(&mut dx, &mut dg, &mut db, g, &t.xhat, &t.inv, dy, d);
     add_into(&mut gr[l.g.clone()], &dg);
     add_into(&mut gr[l.b.clone()], &db);
     dx
 }
 
-/// `gelu` of every element; compiled for AVX2 as well and picked at run time (the same
-/// operations in every version, element by element, so the same bits).
+/// [`ln_bwd`]'s rows (see [`ln_fwd_rows`] on the AVX2 version).
+#[allow(unsafe_code, clippy::too_many_arguments)] // `multiversion`'s run-time dispatch
+#[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
+fn ln_bwd_rows(
+    dx: &mut [f32],
+    dg: &mut [f32],
+    db: &mut [f32],
+    g: &[f32],
+    xhat: &[f32],
+    inv: &[f32],
+    dy: &[f32],
+    d: usize,
+) {
+    let mut dxh = vec![0.0f32; d];
+    for (((dxr, dyr), xh), &iv) in dx.chunks_exact_mut(d).zip(dy.chunks_exact(d)).zip(xhat.chunks_exact(d)).zip(inv) {
+        for (((o, &u), &h), (gj, bj)) in dxh.iter_mut().zip(dyr).zip(xh).zip(dg.iter_mut().zip(db.iter_mut())) {
+            *gj += u * h;
+            *bj += u;
+            *o = u;
+        }
+        for (o, gj) in dxh.iter_mut().zip(g) {
+            *o *= gj;
+        }
+        let m1 = lane_sum(&dxh) / d as f32;
+        let m2 = lane_dot(&dxh, xh) / d as f32;
+        for ((o, u), h) in dxr.iter_mut().zip(&dxh).zip(xh) {
+            *o = iv * (u - m1 - h * m2);
+        }
+    }
+}
+
+/// `gelu` of every element.
+pub(crate) fn gelu_fwd(x: &[f32]) -> Vec<f32> {
+    let mut y = x.to_vec();
+    gelu_in_place(&mut y);
+    y
+}
+
+/// In-place `gelu`, compiled for AVX2 as well and picked at run time (the same operations in
+/// every version, element by element, so the same bits). A plain loop: a generic callee such
+/// as `collect` would not be inlined into the AVX2 version and would run the SSE code.
 #[allow(unsafe_code)] // `multiversion`'s run-time dispatch
 #[multiversion::multiversion(targets("x86_64+avx2", "x86_64+avx"))]
-pub(crate) fn gelu_fwd(x: &[f32]) -> Vec<f32> {
-    x.iter().map(|&v| gelu(v)).collect()
+fn gelu_in_place(x: &mut [f32]) {
+    for v in x.iter_mut() {
+        *v = gelu(*v);
+    }
 }
 
 pub(crate) fn gelu_bwd(x: &[f32], dy: &[f32]) -> Vec<f32> {
-    // exp(-x^2 / 2) first, one libm call per element; then the rest, which vectorises once the
-    // call is out of the loop. Each element sees the same operations in the same order.
-    let e: Vec<f32> = x.iter().map(|&v| (-0.5 * v * v).exp()).collect();
+    // exp(-x^2 / 2) first (f32::exp's bits, four lanes at a time); then the rest, which
+    // vectorises once the call is out of the loop. Each element sees the same operations in the
+    // same order.
+    let mut e: Vec<f32> = x.iter().map(|&v| -0.5 * v * v).collect();
+    crate::expf::exp_in_place(&mut e);
     let mut dx = dy.to_vec();
     gelu_bwd_rest(&mut dx, x, &e);
     dx

@@ -168,9 +168,15 @@ pub(crate) fn fused_fwd(
                             mx = mx.max(*x);
                         }
                     }
+                    // exp of every column at once (f32::exp's bits), then hidden ones zeroed: the
+                    // sum adds the same terms in the same order (a hidden column adds +0).
+                    sr.iter_mut().for_each(|x| *x -= mx);
+                    kernels::exp_in_place(sr);
                     let mut z = 0.0;
                     for (c, x) in sr.iter_mut().enumerate() {
-                        *x = if vis(c) { (*x - mx).exp() } else { 0.0 };
+                        if !vis(c) {
+                            *x = 0.0;
+                        }
                         z += *x;
                     }
                     let iz = 1.0 / z;
