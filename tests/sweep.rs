@@ -559,6 +559,18 @@ compare = ["srsv >= mat"]
     );
     let verdicts = std::fs::read_to_string(results.join("verdicts.csv")).unwrap();
     assert_eq!(verdicts.lines().count(), 1 + 5, "{verdicts}");
+    assert!(verdicts.starts_with("claim,comparison,diff,ci_low,ci_high,t_low,t_high,bound,"), "{verdicts}");
+    // Re-decided from its own archive: the same verdicts, every archived file kept whole, and
+    // the command says where the sweeps were.
+    let archived = results.join("sweeps");
+    let eval_before = std::fs::read(results.join("sweeps/grid/runs/mat_seed-3/eval.jsonl")).unwrap();
+    let o = srsv(&["paper", "report", c, "--sweeps", archived.to_str().unwrap(), "--results", r]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(results.join("verdicts.csv")).unwrap(), verdicts);
+    assert_eq!(std::fs::read(results.join("sweeps/grid/runs/mat_seed-3/eval.jsonl")).unwrap(), eval_before);
+    assert!(!eval_before.is_empty());
+    let readme2 = std::fs::read_to_string(results.join("README.md")).unwrap();
+    assert!(readme2.contains(&format!("--sweeps {}", archived.display())), "{readme2}");
     assert!(results.join("sweeps/grid/runs/mat_seed-3/evals/latest.json").is_file());
     // Other [evaluate] settings than the caches': refused until `paper run` evaluates again.
     let other = write(&d, "other.toml", &std::fs::read_to_string(&claims).unwrap().replace("seed = 7", "seed = 8"));

@@ -1,7 +1,7 @@
 //! `srsv paper run|report|list`: the paper's tables and figures as claim files
 //! (`configs/paper/NAME.toml`).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::Subcommand;
 use srsv_lab::claims::ClaimFile;
@@ -12,6 +12,9 @@ use srsv_lab::slurm::SlurmOptions;
 use srsv_train::run_dir::{check_output_dir, write_atomic};
 
 use super::UsageError;
+
+/// Where `paper run` puts the sweep folders and `paper report` reads them, unless told.
+const DEFAULT_SWEEPS: &str = "sweeps/paper";
 
 #[derive(Debug, Subcommand)]
 pub enum PaperCommand {
@@ -29,7 +32,7 @@ pub enum PaperCommand {
         #[arg(long, default_value_t = 1)]
         jobs: usize,
         /// Where the sweep folders go, one per sweep file.
-        #[arg(long, value_name = "DIR", default_value = "sweeps/paper")]
+        #[arg(long, value_name = "DIR", default_value = DEFAULT_SWEEPS)]
         sweeps: PathBuf,
         /// Submit the sweeps with `srsv sweep slurm` instead.
         #[arg(long)]
@@ -57,7 +60,8 @@ pub enum PaperCommand {
     /// seeds, tidy CSVs and curves.
     #[command(after_help = "Examples:
   srsv paper report table3 --budget laptop
-  srsv paper report table3 --budget laptop --partial --results /tmp/table3")]
+  srsv paper report table3 --budget laptop --partial --results /tmp/table3
+  srsv paper report table2 --sweeps docs/results/paper/table2-laptop/sweeps   # re-decide a committed report from its archive")]
     Report {
         /// A claim file: NAME (configs/paper/NAME.toml) or a path.
         name: String,
@@ -65,7 +69,7 @@ pub enum PaperCommand {
         #[arg(long, default_value = "laptop")]
         budget: String,
         /// Where its sweep folders are.
-        #[arg(long, value_name = "DIR", default_value = "sweeps/paper")]
+        #[arg(long, value_name = "DIR", default_value = DEFAULT_SWEEPS)]
         sweeps: PathBuf,
         /// The report folder (default: docs/results/paper/NAME-BUDGET).
         #[arg(long, value_name = "DIR")]
@@ -309,7 +313,12 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
                 commands: vec![
                     format!("srsv paper run {name} --budget {budget} --jobs 2"),
                     format!(
-                        "srsv paper report {name} --budget {budget}{}{}",
+                        "srsv paper report {name} --budget {budget}{}{}{}",
+                        if sweeps == Path::new(DEFAULT_SWEEPS) {
+                            String::new()
+                        } else {
+                            format!(" --sweeps {}", sweeps.display())
+                        },
                         if partial { " --partial" } else { "" },
                         trained_at.as_ref().map_or(String::new(), |c| format!(" --trained-at {c}"))
                     ),

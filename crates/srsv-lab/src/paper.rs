@@ -114,7 +114,8 @@ pub struct PaperReport {
     pub cells_csv: String,
     /// One row per (table, group, column, seed): value, censored.
     pub seeds_csv: String,
-    /// One row per claim part: claim, comparison, diff, ci_low, ci_high, bound, n_a, n_b, verdict.
+    /// One row per claim part: claim, comparison, diff, ci_low, ci_high (bootstrap), t_low, t_high
+    /// (Welch), bound, n_a, n_b, verdict.
     pub verdicts_csv: String,
     /// The verdict of each claim, in the file's order (`None`: a group had no value).
     pub verdicts: Vec<(String, Option<Verdict>)>,
@@ -265,8 +266,20 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
         .write_record(["table", "group", "column", "mean", "ci_low", "ci_high", "n", "std", "iqm", "censored"])
         .expect(written);
     seeds.write_record(["table", "group", "column", "seed", "value", "censored"]).expect(written);
-    verd.write_record(["claim", "comparison", "diff", "ci_low", "ci_high", "bound", "n_a", "n_b", "verdict"])
-        .expect(written);
+    verd.write_record([
+        "claim",
+        "comparison",
+        "diff",
+        "ci_low",
+        "ci_high",
+        "t_low",
+        "t_high",
+        "bound",
+        "n_a",
+        "n_b",
+        "verdict",
+    ])
+    .expect(written);
 
     let mut md = String::new();
     let _ = writeln!(md, "# {} ({budget} budget)\n", file.title);
@@ -339,7 +352,7 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
         |c| matches!(&c.kind, ClaimKind::All(list) if list.iter().any(|x| matches!(x.relation, Relation::Within(_)))),
     );
     let within = if alike {
-        " `A ~ B` (the two alike) holds when the interval lies within ±margin (default 0.10) and does not hold when it lies wholly outside;"
+        " `A ~ B` (the two alike) holds when the intervals lie within ±margin (default 0.10) and does not hold when they lie wholly outside;"
     } else {
         ""
     };
@@ -350,7 +363,7 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
     };
     let _ = writeln!(
         md,
-        "A comparison `A >= B` holds when the 95% interval of the difference (\"A better\" positive) lies above -margin, `A > B` above 0, `A >> B` above +margin; it does not hold when the interval lies wholly below that bound;{within} otherwise it is undecided (≈), with the seeds per group that would decide it at the observed spread (n x (half-width / distance to the bound)^2). For the SRT, better is fewer steps, margins are fractions of the budget and a seed that never reaches the threshold counts as the budget. A claim holds when all its comparisons hold, does not hold when any does not.{paired}\n"
+        "A comparison `A >= B` holds when the 95% intervals of the difference (\"A better\" positive) lie above -margin, `A > B` above 0, `A >> B` above +margin; it does not hold when they lie wholly below that bound;{within} otherwise it is undecided (≈), with the seeds per group that would decide it at the observed spread (n x (half-width / distance to the bound)^2). For the SRT, better is fewer steps, margins are fractions of the budget and a seed that never reaches the threshold counts as the budget. A claim holds when all its comparisons hold, does not hold when any does not. The intervals are two, and a verdict needs both: the stratified bootstrap's (the first, rliable's) and Welch's t interval (`t`; paired: the one-sample t interval of the seeds' differences), which keeps its 95% with 3-5 seeds, where the percentile bootstrap's covers about 82-88%.{paired}\n"
     );
     let mut verdicts = Vec::new();
     let mut rows = Vec::new();
@@ -370,6 +383,8 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
                         p.cmp.diff.to_string(),
                         p.cmp.ci_low.to_string(),
                         p.cmp.ci_high.to_string(),
+                        p.cmp.t_low.to_string(),
+                        p.cmp.t_high.to_string(),
                         p.bound.to_string(),
                         n.0.to_string(),
                         n.1.to_string(),
@@ -410,7 +425,9 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
         }
     }
     let header: Vec<String> =
-        ["claim", "the paper", "measure", "ours: difference [95% CI] (bound)", "verdict"].map(String::from).to_vec();
+        ["claim", "the paper", "measure", "ours: difference [95% bootstrap CI], t [95% Welch CI] (bound)", "verdict"]
+            .map(String::from)
+            .to_vec();
     md_table(&mut md, &header, &rows);
     if few_seeds {
         let _ = writeln!(
@@ -592,6 +609,13 @@ pub fn archive_sweep(src: &Path, dest: &Path) -> Result<()> {
         }
         Ok(())
     };
+    // A report re-decided from its own archive (`--sweeps <report>/sweeps`): the files are
+    // already there, and copying a file onto itself would empty it.
+    if let (Ok(a), Ok(b)) = (src.canonicalize(), dest.canonicalize())
+        && a == b
+    {
+        return Ok(());
+    }
     std::fs::create_dir_all(dest).map_err(|e| io(dest, e))?;
     for f in ["index.json", "sweep.toml"] {
         copy(src.join(f), dest.join(f))?;
@@ -629,8 +653,13 @@ fn parts_text(claim: &Claim, r: &ClaimResult) -> String {
     r.parts
         .iter()
         .map(|p| {
+            let t = if p.cmp.t_low.is_nan() {
+                String::new()
+            } else {
+                format!(", t [{}, {}]", signed(m, p.cmp.t_low), signed(m, p.cmp.t_high))
+            };
             format!(
-                "{}: {} [{}, {}] (bound {}; n = {}/{}; {})",
+                "{}: {} [{}, {}]{t} (bound {}; n = {}/{}; {})",
                 p.what,
                 signed(m, p.cmp.diff),
                 signed(m, p.cmp.ci_low),

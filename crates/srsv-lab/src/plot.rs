@@ -121,15 +121,6 @@ pub enum Band {
     Ci95,
 }
 
-/// Two-sided 97.5% quantile of Student's t with `df` degrees of freedom.
-pub fn t975(df: usize) -> f64 {
-    const T: [f64; 30] = [
-        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
-        2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042,
-    ];
-    if df == 0 { f64::NAN } else { T.get(df - 1).copied().unwrap_or(1.96) }
-}
-
 /// Runs grouped by config (all but the seed and the thread count), labelled by their first
 /// run's folder name.
 fn config_groups(runs: &[PathBuf]) -> Vec<(String, Vec<PathBuf>)> {
@@ -167,7 +158,8 @@ fn group_curve(label: &str, curves: &[Curve], band: Band) -> Group {
                 Band::Std => s.std,
                 // Sample std (n - 1) for the interval of the mean.
                 Band::Ci95 if s.n > 1 => {
-                    t975(s.n - 1) * s.std * (s.n as f64 / (s.n - 1) as f64).sqrt() / (s.n as f64).sqrt()
+                    crate::seed_stats::t975((s.n - 1) as f64) * s.std * (s.n as f64 / (s.n - 1) as f64).sqrt()
+                        / (s.n as f64).sqrt()
                 }
                 Band::Ci95 => 0.0,
             };

@@ -1,15 +1,20 @@
 //! Statistics over seeds, the unit of evidence: a cell of a table is the mean over its runs'
 //! seeds (each seed's episodes pooled first) with a 95% percentile-bootstrap interval over
 //! seeds, `n`, the standard deviation over seeds and, from 5 seeds up, the interquartile mean;
-//! a comparison of two groups is decided only when the bootstrap interval of their difference
-//! clears the comparison's margin, and is otherwise "undecided" with the seeds that would
-//! decide it at the observed spread.
+//! a comparison of two groups is decided only when the 95% intervals of their difference clear
+//! the comparison's margin, and is otherwise "undecided" with the seeds that would decide it at
+//! the observed spread.
 //!
 //! The bootstrap follows rliable's stratified bootstrap: runs are resampled with replacement
 //! within each stratum (task), never across, with a fixed bootstrap seed so that a report is
-//! reproducible; [`RESAMPLES`] resamples unless asked otherwise.
+//! reproducible; [`RESAMPLES`] resamples unless asked otherwise. With few seeds the percentile
+//! bootstrap is too narrow (the spread of a resampled mean is (n - 1) / n of the sample's, and
+//! its quantiles are normal ones: at 3 seeds per group it covers about 82% where it says 95%,
+//! at 5 about 88%), so a comparison also carries Welch's t interval of the difference and is
+//! decided on the hull of the two (see [`Comparison`]).
 
 use rand::RngExt;
+use statrs::distribution::{ContinuousCDF, StudentsT};
 
 /// Bootstrap resamples of every interval.
 pub const RESAMPLES: usize = 10_000;
@@ -91,6 +96,49 @@ pub fn cell(values: &[f64]) -> SeedStats {
     SeedStats { mean: m, ci_low, ci_high, n, std, iqm: (n >= IQM_FROM).then(|| iqm(values)) }
 }
 
+/// The two-sided 95% quantile of Student's t (its 97.5% point) with `df` degrees of freedom,
+/// fractional for Welch's; NaN below one degree of freedom.
+pub fn t975(df: f64) -> f64 {
+    if df.is_nan() || df < 1.0 {
+        return f64::NAN;
+    }
+    StudentsT::new(0.0, 1.0, df).map_or(f64::NAN, |t| t.inverse_cdf(0.975))
+}
+
+/// Sample variance (n - 1 in the denominator).
+fn sample_var(v: &[f64]) -> f64 {
+    let m = mean(v);
+    v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64
+}
+
+/// Welch's 95% t interval of mean(a) - mean(b) (unequal variances, Welch-Satterthwaite degrees
+/// of freedom), as `scipy.stats.ttest_ind(a, b, equal_var=False).confidence_interval()`. NaN
+/// while a group has fewer than 2 values; a point when neither group varies.
+pub fn welch_ci(a: &[f64], b: &[f64]) -> (f64, f64) {
+    if a.len() < 2 || b.len() < 2 {
+        return (f64::NAN, f64::NAN);
+    }
+    let diff = mean(a) - mean(b);
+    let (va, vb) = (sample_var(a) / a.len() as f64, sample_var(b) / b.len() as f64);
+    let se2 = va + vb;
+    if se2 == 0.0 {
+        return (diff, diff);
+    }
+    let df = se2 * se2 / (va * va / (a.len() - 1) as f64 + vb * vb / (b.len() - 1) as f64);
+    let half = t975(df) * se2.sqrt();
+    (diff - half, diff + half)
+}
+
+/// The one-sample 95% t interval of the mean of `d` (n - 1 degrees of freedom), for paired
+/// differences. NaN below 2 values.
+pub fn t_ci(d: &[f64]) -> (f64, f64) {
+    if d.len() < 2 {
+        return (f64::NAN, f64::NAN);
+    }
+    let half = t975((d.len() - 1) as f64) * (sample_var(d) / d.len() as f64).sqrt();
+    (mean(d) - half, mean(d) + half)
+}
+
 /// How one group must stand to another for a claim to hold.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Relation {
@@ -143,7 +191,10 @@ pub enum Verdict {
     },
 }
 
-/// A comparison of two groups over seeds.
+/// A comparison of two groups over seeds. Its verdict reads the hull of the two intervals
+/// (from the lower of their lower ends to the higher of their upper ends): the stratified
+/// bootstrap's, rliable's, and Welch's t interval, which keeps its 95% at 3-5 seeds where the
+/// percentile bootstrap does not.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Comparison {
     /// mean(A) - mean(B).
@@ -152,6 +203,11 @@ pub struct Comparison {
     pub ci_low: f64,
     /// Upper end.
     pub ci_high: f64,
+    /// Welch's 95% t interval of the difference (paired: the one-sample t interval of the
+    /// seeds' differences); NaN where it is not defined.
+    pub t_low: f64,
+    /// Upper end.
+    pub t_high: f64,
     /// Seeds of A and of B.
     pub n: (usize, usize),
     /// The verdict.
@@ -161,27 +217,30 @@ pub struct Comparison {
 /// Compares groups `a` and `b` (one value per seed each) under `rel`.
 pub fn compare(a: &[f64], b: &[f64], rel: Relation) -> Comparison {
     let diff = mean(a) - mean(b);
-    let (ci_low, ci_high) = stratified_ci(&[a, b], |d| mean(&d[0]) - mean(&d[1]), RESAMPLES, BOOTSTRAP_SEED);
-    decided(diff, ci_low, ci_high, (a.len(), b.len()), rel)
+    let boot = stratified_ci(&[a, b], |d| mean(&d[0]) - mean(&d[1]), RESAMPLES, BOOTSTRAP_SEED);
+    decided(diff, boot, welch_ci(a, b), (a.len(), b.len()), rel)
 }
 
 /// Compares two groups seed by seed: `d` holds each seed's A - B (the groups have the same
 /// seeds, e.g. one training measured two ways). The interval resamples the seeds, each keeping
 /// its pair, so what the seeds share cancels out of the difference.
 pub fn compare_paired(d: &[f64], rel: Relation) -> Comparison {
-    let (ci_low, ci_high) = stratified_ci(&[d], |x| mean(&x[0]), RESAMPLES, BOOTSTRAP_SEED);
-    decided(mean(d), ci_low, ci_high, (d.len(), d.len()), rel)
+    let boot = stratified_ci(&[d], |x| mean(&x[0]), RESAMPLES, BOOTSTRAP_SEED);
+    decided(mean(d), boot, t_ci(d), (d.len(), d.len()), rel)
 }
 
 /// Fewer seeds than this in either group decide nothing: the bootstrap cannot see the spread of
 /// a group of one or two seeds, so its interval would be the other group's alone.
 pub const MIN_SEEDS: usize = 3;
 
-/// The verdict on a difference `diff` with bootstrap interval `[ci_low, ci_high]` over `n`
-/// seeds under `rel` (see [`Verdict`]); undecided while either group has fewer than
+/// The verdict on a difference `diff` with bootstrap interval `boot` and t interval `t` over
+/// `n` seeds under `rel` (see [`Verdict`]), read on the hull of the two intervals (the bootstrap
+/// alone where the t interval is NaN); undecided while either group has fewer than
 /// [`MIN_SEEDS`].
-pub fn decided(diff: f64, ci_low: f64, ci_high: f64, n: (usize, usize), rel: Relation) -> Comparison {
-    let mut c = decided_any_n(diff, ci_low, ci_high, n, rel);
+pub fn decided(diff: f64, boot: (f64, f64), t: (f64, f64), n: (usize, usize), rel: Relation) -> Comparison {
+    let (lo, hi) = if t.0.is_nan() || t.1.is_nan() { boot } else { (boot.0.min(t.0), boot.1.max(t.1)) };
+    let mut c = decided_any_n(diff, lo, hi, n, rel);
+    (c.ci_low, c.ci_high, c.t_low, c.t_high) = (boot.0, boot.1, t.0, t.1);
     if n.0.min(n.1) < MIN_SEEDS && c.verdict != (Verdict::Undecided { seeds: None }) {
         let seeds = match c.verdict {
             Verdict::Undecided { seeds: Some(k) } => k.max(MIN_SEEDS),
@@ -206,7 +265,7 @@ fn decided_any_n(diff: f64, ci_low: f64, ci_high: f64, n: (usize, usize), rel: R
             let seeds = (distance > 0.0 && half.is_finite()).then(|| (k * (half / distance).powi(2)).ceil() as usize);
             Verdict::Undecided { seeds }
         };
-        return Comparison { diff, ci_low, ci_high, n, verdict };
+        return Comparison { diff, ci_low, ci_high, t_low: f64::NAN, t_high: f64::NAN, n, verdict };
     }
     let bound = rel.threshold();
     let verdict = if ci_low > bound {
@@ -218,15 +277,17 @@ fn decided_any_n(diff: f64, ci_low: f64, ci_high: f64, n: (usize, usize), rel: R
         let seeds = (distance > 0.0 && half.is_finite()).then(|| (k * (half / distance).powi(2)).ceil() as usize);
         Verdict::Undecided { seeds }
     };
-    Comparison { diff, ci_low, ci_high, n, verdict }
+    Comparison { diff, ci_low, ci_high, t_low: f64::NAN, t_high: f64::NAN, n, verdict }
 }
 
 impl std::fmt::Display for Comparison {
     /// `holds (+0.120 [+0.040, +0.200], n = 5/5)`, or `≈ (undecided: ...; about 12 seeds per
     /// group would decide it)`.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let t =
+            if self.t_low.is_nan() { String::new() } else { format!("; t [{:+.3}, {:+.3}]", self.t_low, self.t_high) };
         let numbers =
-            format!("{:+.3} [{:+.3}, {:+.3}], n = {}/{}", self.diff, self.ci_low, self.ci_high, self.n.0, self.n.1);
+            format!("{:+.3} [{:+.3}, {:+.3}]{t}, n = {}/{}", self.diff, self.ci_low, self.ci_high, self.n.0, self.n.1);
         match self.verdict {
             Verdict::Holds => write!(f, "holds ({numbers})"),
             Verdict::DoesNotHold => write!(f, "does not hold ({numbers})"),
@@ -241,6 +302,9 @@ impl std::fmt::Display for Comparison {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// No t interval: the verdict reads the bootstrap interval alone.
+    const NO_T: (f64, f64) = (f64::NAN, f64::NAN);
 
     /// The exact bootstrap distribution of the mean of 3 values: all 27 equally likely
     /// resamples.
@@ -309,13 +373,15 @@ mod tests {
         let d = [0.68, 0.88, 0.78, 0.58, 0.98];
         let cmp = compare(&c, &d, Relation::Greater);
         let Verdict::Undecided { seeds: Some(k) } = cmp.verdict else { panic!("{cmp}") };
-        let half = (cmp.ci_high - cmp.ci_low) / 2.0;
+        // The half-width of the hull of the two intervals (Welch's is the wider at 5 seeds).
+        assert!(cmp.t_low < cmp.ci_low && cmp.t_high > cmp.ci_high, "{cmp:?}");
+        let half = (cmp.t_high - cmp.t_low) / 2.0;
         assert_eq!(k, (5.0 * (half / 0.02f64).powi(2)).ceil() as usize);
         assert!(k > 5, "more seeds than the 5 given: {k}");
         assert!(cmp.to_string().starts_with("≈ (undecided: +0.020 ["), "{cmp}");
         // `A >= B` with B a little ahead, within the margin: holds.
         let e = [0.80, 0.81, 0.79, 0.80, 0.80];
-        let f = [0.81, 0.82, 0.80, 0.81, 0.81];
+        let f = [0.82, 0.83, 0.81, 0.82, 0.82];
         assert_eq!(compare(&e, &f, Relation::AtLeast(0.05)).verdict, Verdict::Holds);
         assert_eq!(compare(&e, &f, Relation::Greater).verdict, Verdict::DoesNotHold);
     }
@@ -323,16 +389,46 @@ mod tests {
     #[test]
     fn within_holds_inside_the_band_and_fails_wholly_outside_it() {
         let r = Relation::Within(0.1);
-        assert_eq!(decided(0.02, -0.05, 0.08, (5, 5), r).verdict, Verdict::Holds);
-        assert_eq!(decided(0.30, 0.15, 0.45, (5, 5), r).verdict, Verdict::DoesNotHold);
-        assert_eq!(decided(-0.30, -0.45, -0.15, (5, 5), r).verdict, Verdict::DoesNotHold);
+        assert_eq!(decided(0.02, (-0.05, 0.08), NO_T, (5, 5), r).verdict, Verdict::Holds);
+        assert_eq!(decided(0.30, (0.15, 0.45), NO_T, (5, 5), r).verdict, Verdict::DoesNotHold);
+        assert_eq!(decided(-0.30, (-0.45, -0.15), NO_T, (5, 5), r).verdict, Verdict::DoesNotHold);
         // Straddling an edge: undecided, with the seeds that would shrink it to one side.
-        let Verdict::Undecided { seeds: Some(k) } = decided(0.05, -0.03, 0.13, (5, 5), r).verdict else {
+        let Verdict::Undecided { seeds: Some(k) } = decided(0.05, (-0.03, 0.13), NO_T, (5, 5), r).verdict else {
             panic!("undecided expected")
         };
         // half-width 0.08, distance to the band's edge 0.05: 5 x (0.08 / 0.05)^2 = 12.8.
         assert_eq!(k, 13);
         assert_eq!(r.symbol(), "~");
+    }
+
+    #[test]
+    fn the_t_intervals_match_scipy() {
+        // scipy.stats.ttest_ind(a, b, equal_var=False).confidence_interval() and
+        // ttest_1samp(d, 0).confidence_interval(), scipy 1.16.
+        let close = |x: (f64, f64), y: (f64, f64)| (x.0 - y.0).abs() < 1e-9 && (x.1 - y.1).abs() < 1e-9;
+        let w = welch_ci(&[0.924, 0.832, 0.746], &[0.572, 0.761, 0.62]);
+        assert!(close(w, (-0.030_320_120_187_422_417, 0.396_320_120_187_422_5)), "{w:?}");
+        let w = welch_ci(&[1.0, 2.0, 3.0, 4.0, 10.0], &[2.0, 2.5, 2.0]);
+        assert!(close(w, (-2.543_555_659_596_343, 6.210_222_326_263_009)), "{w:?}");
+        let p = t_ci(&[0.01, 0.02, 0.04]);
+        assert!(close(p, (-0.014_612_497_002_634_26, 0.061_279_163_669_300_93)), "{p:?}");
+        assert!((t975(4.0) - 2.776_445_105).abs() < 1e-8 && t975(0.5).is_nan());
+        // Neither group varies: a point; a group of one: undefined.
+        assert_eq!(welch_ci(&[1.0, 1.0], &[0.5, 0.5, 0.5]), (0.5, 0.5));
+        assert!(welch_ci(&[1.0], &[0.5, 0.6]).0.is_nan());
+    }
+
+    #[test]
+    fn three_seeds_the_bootstrap_separates_but_welch_does_not_are_undecided() {
+        // HalfCheetah 2x3's SrSv and MAT at 0.2 M steps (rounded): the percentile bootstrap's
+        // interval lies above 0, Welch's does not.
+        let (a, b) = ([0.924, 0.832, 0.746], [0.572, 0.761, 0.62]);
+        let c = compare(&a, &b, Relation::Greater);
+        assert!(c.ci_low > 0.0 && c.t_low < 0.0, "{c:?}");
+        assert!(matches!(c.verdict, Verdict::Undecided { seeds: Some(_) }), "{c}");
+        assert!(c.to_string().contains("; t [-0.030, +0.396]"), "{c}");
+        // Far apart, both intervals clear the bound: holds.
+        assert_eq!(compare(&a, &[0.21, 0.06, 0.38], Relation::Greater).verdict, Verdict::Holds);
     }
 
     #[test]

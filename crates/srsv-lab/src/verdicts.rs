@@ -285,8 +285,8 @@ fn mean(v: impl Iterator<Item = f64>) -> f64 {
 
 /// The growth of the gap between two groups from one population to another,
 /// `(mean_a(to) - mean_b(to)) - (mean_a(from) - mean_b(from))`, with its stratified-bootstrap
-/// interval: seeds resampled within each group, each seed keeping both its populations.
-/// Holds when the interval lies above 0.
+/// interval (seeds resampled within each group, each seed keeping both its populations) and
+/// Welch's t interval of the seeds' own growths. Holds when both lie above 0.
 pub fn gap_growth(a: &[(f64, f64)], b: &[(f64, f64)]) -> Comparison {
     let growth = |a: &[(f64, f64)], b: &[(f64, f64)]| {
         (mean(a.iter().map(|p| p.1)) - mean(b.iter().map(|p| p.1)))
@@ -306,7 +306,10 @@ pub fn gap_growth(a: &[(f64, f64)], b: &[(f64, f64)]) -> Comparison {
         seed_stats::RESAMPLES,
         seed_stats::BOOTSTRAP_SEED,
     );
-    seed_stats::decided(diff, ci_low, ci_high, (a.len(), b.len()), Relation::Greater)
+    // Welch's interval on each seed's own growth: the mean of those is the growth above.
+    let da: Vec<f64> = a.iter().map(|p| p.1 - p.0).collect();
+    let db: Vec<f64> = b.iter().map(|p| p.1 - p.0).collect();
+    seed_stats::decided(diff, (ci_low, ci_high), seed_stats::welch_ci(&da, &db), (a.len(), b.len()), Relation::Greater)
 }
 
 #[cfg(test)]
