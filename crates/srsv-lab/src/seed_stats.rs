@@ -9,9 +9,9 @@
 //! within each stratum (task), never across, with a fixed bootstrap seed so that a report is
 //! reproducible; [`RESAMPLES`] resamples unless asked otherwise. With few seeds the percentile
 //! bootstrap is too narrow (the spread of a resampled mean is (n - 1) / n of the sample's, and
-//! its quantiles are normal ones: at 3 seeds per group it covers about 82% where it says 95%,
-//! at 5 about 88%), so a comparison also carries Welch's t interval of the difference and is
-//! decided on the hull of the two (see [`Comparison`]).
+//! its quantiles are normal ones: for normal seeds it covers 80% where it says 95% at 3 seeds
+//! per group, 86% at 5 and 92% at 12; Welch's 95-96%), so a comparison also carries Welch's t
+//! interval of the difference and is decided on the hull of the two (see [`Comparison`]).
 
 use rand::RngExt;
 use statrs::distribution::{ContinuousCDF, StudentsT};
@@ -416,6 +416,43 @@ mod tests {
         // Neither group varies: a point; a group of one: undefined.
         assert_eq!(welch_ci(&[1.0, 1.0], &[0.5, 0.5, 0.5]), (0.5, 0.5));
         assert!(welch_ci(&[1.0], &[0.5, 0.6]).0.is_nan());
+    }
+
+    /// Coverage of the 95% intervals of a difference of two groups of `n` normal seeds with
+    /// equal means, over `trials` draws: (percentile bootstrap, Welch, their hull).
+    fn coverage(n: usize, trials: usize, resamples: usize) -> (f64, f64, f64) {
+        let mut rng = srsv_envs::stream_rng(7, "coverage", n as u64);
+        let mut normal = || {
+            // Box-Muller.
+            let (u, v): (f64, f64) = (rng.random_range(f64::EPSILON..1.0), rng.random_range(0.0..1.0));
+            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        };
+        let mut hits = (0, 0, 0);
+        for t in 0..trials {
+            let a: Vec<f64> = (0..n).map(|_| normal()).collect();
+            let b: Vec<f64> = (0..n).map(|_| normal()).collect();
+            let boot = stratified_ci(&[&a, &b], |d| mean(&d[0]) - mean(&d[1]), resamples, t as u64);
+            let w = welch_ci(&a, &b);
+            hits.0 += usize::from(boot.0 < 0.0 && 0.0 < boot.1);
+            hits.1 += usize::from(w.0 < 0.0 && 0.0 < w.1);
+            hits.2 += usize::from(boot.0.min(w.0) < 0.0 && 0.0 < boot.1.max(w.1));
+        }
+        let f = |h: usize| h as f64 / trials as f64;
+        (f(hits.0), f(hits.1), f(hits.2))
+    }
+
+    /// Why a verdict needs Welch's interval too: with 3 or 5 seeds per group the percentile
+    /// bootstrap's "95%" interval misses the true difference far more often than 5% of the
+    /// time. `cargo test --release -p srsv-lab under_covers -- --nocapture` prints the figures the
+    /// docs quote.
+    #[test]
+    fn the_bootstrap_under_covers_with_few_seeds_and_the_hull_does_not() {
+        for (n, boot_range) in [(3, 0.75..0.85), (5, 0.84..0.92), (12, 0.91..0.96)] {
+            let (boot, welch, hull) = coverage(n, 4000, 1000);
+            println!("{n} seeds per group: bootstrap {boot:.3}, Welch {welch:.3}, hull {hull:.3}");
+            assert!(boot_range.contains(&boot), "{n}: bootstrap covers {boot}");
+            assert!(welch > 0.93 && hull >= welch, "{n}: Welch {welch}, hull {hull}");
+        }
     }
 
     #[test]
