@@ -237,8 +237,8 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
         PaperCommand::Report { name, budget, sweeps, results, partial, trained_at } => {
             let file = ClaimFile::load(&ClaimFile::resolve(&name))?;
             check_groups(&file, &budget)?;
-            let results =
-                results.unwrap_or_else(|| PathBuf::from("docs/results/paper").join(format!("{}-{budget}", file.name)));
+            let default_results = PathBuf::from("docs/results/paper").join(format!("{}-{budget}", file.name));
+            let results = results.unwrap_or_else(|| default_results.clone());
             check_output_dir(&results)?;
             let dirs: Vec<PathBuf> = sweep_dirs(&file, &budget, &sweeps)?.into_iter().map(|(_, d)| d).collect();
             let (dirs, missing): (Vec<PathBuf>, Vec<PathBuf>) =
@@ -313,11 +313,16 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
                 commands: vec![
                     format!("srsv paper run {name} --budget {budget} --jobs 2"),
                     format!(
-                        "srsv paper report {name} --budget {budget}{}{}{}",
+                        "srsv paper report {name} --budget {budget}{}{}{}{}",
                         if sweeps == Path::new(DEFAULT_SWEEPS) {
                             String::new()
                         } else {
-                            format!(" --sweeps {}", sweeps.display())
+                            format!(" --sweeps {}", shell_word(&sweeps.display().to_string()))
+                        },
+                        if results == default_results {
+                            String::new()
+                        } else {
+                            format!(" --results {}", shell_word(&results.display().to_string()))
                         },
                         if partial { " --partial" } else { "" },
                         trained_at.as_ref().map_or(String::new(), |c| format!(" --trained-at {c}"))
@@ -398,6 +403,13 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// `s` as one shell word for a command line written into a report: as it is when it is plain,
+/// else single-quoted.
+fn shell_word(s: &str) -> String {
+    let plain = !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || "/._-+,=:@".contains(c));
+    if plain { s.to_string() } else { format!("'{}'", s.replace('\'', "'\\''")) }
 }
 
 /// Today's date (UTC), `YYYY-MM-DD`.

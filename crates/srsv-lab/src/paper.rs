@@ -327,7 +327,7 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
     let _ = writeln!(md, "- env steps per second of training wall time: {}", speed.join("; "));
     let _ = writeln!(
         md,
-        "- statistics: the seed is the unit; a cell is the mean over seeds, its 95% stratified-bootstrap interval ({} resamples, seed {}), n, and the IQM from {} seeds; per-seed values in `seeds.csv`, cells in `cells.csv`, comparisons in `verdicts.csv`",
+        "- statistics: the seed is the unit; a cell is the mean over seeds, its 95% stratified-bootstrap interval ({} resamples, seed {}; with few seeds narrower than it says, see the verdicts), n, and the IQM from {} seeds; per-seed values in `seeds.csv`, cells in `cells.csv`, comparisons in `verdicts.csv`",
         thousands(seed_stats::RESAMPLES),
         seed_stats::BOOTSTRAP_SEED,
         seed_stats::IQM_FROM
@@ -357,13 +357,13 @@ pub fn build(file: &ClaimFile, budget: &str, groups: &[Group], metric: &str, pro
         ""
     };
     let paired = if file.claims.iter().any(|c| c.paired) {
-        " A comparison \"paired by seed\" is of two groups with the same seeds: its difference is the mean of each seed's difference and its interval resamples the seeds in pairs."
+        " A comparison \"paired by seed\" is of two groups with the same seeds: its difference is the mean of each seed's difference, its bootstrap interval resamples the seeds in pairs and its t interval is the one-sample interval of the seeds' differences."
     } else {
         ""
     };
     let _ = writeln!(
         md,
-        "A comparison `A >= B` holds when the 95% intervals of the difference (\"A better\" positive) lie above -margin, `A > B` above 0, `A >> B` above +margin; it does not hold when they lie wholly below that bound;{within} otherwise it is undecided (≈), with the seeds per group that would decide it at the observed spread (n x (half-width / distance to the bound)^2). For the SRT, better is fewer steps, margins are fractions of the budget and a seed that never reaches the threshold counts as the budget. A claim holds when all its comparisons hold, does not hold when any does not. The intervals are two, and a verdict needs both: the stratified bootstrap's (the first, rliable's) and Welch's t interval (`t`; paired: the one-sample t interval of the seeds' differences), which keeps its 95% with few seeds, where the percentile bootstrap's covers 80% at 3 seeds per group, 86% at 5 and 92% at 12 (normal seeds, `cargo test --release -p srsv-lab under_covers -- --nocapture`).{paired}\n"
+        "A comparison `A >= B` holds when the 95% intervals of the difference (\"A better\" positive) lie above -margin, `A > B` above 0, `A >> B` above +margin; it does not hold when they lie wholly below that bound;{within} otherwise it is undecided (≈), with the seeds per group that would decide it at the observed spread (n x (half-width / distance to the bound)^2, the half-width of the two intervals' hull: a high guess). For the SRT, better is fewer steps, margins are fractions of the budget and a seed that never reaches the threshold counts as the budget. A claim holds when all its comparisons hold, does not hold when any does not. The intervals are two, and a verdict needs both: the stratified bootstrap's (the first, rliable's) and Welch's t interval (`t`; paired: the one-sample t interval of the seeds' differences), which keeps its 95% with few seeds, where the percentile bootstrap's covers 80% at 3 seeds per group, 86% at 5 and 92% at 12 (normal seeds, `cargo test --release -p srsv-lab under_covers -- --nocapture`).{paired}\n"
     );
     let mut verdicts = Vec::new();
     let mut rows = Vec::new();
@@ -598,13 +598,23 @@ pub fn lexical(p: &Path) -> PathBuf {
     out
 }
 
+/// Whether two paths name one file (the same device and inode): false when either is missing.
+fn same_file(a: &Path, b: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (std::fs::metadata(a), std::fs::metadata(b)) {
+        (Ok(x), Ok(y)) => x.dev() == y.dev() && x.ino() == y.ino(),
+        _ => false,
+    }
+}
+
 /// Copies a sweep folder without its checkpoints and lock files into `dest` (what
 /// `srsv report` and `srsv sweep status` read: the index, the sweep file, configs, logs, each
 /// run's config, metrics, evaluations and final evaluation), small enough to commit.
 pub fn archive_sweep(src: &Path, dest: &Path) -> Result<()> {
     let io = |p: &Path, e: std::io::Error| Error::input(format!("{}: {e}", p.display()));
     let copy = |from: PathBuf, to: PathBuf| -> Result<()> {
-        if from.is_file() {
+        // Never a file onto itself (a link, or the archive itself): the copy would empty it.
+        if from.is_file() && !same_file(&from, &to) {
             std::fs::copy(&from, &to).map_err(|e| io(&to, e))?;
         }
         Ok(())
@@ -756,5 +766,25 @@ mod tests {
         assert_eq!(pathdiff(Path::new("a/x.md"), Path::new("b/c")), PathBuf::from("../../a/x.md"));
         assert_eq!(thousands(10_000), "10,000");
         assert_eq!(thousands(999), "999");
+    }
+
+    /// An archive whose files are links to the sweep's own (or the sweep folder itself) keeps
+    /// them whole: a copy onto itself would empty each file.
+    #[test]
+    fn archiving_onto_the_same_files_keeps_them() {
+        let d = std::env::temp_dir().join(format!("srsv-archive-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        let (src, dest) = (d.join("sweep"), d.join("archive"));
+        std::fs::create_dir_all(src.join("runs/a")).unwrap();
+        std::fs::write(src.join("index.json"), "{}").unwrap();
+        std::fs::write(src.join("runs/a/eval.jsonl"), "{\"epoch\":1}\n").unwrap();
+        std::fs::create_dir_all(dest.join("runs/a")).unwrap();
+        std::fs::hard_link(src.join("runs/a/eval.jsonl"), dest.join("runs/a/eval.jsonl")).unwrap();
+        archive_sweep(&src, &dest).unwrap();
+        assert_eq!(std::fs::read_to_string(dest.join("runs/a/eval.jsonl")).unwrap(), "{\"epoch\":1}\n");
+        assert_eq!(std::fs::read_to_string(dest.join("index.json")).unwrap(), "{}");
+        archive_sweep(&src, &src).unwrap();
+        assert_eq!(std::fs::read_to_string(src.join("runs/a/eval.jsonl")).unwrap(), "{\"epoch\":1}\n");
+        std::fs::remove_dir_all(&d).unwrap();
     }
 }

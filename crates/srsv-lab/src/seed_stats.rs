@@ -8,8 +8,8 @@
 //! The bootstrap follows rliable's stratified bootstrap: runs are resampled with replacement
 //! within each stratum (task), never across, with a fixed bootstrap seed so that a report is
 //! reproducible; [`RESAMPLES`] resamples unless asked otherwise. With few seeds the percentile
-//! bootstrap is too narrow (the spread of a resampled mean is (n - 1) / n of the sample's, and
-//! its quantiles are normal ones: for normal seeds it covers 80% where it says 95% at 3 seeds
+//! bootstrap is too narrow (the variance of a resampled mean is (n - 1) / n of the sample
+//! mean's, and its quantiles are normal ones: for normal seeds it covers 80% where it says 95% at 3 seeds
 //! per group, 86% at 5 and 92% at 12; Welch's 95-96%), so a comparison also carries Welch's t
 //! interval of the difference and is decided on the hull of the two (see [`Comparison`]).
 
@@ -113,7 +113,8 @@ fn sample_var(v: &[f64]) -> f64 {
 
 /// Welch's 95% t interval of mean(a) - mean(b) (unequal variances, Welch-Satterthwaite degrees
 /// of freedom), as `scipy.stats.ttest_ind(a, b, equal_var=False).confidence_interval()`. NaN
-/// while a group has fewer than 2 values; a point when neither group varies.
+/// while a group has fewer than 2 values; a point when neither group varies (scipy: NaN; the
+/// bootstrap's interval is that point too).
 pub fn welch_ci(a: &[f64], b: &[f64]) -> (f64, f64) {
     if a.len() < 2 || b.len() < 2 {
         return (f64::NAN, f64::NAN);

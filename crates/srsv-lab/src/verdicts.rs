@@ -5,8 +5,10 @@
 //! stands in for the unknown step, so a mean with censored seeds is a lower bound, shown
 //! `>=`), a window mean, a final evaluation or its instability. A cell is the mean over
 //! seeds with its 95% stratified-bootstrap interval ([`crate::seed_stats`]); a comparison is
-//! decided on the interval of the difference, oriented so that "better" is positive (for the
-//! SRT: fewer steps), with `>=` and `>>` margins for the SRT taken as fractions of the budget.
+//! decided on the hull of two intervals of the difference, the bootstrap's and Welch's,
+//! oriented so that "better" is positive (for the SRT: fewer steps), with `>=` and `>>` margins
+//! for the SRT taken as fractions of the budget; an SRT comparison where no seed of either
+//! group reached the threshold is undecided.
 
 use std::collections::BTreeMap;
 
@@ -222,6 +224,10 @@ pub fn decide(claim: &Claim, groups: &[Group], metric: &str, metric_lower: bool)
                 let per_seed = |g: &Group| -> Vec<(u64, f64)> {
                     group_values(g, claim.measure, metric).iter().map(|v| (v.seed, sign * v.value)).collect()
                 };
+                let all_censored = |g: &Group| {
+                    let v = group_values(g, claim.measure, metric);
+                    !v.is_empty() && v.iter().all(|s| s.censored)
+                };
                 let (va, vb) = (per_seed(ga), per_seed(gb));
                 if va.is_empty() {
                     return Err(Missing::no_value(a));
@@ -245,6 +251,13 @@ pub fn decide(claim: &Claim, groups: &[Group], metric: &str, metric_lower: bool)
                     let values = |v: &[(u64, f64)]| v.iter().map(|p| p.1).collect::<Vec<f64>>();
                     (seed_stats::compare(&values(&va), &values(&vb), rel), what)
                 };
+                // No seed of either group reached the threshold: both stand at the budget, their
+                // true steps unknown beyond it, so the budget decides nothing (a point interval
+                // would otherwise make `>=` and `~` hold).
+                let mut cmp = cmp;
+                if all_censored(ga) && all_censored(gb) {
+                    cmp.verdict = Verdict::Undecided { seeds: None };
+                }
                 parts.push(Decided { what, cmp, bound: rel.threshold() });
             }
             parts
@@ -436,6 +449,11 @@ mod tests {
         let both = vec![groups[2].clone(), Group { label: "never2".into(), runs: groups[2].runs.clone() }];
         let r = decide(&claim(&["never > never2"]), &both, "win_rate", false).unwrap();
         assert!(matches!(r.verdict, Verdict::Undecided { .. }), "{r:?}");
+        // Not `>=` or `~` either, though their interval is the point 0 inside the margin.
+        for c in ["never >= never2", "never ~ never2"] {
+            let r = decide(&claim(&[c]), &both, "win_rate", false).unwrap();
+            assert_eq!(r.verdict, Verdict::Undecided { seeds: None }, "{c}: {r:?}");
+        }
         // `>=` margins are fractions of the budget: 5% of 1000 steps.
         let r = decide(&claim(&["slow >= fast"]), &groups, "win_rate", false).unwrap();
         assert_eq!(r.parts[0].bound, -50.0);
