@@ -613,19 +613,13 @@ fn same_file(a: &Path, b: &Path) -> bool {
 pub fn archive_sweep(src: &Path, dest: &Path) -> Result<()> {
     let io = |p: &Path, e: std::io::Error| Error::input(format!("{}: {e}", p.display()));
     let copy = |from: PathBuf, to: PathBuf| -> Result<()> {
-        // Never a file onto itself (a link, or the archive itself): the copy would empty it.
+        // Never a file onto itself (a link, or a report re-decided from its own archive,
+        // `--sweeps <report>/sweeps`): the copy would empty it.
         if from.is_file() && !same_file(&from, &to) {
             std::fs::copy(&from, &to).map_err(|e| io(&to, e))?;
         }
         Ok(())
     };
-    // A report re-decided from its own archive (`--sweeps <report>/sweeps`): the files are
-    // already there, and copying a file onto itself would empty it.
-    if let (Ok(a), Ok(b)) = (src.canonicalize(), dest.canonicalize())
-        && a == b
-    {
-        return Ok(());
-    }
     std::fs::create_dir_all(dest).map_err(|e| io(dest, e))?;
     for f in ["index.json", "sweep.toml"] {
         copy(src.join(f), dest.join(f))?;

@@ -239,7 +239,8 @@ pub const MIN_SEEDS: usize = 3;
 /// alone where the t interval is NaN); undecided while either group has fewer than
 /// [`MIN_SEEDS`].
 pub fn decided(diff: f64, boot: (f64, f64), t: (f64, f64), n: (usize, usize), rel: Relation) -> Comparison {
-    let (lo, hi) = if t.0.is_nan() || t.1.is_nan() { boot } else { (boot.0.min(t.0), boot.1.max(t.1)) };
+    // `min` / `max` skip a NaN end: without a t interval the hull is the bootstrap's.
+    let (lo, hi) = (boot.0.min(t.0), boot.1.max(t.1));
     let mut c = decided_any_n(diff, lo, hi, n, rel);
     (c.ci_low, c.ci_high, c.t_low, c.t_high) = (boot.0, boot.1, t.0, t.1);
     if n.0.min(n.1) < MIN_SEEDS && c.verdict != (Verdict::Undecided { seeds: None }) {
@@ -420,15 +421,15 @@ mod tests {
     }
 
     /// Coverage of the 95% intervals of a difference of two groups of `n` normal seeds with
-    /// equal means, over `trials` draws: (percentile bootstrap, Welch, their hull).
-    fn coverage(n: usize, trials: usize, resamples: usize) -> (f64, f64, f64) {
+    /// equal means, over `trials` draws: (percentile bootstrap, Welch).
+    fn coverage(n: usize, trials: usize, resamples: usize) -> (f64, f64) {
         let mut rng = srsv_envs::stream_rng(7, "coverage", n as u64);
         let mut normal = || {
             // Box-Muller.
             let (u, v): (f64, f64) = (rng.random_range(f64::EPSILON..1.0), rng.random_range(0.0..1.0));
             (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
         };
-        let mut hits = (0, 0, 0);
+        let mut hits = (0, 0);
         for t in 0..trials {
             let a: Vec<f64> = (0..n).map(|_| normal()).collect();
             let b: Vec<f64> = (0..n).map(|_| normal()).collect();
@@ -436,10 +437,9 @@ mod tests {
             let w = welch_ci(&a, &b);
             hits.0 += usize::from(boot.0 < 0.0 && 0.0 < boot.1);
             hits.1 += usize::from(w.0 < 0.0 && 0.0 < w.1);
-            hits.2 += usize::from(boot.0.min(w.0) < 0.0 && 0.0 < boot.1.max(w.1));
         }
         let f = |h: usize| h as f64 / trials as f64;
-        (f(hits.0), f(hits.1), f(hits.2))
+        (f(hits.0), f(hits.1))
     }
 
     /// Why a verdict needs Welch's interval too: with 3 or 5 seeds per group the percentile
@@ -447,12 +447,12 @@ mod tests {
     /// time. `cargo test --release -p srsv-lab under_covers -- --nocapture` prints the figures the
     /// docs quote.
     #[test]
-    fn the_bootstrap_under_covers_with_few_seeds_and_the_hull_does_not() {
+    fn the_bootstrap_under_covers_with_few_seeds_and_welch_does_not() {
         for (n, boot_range) in [(3, 0.75..0.85), (5, 0.84..0.92), (12, 0.91..0.96)] {
-            let (boot, welch, hull) = coverage(n, 4000, 1000);
-            println!("{n} seeds per group: bootstrap {boot:.3}, Welch {welch:.3}, hull {hull:.3}");
+            let (boot, welch) = coverage(n, 4000, 1000);
+            println!("{n} seeds per group: bootstrap {boot:.3}, Welch {welch:.3}");
             assert!(boot_range.contains(&boot), "{n}: bootstrap covers {boot}");
-            assert!(welch > 0.93 && hull >= welch, "{n}: Welch {welch}, hull {hull}");
+            assert!((0.93..0.975).contains(&welch), "{n}: Welch covers {welch}");
         }
     }
 

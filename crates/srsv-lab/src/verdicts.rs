@@ -221,14 +221,11 @@ pub fn decide(claim: &Claim, groups: &[Group], metric: &str, metric_lower: bool)
                     Relation::Greater => Relation::Greater,
                 };
                 // One (seed, value) per run, in seed order.
-                let per_seed = |g: &Group| -> Vec<(u64, f64)> {
-                    group_values(g, claim.measure, metric).iter().map(|v| (v.seed, sign * v.value)).collect()
-                };
-                let all_censored = |g: &Group| {
-                    let v = group_values(g, claim.measure, metric);
-                    !v.is_empty() && v.iter().all(|s| s.censored)
-                };
-                let (va, vb) = (per_seed(ga), per_seed(gb));
+                let (sa, sb) = (group_values(ga, claim.measure, metric), group_values(gb, claim.measure, metric));
+                let per_seed =
+                    |v: &[SeedValue]| -> Vec<(u64, f64)> { v.iter().map(|v| (v.seed, sign * v.value)).collect() };
+                let all_censored = |v: &[SeedValue]| !v.is_empty() && v.iter().all(|s| s.censored);
+                let (va, vb) = (per_seed(&sa), per_seed(&sb));
                 if va.is_empty() {
                     return Err(Missing::no_value(a));
                 }
@@ -255,7 +252,7 @@ pub fn decide(claim: &Claim, groups: &[Group], metric: &str, metric_lower: bool)
                 // true steps unknown beyond it, so the budget decides nothing (a point interval
                 // would otherwise make `>=` and `~` hold).
                 let mut cmp = cmp;
-                if all_censored(ga) && all_censored(gb) {
+                if all_censored(&sa) && all_censored(&sb) {
                     cmp.verdict = Verdict::Undecided { seeds: None };
                 }
                 parts.push(Decided { what, cmp, bound: rel.threshold() });
