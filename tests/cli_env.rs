@@ -161,6 +161,11 @@ fn every_subcommand_helps_with_an_example() {
     assert!(stdout(&top).contains("Exit codes:") && stdout(&top).contains("2    bad input"), "{}", stdout(&top));
     for sub in [
         &["train"][..],
+        &["sweep"],
+        &["paper"],
+        &["bench"],
+        &["env"],
+        &["config"],
         &["eval"],
         &["render"],
         &["plot"],

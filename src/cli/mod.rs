@@ -61,11 +61,17 @@ enum Command {
   srsv plot runs/A runs/B --metric success_ratio --source eval -o curves.svg")]
     Plot(plot::PlotArgs),
     /// Benchmarks.
+    #[command(after_help = "Examples:
+  srsv bench env --env dubins --agents 1024
+  srsv bench train-step --shapes 3200x8 --threads 2")]
     Bench {
         #[command(subcommand)]
         what: bench::BenchCommand,
     },
     /// Describe an env: agents, actions, observation and state sizes.
+    #[command(after_help = "Examples:
+  srsv env info --env smac --map 3s5z
+  srsv env maps")]
     Env {
         #[command(subcommand)]
         what: env::EnvCommand,
@@ -78,16 +84,24 @@ enum Command {
     Report(report::ReportArgs),
     /// The paper's tables and figures as claim files (configs/paper): train their sweeps and
     /// decide their claims over seeds.
+    #[command(after_help = "Examples:
+  srsv paper list
+  srsv paper run table3 --budget laptop --jobs 2 && srsv paper report table3")]
     Paper {
         #[command(subcommand)]
         what: paper::PaperCommand,
     },
     /// Run a grid of experiments from a sweep file, or show a sweep's state.
+    #[command(after_help = "Examples:
+  srsv sweep run configs/sweeps/dubins8_srsv_mat.toml --jobs 2
+  srsv sweep status sweeps/dubins8_srsv_mat")]
     Sweep {
         #[command(subcommand)]
         what: sweep::SweepCommand,
     },
     /// Inspect experiment configs.
+    #[command(after_help = "Example:
+  srsv config show --config configs/quickstart.toml")]
     Config {
         #[command(subcommand)]
         what: config::ConfigCommand,
