@@ -412,8 +412,8 @@ fn the_paper_sweep_files_resolve_and_write_their_slurm_scripts() {
     // (laptop 2), MMM2 (laptop 1, paper 2), 8m_vs_9m (paper 2), HalfCheetah (4 per budget), the
     // cross-check against the original MAT and rMAPPO (laptop 2 on 3m, 1 on 3s5z), SMAC's
     // difficulty (laptop 2: 3s5z against StarCraft II's enemy, the other maps against both); and
-    // the six others.
-    assert_eq!(checked, 3 + 2 + 5 + 2 + 2 + 3 + 2 + 8 + 3 + 2 + 6);
+    // the seven others (HalfCheetah's MAPPO recipe among them).
+    assert_eq!(checked, 3 + 2 + 5 + 2 + 2 + 3 + 2 + 8 + 3 + 2 + 7);
 }
 
 /// `srsv paper run|report` on a claim file over a tiny sweep: the sweep trains into

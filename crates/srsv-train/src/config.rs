@@ -126,6 +126,11 @@ pub struct AlgoKeys {
     /// MAPPO: initial log-std of continuous actions.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub log_std_init: Option<f32>,
+    /// MAPPO: the Gaussian mean is tanh of the policy head (continuous actions; the A2PO
+    /// repository's `mu_tanh`). Off unless set; a written config leaves it out while off, so
+    /// configs stored before it existed read and hash as before.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_tanh: Option<bool>,
     /// rMAPPO (and recurrent A2PO): steps per training chunk of the GRU.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub chunk_len: Option<usize>,
@@ -182,6 +187,7 @@ impl TryFrom<AlgoKeys> for AlgoSection {
                 activation: need(k.activation, "activation", name)?,
                 policy_gain: need(k.policy_gain, "policy_gain", name)?,
                 log_std_init: need(k.log_std_init, "log_std_init", name)?,
+                mean_tanh: k.mean_tanh.unwrap_or(false),
             })
         };
         let section = match name {
@@ -214,7 +220,9 @@ impl TryFrom<AlgoKeys> for AlgoSection {
             }),
         };
         // A key of another algorithm (resolve refuses these in files; this guards other tables).
+        // `mean_tanh = false` is its absence.
         let back = AlgoKeys::from(section.clone());
+        let k = AlgoKeys { mean_tanh: k.mean_tanh.filter(|&on| on), ..k };
         if back != k {
             return Err(format!("[algo]: keys that algorithm \"{}\" does not read", name.name()));
         }
@@ -233,6 +241,7 @@ impl From<AlgoSection> for AlgoKeys {
             k.activation = Some(n.activation);
             k.policy_gain = Some(n.policy_gain);
             k.log_std_init = Some(n.log_std_init);
+            k.mean_tanh = n.mean_tanh.then_some(true);
         };
         match a {
             AlgoSection::Srsv(_) | AlgoSection::Mat(_) => {}
@@ -282,6 +291,8 @@ pub struct MappoNetOptions {
     pub policy_gain: f64,
     /// Initial log-std of continuous actions.
     pub log_std_init: f32,
+    /// The Gaussian mean is tanh of the policy head (continuous actions).
+    pub mean_tanh: bool,
 }
 
 /// MAPPO's `[algo]` keys.
@@ -1074,6 +1085,13 @@ impl Experiment {
             if !(n.log_std_init.is_finite() && n.log_std_init.abs() <= 20.0) {
                 return Err(bad("algo.log_std_init", &n.log_std_init, "must be in [-20, 20]"));
             }
+            if n.mean_tanh && matches!(self.env, EnvConfig::Smac(_)) {
+                return Err(bad(
+                    "algo.mean_tanh",
+                    &n.mean_tanh,
+                    "SMAC's actions are discrete: no Gaussian mean to squash",
+                ));
+            }
         }
         if let AlgoSection::A2po(a) = &self.algo {
             if a.blocks == 0 {
@@ -1193,6 +1211,25 @@ mod tests {
         assert!(err.starts_with("x.toml:2:") && err.contains("unknown env `nope`"), "{err}");
         let err = load("[train]\ndevice = \"tpu\"\n", &[]).unwrap_err().to_string();
         assert!(err.contains("`train.device` = tpu"), "{err}");
+    }
+
+    /// `algo.mean_tanh` is written only when on (configs stored before it read and hash as
+    /// before), round-trips, reaches the network, and is refused where it cannot apply.
+    #[test]
+    fn a_tanh_mean_is_written_only_when_on() {
+        let mappo = "[env]\nname = \"dubins\"\nagents = 3\n[algo]\nname = \"mappo\"\n";
+        let off = load(mappo, &[]).unwrap();
+        assert!(!off.to_toml().contains("mean_tanh"), "{}", off.to_toml());
+        assert_eq!(load(mappo, &["algo.mean_tanh=false"]).unwrap(), off, "false is its absence");
+        let on = load(mappo, &["algo.mean_tanh=true"]).unwrap();
+        assert!(on.to_toml().lines().any(|l| l == "mean_tanh = true"), "{}", on.to_toml());
+        assert_eq!(load(&on.to_toml(), &[]).unwrap(), on);
+        assert!(on.algo.mappo_net().unwrap().0.mean_tanh && !off.algo.mappo_net().unwrap().0.mean_tanh);
+        let smac = "[env]\nname = \"smac\"\nmap = \"3m\"\n[algo]\nname = \"mappo\"\n";
+        let err = load(smac, &["algo.mean_tanh=true"]).unwrap_err().to_string();
+        assert!(err.contains("algo.mean_tanh") && err.contains("discrete"), "{err}");
+        let err = load("[algo]\nname = \"srsv\"\nmean_tanh = true\n", &[]).unwrap_err().to_string();
+        assert!(err.contains("algo.mean_tanh") && err.contains("not used by algorithm"), "{err}");
     }
 
     #[test]

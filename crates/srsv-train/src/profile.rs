@@ -101,7 +101,8 @@ impl PartialEq for Provenance {
 }
 
 /// `[algo]` keys only MAPPO's variants read.
-pub const MAPPO_KEYS: &[&str] = &["critic_lr", "hidden", "layers", "activation", "policy_gain", "log_std_init"];
+pub const MAPPO_KEYS: &[&str] =
+    &["critic_lr", "hidden", "layers", "activation", "policy_gain", "log_std_init", "mean_tanh"];
 /// `[algo]` keys only rMAPPO reads (and A2PO with `recurrent = true`).
 pub const RMAPPO_KEYS: &[&str] = &["chunk_len"];
 /// `[algo]` keys only A2PO reads.
@@ -847,7 +848,9 @@ mod tests {
                 want.extend(
                     super::algo_keys(name)
                         .into_iter()
-                        .filter(|k| *k != "chunk_len" || name != AlgoName::A2po || recurrent),
+                        .filter(|k| *k != "chunk_len" || name != AlgoName::A2po || recurrent)
+                        // Written only when on.
+                        .filter(|k| *k != "mean_tanh"),
                 );
                 keys.sort_unstable();
                 want.sort_unstable();

@@ -209,7 +209,12 @@ fn chunk<O: Objective>(
     // Actor: the joint log-probability and entropy of each row, the objective's gradients.
     let obs = &b.obs[r0 * cfg.obs_dim..(r0 + m) * cfg.obs_dim];
     let tape = trunk_fwd(w, &p.actor, act, m, cfg.obs_dim, obs);
-    let out = lin_fwd(w, &p.head, m, &tape.out);
+    let mut out = lin_fwd(w, &p.head, m, &tape.out);
+    // The Gaussian mean (`mean_tanh`: tanh of the head, whose derivative is 1 - mean^2).
+    let tanh_mean = cfg.mean_tanh && matches!(cfg.action, ActionKind::Continuous { .. });
+    if tanh_mean {
+        out.iter_mut().for_each(|x| *x = x.tanh());
+    }
     let mut dout = vec![0.0f32; out.len()];
     let (mut lp, mut ent) = (vec![0.0f32; m], vec![0.0f32; m]);
     let (mut g_lp, mut g_h) = (vec![0.0f32; m], vec![0.0f32; m]);
@@ -263,7 +268,8 @@ fn chunk<O: Objective>(
             for k in 0..m {
                 for j in 0..dim {
                     let (sigma, zj) = (ls[j].exp(), z[k * dim + j]);
-                    dout[k * dim + j] = g_lp[k] * zj / sigma;
+                    let dmean = if tanh_mean { 1.0 - out[k * dim + j] * out[k * dim + j] } else { 1.0 };
+                    dout[k * dim + j] = g_lp[k] * zj / sigma * dmean;
                     dls[j] += g_lp[k] * (zj * zj - 1.0) + g_h[k];
                 }
             }

@@ -84,7 +84,11 @@ impl MappoInference {
     /// The actor's logits or means `[rows * out]` of `obs` `[rows * obs_dim]`.
     fn policy_out(&self, obs: &[f32], rows: usize, hidden: Option<&mut [f32]>) -> Vec<f32> {
         let feats = trunk_forward(&self.p.data, &self.p.actor, obs, rows, self.p.cfg.activation, hidden);
-        lin_fwd(&self.p.data, &self.p.head, rows, &feats)
+        let mut out = lin_fwd(&self.p.data, &self.p.head, rows, &feats);
+        if self.p.cfg.mean_tanh {
+            out.iter_mut().for_each(|x| *x = x.tanh());
+        }
+        out
     }
 
     /// The Gaussian policy's log-std per dimension.
@@ -197,17 +201,48 @@ mod tests {
         (0..len).map(|i| ((i as f32 + salt) * 0.37).sin() * 2.0).collect()
     }
 
+    /// With `mean_tanh` the greedy action is tanh of the plain network's (the same weights:
+    /// the option does not change the initialisation), inside (-1, 1) where the plain one is not.
+    #[test]
+    fn a_tanh_mean_squashes_the_greedy_action() {
+        let action = ActionKind::Continuous { dim: 3 };
+        let mut cfg = MappoConfig::new(7, 9, action);
+        cfg.policy_gain = 4.0;
+        let plain = MappoInference::new(&MappoNet::new(&cfg, 11, &Device::flex()).unwrap());
+        cfg.mean_tanh = true;
+        let squashed = MappoInference::new(&MappoNet::new(&cfg, 11, &Device::flex()).unwrap());
+        let obs = data(20 * 7, 0.5);
+        let mut rngs = vec![Xoshiro256PlusPlus::seed_from_u64(1)];
+        let act = |inf: &MappoInference, rngs: &mut [Xoshiro256PlusPlus]| match inf
+            .act(&obs, None, true, None, rngs, 20)
+            .actions
+        {
+            ActionsOut::Continuous(a) => a,
+            ActionsOut::Discrete(_) => unreachable!(),
+        };
+        let (a, b) = (act(&plain, &mut rngs), act(&squashed, &mut rngs));
+        assert!(a.iter().any(|x| x.abs() > 1.0), "the test needs a plain mean outside [-1, 1]: {a:?}");
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(x.tanh(), *y);
+        }
+        cfg.action = ActionKind::Discrete { n: 4 };
+        assert!(MappoNet::new(&cfg, 11, &Device::flex()).is_err(), "a discrete policy has no mean to squash");
+    }
+
     /// The plain path's log-probs and values equal the Burn forward's, over a recurrent
-    /// sequence with a reset in the middle, for both action kinds.
+    /// sequence with a reset in the middle, for both action kinds and a tanh mean.
     #[test]
     fn plain_path_equals_the_burn_forward() {
-        for (action, recurrent) in [
-            (ActionKind::Discrete { n: 5 }, false),
-            (ActionKind::Discrete { n: 5 }, true),
-            (ActionKind::Continuous { dim: 2 }, true),
+        for (action, recurrent, mean_tanh) in [
+            (ActionKind::Discrete { n: 5 }, false, false),
+            (ActionKind::Discrete { n: 5 }, true, false),
+            (ActionKind::Continuous { dim: 2 }, true, false),
+            (ActionKind::Continuous { dim: 2 }, true, true),
+            (ActionKind::Continuous { dim: 2 }, false, true),
         ] {
             let mut cfg = MappoConfig::new(7, 9, action);
             cfg.recurrent = recurrent;
+            cfg.mean_tanh = mean_tanh;
             cfg.hidden = 8;
             cfg.policy_gain = 1.0;
             let net = MappoNet::new(&cfg, 3, &Device::flex()).unwrap();

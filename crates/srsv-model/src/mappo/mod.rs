@@ -4,6 +4,7 @@
 //! ```text
 //! trunk(x)  = LN(x) -> [Linear -> act -> LN] x layers -> (GRU -> LN)      (rmappo: the GRU)
 //! actor     = trunk(o_i)  -> Linear(gain policy_gain) -> masked logits | Gaussian mean
+//!                                                     (mean_tanh: tanh of it, the A2PO repo's mu_tanh)
 //! critic    = trunk(s_i)  -> Linear(gain 1) -> V_i                       (s_i: agent i's critic input)
 //! ```
 //!
@@ -95,6 +96,14 @@ pub struct MappoConfig {
     pub policy_gain: f64,
     /// Initial log-std of continuous actions (MAPPO: 0).
     pub log_std_init: f32,
+    /// The Gaussian mean is `tanh` of the policy head (continuous actions; the A2PO repository's
+    /// `mu_tanh`). Absent from files written without it (false), so they read and hash as before.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub mean_tanh: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 impl MappoConfig {
@@ -111,6 +120,7 @@ impl MappoConfig {
             activation: Activation::Relu,
             policy_gain: 0.01,
             log_std_init: 0.0,
+            mean_tanh: false,
         }
     }
 
@@ -152,6 +162,9 @@ impl MappoConfig {
         }
         if self.policy_out() == 0 {
             return bad("the action space is empty".into());
+        }
+        if self.mean_tanh && matches!(self.action, ActionKind::Discrete { .. }) {
+            return bad("mean_tanh: a discrete action space has no Gaussian mean".into());
         }
         if !(self.policy_gain.is_finite() && self.policy_gain > 0.0 && self.log_std_init.is_finite()) {
             return bad(format!("policy_gain {} / log_std_init {} out of range", self.policy_gain, self.log_std_init));

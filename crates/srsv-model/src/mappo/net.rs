@@ -269,6 +269,7 @@ impl MappoNet {
             }
             (ActionKind::Continuous { dim }, HostActions::Continuous(a)) => {
                 let acts = self.input(a, rows, dim, "actions")?;
+                let out = if c.mean_tanh { tanh(out) } else { out };
                 let log_std = self.actor.log_std.as_ref().expect("continuous actions have a log-std").val();
                 let ls = log_std.reshape([1, dim]).expand([rows, dim]);
                 let z = (acts - out).div(ls.clone().exp());

@@ -58,6 +58,7 @@ pub fn mappo_config(exp: &Experiment, spec: &EnvSpec) -> MappoConfig {
     c.activation = n.activation;
     c.policy_gain = n.policy_gain;
     c.log_std_init = n.log_std_init;
+    c.mean_tanh = n.mean_tanh;
     c
 }
 
@@ -631,14 +632,19 @@ mod tests {
 
     /// The fused pass's losses and gradients equal Burn autodiff's on the same batch: both
     /// action kinds, masked agents, unavailable actions, both sides of the ratio and value clips,
-    /// both parts of the Huber (MAT's too), two fused chunks.
+    /// both parts of the Huber (MAT's too), a tanh mean, two fused chunks.
     #[test]
     fn fused_gradients_equal_autodiff() {
         use burn::module::{Module, ModuleVisitor, Param};
         use rand::SeedableRng;
         use srsv_model::ActionKind;
-        for (action, mat) in [(ActionKind::Discrete { n: 5 }, false), (ActionKind::Continuous { dim: 2 }, true)] {
+        for (action, mat, mean_tanh) in [
+            (ActionKind::Discrete { n: 5 }, false, false),
+            (ActionKind::Continuous { dim: 2 }, true, false),
+            (ActionKind::Continuous { dim: 2 }, false, true),
+        ] {
             let mut cfg = MappoConfig::new(7, 9, action);
+            cfg.mean_tanh = mean_tanh;
             cfg.hidden = 16;
             cfg.policy_gain = 1.0;
             cfg.log_std_init = -0.3;
