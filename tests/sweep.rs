@@ -501,7 +501,8 @@ compare = ["srsv >= mat"]
     assert!(o.status.success() && !stderr(&o).contains("start "), "a rerun starts nothing: {}", stderr(&o));
     assert!(stdout(&o).contains("0 evaluated, 6 cached"), "a rerun evaluates nothing: {}", stdout(&o));
 
-    let o = srsv(&["paper", "report", c, "--sweeps", s, "--results", r, "--trained-at", "abc123"]);
+    // Two commits in one --trained-at: the recorded command quotes it.
+    let o = srsv(&["paper", "report", c, "--sweeps", s, "--results", r, "--trained-at", "abc123 (a), def456 (b)"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);
     for id in ["latest", "at-least", "srt", "safer", "grows"] {
@@ -513,7 +514,8 @@ compare = ["srsv >= mat"]
         "# Toy claims (laptop budget)",
         "## Verdicts",
         "| `at-least` | \"SrSv is at least as good\" |",
-        "runs trained with `abc123`",
+        "runs trained with `abc123 (a), def456 (b)`",
+        "--trained-at 'abc123 (a), def456 (b)'`",
         "n=3",
         "reach_ratio >= 2",
         "(3 at the budget)",

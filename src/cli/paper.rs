@@ -325,7 +325,7 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
                             format!(" --results {}", shell_word(&results.display().to_string()))
                         },
                         if partial { " --partial" } else { "" },
-                        trained_at.as_ref().map_or(String::new(), |c| format!(" --trained-at {c}"))
+                        trained_at.as_ref().map_or(String::new(), |c| format!(" --trained-at {}", shell_word(c)))
                     ),
                 ],
                 commit: format!(
