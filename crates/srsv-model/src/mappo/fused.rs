@@ -210,8 +210,9 @@ fn chunk<O: Objective>(
     let obs = &b.obs[r0 * cfg.obs_dim..(r0 + m) * cfg.obs_dim];
     let tape = trunk_fwd(w, &p.actor, act, m, cfg.obs_dim, obs);
     let mut out = lin_fwd(w, &p.head, m, &tape.out);
-    // The Gaussian mean (`mean_tanh`: tanh of the head, whose derivative is 1 - mean^2).
-    let tanh_mean = cfg.mean_tanh && matches!(cfg.action, ActionKind::Continuous { .. });
+    // The Gaussian mean (`mean_tanh`, continuous actions only: `MappoConfig::validate`): tanh of
+    // the head, whose derivative is 1 - mean^2.
+    let tanh_mean = cfg.mean_tanh;
     if tanh_mean {
         out.iter_mut().for_each(|x| *x = x.tanh());
     }
