@@ -14,8 +14,31 @@ use mimalloc::MiMalloc;
 #[global_allocator]
 static GLOBAL: MiMalloc = MiMalloc;
 
+/// A command-line error as one line (clap's own is several: the message, a tip, the usage):
+/// the message, its tip, and where the usage is. Help and version print as clap prints them.
+fn one_line_usage_error(e: &clap::Error) -> String {
+    let text = e.render().to_string();
+    let mut lines = text.lines().map(str::trim).filter(|l| !l.is_empty());
+    let mut msg = lines.next().unwrap_or("error: bad arguments").to_string();
+    for tip in lines.filter(|l| l.starts_with("tip:")) {
+        msg.push_str(&format!(" ({tip})"));
+    }
+    msg.push_str(" (see --help)");
+    msg
+}
+
 fn main() -> ExitCode {
-    let args = cli::Cli::parse();
+    let args = match cli::Cli::try_parse() {
+        Ok(args) => args,
+        // Help, version, and the help shown for a missing subcommand.
+        Err(e) if !e.use_stderr() || e.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
+            e.exit()
+        }
+        Err(e) => {
+            eprintln!("{}", one_line_usage_error(&e));
+            return ExitCode::from(2);
+        }
+    };
     logging::init(args.verbose);
     if let Err(e) = cli::signals::install() {
         eprintln!("error: cannot install the signal handler: {e}");

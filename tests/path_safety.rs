@@ -65,9 +65,90 @@ fn dot_labels_are_refused_and_nothing_is_removed() {
         let before = listing(&d);
         // The reproduction: the sweep folder is the folder holding other files.
         let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--out", d.to_str().unwrap()]);
-        assert_one_error_line(&o, &["s.toml", "point name", "'.'"]);
+        assert_one_error_line(&o, &["s.toml", "label", "'.'"]);
         assert_eq!(listing(&d), before, "label {label:?}: the folder changed");
     }
+}
+
+#[test]
+fn labels_that_are_not_one_plain_name_are_refused_not_rewritten() {
+    // Each used to become a point by rewriting its characters to `-` (`a/b` trained as `a-b`,
+    // `-h` made the Slurm task print its help and end "done").
+    for (k, label) in ["a/b", "/tmp/x", "a b", "-h", "$(touch pwned)"].iter().enumerate() {
+        let d = scratch(&format!("ps_badlabel_{k}"));
+        write(&d, "base.toml", BASE);
+        let file = write(
+            &d,
+            "s.toml",
+            &format!("[sweep]\nconfig=\"base.toml\"\n[[points]]\nlabel={label:?}\n[eval]\nepisodes=1\n"),
+        );
+        let (f, out) = (file.to_str().unwrap(), d.join("out"));
+        let o_ = out.to_str().unwrap();
+        for args in [vec!["sweep", "run", f, "--out", o_], vec!["sweep", "slurm", f, "--out", o_, "--dry-run"]] {
+            let o = srsv(&args);
+            assert_one_error_line(&o, &["s.toml", "points[0].label"]);
+            assert!(!out.exists(), "label {label:?}: {args:?} created the sweep folder");
+        }
+        assert!(!d.join("pwned").exists());
+    }
+}
+
+#[test]
+fn a_sweep_does_not_move_into_a_foreign_folder_and_its_array_task_runs() {
+    let d = scratch("ps_foreign_out");
+    let file = one_point(&d);
+    let foreign = d.join("foreign");
+    std::fs::create_dir_all(&foreign).unwrap();
+    write(&foreign, "keep.txt", "someone else's");
+    for cmd in ["run", "slurm"] {
+        let mut args = vec!["sweep", cmd, file.to_str().unwrap(), "--out", foreign.to_str().unwrap()];
+        if cmd == "slurm" {
+            args.push("--dry-run");
+        }
+        let o = srsv(&args);
+        assert_one_error_line(&o, &["foreign", "not a sweep folder", "keep.txt"]);
+        assert_eq!(listing(&foreign), ["keep.txt"], "sweep {cmd} wrote into the foreign folder");
+    }
+    // A fresh folder works, and the array script's task (what Slurm runs) trains the point:
+    // the point name comes after `--`, so no name can be read as an option.
+    let out = d.join("out");
+    prepare(&file, &out);
+    let script = out.join("slurm/array-1.sbatch");
+    let text = std::fs::read_to_string(&script).unwrap();
+    assert!(text.contains("sweep task --threads 1 -- '"), "{text}");
+    let task = Command::new("bash").arg(&script).env("SLURM_ARRAY_TASK_ID", "0").output().unwrap();
+    assert!(task.status.success(), "{}", String::from_utf8_lossy(&task.stderr));
+    let index: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("index.json")).unwrap()).unwrap();
+    assert_eq!(index["points"][0]["state"], "done", "{index}");
+    // A second run over the sweep's own folder is a resume, not a foreign folder.
+    let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn counts_and_lists_a_probe_found_accepted_are_refused_in_one_line() {
+    for (args, needle) in [
+        (&["bench", "env", "--agents", "8", "--target-agents", "8", "--min-seconds", "inf"][..], "--min-seconds inf"),
+        (&["bench", "env", "--agents", "8", "--target-agents", "8", "--min-seconds", "nan"][..], "--min-seconds NaN"),
+        (&["bench", "env", "--agents", "8", "--target-agents", "0"][..], "--target-agents 0"),
+        (&["bench", "decode", "--agents", "8", "--reps", "0"][..], "--reps 0"),
+        (&["bench", "init", "--shapes", "8x8", "--networks", "", "--reps", "0"][..], "--reps 0"),
+        (&["bench", "train-step", "--shapes", "8x2", "--reps", "0"][..], "--reps 0"),
+        (&["bench", "train-step", "--shapes", "8x2", "--modes", "zzz"][..], "`zzz`"),
+        (&["bench", "train", "--epochs", "0"][..], "--epochs 0"),
+        (&["env", "info", "--env", "smac", "--map", ","][..], "an empty map name"),
+        (&["env", "info", "--env", "smac", "--map", "3m,,8m"][..], "an empty map name"),
+        // clap's own errors, one line with clap's tip.
+        (&["train", "--bogus"][..], "'--bogus'"),
+        (&["eval", "--seed", "-1"][..], "'-1'"),
+    ] {
+        let o = srsv(args);
+        assert_one_error_line(&o, &[needle]);
+    }
+    // Help and version still print in full, on stdout, with exit 0.
+    let o = srsv(&["train", "--help"]);
+    assert!(o.status.success() && stdout(&o).contains("Usage:"), "{}", stderr(&o));
 }
 
 #[test]
@@ -180,6 +261,8 @@ fn hostile_slurm_values_are_refused_and_paths_are_quoted() {
         ("--time", "1:00:00\ntouch pwned"),
         ("--mem", "8G\ntouch pwned"),
         ("--mem", "$(touch pwned)"),
+        // Slurm's --signal takes 0-65535 seconds: sbatch would refuse the script.
+        ("--signal-lead", "99999999"),
     ] {
         let o =
             srsv(&["sweep", "slurm", file.to_str().unwrap(), "--out", out.to_str().unwrap(), "--dry-run", flag, value]);

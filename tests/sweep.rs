@@ -574,6 +574,28 @@ compare = ["srsv >= mat"]
     let readme2 = std::fs::read_to_string(results.join("README.md")).unwrap();
     assert!(readme2.contains(&format!("--sweeps {}", archived.display())), "{readme2}");
     assert!(results.join("sweeps/grid/runs/mat_seed-3/evals/latest.json").is_file());
+    // Outputs never land over someone else's files or the sweep's own.
+    let foreign = d.join("foreign");
+    std::fs::create_dir_all(&foreign).unwrap();
+    std::fs::write(foreign.join("README.md"), "someone else's").unwrap();
+    let f = foreign.to_str().unwrap();
+    assert_one_error_line(&srsv(&["paper", "report", c, "--sweeps", s, "--results", f]), &[f, "not a report folder"]);
+    assert_eq!(std::fs::read_to_string(foreign.join("README.md")).unwrap(), "someone else's");
+    assert_eq!(std::fs::read_dir(&foreign).unwrap().count(), 1);
+    let grid = sweeps.join("grid");
+    let inside = grid.join("runs");
+    assert_one_error_line(
+        &srsv(&["sweep", "archive", grid.to_str().unwrap(), inside.to_str().unwrap()]),
+        &["inside the sweep folder"],
+    );
+    assert!(!inside.join("index.json").exists());
+    let index_before = std::fs::read(grid.join("index.json")).unwrap();
+    let idx = grid.join("index.json");
+    assert_one_error_line(
+        &srsv(&["report", grid.to_str().unwrap(), "-o", idx.to_str().unwrap()]),
+        &["index.json", "the report reads"],
+    );
+    assert_eq!(std::fs::read(&idx).unwrap(), index_before);
     // Other [evaluate] settings than the caches': refused until `paper run` evaluates again.
     let other = write(&d, "other.toml", &std::fs::read_to_string(&claims).unwrap().replace("seed = 7", "seed = 8"));
     let (o2, r2) = (other.to_str().unwrap(), d.join("results2"));

@@ -174,6 +174,11 @@ fn parse_value_branches(s: &str) -> Result<Vec<ValueBranches>, super::UsageError
         .collect()
 }
 
+/// Refuses a count flag of 0 (a bench of no repetitions, epochs or agents times nothing).
+fn at_least_one(flag: &str, v: usize) -> Result<(), super::UsageError> {
+    if v == 0 { Err(super::UsageError(format!("{flag} 0: must be at least 1"))) } else { Ok(()) }
+}
+
 fn opt(x: Option<f64>, scale: f64, prec: usize) -> String {
     x.map_or_else(|| "-".to_string(), |v| format!("{:.prec$}", v * scale))
 }
@@ -213,6 +218,14 @@ pub struct EnvBenchArgs {
 pub fn run(what: BenchCommand) -> anyhow::Result<()> {
     match what {
         BenchCommand::Env(a) => {
+            at_least_one("--target-agents", a.target_agents)?;
+            if !(a.min_seconds.is_finite() && a.min_seconds > 0.0) {
+                return Err(super::UsageError(format!(
+                    "--min-seconds {}: a positive number of seconds",
+                    a.min_seconds
+                ))
+                .into());
+            }
             let env = env_with_overrides(&a.env, &a.sets)?;
             let envs = match &env {
                 srsv_envs::EnvConfig::Smac(_) => super::with_maps(&env, &a.map)?,
@@ -255,6 +268,7 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
             Ok(())
         }
         BenchCommand::Decode(a) => {
+            at_least_one("--reps", a.reps)?;
             let pops = parse_agents(&a.agents)?;
             let rows = bench_decode(&pops, a.naive_max, a.values_max, a.batch_envs, a.reps)?;
             if a.json {
@@ -285,6 +299,7 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
         }
         BenchCommand::Train(a) => {
             use srsv_model::Arch;
+            at_least_one("--epochs", a.epochs)?;
             let load = |sets: &[String]| match &a.config {
                 Some(path) => srsv_train::config::Experiment::load(path, sets),
                 None => srsv_train::config::Experiment::from_toml(DUBINS8, "configs/dubins8.toml (built in)", sets),
@@ -366,7 +381,7 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                     exp: e,
                 });
             }
-            let rows = srsv_train::bench::bench_train(&variants, a.epochs.max(1))?;
+            let rows = srsv_train::bench::bench_train(&variants, a.epochs)?;
             if a.json {
                 for r in &rows {
                     println!("{}", serde_json::to_string(r)?);
@@ -399,6 +414,7 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
             Ok(())
         }
         BenchCommand::Init(a) => {
+            at_least_one("--reps", a.reps)?;
             // An empty list skips that part.
             let pairs =
                 |flag, form, s: &str| if s.trim().is_empty() { Ok(Vec::new()) } else { parse_pairs(flag, form, s) };
@@ -435,6 +451,7 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
             Ok(())
         }
         BenchCommand::TrainStep(a) => {
+            at_least_one("--reps", a.reps)?;
             let shapes = parse_pairs("--shapes", "ROWSxAGENTS", &a.shapes)?;
             let engines = a
                 .engines
@@ -447,6 +464,14 @@ pub fn run(what: BenchCommand) -> anyhow::Result<()> {
                 .collect::<Result<Vec<_>, _>>()?;
             let modes: Option<Vec<String>> =
                 a.modes.as_ref().map(|m| m.split(',').map(|x| x.trim().to_string()).collect());
+            const MODES: [&str; 4] = ["mat", "srsv-prefix", "srsv/taken", "srsv/greedy"];
+            if let Some(bad) = modes.iter().flatten().find(|m| !MODES.contains(&m.as_str())) {
+                return Err(super::UsageError(format!(
+                    "--modes: unknown value mode `{bad}` ({})",
+                    MODES[1..].join(", ")
+                ))
+                .into());
+            }
             let value_branches = parse_value_branches(&a.value_branches)?;
             let rows =
                 bench_train_step(&shapes, &engines, modes.as_deref(), &value_branches, a.threads, a.reps, &a.device)?;

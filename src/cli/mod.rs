@@ -150,8 +150,10 @@ pub fn with_maps(env: &srsv_envs::EnvConfig, maps: &str) -> Result<Vec<srsv_envs
     };
     maps.split(',')
         .map(|m| m.trim())
-        .filter(|m| !m.is_empty())
         .map(|m| {
+            if m.is_empty() {
+                return Err(UsageError(format!("--map {maps:?}: an empty map name in the list")).into());
+            }
             let cfg = srsv_envs::EnvConfig::Smac(srsv_envs::smac::SmacConfig {
                 map: m.to_string(),
                 map_file: None,
@@ -163,12 +165,12 @@ pub fn with_maps(env: &srsv_envs::EnvConfig, maps: &str) -> Result<Vec<srsv_envs
         .collect()
 }
 
-/// Parses a comma-separated list of populations, e.g. `8,64,1024`.
 /// `--max-memory SIZE` (clap value parser).
 pub fn parse_max_memory(s: &str) -> Result<u64, String> {
     srsv_train::memory::parse_size(s)
 }
 
+/// Parses a comma-separated list of populations, e.g. `8,64,1024`.
 pub fn parse_agents(s: &str) -> Result<Vec<usize>, UsageError> {
     s.split(',')
         .map(|x| x.trim())

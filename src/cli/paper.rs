@@ -240,6 +240,17 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
             let default_results = PathBuf::from("docs/results/paper").join(format!("{}-{budget}", file.name));
             let results = results.unwrap_or_else(|| default_results.clone());
             check_output_dir(&results)?;
+            // A report replaces its own files only: a folder with other files and no report in
+            // it is someone else's.
+            if !results.join("claims.json").is_file()
+                && std::fs::read_dir(&results).is_ok_and(|mut entries| entries.next().is_some())
+            {
+                return Err(UsageError(format!(
+                    "{}: not a report folder (files, but no claims.json); give a new or empty folder",
+                    results.display()
+                ))
+                .into());
+            }
             let dirs: Vec<PathBuf> = sweep_dirs(&file, &budget, &sweeps)?.into_iter().map(|(_, d)| d).collect();
             let (dirs, missing): (Vec<PathBuf>, Vec<PathBuf>) =
                 dirs.into_iter().partition(|d| d.join("index.json").is_file());

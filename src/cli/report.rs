@@ -91,6 +91,21 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
         .collect::<Option<Vec<_>>>()
         .filter(|v| !v.is_empty())
         .ok_or_else(|| UsageError(format!("--thresholds {}: expected numbers, e.g. 0.25,0.5,0.75,1", a.thresholds)))?;
+    // Never over a file of the runs being read (a sweep's index, a run's metrics, ...).
+    const READ: [&str; 7] =
+        ["index.json", "sweep.toml", "config.toml", "metrics.csv", "eval.jsonl", "final_eval.json", "state.json"];
+    for p in [&a.output, &a.marl_eval].into_iter().flatten() {
+        let out = srsv_train::run_dir::resolved(p);
+        let named = out.file_name().and_then(|n| n.to_str()).is_some_and(|n| READ.contains(&n));
+        if let Some(input) = a.inputs.iter().find(|i| named && out.starts_with(srsv_train::run_dir::resolved(i))) {
+            return Err(UsageError(format!(
+                "{}: a file of {} that the report reads; write the report elsewhere",
+                p.display(),
+                input.display()
+            ))
+            .into());
+        }
+    }
     let mut groups = load_groups(&a.inputs)?;
     // One env per report: runs of different envs share no metric scale, and a table over them
     // would silently drop the ones without the metric.

@@ -473,6 +473,12 @@ impl ClaimFile {
             }
             let mut stems: Vec<String> =
                 sweeps.iter().map(|p| p.file_stem().unwrap_or_default().to_string_lossy().into_owned()).collect();
+            // Each stem names the sweep's folder under `--sweeps`: one plain path component.
+            for (s, stem) in rb.sweeps.iter().zip(&stems) {
+                srsv_train::run_dir::check_component(stem).map_err(|why| {
+                    bad(format!("`budgets.{b}.sweeps`: {:?}: its file name names a folder: {why}", s.display()))
+                })?;
+            }
             stems.sort();
             if let Some(w) = stems.windows(2).find(|w| w[0] == w[1]) {
                 return Err(bad(format!("`budgets.{b}.sweeps`: two sweep files named {}", w[0])));
@@ -822,7 +828,12 @@ compare = ["a >= b"]
     fn a_typo_in_a_claim_file_is_one_line_naming_the_file_and_key() {
         let dir = scratch("typo");
         write(&dir, "s.toml", "");
+        write(&dir, "a b.toml", "");
+        write(&dir, "..toml", "");
         for (from, to, want) in [
+            // A sweep file's stem names its folder under --sweeps.
+            ("[\"s.toml\"]", "[\"a b.toml\"]", "\"a b.toml\": its file name names a folder: use letters"),
+            ("[\"s.toml\"]", "[\"..toml\"]", "\"..toml\": its file name names a folder: a name starting with '.'"),
             ("measure = \"srt\"", "measure = \"str\"", "claims[0] (between): `measure` = \"str\": expected srt"),
             ("\"srsv > wo\"", "\"srsv => wo\"", "relation \"=>\": expected >=, >, >> or ~"),
             ("thresholds", "threshold", "unknown field `threshold`"),

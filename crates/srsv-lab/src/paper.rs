@@ -620,6 +620,16 @@ pub fn archive_sweep(src: &Path, dest: &Path) -> Result<()> {
         }
         Ok(())
     };
+    // Into itself is a no-op (every copy is skipped); into a folder inside it would copy the
+    // archive into the sweep it is reading.
+    let (s, d) = (srsv_train::run_dir::resolved(src), srsv_train::run_dir::resolved(dest));
+    if d != s && d.starts_with(&s) {
+        return Err(Error::input(format!(
+            "{}: inside the sweep folder it archives ({})",
+            dest.display(),
+            src.display()
+        )));
+    }
     std::fs::create_dir_all(dest).map_err(|e| io(dest, e))?;
     for f in ["index.json", "sweep.toml"] {
         copy(src.join(f), dest.join(f))?;

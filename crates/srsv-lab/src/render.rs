@@ -14,6 +14,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde::Deserialize;
 
+use srsv_envs::error::quote_short;
 use srsv_train::error::{Error, Result};
 
 /// The output format, from the file extension.
@@ -201,7 +202,13 @@ fn read_steps<F: serde::de::DeserializeOwned>(
                     .map(|m| m.iter().filter_map(|(k, v)| v.as_f64().map(|x| (k.clone(), x))).collect())
                     .unwrap_or_default();
             }
-            other => return Err(at(k + 1, format!("unknown line type {other:?}"))),
+            Some(other) => {
+                return Err(at(
+                    k + 1,
+                    format!("unknown line type {:?} (expected \"step\" or \"end\")", quote_short(other)),
+                ));
+            }
+            None => return Err(at(k + 1, "a line without a \"type\" (expected \"step\" or \"end\")".into())),
         }
     }
     if frames.is_empty() {

@@ -133,6 +133,10 @@ fn check_options(o: &SlurmOptions) -> Result<()> {
             return Err(Error::input(format!("--mem {m:?}: a size in Slurm's format, e.g. 8G, 512M or 4096")));
         }
     }
+    // Slurm's `--signal=B:SIG@TIME` takes 0-65535 seconds.
+    if o.signal_lead_s > 65_535 {
+        return Err(Error::input(format!("--signal-lead {}: Slurm allows 0-65535 seconds", o.signal_lead_s)));
+    }
     no_control("the srsv binary's path", &o.exe.display().to_string())
 }
 
@@ -212,7 +216,7 @@ pub fn submit(dir: &SweepDir, sweep: &Sweep, extend: bool, o: &SlurmOptions) -> 
          {common}\
          set -euo pipefail\n\
          POINTS=({list})\n\
-         exec {exe} sweep task {dir} \"${{POINTS[$SLURM_ARRAY_TASK_ID]}}\" --threads {cpus}\n",
+         exec {exe} sweep task --threads {cpus} -- {dir} \"${{POINTS[$SLURM_ARRAY_TASK_ID]}}\"\n",
         last = points.len() - 1,
         cpus = o.cpus_per_task,
         output = sbatch_output(&logs, &format!("{k}_%A_%a.out")),

@@ -232,7 +232,12 @@ fn parse_points(points: &[toml::Table]) -> std::result::Result<Vec<Listed>, Stri
         let mut t = p.clone();
         let label = match t.remove("label") {
             None => None,
-            Some(toml::Value::String(s)) if !s.is_empty() => Some(name_part(&toml::Value::String(s))),
+            // A label starts the point's folder name: it is refused, not rewritten, unless it
+            // is one plain path component already.
+            Some(toml::Value::String(s)) if !s.is_empty() => match check_component(&s) {
+                Ok(()) => Some(s),
+                Err(why) => return Err(format!("points[{i}].label = {:?}: {why}", quote_short(&s))),
+            },
             Some(other) => return Err(format!("points[{i}].label = {other}: expected a non-empty string")),
         };
         let mut sets = Vec::new();
@@ -645,6 +650,7 @@ impl SweepDir {
     /// through it, so a local runner, Slurm array tasks and a submission never lose each
     /// other's updates.
     pub fn with_index_lock<T>(&self, f: impl FnOnce() -> Result<T>) -> Result<T> {
+        self.check_not_foreign()?;
         std::fs::create_dir_all(&self.path).map_err(|e| srsv_train::run_dir::user_path_error(&self.path, e))?;
         let path = self.file(INDEX_LOCK);
         let file = open_lock_file(&path)?;
@@ -670,8 +676,31 @@ impl SweepDir {
         })
     }
 
+    /// Refuses a folder that exists with files a sweep did not write (no index yet, and
+    /// anything besides the locks, the sweep file's copy and the three subfolders a sweep
+    /// creates first): a sweep never moves into someone else's folder.
+    fn check_not_foreign(&self) -> Result<()> {
+        if self.file(INDEX_FILE).is_file() {
+            return Ok(());
+        }
+        let Ok(entries) = std::fs::read_dir(&self.path) else { return Ok(()) };
+        let ours = [SWEEP_LOCK, INDEX_LOCK, SWEEP_COPY, "configs", "runs", "logs"];
+        for e in entries.flatten() {
+            let name = e.file_name();
+            if !name.to_str().is_some_and(|n| ours.contains(&n)) {
+                return Err(Error::input(format!(
+                    "{}: not a sweep folder (it holds {:?} and no {INDEX_FILE}); give a new or empty folder",
+                    self.path.display(),
+                    name
+                )));
+            }
+        }
+        Ok(())
+    }
+
     /// Takes the folder's lock: one sweep runner per folder.
     pub fn lock(&self) -> Result<std::fs::File> {
+        self.check_not_foreign()?;
         std::fs::create_dir_all(&self.path).map_err(|e| srsv_train::run_dir::user_path_error(&self.path, e))?;
         let path = self.file(SWEEP_LOCK);
         let file = open_lock_file(&path)?;

@@ -97,7 +97,9 @@ pub fn load_mappo_agents(
     let weights = dir.join(WEIGHTS_FILE);
     let loaded = MappoAgents { agents: nets }.try_load_file(&weights).map_err(|e| ModelError::Checkpoint {
         path: weights.display().to_string(),
-        reason: format!("{e} ({n} agents, model config {cfg:?})"),
+        reason: format!(
+            "the weights of {n} agents do not load ({e}): the file is damaged or not the models its config describes"
+        ),
     })?;
     Ok(loaded.agents)
 }
@@ -248,7 +250,7 @@ pub fn load_mappo(dir: &Path, device: &Device, expected: Option<&MappoConfig>) -
     let weights = dir.join(WEIGHTS_FILE);
     net.try_load_file(&weights).map_err(|e| ModelError::Checkpoint {
         path: weights.display().to_string(),
-        reason: format!("{e} (model config {cfg:?})"),
+        reason: format!("the weights do not load ({e}): the file is damaged or not the model its config describes"),
     })
 }
 
@@ -270,7 +272,7 @@ pub fn load_model(dir: &Path, device: &Device, expected: Option<&SrsvConfig>) ->
     let weights = dir.join(WEIGHTS_FILE);
     net.try_load_file(&weights).map_err(|e| ModelError::Checkpoint {
         path: weights.display().to_string(),
-        reason: format!("{e} (model config {cfg:?})"),
+        reason: format!("the weights do not load ({e}): the file is damaged or not the model its config describes"),
     })
 }
 

@@ -699,7 +699,8 @@ pub fn toml_error(source: &str, text: &str, e: &toml::de::Error) -> ConfigError 
 fn parse_set_value(raw: &str) -> toml::Value {
     let doc = format!("v = {raw}");
     match toml::from_str::<toml::Table>(&doc) {
-        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.to_string())),
+        Ok(mut t) if t.len() == 1 => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.to_string())),
+        Ok(_) => toml::Value::String(raw.to_string()),
         Err(_) => toml::Value::String(raw.to_string()),
     }
 }
@@ -720,6 +721,10 @@ pub fn apply_set(table: &mut toml::Table, assignment: &str) -> Result<(), Config
             .ok_or_else(|| bad(&format!("`{}` is a value, not a table", keys[..=depth].join("."))))?;
     }
     let last = keys[keys.len() - 1];
+    // One `--set` is one key: a newline would let the value's text carry more TOML lines.
+    if raw.contains(['\n', '\r']) {
+        return Err(bad("a newline in the value (give one key=value per --set)"));
+    }
     let value = parse_set_value(raw.trim());
     // A section is set key by key: an array in its place would fill its fields by position
     // (serde reads a struct from a sequence), an empty one reset them all.
@@ -1247,6 +1252,22 @@ mod tests {
         assert!(err.contains("`ppo.lr` is a value"), "{err}");
         let err = load("", &["ppo.lr=0"]).unwrap_err().to_string();
         assert!(err.contains("`ppo.lr` = 0"), "{err}");
+        // One --set is one key: the lines after a newline used to be dropped unread.
+        for set in ["ppo.lr=1e-3\nzzz=5", "ppo.lr=1e-3\n[train]\nepochs=5", "ppo.lr=1e-3\r"] {
+            let err = load("", &[set]).unwrap_err().to_string();
+            assert!(err.contains("a newline in the value"), "{set:?}: {err}");
+        }
+    }
+
+    #[test]
+    fn config_show_names_the_origin_of_nested_keys() {
+        let e = load("[env]\nname = \"dubins\"\n[env.reward]\ncollision = 3.5\n", &["env.reward.reach=2"]).unwrap();
+        let shown = e.to_toml_with_provenance();
+        let line =
+            |k: &str| shown.lines().find(|l| l.starts_with(&format!("{k} = "))).unwrap_or_else(|| panic!("{shown}"));
+        assert!(line("collision").ends_with("# the config file"), "{shown}");
+        assert!(line("reach").ends_with("# --set"), "{shown}");
+        assert!(line("progress").ends_with("# default"), "{shown}");
     }
 
     #[test]

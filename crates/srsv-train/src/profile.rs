@@ -517,13 +517,20 @@ pub fn resolve(
     defaults: Defaults,
 ) -> Result<Provenance, ConfigError> {
     let mut prov = Provenance::default();
+    // Every key the file or `--set` gives, nested tables (`[env.reward]`) key by key too.
+    fn given(prefix: &str, t: &toml::Table, set_keys: &[String], prov: &mut Provenance) {
+        for (k, v) in t {
+            let key = format!("{prefix}.{k}");
+            let origin = if set_keys.contains(&key) { "--set" } else { "the config file" };
+            if let Some(sub) = v.as_table() {
+                given(&key, sub, set_keys, prov);
+            }
+            prov.0.insert(key, origin.into());
+        }
+    }
     for (sec, t) in table.iter() {
         if let Some(t) = t.as_table() {
-            for k in t.keys() {
-                let key = format!("{sec}.{k}");
-                let origin = if set_keys.contains(&key) { "--set" } else { "the config file" };
-                prov.0.insert(key, origin.into());
-            }
+            given(sec, t, set_keys, &mut prov);
         }
     }
     env_scenario(table, &mut prov);

@@ -70,7 +70,8 @@ pub use srsv_envs::files::create_exclusive;
 
 /// Checks that `name` can be one plain path component of a folder srsv writes (a run, a
 /// sweep, a sweep point): 1-200 letters, digits, `-`, `_`, `.` or `+`, not starting with a
-/// dot (so never `.` or `..`). Returns why not.
+/// dot (so never `.` or `..`) or a dash (a command line would read it as an option). Returns
+/// why not.
 pub fn check_component(name: &str) -> std::result::Result<(), String> {
     if name.is_empty() {
         return Err("an empty name".into());
@@ -81,10 +82,32 @@ pub fn check_component(name: &str) -> std::result::Result<(), String> {
     if name.starts_with('.') {
         return Err("a name starting with '.'".into());
     }
+    if name.starts_with('-') {
+        return Err("a name starting with '-'".into());
+    }
     if !name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.' | '+')) {
         return Err("use letters, digits, '-', '_', '.' and '+' only".into());
     }
     Ok(())
+}
+
+/// `p` made absolute with its existing part's links resolved (the rest as written).
+pub fn resolved(p: &Path) -> PathBuf {
+    let abs = std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+    let mut head = abs.as_path();
+    let mut tail = Vec::new();
+    loop {
+        if let Ok(c) = std::fs::canonicalize(head) {
+            return tail.iter().rev().fold(c, |acc: PathBuf, part| acc.join(part));
+        }
+        match (head.parent(), head.file_name()) {
+            (Some(parent), Some(name)) => {
+                tail.push(name.to_os_string());
+                head = parent;
+            }
+            _ => return abs,
+        }
+    }
 }
 
 /// Checks, before any work, that a file can be written at `path`: it is not a folder and its
