@@ -420,13 +420,25 @@ pub fn sequence_variants(
 /// epoch).
 pub fn bench_train(variants: &[TrainBenchVariant], epochs: usize) -> Result<Vec<TrainBenchRow>> {
     let scratch = std::env::temp_dir().join(format!("srsv-bench-train-{}", std::process::id()));
+    // The scratch folder goes however the bench ends (an error, or SIGINT/SIGTERM stopping a
+    // training).
+    let rows = bench_train_in(&scratch, variants, epochs);
+    let _ = std::fs::remove_dir_all(&scratch);
+    rows
+}
+
+fn bench_train_in(
+    scratch: &std::path::Path,
+    variants: &[TrainBenchVariant],
+    epochs: usize,
+) -> Result<Vec<TrainBenchRow>> {
     let mut rows = Vec::new();
     for v in variants {
         let mut e = v.exp.clone();
         e.train.epochs = epochs + 1;
         e.train.eval_every = 0;
         e.train.checkpoint_every = 0;
-        let run = crate::run_dir::RunDir::create(&scratch, "bench")?;
+        let run = crate::run_dir::RunDir::create(scratch, "bench")?;
         crate::trainer::train(crate::trainer::TrainRun {
             run: &run,
             exp: &e,
@@ -464,7 +476,6 @@ pub fn bench_train(variants: &[TrainBenchVariant], epochs: usize) -> Result<Vec<
         });
         let _ = std::fs::remove_dir_all(run.path());
     }
-    let _ = std::fs::remove_dir_all(&scratch);
     Ok(rows)
 }
 
