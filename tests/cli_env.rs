@@ -194,6 +194,20 @@ fn every_subcommand_helps_with_an_example() {
         assert!(o.status.success(), "{sub:?}: {}", stderr(&o));
         assert!(stdout(&o).contains("Example"), "{sub:?} has no example:\n{}", stdout(&o));
     }
+    // The examples of the commands that only read run as written (one told `--set agents=1024`
+    // where `env.agents` is the key).
+    for sub in [&["env", "info"][..], &["env", "maps"], &["config", "show"], &["paper", "list"]] {
+        let mut args = sub.to_vec();
+        args.push("--help");
+        let help = stdout(&srsv(&args));
+        let examples: Vec<&str> = help.lines().filter_map(|l| l.trim().strip_prefix("srsv ")).collect();
+        assert!(!examples.is_empty(), "{sub:?}: {help}");
+        for ex in examples {
+            assert!(!ex.contains(['\'', '"']), "{sub:?}: split on spaces: {ex}");
+            let o = srsv(&ex.split_whitespace().collect::<Vec<_>>());
+            assert!(o.status.success(), "`srsv {ex}`: {}", stderr(&o));
+        }
+    }
     let train = stdout(&srsv(&["train", "--help"]));
     assert!(train.contains("<--config <FILE>|--resume <RUN_DIR>>"), "{train}");
     let report = stdout(&srsv(&["report", "--help"]));

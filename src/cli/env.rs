@@ -12,7 +12,7 @@ use super::output::print_table;
 pub enum EnvCommand {
     /// Agents, actions, observation and state sizes of an env (per map for SMAC).
     #[command(
-        after_help = "Examples:\n  srsv env info --env dubins --set agents=1024\n  srsv env info --env smac --map 3m,3s5z,MMM2"
+        after_help = "Examples:\n  srsv env info --env dubins --set env.agents=1024\n  srsv env info --env smac --map 3m,3s5z,MMM2"
     )]
     Info {
         /// Env.
