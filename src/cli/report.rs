@@ -52,7 +52,7 @@ pub struct ReportArgs {
     #[arg(long, value_name = "FILE")]
     marl_eval: Option<PathBuf>,
     /// Also write the population table over seeds as tidy CSV into this folder: `cells.csv`
-    /// (mean over seeds, 95% bootstrap interval, n, std, IQM from 5 seeds) and `seeds.csv`
+    /// (mean over seeds, 95% bootstrap interval, n, population std, IQM from 5 seeds) and `seeds.csv`
     /// (every seed's value), so anyone can recompute the statistics.
     #[arg(long, value_name = "DIR")]
     tidy: Option<PathBuf>,

@@ -458,8 +458,9 @@ mod tests {
 
     #[test]
     fn three_seeds_the_bootstrap_separates_but_welch_does_not_are_undecided() {
-        // HalfCheetah 2x3's SrSv and MAT at 0.2 M steps (rounded): the percentile bootstrap's
-        // interval lies above 0, Welch's does not.
+        // HalfCheetah 2x3's SrSv and MAT at 0.2 M steps with their first 3 seeds (rounded; the
+        // 5-seed report decides it): the percentile bootstrap's interval lies above 0, Welch's
+        // does not.
         let (a, b) = ([0.924, 0.832, 0.746], [0.572, 0.761, 0.62]);
         let c = compare(&a, &b, Relation::Greater);
         assert!(c.ci_low > 0.0 && c.t_low < 0.0, "{c:?}");
