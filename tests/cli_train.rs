@@ -292,7 +292,7 @@ fn a_checkpoint_refuses_an_env_of_another_shape() {
     let cfg = write_config(&d, "tiny.toml", &TINY.replace("epochs = 4", "epochs = 1"));
     let run = train(&cfg, &d.join("runs"), &[]);
     let o = srsv(&["eval", "--checkpoint", run.to_str().unwrap(), "--set", "env.neighbours=4", "--episodes", "1"]);
-    assert_bad_input(&o, &["obs width 82", "obs width 62"]);
+    assert_bad_input(&o, &["observations of width 82", "gives width 62"]);
     assert_bad_input(&srsv(&["eval", "--checkpoint", run.to_str().unwrap(), "--agents", "8,0"]), &["--agents"]);
     // A run whose config was edited to another observation width cannot resume.
     let text = std::fs::read_to_string(run.join("config.toml")).unwrap().replace("neighbours = 8", "neighbours = 4");

@@ -152,6 +152,54 @@ fn counts_and_lists_a_probe_found_accepted_are_refused_in_one_line() {
 }
 
 #[test]
+fn a_refused_report_eval_or_plot_leaves_every_file_as_it_was() {
+    let d = scratch("ps_outputs_kept");
+    let file = one_point(&d);
+    let out = d.join("out");
+    let o = srsv(&["sweep", "run", file.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let run = out.join("runs/a_seed-1");
+    // A curve metric no run has: refused before the report, the tidy CSVs or a curve is written
+    // (they used to be written first, and the old ones lost).
+    let (rep, tidy) = (write(&d, "rep.md", "old report"), d.join("tidy"));
+    std::fs::create_dir_all(&tidy).unwrap();
+    write(&tidy, "cells.csv", "old cells");
+    let o = srsv(&[
+        "report",
+        out.to_str().unwrap(),
+        "-o",
+        rep.to_str().unwrap(),
+        "--tidy",
+        tidy.to_str().unwrap(),
+        "--curves",
+        d.join("cv").to_str().unwrap(),
+        "--curve-metrics",
+        "nosuch",
+    ]);
+    assert_one_error_line(&o, &["--curve-metrics", "`nosuch`"]);
+    assert_eq!(std::fs::read_to_string(&rep).unwrap(), "old report");
+    assert_eq!(std::fs::read_to_string(tidy.join("cells.csv")).unwrap(), "old cells");
+    assert!(!d.join("cv").exists() && !stdout(&o).contains("wrote"));
+    // A recording never lands in the run it evaluates.
+    let config = std::fs::read(run.join("config.toml")).unwrap();
+    for target in ["config.toml", "metrics.csv", "checkpoints/ep.jsonl"] {
+        let t = run.join(target);
+        let o =
+            srsv(&["eval", "--checkpoint", run.to_str().unwrap(), "--episodes", "1", "--record", t.to_str().unwrap()]);
+        assert_one_error_line(&o, &["--record", "inside the run it evaluates"]);
+    }
+    assert_eq!(std::fs::read(run.join("config.toml")).unwrap(), config);
+    assert!(!run.join("checkpoints/ep.jsonl").exists());
+    // A missing run folder among others is named as missing.
+    let gone = d.join("nonexist");
+    let o = srsv(&["plot", run.to_str().unwrap(), gone.to_str().unwrap(), "-o", d.join("c.png").to_str().unwrap()]);
+    assert_one_error_line(&o, &["nonexist", "no such run folder"]);
+    // A done point whose run folder is gone is not left out of a report silently.
+    std::fs::rename(&run, d.join("moved")).unwrap();
+    assert_one_error_line(&srsv(&["report", out.to_str().unwrap()]), &["a_seed-1", "its run folder is gone"]);
+}
+
+#[test]
 fn huge_grids_are_refused_before_any_point_is_resolved() {
     let d = scratch("ps_huge");
     write(&d, "base.toml", BASE);

@@ -93,6 +93,19 @@ fn evaluate_args(
     }
     if let Some(p) = &a.record {
         srsv_train::run_dir::check_output_file(p)?;
+        // Never into the run being evaluated (its config, metrics or checkpoints).
+        if let Some(dir) = &a.checkpoint {
+            let ckpt = srsv_train::run_dir::resolved(dir);
+            let run = ckpt.ancestors().find(|d| d.join("config.toml").is_file()).unwrap_or(&ckpt);
+            if srsv_train::run_dir::resolved(p).starts_with(run) {
+                return Err(UsageError(format!(
+                    "--record {}: inside the run it evaluates ({}); record elsewhere",
+                    p.display(),
+                    run.display()
+                ))
+                .into());
+            }
+        }
     }
     let mut sets = a.sets.clone();
     if let Some(m) = &a.map {

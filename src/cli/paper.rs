@@ -372,6 +372,7 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
                     continue;
                 }
                 let p = curves.join(format!("{m}.png"));
+                super::signals::remove_on_signal(srsv_lab::render::temp_sibling(&p));
                 plot_groups(&with, Some(m), CurveSource::Eval, Band::Ci95, &p)?;
                 md.push_str(&format!("![{m}](curves/{m}.png)\n"));
             }

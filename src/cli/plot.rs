@@ -26,6 +26,9 @@ pub struct PlotArgs {
 
 pub fn run(a: PlotArgs) -> anyhow::Result<()> {
     srsv_train::run_dir::check_output_file(&a.output)?;
+    if let Some(r) = a.runs.iter().find(|r| !r.is_dir()) {
+        return Err(UsageError(format!("{}: no such run folder", r.display())).into());
+    }
     let source = match a.source.as_deref() {
         Some("train") => CurveSource::Train,
         Some("eval") => CurveSource::Eval,
@@ -59,6 +62,7 @@ pub fn run(a: PlotArgs) -> anyhow::Result<()> {
             }
         }
     };
+    super::signals::remove_on_signal(srsv_lab::render::temp_sibling(&a.output));
     plot(&a.runs, a.metric.as_deref(), source, &a.output)?;
     println!("wrote {}", a.output.display());
     Ok(())

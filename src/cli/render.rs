@@ -29,6 +29,8 @@ pub struct RenderArgs {
 
 pub fn run(a: RenderArgs) -> anyhow::Result<()> {
     srsv_train::run_dir::check_output_file(&a.output)?;
+    // A signal mid-drawing leaves no half-drawn temporary file.
+    super::signals::remove_on_signal(srsv_lab::render::temp_sibling(&a.output));
     let opts = RenderOptions { width: a.width, stride: a.stride, trail: (a.trail > 0).then_some(a.trail), fps: a.fps };
     srsv_lab::render::render(&a.input, &a.output, &opts)?;
     println!("wrote {}", a.output.display());

@@ -172,6 +172,30 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
             out.push_str(&format!("{mark}{u}\n"));
         }
     }
+    // Everything is computed and checked before the first file is written: a refused input
+    // leaves every output as it was.
+    let tidy = a.tidy.as_ref().map(|dir| (dir, srsv_lab::report::population_tidy(&groups, &metric)));
+    let marl = match &a.marl_eval {
+        Some(p) => Some((p, serde_json::to_vec_pretty(&marl_eval_export(&groups)?)?)),
+        None => None,
+    };
+    let curve_metrics: Vec<String> = match &a.curve_metrics {
+        Some(list) => list.split(',').map(|m| m.trim().to_string()).filter(|m| !m.is_empty()).collect(),
+        None => {
+            let mut m = vec![metric.clone()];
+            if first.evals.iter().any(|e| e.metrics.contains_key("dead_ratio")) && metric != "dead_ratio" {
+                m.push("dead_ratio".into());
+            }
+            m
+        }
+    };
+    if a.curves.is_some()
+        && let Some(m) = curve_metrics
+            .iter()
+            .find(|m| !groups.iter().flat_map(|g| &g.runs).any(|r| r.evals.iter().any(|e| e.metrics.contains_key(*m))))
+    {
+        return Err(UsageError(format!("--curve-metrics: no run has evaluated `{m}`")).into());
+    }
     match &a.output {
         Some(p) => {
             write_atomic(p, out.as_bytes())?;
@@ -179,9 +203,8 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
         }
         None => print!("{out}"),
     }
-    if let Some(dir) = &a.tidy {
+    if let Some((dir, (cells, seeds))) = tidy {
         std::fs::create_dir_all(dir).map_err(|e| srsv_train::run_dir::user_path_error(dir, e))?;
-        let (cells, seeds) = srsv_lab::report::population_tidy(&groups, &metric);
         for (name, text) in [("cells.csv", cells), ("seeds.csv", seeds)] {
             let p = dir.join(name);
             write_atomic(&p, text.as_bytes())?;
@@ -190,26 +213,16 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
     }
     if let Some(dir) = &a.curves {
         std::fs::create_dir_all(dir).map_err(|e| srsv_train::run_dir::user_path_error(dir, e))?;
-        let metrics: Vec<String> = match &a.curve_metrics {
-            Some(list) => list.split(',').map(|m| m.trim().to_string()).filter(|m| !m.is_empty()).collect(),
-            None => {
-                let mut m = vec![metric.clone()];
-                if first.evals.iter().any(|e| e.metrics.contains_key("dead_ratio")) && metric != "dead_ratio" {
-                    m.push("dead_ratio".into());
-                }
-                m
-            }
-        };
         let runs: Vec<(String, Vec<PathBuf>)> =
             groups.iter().map(|g| (g.label.clone(), g.runs.iter().map(|r| r.path.clone()).collect())).collect();
-        for m in &metrics {
+        for m in &curve_metrics {
             let file = dir.join(format!("{m}.{}", a.curve_format));
+            super::signals::remove_on_signal(srsv_lab::render::temp_sibling(&file));
             plot_groups(&runs, Some(m), CurveSource::Eval, band, &file)?;
             println!("wrote {}", file.display());
         }
     }
-    if let Some(p) = &a.marl_eval {
-        let json = serde_json::to_vec_pretty(&marl_eval_export(&groups)?)?;
+    if let Some((p, json)) = marl {
         write_atomic(p, &json)?;
         println!("wrote {}", p.display());
     }

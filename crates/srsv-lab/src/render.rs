@@ -35,7 +35,10 @@ impl ImageFormat {
             Some("svg") => Ok(ImageFormat::Svg),
             Some("png") => Ok(ImageFormat::Png),
             Some("gif") => Ok(ImageFormat::Gif),
-            _ => Err(Error::input(format!("{}: output must end in .svg, .png or .gif", path.display()))),
+            _ => Err(Error::input(format!(
+                "{}: output must end in .svg or .png (or .gif, an animation of srsv render)",
+                path.display()
+            ))),
         }
     }
 }
@@ -50,8 +53,9 @@ pub(crate) fn ensure_font() {
     });
 }
 
-/// A temporary sibling of `out` with the same extension (plotters picks the format from it).
-pub(crate) fn temp_sibling(out: &Path) -> PathBuf {
+/// A temporary sibling of `out` with the same extension (plotters picks the format from it):
+/// the drawing goes there and is renamed onto `out` when whole.
+pub fn temp_sibling(out: &Path) -> PathBuf {
     let ext = out.extension().and_then(|e| e.to_str()).unwrap_or("tmp");
     let stem = out.file_stem().and_then(|s| s.to_str()).unwrap_or("out");
     out.with_file_name(format!(".{stem}.tmp-{}.{ext}", std::process::id()))

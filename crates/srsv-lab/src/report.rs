@@ -175,6 +175,13 @@ pub fn load_groups(inputs: &[PathBuf]) -> Result<Vec<Group>> {
                 let run = dir.run(&p.point.name);
                 if run.join(CONFIG_FILE).is_file() {
                     add(&mut groups, p.point.group.clone(), read_run(&run)?);
+                } else if p.state == crate::sweep::PointState::Done {
+                    // A done point's seed is never left out silently.
+                    return Err(Error::input(format!(
+                        "{}: point {} is done but its run folder is gone",
+                        run.display(),
+                        p.point.name
+                    )));
                 }
             }
         } else if input.join(CONFIG_FILE).is_file() {

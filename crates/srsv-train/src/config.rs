@@ -727,8 +727,13 @@ pub fn apply_set(table: &mut toml::Table, assignment: &str) -> Result<(), Config
     }
     let value = parse_set_value(raw.trim());
     // A section is set key by key: an array in its place would fill its fields by position
-    // (serde reads a struct from a sequence), an empty one reset them all.
-    if !value.is_table() && (cur.get(last).is_some_and(toml::Value::is_table) || is_default_section(&keys)) {
+    // (serde reads a struct from a sequence), an empty one reset them all, and an inline table
+    // (`ppo={lr=1e-3}`) would drop every key of the file's section.
+    let section = cur.get(last).is_some_and(toml::Value::is_table) || is_default_section(&keys);
+    if value.is_table() && !section {
+        return Err(bad(&format!("`{}` takes a value, not a table", keys.join("."))));
+    }
+    if section {
         return Err(bad(&format!("`{}` is a section: set its keys (`{}.KEY=VALUE`)", keys.join("."), keys.join("."))));
     }
     cur.insert(last.to_string(), value);
@@ -1248,6 +1253,16 @@ mod tests {
         assert!(err.starts_with("--set ppo.cilp=0.1:") && err.contains("unknown field `cilp`"), "{err}");
         let err = load("", &["ppo.lr"]).unwrap_err().to_string();
         assert!(err.contains("key=value"), "{err}");
+        // A section given whole would replace the file's section (and reset its other keys).
+        for set in ["ppo={lr=1e-3}", "ppo={}", "env={name=\"smac\"}"] {
+            let err = load("[ppo]\nepochs = 5\n", &[set]).unwrap_err().to_string();
+            assert!(err.contains("is a section: set its keys"), "{set}: {err}");
+        }
+        // A huge value stays a readable line.
+        let err = load("", &[&format!("ppo.lr={}", "x".repeat(5000))]).unwrap_err().to_string();
+        assert!(err.len() < 700 && err.contains("(5007 bytes)"), "{} bytes: {err}", err.len());
+        let err = load("", &["ppo.lr={x=1}"]).unwrap_err().to_string();
+        assert!(err.contains("`ppo.lr` takes a value, not a table"), "{err}");
         let err = load("[ppo]\nlr = 1e-3\n", &["ppo.lr.x=1"]).unwrap_err().to_string();
         assert!(err.contains("`ppo.lr` is a value"), "{err}");
         let err = load("", &["ppo.lr=0"]).unwrap_err().to_string();

@@ -105,9 +105,17 @@ fn check_io((obs_dim, action): (usize, ActionKind), spec: &EnvSpec) -> Result<()
         _ => false,
     };
     if obs_dim != spec.obs_dim || !kind_ok {
+        let model = match action {
+            ActionKind::Discrete { n } => format!("{n} discrete actions"),
+            ActionKind::Continuous { dim } => format!("{dim} continuous action components"),
+        };
+        let env = match &spec.action {
+            ActionSpace::Discrete { n } => format!("{n} discrete actions"),
+            ActionSpace::Continuous { dim } => format!("{dim} continuous action components"),
+        };
         return Err(Error::input(format!(
-            "the model takes obs width {obs_dim} and actions {action:?}, but env {} gives obs width {} and actions {:?}",
-            spec.name, spec.obs_dim, spec.action
+            "the model takes observations of width {obs_dim} and {model}, but this env ({}) gives width {} and {env} (another map or env options than the model was trained on)",
+            spec.name, spec.obs_dim
         )));
     }
     Ok(())
