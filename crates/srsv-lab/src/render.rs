@@ -36,7 +36,7 @@ impl ImageFormat {
             Some("png") => Ok(ImageFormat::Png),
             Some("gif") => Ok(ImageFormat::Gif),
             _ => Err(Error::input(format!(
-                "{}: output must end in .svg or .png (or .gif, an animation of srsv render)",
+                "{}: output must end in .svg, .png or .gif (.gif: an animation, srsv render only)",
                 path.display()
             ))),
         }
