@@ -14,14 +14,20 @@ use mimalloc::MiMalloc;
 #[global_allocator]
 static GLOBAL: MiMalloc = MiMalloc;
 
-/// A command-line error as one line (clap's own is several: the message, a tip, the usage):
-/// the message, its tip, and where the usage is. Help and version print as clap prints them.
+/// A command-line error as one line (clap's own is several: the message, what is missing or
+/// allowed, a tip, the usage): every line before the usage, joined, and where the usage is.
+/// Help and version print as clap prints them.
 fn one_line_usage_error(e: &clap::Error) -> String {
     let text = e.render().to_string();
-    let mut lines = text.lines().map(str::trim).filter(|l| !l.is_empty());
-    let mut msg = lines.next().unwrap_or("error: bad arguments").to_string();
-    for tip in lines.filter(|l| l.starts_with("tip:")) {
-        msg.push_str(&format!(" ({tip})"));
+    let mut msg = text
+        .lines()
+        .map(str::trim)
+        .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join(" ");
+    if msg.is_empty() {
+        msg = "error: bad arguments".into();
     }
     msg.push_str(" (see --help)");
     msg

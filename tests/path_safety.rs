@@ -109,6 +109,12 @@ fn a_sweep_does_not_move_into_a_foreign_folder_and_its_array_task_runs() {
         assert_one_error_line(&o, &["foreign", "not a sweep folder", "keep.txt"]);
         assert_eq!(listing(&foreign), ["keep.txt"], "sweep {cmd} wrote into the foreign folder");
     }
+    // The temporary files a kill during the first `prepare` leaves are the sweep's own.
+    let killed = d.join("killed");
+    std::fs::create_dir_all(&killed).unwrap();
+    write(&killed, ".index.json.tmp", "{");
+    write(&killed, ".sweep.toml.tmp", "[sw");
+    prepare(&file, &killed);
     // A fresh folder works, and the array script's task (what Slurm runs) trains the point:
     // the point name comes after `--`, so no name can be read as an option.
     let out = d.join("out");
@@ -142,6 +148,9 @@ fn counts_and_lists_a_probe_found_accepted_are_refused_in_one_line() {
         // clap's own errors, one line with clap's tip.
         (&["train", "--bogus"][..], "'--bogus'"),
         (&["eval", "--seed", "-1"][..], "'-1'"),
+        // What is missing or allowed stays in the line.
+        (&["train"][..], "<--config <FILE>|--resume <RUN_DIR>>"),
+        (&["report", "x", "--format", "xlsx"][..], "[possible values: md, latex, csv]"),
     ] {
         let o = srsv(args);
         assert_one_error_line(&o, &[needle]);
@@ -176,18 +185,33 @@ fn a_refused_report_eval_or_plot_leaves_every_file_as_it_was() {
         "--curve-metrics",
         "nosuch",
     ]);
-    assert_one_error_line(&o, &["--curve-metrics", "`nosuch`"]);
+    assert_one_error_line(&o, &["--curve-metrics", "no evaluation of `nosuch`"]);
     assert_eq!(std::fs::read_to_string(&rep).unwrap(), "old report");
     assert_eq!(std::fs::read_to_string(tidy.join("cells.csv")).unwrap(), "old cells");
     assert!(!d.join("cv").exists() && !stdout(&o).contains("wrote"));
     // A recording never lands in the run it evaluates.
     let config = std::fs::read(run.join("config.toml")).unwrap();
-    for target in ["config.toml", "metrics.csv", "checkpoints/ep.jsonl"] {
+    let best = run.join("checkpoints/best");
+    for (ckpt, target) in
+        [(&run, "config.toml"), (&run, "metrics.csv"), (&best, "checkpoints/ep.jsonl"), (&best, "x.jsonl")]
+    {
         let t = run.join(target);
         let o =
-            srsv(&["eval", "--checkpoint", run.to_str().unwrap(), "--episodes", "1", "--record", t.to_str().unwrap()]);
+            srsv(&["eval", "--checkpoint", ckpt.to_str().unwrap(), "--episodes", "1", "--record", t.to_str().unwrap()]);
         assert_one_error_line(&o, &["--record", "inside the run it evaluates"]);
     }
+    // Beside the run is fine.
+    let beside = d.join("ep.jsonl");
+    let o = srsv(&[
+        "eval",
+        "--checkpoint",
+        best.to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--record",
+        beside.to_str().unwrap(),
+    ]);
+    assert!(o.status.success() && beside.is_file(), "{}", stderr(&o));
     assert_eq!(std::fs::read(run.join("config.toml")).unwrap(), config);
     assert!(!run.join("checkpoints/ep.jsonl").exists());
     // A missing run folder among others is named as missing.

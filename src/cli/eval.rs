@@ -96,7 +96,8 @@ fn evaluate_args(
         // Never into the run being evaluated (its config, metrics or checkpoints).
         if let Some(dir) = &a.checkpoint {
             let ckpt = srsv_train::run_dir::resolved(dir);
-            let run = ckpt.ancestors().find(|d| d.join("config.toml").is_file()).unwrap_or(&ckpt);
+            // RUN, RUN/checkpoints or RUN/checkpoints/NAME: the run is at most two levels up.
+            let run = ckpt.ancestors().take(3).find(|d| d.join("config.toml").is_file()).unwrap_or(&ckpt);
             if srsv_train::run_dir::resolved(p).starts_with(run) {
                 return Err(UsageError(format!(
                     "--record {}: inside the run it evaluates ({}); record elsewhere",

@@ -241,12 +241,18 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
             let results = results.unwrap_or_else(|| default_results.clone());
             check_output_dir(&results)?;
             // A report replaces its own files only: a folder with other files and no report in
-            // it is someone else's.
+            // it is someone else's (a first report stopped while drawing leaves only `curves/`
+            // and temporary files, and may be rerun).
             if !results.join("claims.json").is_file()
-                && std::fs::read_dir(&results).is_ok_and(|mut entries| entries.next().is_some())
+                && let Some(other) = std::fs::read_dir(&results).ok().and_then(|entries| {
+                    entries
+                        .flatten()
+                        .map(|e| e.file_name().to_string_lossy().into_owned())
+                        .find(|n| n != "curves" && !(n.starts_with('.') && n.contains(".tmp")))
+                })
             {
                 return Err(UsageError(format!(
-                    "{}: not a report folder (files, but no claims.json); give a new or empty folder",
+                    "{}: not a report folder (it holds {other:?} and no claims.json); give a new or empty folder",
                     results.display()
                 ))
                 .into());
@@ -349,6 +355,17 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
                 unfinished,
             };
             let rep = build(&file, &budget, &groups, &metric, &prov)?;
+            // marl-eval's export holds the groups whose runs have a final evaluation at their
+            // training population (its absolute_metrics): not external runs, nor sweeps whose
+            // final evaluation is at other populations only (Table 2 trains 16 and 32 cars and
+            // evaluates 8). Made before any file is written: a failure leaves the folder as it was.
+            let at_training = |r: &srsv_lab::report::RunData| {
+                let n = r.exp.env.agents().ok();
+                r.final_eval.as_ref().is_some_and(|f| n.is_some_and(|n| f.contains_key(&n)))
+            };
+            let (trained_here, left_out): (Vec<srsv_lab::report::Group>, Vec<srsv_lab::report::Group>) =
+                groups.iter().cloned().partition(|g| g.runs.iter().all(at_training));
+            let marl_json = serde_json::to_string_pretty(&srsv_lab::report::marl_eval_export(&trained_here)?)?;
             std::fs::create_dir_all(&results).map_err(|e| srsv_train::run_dir::user_path_error(&results, e))?;
             let curves = results.join("curves");
             std::fs::create_dir_all(&curves).map_err(|e| srsv_train::run_dir::user_path_error(&curves, e))?;
@@ -376,16 +393,6 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
                 plot_groups(&with, Some(m), CurveSource::Eval, Band::Ci95, &p)?;
                 md.push_str(&format!("![{m}](curves/{m}.png)\n"));
             }
-            // marl-eval's export holds the groups whose runs have a final evaluation at their
-            // training population (its absolute_metrics): not external runs, nor sweeps whose
-            // final evaluation is at other populations only (Table 2 trains 16 and 32 cars and
-            // evaluates 8).
-            let at_training = |r: &srsv_lab::report::RunData| {
-                let n = r.exp.env.agents().ok();
-                r.final_eval.as_ref().is_some_and(|f| n.is_some_and(|n| f.contains_key(&n)))
-            };
-            let (trained_here, left_out): (Vec<srsv_lab::report::Group>, Vec<srsv_lab::report::Group>) =
-                groups.iter().cloned().partition(|g| g.runs.iter().all(at_training));
             if !left_out.is_empty() {
                 let names: Vec<&str> = left_out.iter().map(|g| g.label.as_str()).collect();
                 md.push_str(&format!(
@@ -400,7 +407,7 @@ pub fn run(what: PaperCommand) -> anyhow::Result<()> {
                 ("verdicts.csv", rep.verdicts_csv.as_str()),
                 ("claims.json", &serde_json::to_string_pretty(&rep.summary).expect("JSON")),
                 // marl-eval's cross-check (scripts/marl_eval.py): the Rust bootstrap decides.
-                ("marl_eval.json", &serde_json::to_string_pretty(&srsv_lab::report::marl_eval_export(&trained_here)?)?),
+                ("marl_eval.json", marl_json.as_str()),
             ] {
                 write_atomic(&results.join(f), text.as_bytes())?;
             }

@@ -189,12 +189,22 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
             m
         }
     };
-    if a.curves.is_some()
-        && let Some(m) = curve_metrics
-            .iter()
-            .find(|m| !groups.iter().flat_map(|g| &g.runs).any(|r| r.evals.iter().any(|e| e.metrics.contains_key(*m))))
-    {
-        return Err(UsageError(format!("--curve-metrics: no run has evaluated `{m}`")).into());
+    // Every run of a curve needs the metric in its evaluations (as the plot does).
+    if a.curves.is_some() {
+        for m in &curve_metrics {
+            if let Some(r) = groups
+                .iter()
+                .flat_map(|g| &g.runs)
+                .find(|r| !r.evals.iter().any(|e| e.metrics.contains_key(m.as_str())))
+            {
+                let flag = if a.curve_metrics.is_some() { "--curve-metrics" } else { "--curves" };
+                return Err(UsageError(format!(
+                    "{flag}: {} has no evaluation of `{m}` to draw (train.eval_every)",
+                    r.path.display()
+                ))
+                .into());
+            }
+        }
     }
     match &a.output {
         Some(p) => {

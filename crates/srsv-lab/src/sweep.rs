@@ -684,7 +684,11 @@ impl SweepDir {
             return Ok(());
         }
         let Ok(entries) = std::fs::read_dir(&self.path) else { return Ok(()) };
-        let ours = [SWEEP_LOCK, INDEX_LOCK, SWEEP_COPY, "configs", "runs", "logs"];
+        // And the temporary files of the sweep file's copy and the index, which a kill during
+        // the first `prepare` can leave.
+        let tmp = |f: &str| srsv_train::run_dir::tmp_sibling(Path::new(f)).to_string_lossy().into_owned();
+        let (copy_tmp, index_tmp) = (tmp(SWEEP_COPY), tmp(INDEX_FILE));
+        let ours = [SWEEP_LOCK, INDEX_LOCK, SWEEP_COPY, "configs", "runs", "logs", &copy_tmp, &index_tmp];
         for e in entries.flatten() {
             let name = e.file_name();
             if !name.to_str().is_some_and(|n| ours.contains(&n)) {

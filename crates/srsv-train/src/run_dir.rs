@@ -93,21 +93,32 @@ pub fn check_component(name: &str) -> std::result::Result<(), String> {
 
 /// `p` made absolute with its existing part's links resolved (the rest as written).
 pub fn resolved(p: &Path) -> PathBuf {
+    use std::path::Component;
     let abs = std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
-    let mut head = abs.as_path();
-    let mut tail = Vec::new();
-    loop {
-        if let Ok(c) = std::fs::canonicalize(head) {
-            return tail.iter().rev().fold(c, |acc: PathBuf, part| acc.join(part));
+    // The longest prefix that exists, with its links resolved; the rest applied as written,
+    // `..` taking back a part.
+    let parts: Vec<Component> = abs.components().collect();
+    let mut k = parts.len();
+    let mut out = loop {
+        let prefix: PathBuf = parts[..k].iter().collect();
+        if let Ok(c) = std::fs::canonicalize(&prefix) {
+            break c;
         }
-        match (head.parent(), head.file_name()) {
-            (Some(parent), Some(name)) => {
-                tail.push(name.to_os_string());
-                head = parent;
+        if k == 0 {
+            return abs;
+        }
+        k -= 1;
+    };
+    for part in &parts[k..] {
+        match part {
+            Component::ParentDir => {
+                out.pop();
             }
-            _ => return abs,
+            Component::CurDir => {}
+            other => out.push(other.as_os_str()),
         }
     }
+    out
 }
 
 /// Checks, before any work, that a file can be written at `path`: it is not a folder and its
@@ -487,6 +498,19 @@ impl EnvIdentity {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn resolved_follows_links_and_takes_back_parts_after_a_missing_one() {
+        let root = std::env::temp_dir().join(format!("srsv-resolved-{}", std::process::id()));
+        std::fs::create_dir_all(root.join("s")).unwrap();
+        std::os::unix::fs::symlink(root.join("s"), root.join("link")).unwrap();
+        let canon = std::fs::canonicalize(&root).unwrap();
+        assert_eq!(resolved(&root.join("s/new/../x")), canon.join("s/x"));
+        assert_eq!(resolved(&root.join("nonexist/../../y")), canon.parent().unwrap().join("y"));
+        assert_eq!(resolved(&root.join("link/new")), canon.join("s/new"));
+        assert!(resolved(&root.join("link/new/../x")).starts_with(canon.join("s")));
+        std::fs::remove_dir_all(&root).unwrap();
+    }
 
     #[test]
     fn run_folders_are_never_reused() {
