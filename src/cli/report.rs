@@ -92,8 +92,9 @@ pub fn run(a: ReportArgs) -> anyhow::Result<()> {
         .filter(|v| !v.is_empty())
         .ok_or_else(|| UsageError(format!("--thresholds {}: expected numbers, e.g. 0.25,0.5,0.75,1", a.thresholds)))?;
     // Never over a file of the runs being read (a sweep's index, a run's metrics, ...).
-    const READ: [&str; 7] =
-        ["index.json", "sweep.toml", "config.toml", "metrics.csv", "eval.jsonl", "final_eval.json", "state.json"];
+    use srsv_lab::sweep::{FINAL_EVAL_FILE, INDEX_FILE, SWEEP_COPY};
+    use srsv_train::run_dir::{CONFIG_FILE, EVAL_FILE, METRICS_FILE, STATE_FILE};
+    const READ: [&str; 7] = [INDEX_FILE, SWEEP_COPY, CONFIG_FILE, METRICS_FILE, EVAL_FILE, FINAL_EVAL_FILE, STATE_FILE];
     for p in [&a.output, &a.marl_eval].into_iter().flatten() {
         let out = srsv_train::run_dir::resolved(p);
         let named = out.file_name().and_then(|n| n.to_str()).is_some_and(|n| READ.contains(&n));

@@ -46,7 +46,12 @@ impl EnvError {
 /// At most the first 60 characters of a value quoted in a message (a value read from a file
 /// may be anything, a whole file included).
 pub fn quote_short(value: &str) -> String {
-    match value.char_indices().nth(60) {
+    quote_at_most(value, 60)
+}
+
+/// At most the first `chars` characters of `value`, then its length in bytes.
+pub fn quote_at_most(value: &str, chars: usize) -> String {
+    match value.char_indices().nth(chars) {
         Some((i, _)) => format!("{}... ({} bytes)", &value[..i], value.len()),
         None => value.to_string(),
     }

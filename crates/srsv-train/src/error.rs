@@ -3,7 +3,9 @@
 use std::path::PathBuf;
 
 use srsv_envs::EnvError;
-use srsv_envs::error::quote_short;
+// The reason may quote the value in full (a parser's "invalid type: string ..."): cut to 300
+// characters, so a huge `--set` value stays a readable line.
+use srsv_envs::error::{quote_at_most, quote_short};
 use thiserror::Error;
 
 /// A problem with what the user gave us: files, keys, values, flags.
@@ -50,7 +52,7 @@ pub enum ConfigError {
         reason: String,
     },
     /// A malformed `--set key=value`.
-    #[error("--set {}: {}", quote_short(assignment), short_reason(reason))]
+    #[error("--set {}: {}", quote_short(assignment), quote_at_most(reason, 300))]
     BadSet {
         /// The assignment as given.
         assignment: String,
@@ -60,15 +62,6 @@ pub enum ConfigError {
     /// Anything else the user must fix (a flag combination, a recording, a run folder).
     #[error("{0}")]
     Other(String),
-}
-
-/// A reason that may quote the value in full (a parser's "invalid type: string ..."), cut to
-/// 300 characters so a huge `--set` value stays a readable line.
-fn short_reason(reason: &str) -> String {
-    match reason.char_indices().nth(300) {
-        Some((i, _)) => format!("{}... ({} bytes)", &reason[..i], reason.len()),
-        None => reason.to_string(),
-    }
 }
 
 /// Exit code of a run that diverged (NaN or infinite numbers).
